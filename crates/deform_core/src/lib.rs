@@ -1,0 +1,30 @@
+//! # deform_core
+//!
+//! The Bevy-free geometry core of `bevy_deform`: checked triangle meshes, welding, mesh file
+//! readers and writers, cotangent operators, sparse Cholesky with a symbolic/numeric split, and
+//! an As-Rigid-As-Possible solver (Sorkine & Alexa 2007) with the spokes, spokes-and-rims and
+//! smooth-rotation energies and Anderson acceleration.
+//!
+//! Data is kept in three lifetimes, as types:
+//!
+//! | lifetime | type | holds |
+//! |---|---|---|
+//! | per topology | [`arap::ArapOperators`] | rest edges, weights, matrix pattern, symbolic factorization |
+//! | per handle set | [`arap::ArapSolver`] | which vertices are constrained, numeric factorization |
+//! | per frame | [`arap::ArapWorkspace`] + [`arap::ArapSolver::solve`] | rotations, right-hand sides, back-substitution into the caller's buffer |
+//!
+//! Public positions are glam `Vec3` (`f32`, the same type Bevy uses); everything numerical is
+//! computed in `f64`.
+#![warn(missing_docs)]
+
+pub mod arap;
+pub mod io;
+pub mod linalg;
+pub mod mesh;
+pub mod operators;
+pub mod rotation;
+pub mod weld;
+
+pub use glam;
+pub use mesh::{MeshDiagnostics, MeshError, TriMesh};
+pub use weld::WeldedMesh;
