@@ -1,1 +1,231 @@
-//! x
+//! As-Rigid-As-Possible surface deformation (Sorkine & Alexa 2007).
+//!
+//! The user fixes some vertices (handles) at target positions; every other vertex is placed so
+//! that each vertex's neighbourhood moves as rigidly as possible. The solver alternates a **local
+//! step** (for each vertex, the rotation that best maps its rest neighbourhood onto the current
+//! one: a 3×3 Procrustes fit) and a **global step** (the positions that best agree with those
+//! rotations: one sparse Cholesky back-substitution for x, y and z together).
+//!
+//! # Lifetimes of data
+//!
+//! ```text
+//! ArapOperators::new(mesh, energy)     per topology  rest edges, weights, pattern, symbolic factor
+//!   └ ArapSolver::new(ops, handles)    per handle set  numeric factor, constraint couplings
+//!       ├ solver.targets()             per frame  handle targets (positions or rigid transforms)
+//!       └ solver.solve(&targets, positions, &mut workspace)
+//!                                      per frame  local/global iterations, no allocation
+//! ```
+//!
+//! An [`ArapOperators`] can be shared (`Arc`) by every solver on the same mesh, and an
+//! [`ArapSolver`] by every instance with the same mesh and handle layout, each with its own
+//! [`ArapWorkspace`].
+//!
+//! # Energies
+//!
+//! * [`ArapEnergy::Spokes`]: the paper's energy, `Σ_i Σ_{j∈N(i)} w_ij ‖(p'_i − p'_j) − R_i(p_i − p_j)‖²`,
+//!   with cotangent weights `w_ij` (each edge seen from both ends).
+//! * [`ArapEnergy::SpokesAndRims`]: Chao et al. 2010: each vertex's cell holds every edge of its
+//!   incident triangles (the spokes and the rim), each weighted by its half-cotangent in that
+//!   triangle: `Σ_i Σ_{t∋i} Σ_{(j,k)∈t} c^t_jk ‖(p'_j − p'_k) − R_i(p_j − p_k)‖²`.
+//! * [`ArapEnergy::SmoothRotations`]: Levi & Gotsman 2014: spokes plus
+//!   `α·A·Σ_i Σ_{j∈N(i)} max(w_ij, 0) ‖R_i − R_j‖²_F`, with `A` the total surface area so that
+//!   `α` does not depend on the mesh's scale. The local step uses the neighbours' rotations from
+//!   the previous iteration (a Jacobi sweep), so this energy is not guaranteed to decrease
+//!   monotonically; the other two are.
+//!
+//! # Handles and the constraint rule
+//!
+//! A handle is a set of vertices that is either **hard** (the vertices are placed exactly at
+//! their targets) or **soft** (a penalty `λ_i ‖p'_i − t_i‖²` with `λ_i` proportional to the vertex's
+//! own stiffness: weight 1 pulls about as hard as the vertex's neighbours do). Hard constraints
+//! keep the matrix's sparsity pattern: constrained rows and columns are replaced by identity rows,
+//! so changing the handle set reuses the symbolic factorization and only refactorizes numerically.
+//!
+//! **Components without a handle.** A connected component (through non-degenerate triangles)
+//! that holds no handle vertex keeps its rest shape at its rest position: its vertices are held
+//! as implicit hard constraints. Vertices used by no proper triangle follow the same rule unless
+//! a handle holds them. The factorization is therefore never singular and no NaN can appear.
+
+mod anderson;
+mod operators;
+mod solver;
+
+pub use operators::ArapOperators;
+pub use solver::{ArapSolver, ArapWorkspace, HandleTargets, SolveReport, StopReason};
+
+use thiserror::Error;
+
+use crate::linalg::{LinalgError, Parallelism};
+use crate::mesh::MeshError;
+use crate::operators::CotangentPolicy;
+
+/// The deformation energy. See the [module docs](self).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum ArapEnergy {
+    /// Sorkine & Alexa 2007.
+    #[default]
+    Spokes,
+    /// Chao et al. 2010 (libigl's default for triangle meshes).
+    SpokesAndRims,
+    /// Levi & Gotsman 2014, with the rotation-smoothness weight `alpha` (dimensionless).
+    SmoothRotations {
+        /// Weight of the rotation smoothness term; 0 gives the spokes energy.
+        alpha: f64,
+    },
+}
+
+/// How a handle's vertices are held.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Constraint {
+    /// Exactly at the targets.
+    #[default]
+    Hard,
+    /// Pulled towards the targets with this weight (> 0; 1 is about as strong as the vertex's
+    /// neighbours, 1e3 nearly hard).
+    Soft {
+        /// Penalty weight relative to the vertex's stiffness.
+        weight: f64,
+    },
+}
+
+/// A handle: a set of vertices and how they are held. Targets are given per frame through
+/// [`HandleTargets`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Handle {
+    /// Vertex indices (into the solver mesh), without duplicates.
+    pub vertices: Vec<u32>,
+    /// Hard or soft.
+    pub constraint: Constraint,
+}
+
+impl Handle {
+    /// A hard handle on `vertices`.
+    pub fn hard(vertices: impl Into<Vec<u32>>) -> Self {
+        Self { vertices: vertices.into(), constraint: Constraint::Hard }
+    }
+
+    /// A soft handle on `vertices` with `weight`.
+    pub fn soft(vertices: impl Into<Vec<u32>>, weight: f64) -> Self {
+        Self { vertices: vertices.into(), constraint: Constraint::Soft { weight } }
+    }
+}
+
+/// Anderson acceleration of the local/global fixed point (Peng et al. 2018), safeguarded so that
+/// the energy never increases: an accelerated step that would raise it is replaced by the plain
+/// step and the history is restarted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Anderson {
+    /// Number of previous iterates combined (typically 3 to 8).
+    pub history: usize,
+}
+
+impl Default for Anderson {
+    fn default() -> Self {
+        Self { history: 5 }
+    }
+}
+
+/// Per-solve parameters (they may change between frames without any refactorization).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArapParams {
+    /// Most local/global iterations per solve.
+    pub max_iterations: usize,
+    /// Stop when an iteration lowers the energy by less than this fraction of it (0: never).
+    pub tolerance: f64,
+    /// Accelerate the iterations, or not.
+    pub acceleration: Option<Anderson>,
+    /// Threads for the local step and the back-substitution.
+    pub parallelism: Parallelism,
+}
+
+impl Default for ArapParams {
+    fn default() -> Self {
+        Self { max_iterations: 10, tolerance: 1e-4, acceleration: None, parallelism: Parallelism::Sequential }
+    }
+}
+
+/// Per-topology options.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ArapOptions {
+    /// The energy.
+    pub energy: ArapEnergy,
+    /// Treatment of obtuse angles in the cotangent weights.
+    pub cotangent_policy: CotangentPolicy,
+}
+
+/// What can go wrong in ARAP.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ArapError {
+    /// The mesh itself is unusable.
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+    /// A handle refers to a vertex that does not exist.
+    #[error("handle {handle} refers to vertex {vertex}, but the mesh has {vertex_count} vertices")]
+    HandleVertexOutOfRange {
+        /// Handle index.
+        handle: usize,
+        /// Offending vertex.
+        vertex: u32,
+        /// Number of vertices.
+        vertex_count: usize,
+    },
+    /// Two handles (or one handle twice) hold the same vertex.
+    #[error("vertex {vertex} is held by handle {first} and again by handle {second}")]
+    OverlappingHandles {
+        /// The vertex.
+        vertex: u32,
+        /// First handle holding it.
+        first: usize,
+        /// Second handle holding it.
+        second: usize,
+    },
+    /// A handle holds no vertex.
+    #[error("handle {handle} holds no vertices")]
+    EmptyHandle {
+        /// Handle index.
+        handle: usize,
+    },
+    /// A soft handle's weight is not a positive finite number.
+    #[error("handle {handle} has soft weight {weight}; it must be positive and finite")]
+    InvalidSoftWeight {
+        /// Handle index.
+        handle: usize,
+        /// The weight given.
+        weight: f64,
+    },
+    /// An energy parameter is out of range.
+    #[error("smooth-rotation alpha must be finite and non-negative, got {0}")]
+    InvalidAlpha(f64),
+    /// A target is NaN or infinite.
+    #[error("target of vertex {vertex} (handle {handle}) is not finite: {target:?}")]
+    NonFiniteTarget {
+        /// Handle index.
+        handle: usize,
+        /// The vertex.
+        vertex: u32,
+        /// Its target.
+        target: [f32; 3],
+    },
+    /// A buffer has the wrong length.
+    #[error("{what}: expected {expected} entries, got {found}")]
+    LengthMismatch {
+        /// Which buffer.
+        what: &'static str,
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        found: usize,
+    },
+    /// An initial position is NaN or infinite.
+    #[error("initial position of vertex {vertex} is not finite")]
+    NonFinitePosition {
+        /// The vertex.
+        vertex: usize,
+    },
+    /// Targets or a workspace made for another solver were passed.
+    #[error("the {0} was made for a different solver")]
+    ForeignBuffer(&'static str),
+    /// The sparse factorization failed.
+    #[error("factorization failed: {0}")]
+    Linalg(#[from] LinalgError),
+}

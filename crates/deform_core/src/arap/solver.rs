@@ -1,0 +1,628 @@
+//! Per-handle-set and per-frame ARAP: [`ArapSolver`], [`HandleTargets`], [`ArapWorkspace`].
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use faer::MatMut;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use glam::{Affine3A, DMat3, DVec3, Quat, Vec3};
+use rayon::prelude::*;
+
+use super::anderson::AndersonState;
+use super::operators::ArapOperators;
+use super::{ArapError, ArapParams, Constraint, Handle};
+use crate::linalg::{CholeskyFactor, Parallelism};
+use crate::rotation::{fit_rotation, trace_at_b};
+
+static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
+
+/// How the solver treats a vertex.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Role {
+    Free,
+    /// Exactly at `targets[slot]`.
+    Hard { slot: u32 },
+    /// Pulled towards `targets[slot]` with diagonal weight `d` (energy `κ d ‖x − t‖²`).
+    Soft { slot: u32, d: f64 },
+    /// In a component without handles: held at its rest position.
+    Pinned,
+}
+
+/// The per-handle-set ARAP solver: which vertices are held and how, and the numeric Cholesky
+/// factor of the constrained system. Build it when the handle set changes (not when targets
+/// move), then call [`solve`](Self::solve) every frame.
+///
+/// `&self` methods only: one solver can serve many instances, each with its own
+/// [`ArapWorkspace`] and [`HandleTargets`].
+#[derive(Debug)]
+pub struct ArapSolver {
+    id: u64,
+    ops: Arc<ArapOperators>,
+    handles: Vec<Handle>,
+    offsets: Vec<usize>,
+    /// `(free row i, held vertex c, L_ic)`: the coupling moved to the right-hand side.
+    couplings: Vec<(u32, u32, f64)>,
+    /// Vertices held at their targets or rest positions, with their target slot (`u32::MAX` for pinned).
+    held: Vec<(u32, u32)>,
+    soft: Vec<(u32, u32, f64)>,
+    pinned_count: usize,
+    factor: CholeskyFactor,
+}
+
+impl ArapSolver {
+    /// Validates `handles` against the operators' mesh and factorizes the constrained system.
+    /// `par` is used for the numeric factorization only.
+    pub fn new(ops: Arc<ArapOperators>, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
+        let n = ops.vertex_count();
+        let mut roles = vec![Role::Free; n];
+        let mut owner = vec![u32::MAX; n];
+        let mut offsets = Vec::with_capacity(handles.len() + 1);
+        offsets.push(0);
+        let mut slot = 0u32;
+        for (h, handle) in handles.iter().enumerate() {
+            if handle.vertices.is_empty() {
+                return Err(ArapError::EmptyHandle { handle: h });
+            }
+            if let Constraint::Soft { weight } = handle.constraint
+                && (!weight.is_finite() || weight <= 0.0)
+            {
+                return Err(ArapError::InvalidSoftWeight { handle: h, weight });
+            }
+            for &v in &handle.vertices {
+                if v as usize >= n {
+                    return Err(ArapError::HandleVertexOutOfRange { handle: h, vertex: v, vertex_count: n });
+                }
+                if owner[v as usize] != u32::MAX {
+                    return Err(ArapError::OverlappingHandles {
+                        vertex: v,
+                        first: owner[v as usize] as usize,
+                        second: h,
+                    });
+                }
+                owner[v as usize] = h as u32;
+                roles[v as usize] = match handle.constraint {
+                    Constraint::Hard => Role::Hard { slot },
+                    Constraint::Soft { weight } => {
+                        let diag = ops.laplacian[ops.symbolic.pattern().diagonal_slot(v as usize)];
+                        let stiffness = diag.abs().max(1e-3 * ops.mean_diagonal).max(f64::MIN_POSITIVE);
+                        Role::Soft { slot, d: weight * stiffness }
+                    }
+                };
+                slot += 1;
+            }
+            offsets.push(slot as usize);
+        }
+
+        // Components without any handle are pinned at rest.
+        let mut has_handle = vec![false; ops.component_count];
+        for (v, r) in roles.iter().enumerate() {
+            if *r != Role::Free {
+                has_handle[ops.component[v] as usize] = true;
+            }
+        }
+        let mut pinned_count = 0;
+        for v in 0..n {
+            if !has_handle[ops.component[v] as usize] {
+                roles[v] = Role::Pinned;
+                pinned_count += 1;
+            }
+        }
+
+        // Matrix values: Laplacian, soft diagonal terms, identity rows for held vertices.
+        let pattern = ops.symbolic.pattern().clone();
+        let mut values = ops.laplacian.clone();
+        let mut couplings = Vec::new();
+        let mut held = Vec::new();
+        let mut soft = Vec::new();
+        for (v, role) in roles.iter().enumerate() {
+            match *role {
+                Role::Free => {}
+                Role::Soft { slot, d } => {
+                    values[pattern.diagonal_slot(v)] += d;
+                    soft.push((v as u32, slot, d));
+                }
+                Role::Hard { .. } | Role::Pinned => {
+                    let slot = if let Role::Hard { slot } = *role { slot } else { u32::MAX };
+                    held.push((v as u32, slot));
+                    for &(s, other) in ops.vertex_slots.of(v) {
+                        let lic = ops.laplacian[s as usize];
+                        if lic != 0.0 && matches!(roles[other as usize], Role::Free | Role::Soft { .. }) {
+                            couplings.push((other, v as u32, lic));
+                        }
+                        values[s as usize] = 0.0;
+                    }
+                    values[pattern.diagonal_slot(v)] = 1.0;
+                }
+            }
+        }
+        couplings.sort_unstable_by_key(|c| c.0);
+        let factor = CholeskyFactor::new(&ops.symbolic, &values, par)?;
+        Ok(Self {
+            id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
+            ops,
+            handles: handles.to_vec(),
+            offsets,
+            couplings,
+            held,
+            soft,
+            pinned_count,
+            factor,
+        })
+    }
+
+    /// The per-topology operators.
+    pub fn operators(&self) -> &Arc<ArapOperators> {
+        &self.ops
+    }
+
+    /// The handles this solver was built with.
+    pub fn handles(&self) -> &[Handle] {
+        &self.handles
+    }
+
+    /// Number of vertices held at rest because their component has no handle.
+    pub fn pinned_vertex_count(&self) -> usize {
+        self.pinned_count
+    }
+
+    /// Bytes of the numeric factor (shared by every instance using this solver).
+    pub fn factor_bytes(&self) -> usize {
+        self.factor.value_bytes()
+    }
+
+    /// Targets at the handles' rest positions, to be moved each frame.
+    pub fn targets(&self) -> HandleTargets {
+        let rest: Vec<Vec3> = self
+            .handles
+            .iter()
+            .flat_map(|h| h.vertices.iter().map(|&v| self.ops.rest[v as usize].as_vec3()))
+            .collect();
+        HandleTargets { solver_id: self.id, offsets: self.offsets.clone(), targets: rest.clone(), rest }
+    }
+
+    /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
+    pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
+        let n = self.ops.vertex_count();
+        let req = self.factor.solve_scratch(3, params.parallelism);
+        ArapWorkspace {
+            solver_id: self.id,
+            x: vec![DVec3::ZERO; n],
+            g: vec![DVec3::ZERO; n],
+            cand: vec![DVec3::ZERO; n],
+            f: vec![DVec3::ZERO; n],
+            rot: vec![DMat3::IDENTITY; n],
+            rot_prev: vec![DMat3::IDENTITY; n],
+            rot_cand: vec![DMat3::IDENTITY; n],
+            rhs: vec![0.0; 3 * n],
+            stack: MemBuffer::new(req),
+            stack_par: params.parallelism,
+            anderson: params.acceleration.map(|a| AndersonState::new(a.history, 3 * n)),
+            energies: Vec::with_capacity(params.max_iterations + 1),
+            seconds: Vec::with_capacity(params.max_iterations),
+        }
+    }
+
+    /// Runs local/global iterations from the caller's `positions` (#V, in/out: the warm start on
+    /// entry, the result on return). Hard-held vertices are first moved to their targets (so the
+    /// first local step sees the start shape with the handles moved, as libigl does).
+    ///
+    /// Allocates nothing when `ws` was made by [`workspace`](Self::workspace) with the same
+    /// parallelism, acceleration and at least as many iterations. On error, `positions` is untouched.
+    pub fn solve(
+        &self,
+        targets: &HandleTargets,
+        positions: &mut [Vec3],
+        ws: &mut ArapWorkspace,
+        params: &ArapParams,
+    ) -> Result<SolveReport, ArapError> {
+        let n = self.ops.vertex_count();
+        if targets.solver_id != self.id {
+            return Err(ArapError::ForeignBuffer("handle targets"));
+        }
+        if ws.solver_id != self.id {
+            return Err(ArapError::ForeignBuffer("workspace"));
+        }
+        if positions.len() != n {
+            return Err(ArapError::LengthMismatch { what: "positions", expected: n, found: positions.len() });
+        }
+        if let Some(vertex) = positions.iter().position(|p| !p.is_finite()) {
+            return Err(ArapError::NonFinitePosition { vertex });
+        }
+        for (h, handle) in self.handles.iter().enumerate() {
+            let t = &targets.targets[self.offsets[h]..self.offsets[h + 1]];
+            if let Some(k) = t.iter().position(|p| !p.is_finite()) {
+                return Err(ArapError::NonFiniteTarget { handle: h, vertex: handle.vertices[k], target: t[k].to_array() });
+            }
+        }
+        ws.ensure(self, params);
+
+        let t = &targets.targets;
+        for (x, p) in ws.x.iter_mut().zip(positions.iter()) {
+            *x = p.as_dvec3();
+        }
+        for &(v, slot) in &self.held {
+            ws.x[v as usize] = if slot == u32::MAX { self.ops.rest[v as usize] } else { t[slot as usize].as_dvec3() };
+        }
+        ws.energies.clear();
+        ws.seconds.clear();
+        if let Some(aa) = &mut ws.anderson {
+            aa.clear();
+        }
+        let par = params.parallelism;
+
+        // energy of the start, and its rotations
+        std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
+        let mut energy = local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par) + self.soft_energy(&ws.x, t);
+        ws.energies.push(energy);
+        let initial_energy = energy;
+        let mut report = SolveReport {
+            iterations: 0,
+            initial_energy,
+            energy,
+            stop: StopReason::MaxIterations,
+            accelerated_steps: 0,
+            rejected_steps: 0,
+        };
+        if energy.abs() <= f64::MIN_POSITIVE {
+            report.stop = StopReason::AtMinimum;
+        }
+        while report.stop != StopReason::AtMinimum && report.iterations < params.max_iterations {
+            let clock = Instant::now();
+            // g = G(x): global step with the rotations of x
+            self.global_step(&ws.rot, &ws.x, t, &mut ws.rhs, &mut ws.g, &mut ws.stack, par);
+            let mut accelerated = false;
+            if let Some(aa) = &mut ws.anderson {
+                for ((f, g), x) in ws.f.iter_mut().zip(&ws.g).zip(&ws.x) {
+                    *f = *g - *x;
+                }
+                aa.push(flat(&ws.f), flat(&ws.g));
+                accelerated = aa.extrapolate(flat(&ws.f), flat(&ws.g), flat_mut(&mut ws.cand));
+                if accelerated {
+                    // keep held vertices exactly in place
+                    for &(v, _) in &self.held {
+                        ws.cand[v as usize] = ws.g[v as usize];
+                    }
+                }
+            }
+            let mut next_energy = f64::INFINITY;
+            if accelerated {
+                next_energy =
+                    local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_cand, par) + self.soft_energy(&ws.cand, t);
+                if next_energy <= energy {
+                    std::mem::swap(&mut ws.x, &mut ws.cand);
+                    std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
+                    std::mem::swap(&mut ws.rot, &mut ws.rot_cand);
+                    report.accelerated_steps += 1;
+                } else {
+                    report.rejected_steps += 1;
+                    if let Some(aa) = &mut ws.anderson {
+                        aa.restart();
+                    }
+                    accelerated = false;
+                }
+            }
+            if !accelerated {
+                std::mem::swap(&mut ws.x, &mut ws.g);
+                std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
+                next_energy = local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par) + self.soft_energy(&ws.x, t);
+            }
+            report.iterations += 1;
+            let previous = energy;
+            energy = next_energy;
+            ws.energies.push(energy);
+            ws.seconds.push(clock.elapsed().as_secs_f64());
+            if energy.abs() <= f64::MIN_POSITIVE {
+                report.stop = StopReason::AtMinimum;
+            } else if params.tolerance > 0.0 && (previous - energy) <= params.tolerance * previous.abs() {
+                report.stop = StopReason::Converged;
+                break;
+            }
+        }
+        report.energy = energy;
+        for (p, x) in positions.iter_mut().zip(&ws.x) {
+            *p = x.as_vec3();
+        }
+        Ok(report)
+    }
+
+    /// `Σ_soft κ d ‖x − t‖²`.
+    fn soft_energy(&self, x: &[DVec3], t: &[Vec3]) -> f64 {
+        self.soft
+            .iter()
+            .map(|&(v, slot, d)| self.ops.kappa * d * (x[v as usize] - t[slot as usize].as_dvec3()).length_squared())
+            .sum()
+    }
+
+    /// One global step: assembles the right-hand side from `rot` and solves into `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn global_step(
+        &self,
+        rot: &[DMat3],
+        x: &[DVec3],
+        t: &[Vec3],
+        rhs: &mut [f64],
+        out: &mut [DVec3],
+        stack: &mut MemBuffer,
+        par: Parallelism,
+    ) {
+        let n = self.ops.vertex_count();
+        let ops = &*self.ops;
+        let (c0, rest) = rhs.split_at_mut(n);
+        let (c1, c2) = rest.split_at_mut(n);
+        let row = |i: usize| -> DVec3 {
+            let mut b = rot[i] * ops.rhs_self[i];
+            for term in ops.rhs.of(i) {
+                let mut r = rot[term.o1 as usize];
+                if term.o2 != u32::MAX {
+                    r += rot[term.o2 as usize];
+                }
+                b += r * term.g;
+            }
+            b
+        };
+        if par.is_parallel() {
+            c0.par_iter_mut().zip(c1.par_iter_mut()).zip(c2.par_iter_mut()).enumerate().for_each(
+                |(i, ((a, b), c))| {
+                    let v = row(i);
+                    (*a, *b, *c) = (v.x, v.y, v.z);
+                },
+            );
+        } else {
+            for (i, ((a, b), c)) in c0.iter_mut().zip(c1.iter_mut()).zip(c2.iter_mut()).enumerate() {
+                let v = row(i);
+                (*a, *b, *c) = (v.x, v.y, v.z);
+            }
+        }
+        for &(v, slot, d) in &self.soft {
+            let tv = t[slot as usize].as_dvec3() * d;
+            c0[v as usize] += tv.x;
+            c1[v as usize] += tv.y;
+            c2[v as usize] += tv.z;
+        }
+        for &(i, c, l) in &self.couplings {
+            let xc = x[c as usize] * l;
+            c0[i as usize] -= xc.x;
+            c1[i as usize] -= xc.y;
+            c2[i as usize] -= xc.z;
+        }
+        for &(v, _) in &self.held {
+            let xv = x[v as usize];
+            (c0[v as usize], c1[v as usize], c2[v as usize]) = (xv.x, xv.y, xv.z);
+        }
+        let mat = MatMut::from_column_major_slice_mut(rhs, n, 3);
+        self.factor.solve_in_place(mat, par, MemStack::new(stack));
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = DVec3::new(rhs[i], rhs[n + i], rhs[2 * n + i]);
+        }
+    }
+}
+
+/// The local step: fits every vertex's rotation to `x` into `rot` and returns the ARAP energy of
+/// `x` with those rotations. `prev` holds the previous rotations (used by smooth rotations).
+pub(crate) fn local_step(ops: &ArapOperators, x: &[DVec3], prev: &[DMat3], rot: &mut [DMat3], par: Parallelism) -> f64 {
+    let sw = ops.smooth_weight;
+    let fit = |i: usize, r: &mut DMat3| -> f64 {
+        let mut c = DMat3::ZERO;
+        let mut deformed = 0.0;
+        for term in ops.cov.of(i) {
+            let d = x[term.a as usize] - x[term.b as usize];
+            let wd = d * term.w;
+            deformed += wd.dot(d);
+            c.x_axis += wd * term.e.x;
+            c.y_axis += wd * term.e.y;
+            c.z_axis += wd * term.e.z;
+        }
+        let data = c;
+        if sw > 0.0 {
+            for &(j, w) in ops.smooth.of(i) {
+                c += prev[j as usize] * (2.0 * sw * w);
+            }
+        }
+        let (fitted, _) = fit_rotation(c);
+        *r = fitted;
+        deformed + ops.rest_energy[i] - 2.0 * trace_at_b(fitted, data)
+    };
+    let data_energy: f64 = if par.is_parallel() {
+        rot.par_iter_mut().enumerate().map(|(i, r)| fit(i, r)).sum()
+    } else {
+        rot.iter_mut().enumerate().map(|(i, r)| fit(i, r)).sum()
+    };
+    if sw == 0.0 {
+        return data_energy;
+    }
+    let rot: &[DMat3] = rot;
+    let smooth = |i: usize| -> f64 {
+        ops.smooth.of(i).iter().map(|&(j, w)| w * (6.0 - 2.0 * trace_at_b(rot[i], rot[j as usize]))).sum::<f64>()
+    };
+    let smooth_energy: f64 = if par.is_parallel() {
+        (0..rot.len()).into_par_iter().map(smooth).sum()
+    } else {
+        (0..rot.len()).map(smooth).sum()
+    };
+    data_energy + sw * smooth_energy
+}
+
+fn flat(v: &[DVec3]) -> &[f64] {
+    // SAFETY: DVec3 is #[repr(C)] { x: f64, y: f64, z: f64 } with no padding.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f64>(), v.len() * 3) }
+}
+
+fn flat_mut(v: &mut [DVec3]) -> &mut [f64] {
+    // SAFETY: as in `flat`.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<f64>(), v.len() * 3) }
+}
+
+/// Per-frame handle targets: one position per handle vertex, in handle order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandleTargets {
+    solver_id: u64,
+    offsets: Vec<usize>,
+    rest: Vec<Vec3>,
+    targets: Vec<Vec3>,
+}
+
+impl HandleTargets {
+    /// Number of handles.
+    pub fn handle_count(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    fn range(&self, handle: usize) -> Result<std::ops::Range<usize>, ArapError> {
+        if handle + 1 >= self.offsets.len() {
+            return Err(ArapError::LengthMismatch { what: "handle index", expected: self.handle_count(), found: handle });
+        }
+        Ok(self.offsets[handle]..self.offsets[handle + 1])
+    }
+
+    /// The targets of `handle`, one per vertex in the handle's order.
+    pub fn get(&self, handle: usize) -> Result<&[Vec3], ArapError> {
+        Ok(&self.targets[self.range(handle)?])
+    }
+
+    /// The rest positions of `handle`'s vertices.
+    pub fn rest(&self, handle: usize) -> Result<&[Vec3], ArapError> {
+        Ok(&self.rest[self.range(handle)?])
+    }
+
+    /// Sets `handle`'s targets, one per vertex (`targets`: #handle vertices).
+    pub fn set_positions(&mut self, handle: usize, targets: &[Vec3]) -> Result<(), ArapError> {
+        let r = self.range(handle)?;
+        if targets.len() != r.len() {
+            return Err(ArapError::LengthMismatch { what: "handle targets", expected: r.len(), found: targets.len() });
+        }
+        self.targets[r].copy_from_slice(targets);
+        Ok(())
+    }
+
+    /// Sets `handle`'s targets to `transform` applied to its vertices' rest positions: a handle
+    /// can rotate and scale its region, not only translate it.
+    pub fn set_transform(&mut self, handle: usize, transform: &Affine3A) -> Result<(), ArapError> {
+        let r = self.range(handle)?;
+        for (t, p) in self.targets[r.clone()].iter_mut().zip(&self.rest[r]) {
+            *t = transform.transform_point3(*p);
+        }
+        Ok(())
+    }
+
+    /// Moves `handle` rigidly: `rotation` about `pivot`, then `translation`.
+    pub fn set_rigid(&mut self, handle: usize, rotation: Quat, pivot: Vec3, translation: Vec3) -> Result<(), ArapError> {
+        let t = Affine3A::from_translation(pivot + translation)
+            * Affine3A::from_quat(rotation)
+            * Affine3A::from_translation(-pivot);
+        self.set_transform(handle, &t)
+    }
+
+    /// Applies `transform` to every handle's rest positions.
+    pub fn set_all_transforms(&mut self, transform: &Affine3A) {
+        for (t, p) in self.targets.iter_mut().zip(&self.rest) {
+            *t = transform.transform_point3(*p);
+        }
+    }
+
+    /// All targets, concatenated in handle order.
+    pub fn as_slice(&self) -> &[Vec3] {
+        &self.targets
+    }
+}
+
+/// Why a solve stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The relative energy decrease fell below the tolerance.
+    Converged,
+    /// The iteration budget was used up.
+    MaxIterations,
+    /// The energy is zero: the shape is already a minimum (for example handles at rest).
+    AtMinimum,
+}
+
+/// What a solve did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveReport {
+    /// Global steps taken.
+    pub iterations: usize,
+    /// Energy of the start shape (with the handles moved), before any iteration.
+    pub initial_energy: f64,
+    /// Energy of the returned shape.
+    pub energy: f64,
+    /// Why the solve stopped.
+    pub stop: StopReason,
+    /// Iterations whose Anderson step was accepted.
+    pub accelerated_steps: usize,
+    /// Iterations whose Anderson step would have raised the energy and was replaced.
+    pub rejected_steps: usize,
+}
+
+/// Per-instance buffers for [`ArapSolver::solve`]: positions, rotations, right-hand sides, the
+/// solve's scratch, the acceleration history, and what the last solve reported per iteration.
+pub struct ArapWorkspace {
+    solver_id: u64,
+    x: Vec<DVec3>,
+    g: Vec<DVec3>,
+    cand: Vec<DVec3>,
+    f: Vec<DVec3>,
+    rot: Vec<DMat3>,
+    rot_prev: Vec<DMat3>,
+    rot_cand: Vec<DMat3>,
+    rhs: Vec<f64>,
+    stack: MemBuffer,
+    stack_par: Parallelism,
+    anderson: Option<AndersonState>,
+    energies: Vec<f64>,
+    seconds: Vec<f64>,
+}
+
+impl std::fmt::Debug for ArapWorkspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ArapWorkspace")
+            .field("vertices", &self.x.len())
+            .field("anderson", &self.anderson.as_ref().map(|a| a.history()))
+            .field("energies", &self.energies)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ArapWorkspace {
+    /// Re-sizes whatever does not fit `params` (allocates only when they grew or changed).
+    fn ensure(&mut self, solver: &ArapSolver, params: &ArapParams) {
+        if self.stack_par != params.parallelism {
+            self.stack = MemBuffer::new(solver.factor.solve_scratch(3, params.parallelism));
+            self.stack_par = params.parallelism;
+        }
+        match (params.acceleration, &self.anderson) {
+            (None, _) => self.anderson = None,
+            (Some(a), Some(s)) if s.history() == a.history.clamp(1, 32) && s.dim() == 3 * self.x.len() => {}
+            (Some(a), _) => self.anderson = Some(AndersonState::new(a.history, 3 * self.x.len())),
+        }
+        self.energies.reserve(params.max_iterations + 1);
+        self.seconds.reserve(params.max_iterations);
+    }
+
+    /// Energy before the first iteration and after each one, from the last solve.
+    pub fn energies(&self) -> &[f64] {
+        &self.energies
+    }
+
+    /// Wall-clock seconds of each iteration of the last solve.
+    pub fn iteration_seconds(&self) -> &[f64] {
+        &self.seconds
+    }
+
+    /// Per-vertex rotations fitted to the last solve's result (#V), in `f64`.
+    pub fn rotations(&self) -> &[DMat3] {
+        &self.rot
+    }
+
+    /// The rotation of vertex `i` after the last solve, as a quaternion.
+    pub fn rotation(&self, i: usize) -> Quat {
+        Quat::from_mat3(&self.rot[i].as_mat3()).normalize()
+    }
+
+    /// Heap bytes held by this workspace.
+    pub fn heap_bytes(&self) -> usize {
+        let n = self.x.len();
+        n * (4 * 24 + 3 * 72 + 24)
+            + self.anderson.as_ref().map_or(0, |a| (2 * a.history() + 2) * a.dim() * 8)
+    }
+}
