@@ -1,1 +1,126 @@
-fn main(){}
+//! `deform`: shape deformation on mesh files.
+//!
+//! ```text
+//! deform arap --mesh IN --constraints C.txt [--iterations N] [--tolerance T]
+//!             [--energy spokes|spokes-and-rims|smooth-rotations] [--alpha A] [--accelerate]
+//!             [--threads N] -o OUT.obj [--report R.json]
+//! deform info --mesh IN
+//! ```
+
+mod arap_cmd;
+mod constraints;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Parser)]
+#[command(name = "deform", version, about = "Shape deformation on mesh files (As-Rigid-As-Possible and friends)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// As-Rigid-As-Possible deformation with constrained vertices.
+    Arap(ArapArgs),
+    /// Prints a mesh's counts and problems (degenerate triangles, non-manifold elements...).
+    Info {
+        /// Mesh file: OBJ, OFF, PLY, glTF or GLB.
+        #[arg(long)]
+        mesh: PathBuf,
+    },
+}
+
+/// The energy to minimise.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum EnergyArg {
+    /// Sorkine & Alexa 2007.
+    Spokes,
+    /// Chao et al. 2010.
+    SpokesAndRims,
+    /// Levi & Gotsman 2014 (weight --alpha).
+    SmoothRotations,
+}
+
+/// Arguments of `deform arap`.
+#[derive(clap::Args, Debug)]
+pub struct ArapArgs {
+    /// Input mesh: OBJ, OFF, PLY, glTF or GLB.
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// Constrained vertices, one per line: `index x y z` (0-based index into the file's vertex
+    /// list; `#` starts a comment). Vertices not listed are free.
+    #[arg(long)]
+    pub constraints: PathBuf,
+    /// Local/global iterations.
+    #[arg(long, default_value_t = 10)]
+    pub iterations: usize,
+    /// Stop early when an iteration lowers the energy by less than this fraction (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    pub tolerance: f64,
+    /// Deformation energy.
+    #[arg(long, value_enum, default_value_t = EnergyArg::Spokes)]
+    pub energy: EnergyArg,
+    /// Rotation-smoothness weight of the smooth-rotations energy.
+    #[arg(long, default_value_t = 0.01)]
+    pub alpha: f64,
+    /// Anderson acceleration with an energy safeguard.
+    #[arg(long)]
+    pub accelerate: bool,
+    /// Anderson history length.
+    #[arg(long, default_value_t = 5)]
+    pub history: usize,
+    /// Threads: 1 runs single-threaded, 0 uses every core.
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Clamp negative cotangent weights at zero (CGAL's convention) instead of keeping them (libigl's).
+    #[arg(long)]
+    pub clamp_weights: bool,
+    /// Do not merge coincident vertices (by default they are welded so seams stay closed).
+    #[arg(long)]
+    pub no_weld: bool,
+    /// Output mesh (OBJ, glTF or GLB), in the input's vertex order and faces.
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// JSON report: counts, precompute seconds, per-iteration seconds and energies.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Arap(args) => arap_cmd::run(&args),
+        Command::Info { mesh } => info(&mesh),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn info(path: &std::path::Path) -> Result<(), String> {
+    let mesh = deform_core::io::read_mesh(path).map_err(|e| e.to_string())?;
+    let d = mesh.diagnose();
+    println!("vertices: {}", mesh.vertex_count());
+    println!("triangles: {}", mesh.triangle_count());
+    println!("components: {}", d.component_count);
+    println!("boundary edges: {}", d.boundary_edges);
+    println!("degenerate triangles: {}", d.degenerate_triangles.len());
+    for t in d.degenerate_triangles.iter().take(10) {
+        println!("  triangle {}: {:?}", t.triangle, t.kind);
+    }
+    println!("non-manifold edges: {}", d.non_manifold_edges.len());
+    for e in d.non_manifold_edges.iter().take(10) {
+        println!("  edge {} {}", e[0], e[1]);
+    }
+    println!("non-manifold vertices: {}", d.non_manifold_vertices.len());
+    println!("unreferenced vertices: {}", d.unreferenced_vertices.len());
+    Ok(())
+}

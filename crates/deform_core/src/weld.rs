@@ -47,6 +47,13 @@ impl WeldedMesh {
         Ok(Self { mesh, to_welded, to_input })
     }
 
+    /// No welding: every input vertex is its own solver vertex.
+    pub fn identity(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<Self, MeshError> {
+        let mesh = TriMesh::new(positions.to_vec(), triangles.to_vec())?;
+        let ids: Vec<u32> = (0..positions.len() as u32).collect();
+        Ok(Self { mesh, to_welded: ids.clone(), to_input: ids })
+    }
+
     /// Welds with [`DEFAULT_WELD_TOLERANCE`].
     pub fn with_default_tolerance(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<Self, MeshError> {
         Self::new(positions, triangles, DEFAULT_WELD_TOLERANCE)

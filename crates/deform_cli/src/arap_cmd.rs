@@ -1,0 +1,155 @@
+//! `deform arap`.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use deform_core::arap::{
+    Anderson, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle, StopReason,
+};
+use deform_core::glam::Vec3;
+use deform_core::io;
+use deform_core::linalg::Parallelism;
+use deform_core::operators::CotangentPolicy;
+use deform_core::weld::{DEFAULT_WELD_TOLERANCE, WeldedMesh};
+use serde::Serialize;
+
+use crate::{ArapArgs, EnergyArg, constraints};
+
+#[derive(Serialize)]
+struct Report {
+    vertex_count: usize,
+    triangle_count: usize,
+    solver_vertex_count: usize,
+    constrained_vertex_count: usize,
+    pinned_vertex_count: usize,
+    energy: &'static str,
+    accelerated: bool,
+    threads: usize,
+    precompute_seconds: f64,
+    iterations: usize,
+    per_iteration_seconds: Vec<f64>,
+    /// Energy of the start shape, then after each iteration.
+    energies: Vec<f64>,
+    stop: &'static str,
+    accelerated_steps: usize,
+    rejected_steps: usize,
+}
+
+pub fn run(args: &ArapArgs) -> Result<(), String> {
+    if args.iterations == 0 {
+        return Err("--iterations must be at least 1".into());
+    }
+    if !args.tolerance.is_finite() || args.tolerance < 0.0 {
+        return Err(format!("--tolerance must be a non-negative number, got {}", args.tolerance));
+    }
+    if io::MeshFormat::from_path(&args.output).is_none_or(|f| !matches!(f, io::MeshFormat::Obj | io::MeshFormat::Gltf)) {
+        return Err(format!("{}: output must be .obj, .gltf or .glb", args.output.display()));
+    }
+    let par = match args.threads {
+        1 => Parallelism::Sequential,
+        n => {
+            if n > 1 {
+                let _ = rayon_pool(n);
+            }
+            Parallelism::Rayon(n)
+        }
+    };
+    let data = io::read_mesh_data(&args.mesh).map_err(|e| e.to_string())?;
+    let welded = if args.no_weld {
+        WeldedMesh::identity(&data.positions, &data.triangles)
+    } else {
+        WeldedMesh::new(&data.positions, &data.triangles, DEFAULT_WELD_TOLERANCE)
+    }
+    .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
+    let cons = constraints::read(&args.constraints, data.positions.len())?;
+
+    // constrained input vertices -> solver vertices (welded copies must agree)
+    let mut by_solver: std::collections::BTreeMap<u32, (u32, Vec3)> = Default::default();
+    for &(input, target) in &cons {
+        let s = welded.to_welded()[input as usize];
+        if let Some(&(other, t)) = by_solver.get(&s) {
+            if t.distance(target) > 1e-6 * welded.mesh().bounding_box_diagonal() {
+                return Err(format!(
+                    "vertices {other} and {input} are the same welded vertex but have different targets (use --no-weld)"
+                ));
+            }
+            continue;
+        }
+        by_solver.insert(s, (input, target));
+    }
+    let energy = match args.energy {
+        EnergyArg::Spokes => ArapEnergy::Spokes,
+        EnergyArg::SpokesAndRims => ArapEnergy::SpokesAndRims,
+        EnergyArg::SmoothRotations => ArapEnergy::SmoothRotations { alpha: args.alpha },
+    };
+    let options = ArapOptions {
+        energy,
+        cotangent_policy: if args.clamp_weights { CotangentPolicy::ClampNegative } else { CotangentPolicy::Unclamped },
+    };
+    let params = ArapParams {
+        max_iterations: args.iterations,
+        tolerance: args.tolerance,
+        acceleration: args.accelerate.then_some(Anderson { history: args.history }),
+        parallelism: par,
+    };
+
+    let clock = Instant::now();
+    let ops = Arc::new(ArapOperators::new(welded.mesh(), options).map_err(|e| e.to_string())?);
+    let handles: Vec<Handle> = if by_solver.is_empty() {
+        Vec::new()
+    } else {
+        vec![Handle::hard(by_solver.keys().copied().collect::<Vec<_>>())]
+    };
+    let solver = ArapSolver::new(ops, &handles, par).map_err(|e| e.to_string())?;
+    let mut targets = solver.targets();
+    if !handles.is_empty() {
+        let t: Vec<Vec3> = by_solver.values().map(|v| v.1).collect();
+        targets.set_positions(0, &t).map_err(|e| e.to_string())?;
+    }
+    let mut ws = solver.workspace(&params);
+    let precompute_seconds = clock.elapsed().as_secs_f64();
+
+    let mut positions = welded.mesh().positions().to_vec();
+    let report = solver.solve(&targets, &mut positions, &mut ws, &params).map_err(|e| e.to_string())?;
+    if !report.energy.is_finite() || positions.iter().any(|p| !p.is_finite()) {
+        return Err("the solve produced non-finite positions".into());
+    }
+    let mut out = data.positions.clone();
+    welded.scatter(&positions, &mut out);
+    io::write_mesh(&args.output, &out, &data.triangles).map_err(|e| e.to_string())?;
+
+    if let Some(path) = &args.report {
+        let r = Report {
+            vertex_count: data.positions.len(),
+            triangle_count: data.triangles.len(),
+            solver_vertex_count: welded.mesh().vertex_count(),
+            constrained_vertex_count: cons.len(),
+            pinned_vertex_count: solver.pinned_vertex_count(),
+            energy: match args.energy {
+                EnergyArg::Spokes => "spokes",
+                EnergyArg::SpokesAndRims => "spokes-and-rims",
+                EnergyArg::SmoothRotations => "smooth-rotations",
+            },
+            accelerated: args.accelerate,
+            threads: args.threads,
+            precompute_seconds,
+            iterations: report.iterations,
+            per_iteration_seconds: ws.iteration_seconds().to_vec(),
+            energies: ws.energies().to_vec(),
+            stop: match report.stop {
+                StopReason::Converged => "converged",
+                StopReason::MaxIterations => "max-iterations",
+                StopReason::AtMinimum => "at-minimum",
+            },
+            accelerated_steps: report.accelerated_steps,
+            rejected_steps: report.rejected_steps,
+        };
+        let json = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
+        io::write_atomically(path, json.as_bytes()).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+fn rayon_pool(n: usize) -> Result<(), String> {
+    rayon::ThreadPoolBuilder::new().num_threads(n).build_global().map_err(|e| e.to_string())
+}
