@@ -1,0 +1,51 @@
+//! Agreement with libigl 2.6.3 (`arap_precomputation` + `arap_solve`, 10 iterations): the
+//! maximum vertex distance stays within 1e-4 of the bounding-box diagonal (libigl fits its
+//! rotations in float32, which alone accounts for a few 1e-5).
+
+mod common;
+
+use std::sync::Arc;
+
+use common::*;
+use deform_core::arap::{ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
+use deform_core::io;
+use deform_core::linalg::Parallelism;
+
+fn agree(mesh_name: &str, variant: &str, energy: ArapEnergy) -> f64 {
+    let fx = fixtures();
+    let mesh = match mesh_name {
+        "survey_bar" => shared_mesh("meshes/deformation-survey/bar.off"),
+        "survey_cactus" => shared_mesh("meshes/deformation-survey/cactus.off"),
+        m => io::read_mesh(fx.join(format!("{m}.obj"))).unwrap(),
+    };
+    let (idx, targets) = read_constraints(&fx.join(format!("{mesh_name}.txt")));
+    let reference = read_f32_positions(&fx.join(format!("{mesh_name}_{variant}.f32")));
+    let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions { energy, ..Default::default() }).unwrap());
+    let solver = ArapSolver::new(ops, &[Handle::hard(idx)], Parallelism::Sequential).unwrap();
+    let mut t = solver.targets();
+    t.set_positions(0, &targets).unwrap();
+    let params = ArapParams { max_iterations: 10, tolerance: 0.0, ..Default::default() };
+    let mut ws = solver.workspace(&params);
+    let mut x = mesh.positions().to_vec();
+    let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    assert_eq!(report.iterations, 10);
+    let d = max_relative_distance(&x, &reference, mesh.positions());
+    eprintln!("{mesh_name} {variant}: max distance / diagonal = {d:.2e}");
+    d
+}
+
+#[test]
+fn spokes_matches_libigl() {
+    for m in ["bar5000", "bar5000_jit", "survey_bar", "survey_cactus"] {
+        let d = agree(m, "spokes", ArapEnergy::Spokes);
+        assert!(d < 1e-4, "{m}: {d}");
+    }
+}
+
+#[test]
+fn spokes_and_rims_matches_libigl() {
+    for m in ["bar5000", "bar5000_jit", "survey_bar", "survey_cactus"] {
+        let d = agree(m, "spokes_and_rims", ArapEnergy::SpokesAndRims);
+        assert!(d < 1e-4, "{m}: {d}");
+    }
+}
