@@ -4,7 +4,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use deform_core::arap::{
-    Anderson, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle, StopReason,
+    Acceleration, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle,
+    InitialGuess, StopReason,
 };
 use deform_core::glam::Vec3;
 use deform_core::io;
@@ -13,7 +14,7 @@ use deform_core::operators::CotangentPolicy;
 use deform_core::weld::{DEFAULT_WELD_TOLERANCE, WeldedMesh};
 use serde::Serialize;
 
-use crate::{ArapArgs, EnergyArg, constraints};
+use crate::{AcceleratorArg, ArapArgs, EnergyArg, InitArg, WeightsArg, constraints};
 
 #[derive(Serialize)]
 struct Report {
@@ -23,7 +24,8 @@ struct Report {
     constrained_vertex_count: usize,
     pinned_vertex_count: usize,
     energy: &'static str,
-    accelerated: bool,
+    accelerator: String,
+    initial_guess: String,
     threads: usize,
     precompute_seconds: f64,
     iterations: usize,
@@ -40,10 +42,18 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
         return Err("--iterations must be at least 1".into());
     }
     if !args.tolerance.is_finite() || args.tolerance < 0.0 {
-        return Err(format!("--tolerance must be a non-negative number, got {}", args.tolerance));
+        return Err(format!(
+            "--tolerance must be a non-negative number, got {}",
+            args.tolerance
+        ));
     }
-    if io::MeshFormat::from_path(&args.output).is_none_or(|f| !matches!(f, io::MeshFormat::Obj | io::MeshFormat::Gltf)) {
-        return Err(format!("{}: output must be .obj, .gltf or .glb", args.output.display()));
+    if io::MeshFormat::from_path(&args.output)
+        .is_none_or(|f| !matches!(f, io::MeshFormat::Obj | io::MeshFormat::Gltf))
+    {
+        return Err(format!(
+            "{}: output must be .obj, .gltf or .glb",
+            args.output.display()
+        ));
     }
     let par = match args.threads {
         1 => Parallelism::Sequential,
@@ -84,13 +94,38 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     };
     let options = ArapOptions {
         energy,
-        cotangent_policy: if args.clamp_weights { CotangentPolicy::ClampNegative } else { CotangentPolicy::Unclamped },
+        cotangent_policy: match args.weights {
+            WeightsArg::Cotangent => CotangentPolicy::Unclamped,
+            WeightsArg::Clamped => CotangentPolicy::ClampNegative,
+        },
     };
+    let accelerator = args.accelerator.unwrap_or(if args.accelerate {
+        AcceleratorArg::Lbfgs
+    } else {
+        AcceleratorArg::None
+    });
+    let init = args.init.unwrap_or(if args.accelerate {
+        InitArg::Propagate
+    } else {
+        InitArg::Moved
+    });
     let params = ArapParams {
         max_iterations: args.iterations,
         tolerance: args.tolerance,
-        acceleration: args.accelerate.then_some(Anderson { history: args.history }),
+        acceleration: match accelerator {
+            AcceleratorArg::None => None,
+            AcceleratorArg::Lbfgs => Some(Acceleration::Lbfgs {
+                history: args.history,
+            }),
+            AcceleratorArg::Anderson => Some(Acceleration::Anderson {
+                history: args.history,
+            }),
+        },
         parallelism: par,
+        initial_guess: match init {
+            InitArg::Moved => InitialGuess::Positions,
+            InitArg::Propagate => InitialGuess::PropagatedRotations,
+        },
     };
 
     let clock = Instant::now();
@@ -110,7 +145,9 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     let precompute_seconds = clock.elapsed().as_secs_f64();
 
     let mut positions = welded.mesh().positions().to_vec();
-    let report = solver.solve(&targets, &mut positions, &mut ws, &params).map_err(|e| e.to_string())?;
+    let report = solver
+        .solve(&targets, &mut positions, &mut ws, &params)
+        .map_err(|e| e.to_string())?;
     if !report.energy.is_finite() || positions.iter().any(|p| !p.is_finite()) {
         return Err("the solve produced non-finite positions".into());
     }
@@ -130,7 +167,8 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
                 EnergyArg::SpokesAndRims => "spokes-and-rims",
                 EnergyArg::SmoothRotations => "smooth-rotations",
             },
-            accelerated: args.accelerate,
+            accelerator: format!("{accelerator:?}").to_lowercase(),
+            initial_guess: format!("{init:?}").to_lowercase(),
             threads: args.threads,
             precompute_seconds,
             iterations: report.iterations,
@@ -151,5 +189,8 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
 }
 
 fn rayon_pool(n: usize) -> Result<(), String> {
-    rayon::ThreadPoolBuilder::new().num_threads(n).build_global().map_err(|e| e.to_string())
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global()
+        .map_err(|e| e.to_string())
 }

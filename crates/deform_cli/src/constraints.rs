@@ -22,22 +22,36 @@ pub fn parse(text: &str, vertex_count: usize) -> Result<Vec<(u32, Vec3)>, String
         }
         let t: Vec<&str> = content.split_whitespace().collect();
         if t.len() != 4 {
-            return Err(format!("line {line}: expected `index x y z`, found {} fields", t.len()));
+            return Err(format!(
+                "line {line}: expected `index x y z`, found {} fields",
+                t.len()
+            ));
         }
-        let index: u64 = t[0].parse().map_err(|_| format!("line {line}: `{}` is not a vertex index", t[0]))?;
+        let index: u64 = t[0]
+            .parse()
+            .map_err(|_| format!("line {line}: `{}` is not a vertex index", t[0]))?;
         if index as usize >= vertex_count {
-            return Err(format!("line {line}: vertex {index} is out of range: the mesh has {vertex_count} vertices"));
+            return Err(format!(
+                "line {line}: vertex {index} is out of range: the mesh has {vertex_count} vertices"
+            ));
         }
         let mut c = [0.0f32; 3];
         for (a, slot) in c.iter_mut().enumerate() {
-            let v: f64 = t[a + 1].parse().map_err(|_| format!("line {line}: `{}` is not a number", t[a + 1]))?;
+            let v: f64 = t[a + 1]
+                .parse()
+                .map_err(|_| format!("line {line}: `{}` is not a number", t[a + 1]))?;
             if !v.is_finite() {
-                return Err(format!("line {line}: target of vertex {index} is not finite ({})", t[a + 1]));
+                return Err(format!(
+                    "line {line}: target of vertex {index} is not finite ({})",
+                    t[a + 1]
+                ));
             }
             *slot = v as f32;
         }
         if let Some(prev) = seen.insert(index, line) {
-            return Err(format!("line {line}: vertex {index} is already constrained on line {prev}"));
+            return Err(format!(
+                "line {line}: vertex {index} is already constrained on line {prev}"
+            ));
         }
         out.push((index as u32, Vec3::from_array(c)));
     }
@@ -55,7 +69,11 @@ mod tests {
         assert!(parse("3 0 0 0\n", 3).unwrap_err().contains("line 1"));
         assert!(parse("0 nan 0 0\n", 3).unwrap_err().contains("not finite"));
         assert!(parse("0 1 2\n", 3).is_err());
-        assert!(parse("0 1 2 3\n0 1 2 3\n", 3).unwrap_err().contains("already"));
+        assert!(
+            parse("0 1 2 3\n0 1 2 3\n", 3)
+                .unwrap_err()
+                .contains("already")
+        );
         assert!(parse("-1 0 0 0\n", 3).is_err());
     }
 }

@@ -16,7 +16,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 
 #[derive(Parser)]
-#[command(name = "deform", version, about = "Shape deformation on mesh files (As-Rigid-As-Possible and friends)")]
+#[command(
+    name = "deform",
+    version,
+    about = "Shape deformation on mesh files (As-Rigid-As-Possible and friends)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -45,6 +49,35 @@ pub enum EnergyArg {
     SmoothRotations,
 }
 
+/// Accelerators.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum AcceleratorArg {
+    /// Plain local/global iterations.
+    None,
+    /// L-BFGS with the Laplacian as initial Hessian and an Armijo line search.
+    Lbfgs,
+    /// Anderson acceleration with an energy safeguard.
+    Anderson,
+}
+
+/// Initial guesses.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum InitArg {
+    /// The input with the constrained vertices moved.
+    Moved,
+    /// Propagated handle rotations in the first iteration.
+    Propagate,
+}
+
+/// Weight conventions.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum WeightsArg {
+    /// ½(cot α + cot β), negative values kept.
+    Cotangent,
+    /// Each cotangent clamped at zero.
+    Clamped,
+}
+
 /// Arguments of `deform arap`.
 #[derive(clap::Args, Debug)]
 pub struct ArapArgs {
@@ -67,18 +100,28 @@ pub struct ArapArgs {
     /// Rotation-smoothness weight of the smooth-rotations energy.
     #[arg(long, default_value_t = 0.01)]
     pub alpha: f64,
-    /// Anderson acceleration with an energy safeguard.
+    /// Accelerated solve: L-BFGS preconditioned by the Laplacian, started by propagating the
+    /// handles' rotations (same as `--accelerator lbfgs --init propagate`).
     #[arg(long)]
     pub accelerate: bool,
-    /// Anderson history length.
-    #[arg(long, default_value_t = 5)]
+    /// Accelerator: none, lbfgs (L-BFGS with line search) or anderson (safeguarded Anderson).
+    #[arg(long, value_enum)]
+    pub accelerator: Option<AcceleratorArg>,
+    /// History length of the accelerator.
+    #[arg(long, default_value_t = 8)]
     pub history: usize,
+    /// Start: `moved` (the input with constrained vertices moved, libigl's convention) or
+    /// `propagate` (the first iteration interpolates the handles' rotations over the mesh).
+    #[arg(long, value_enum)]
+    pub init: Option<InitArg>,
     /// Threads: 1 runs single-threaded, 0 uses every core.
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// Clamp negative cotangent weights at zero (CGAL's convention) instead of keeping them (libigl's).
-    #[arg(long)]
-    pub clamp_weights: bool,
+    /// Cotangent weights: `cotangent` keeps negative ones (libigl's convention, so results
+    /// compare one to one); `clamped` clamps each cotangent at zero (CGAL's; the library's
+    /// default, robust on meshes with bad triangles).
+    #[arg(long, value_enum, default_value_t = WeightsArg::Cotangent)]
+    pub weights: WeightsArg,
     /// Do not merge coincident vertices (by default they are welded so seams stay closed).
     #[arg(long)]
     pub no_weld: bool,

@@ -99,7 +99,11 @@ impl SymmetricPattern {
             col_ptr[c + 1] += col_ptr[c];
         }
         let row_idx = entries.into_iter().map(|(_, r)| r).collect();
-        Self { n, col_ptr, row_idx }
+        Self {
+            n,
+            col_ptr,
+            row_idx,
+        }
     }
 
     /// Matrix dimension.
@@ -116,7 +120,10 @@ impl SymmetricPattern {
     pub fn slot(&self, i: usize, j: usize) -> Option<usize> {
         let (c, r) = (i.min(j), i.max(j));
         let range = self.col_ptr[c]..self.col_ptr[c + 1];
-        self.row_idx[range.clone()].binary_search(&r).ok().map(|k| range.start + k)
+        self.row_idx[range.clone()]
+            .binary_search(&r)
+            .ok()
+            .map(|k| range.start + k)
     }
 
     /// Slot of the diagonal entry `(i, i)` (the first of its column).
@@ -170,7 +177,10 @@ impl SymbolicCholesky {
             CholeskySymbolicParams::default(),
         )
         .map_err(|e| LinalgError::Factorization(format!("{e:?}")))?;
-        Ok(Self { pattern, symbolic: Arc::new(symbolic) })
+        Ok(Self {
+            pattern,
+            symbolic: Arc::new(symbolic),
+        })
     }
 
     /// The analysed pattern.
@@ -194,16 +204,24 @@ pub struct CholeskyFactor {
 impl CholeskyFactor {
     /// Factorizes the matrix whose lower triangle has `values` (one per slot of the symbolic
     /// factor's pattern).
-    pub fn new(symbolic: &SymbolicCholesky, values: &[f64], par: Parallelism) -> Result<Self, LinalgError> {
+    pub fn new(
+        symbolic: &SymbolicCholesky,
+        values: &[f64],
+        par: Parallelism,
+    ) -> Result<Self, LinalgError> {
         let pattern = &symbolic.pattern;
         if values.len() != pattern.nnz() {
-            return Err(LinalgError::ValueCountMismatch { expected: pattern.nnz(), found: values.len() });
+            return Err(LinalgError::ValueCountMismatch {
+                expected: pattern.nnz(),
+                found: values.len(),
+            });
         }
         let sym = &*symbolic.symbolic;
         let par = par.faer();
         let mut l_values = vec![0.0f64; sym.len_val()];
         let req = sym.factorize_numeric_llt_scratch::<f64>(par, Default::default());
-        let mut buf = MemBuffer::try_new(req).map_err(|_| LinalgError::Factorization("out of memory".into()))?;
+        let mut buf = MemBuffer::try_new(req)
+            .map_err(|_| LinalgError::Factorization("out of memory".into()))?;
         let a = SparseColMatRef::new(pattern.faer(), values);
         sym.factorize_numeric_llt(
             &mut l_values,
@@ -214,8 +232,13 @@ impl CholeskyFactor {
             MemStack::new(&mut buf),
             Default::default(),
         )
-        .map_err(|LltError::NonPositivePivot { index }| LinalgError::NotPositiveDefinite { index })?;
-        Ok(Self { symbolic: symbolic.clone(), l_values })
+        .map_err(|LltError::NonPositivePivot { index }| {
+            LinalgError::NotPositiveDefinite { index }
+        })?;
+        Ok(Self {
+            symbolic: symbolic.clone(),
+            l_values,
+        })
     }
 
     /// The symbolic factorization this factor was built on.
@@ -235,13 +258,20 @@ impl CholeskyFactor {
 
     /// Scratch needed by [`solve_in_place`](Self::solve_in_place) for `rhs_columns` right-hand sides.
     pub fn solve_scratch(&self, rhs_columns: usize, par: Parallelism) -> StackReq {
-        self.symbolic.symbolic.solve_in_place_scratch::<f64>(rhs_columns, par.faer())
+        self.symbolic
+            .symbolic
+            .solve_in_place_scratch::<f64>(rhs_columns, par.faer())
     }
 
     /// Solves `A X = B` in place: `rhs` is B on entry (n × k) and X on return. `stack` must hold
     /// at least [`solve_scratch`](Self::solve_scratch)`(k)`. Allocates nothing.
     pub fn solve_in_place(&self, rhs: MatMut<'_, f64>, par: Parallelism, stack: &mut MemStack) {
-        LltRef::new(&self.symbolic.symbolic, &self.l_values).solve_in_place_with_conj(Conj::No, rhs, par.faer(), stack);
+        LltRef::new(&self.symbolic.symbolic, &self.l_values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            par.faer(),
+            stack,
+        );
     }
 }
 
@@ -253,7 +283,10 @@ mod tests {
     #[test]
     fn factor_and_solve_a_path_laplacian_plus_identity() {
         let n = 50;
-        let pattern = Arc::new(SymmetricPattern::from_pairs(n, (0..n as u32 - 1).map(|i| (i + 1, i))));
+        let pattern = Arc::new(SymmetricPattern::from_pairs(
+            n,
+            (0..n as u32 - 1).map(|i| (i + 1, i)),
+        ));
         let mut values = vec![0.0; pattern.nnz()];
         for i in 0..n {
             values[pattern.diagonal_slot(i)] += 1.0;
@@ -271,7 +304,11 @@ mod tests {
         pattern.symmetric_mul_add(&values, &x, &mut b);
         let mut rhs = Mat::<f64>::from_fn(n, 3, |i, k| b[i][k]);
         let mut buf = MemBuffer::new(f.solve_scratch(3, Parallelism::Sequential));
-        f.solve_in_place(rhs.as_mut(), Parallelism::Sequential, MemStack::new(&mut buf));
+        f.solve_in_place(
+            rhs.as_mut(),
+            Parallelism::Sequential,
+            MemStack::new(&mut buf),
+        );
         for i in 0..n {
             for k in 0..3 {
                 assert!((rhs[(i, k)] - x[i][k]).abs() < 1e-8);

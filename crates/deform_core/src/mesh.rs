@@ -27,7 +27,9 @@ pub enum MeshError {
         position: [f32; 3],
     },
     /// A triangle refers to a vertex that does not exist.
-    #[error("triangle {triangle} refers to vertex {index}, but the mesh has {vertex_count} vertices")]
+    #[error(
+        "triangle {triangle} refers to vertex {index}, but the mesh has {vertex_count} vertices"
+    )]
     IndexOutOfRange {
         /// Index of the triangle.
         triangle: usize,
@@ -72,15 +74,25 @@ impl TriMesh {
             return Err(MeshError::NoTriangles);
         }
         if let Some((vertex, p)) = positions.iter().enumerate().find(|(_, p)| !p.is_finite()) {
-            return Err(MeshError::NonFinitePosition { vertex, position: p.to_array() });
+            return Err(MeshError::NonFinitePosition {
+                vertex,
+                position: p.to_array(),
+            });
         }
         let n = positions.len();
         for (triangle, t) in triangles.iter().enumerate() {
             if let Some(&index) = t.iter().find(|&&i| i as usize >= n) {
-                return Err(MeshError::IndexOutOfRange { triangle, index, vertex_count: n });
+                return Err(MeshError::IndexOutOfRange {
+                    triangle,
+                    index,
+                    vertex_count: n,
+                });
             }
         }
-        Ok(Self { positions, triangles })
+        Ok(Self {
+            positions,
+            triangles,
+        })
     }
 
     /// Vertex positions, #V.
@@ -112,7 +124,10 @@ impl TriMesh {
             });
         }
         if let Some((vertex, p)) = positions.iter().enumerate().find(|(_, p)| !p.is_finite()) {
-            return Err(MeshError::NonFinitePosition { vertex, position: p.to_array() });
+            return Err(MeshError::NonFinitePosition {
+                vertex,
+                position: p.to_array(),
+            });
         }
         self.positions.copy_from_slice(positions);
         Ok(())
@@ -218,7 +233,11 @@ impl TriMesh {
         if edges.is_empty() {
             offsets = vec![0];
         }
-        EdgeTriangles { edges, offsets, triangles }
+        EdgeTriangles {
+            edges,
+            offsets,
+            triangles,
+        }
     }
 
     /// Connected components through shared vertices: a component label per vertex (#V) and the
@@ -238,9 +257,15 @@ impl TriMesh {
         let mut degenerate = Vec::new();
         for (f, t) in self.triangles.iter().enumerate() {
             if has_repeated_index(t) {
-                degenerate.push(DegenerateTriangle { triangle: f, kind: DegeneracyKind::RepeatedIndex });
+                degenerate.push(DegenerateTriangle {
+                    triangle: f,
+                    kind: DegeneracyKind::RepeatedIndex,
+                });
             } else if is_degenerate_triangle(self, f, diag) {
-                degenerate.push(DegenerateTriangle { triangle: f, kind: DegeneracyKind::ZeroArea });
+                degenerate.push(DegenerateTriangle {
+                    triangle: f,
+                    kind: DegeneracyKind::ZeroArea,
+                });
             }
         }
         let et = self.edge_triangles();
@@ -260,8 +285,9 @@ impl TriMesh {
                 used[v as usize] = true;
             }
         }
-        let unreferenced_vertices: Vec<u32> =
-            (0..self.vertex_count() as u32).filter(|&v| !used[v as usize]).collect();
+        let unreferenced_vertices: Vec<u32> = (0..self.vertex_count() as u32)
+            .filter(|&v| !used[v as usize])
+            .collect();
         let non_manifold_vertices = self.non_manifold_vertices(&used);
         MeshDiagnostics {
             degenerate_triangles: degenerate,
@@ -298,8 +324,10 @@ impl TriMesh {
                 local.push((others[0], others[1], slot));
             }
             let mut uf = UnionFind::new(tris.len());
-            let mut by_corner: Vec<(u32, usize)> =
-                local.iter().flat_map(|&(a, b, s)| [(a, s), (b, s)]).collect();
+            let mut by_corner: Vec<(u32, usize)> = local
+                .iter()
+                .flat_map(|&(a, b, s)| [(a, s), (b, s)])
+                .collect();
             by_corner.sort_unstable();
             for w in by_corner.windows(2) {
                 if w[0].0 == w[1].0 {
@@ -323,7 +351,10 @@ impl TriMesh {
 pub(crate) fn is_degenerate_triangle(mesh: &TriMesh, f: usize, diag: f64) -> bool {
     let [a, b, c] = mesh.triangles[f].map(|i| mesh.positions[i as usize].as_dvec3());
     let double_area = (b - a).cross(c - a).length();
-    let longest = (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
+    let longest = (b - a)
+        .length_squared()
+        .max((c - b).length_squared())
+        .max((a - c).length_squared());
     double_area <= 1e-12 * longest || double_area <= 1e-14 * diag * diag
 }
 
@@ -450,9 +481,10 @@ pub fn bounding_box(points: &[Vec3]) -> (Vec3, Vec3) {
     if points.is_empty() {
         return (Vec3::ZERO, Vec3::ZERO);
     }
-    points.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), p| {
-        (lo.min(*p), hi.max(*p))
-    })
+    points.iter().fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+    )
 }
 
 /// Per-triangle unit normals of `triangles` over `positions` (zero for a degenerate triangle).
@@ -490,7 +522,10 @@ pub(crate) struct UnionFind {
 
 impl UnionFind {
     pub(crate) fn new(n: usize) -> Self {
-        Self { parent: (0..n as u32).collect(), size: vec![1; n] }
+        Self {
+            parent: (0..n as u32).collect(),
+            size: vec![1; n],
+        }
     }
 
     pub(crate) fn find(&mut self, mut x: usize) -> usize {
@@ -547,12 +582,28 @@ mod tests {
     #[test]
     fn construction_errors_name_the_element() {
         let e = TriMesh::new(vec![Vec3::ZERO, Vec3::X, Vec3::Y], vec![[0, 1, 3]]).unwrap_err();
-        assert_eq!(e, MeshError::IndexOutOfRange { triangle: 0, index: 3, vertex_count: 3 });
-        let e = TriMesh::new(vec![Vec3::ZERO, Vec3::new(f32::NAN, 0.0, 0.0), Vec3::Y], vec![[0, 1, 2]])
-            .unwrap_err();
+        assert_eq!(
+            e,
+            MeshError::IndexOutOfRange {
+                triangle: 0,
+                index: 3,
+                vertex_count: 3
+            }
+        );
+        let e = TriMesh::new(
+            vec![Vec3::ZERO, Vec3::new(f32::NAN, 0.0, 0.0), Vec3::Y],
+            vec![[0, 1, 2]],
+        )
+        .unwrap_err();
         assert!(matches!(e, MeshError::NonFinitePosition { vertex: 1, .. }));
-        assert_eq!(TriMesh::new(vec![], vec![]).unwrap_err(), MeshError::NoVertices);
-        assert_eq!(TriMesh::new(vec![Vec3::ZERO], vec![]).unwrap_err(), MeshError::NoTriangles);
+        assert_eq!(
+            TriMesh::new(vec![], vec![]).unwrap_err(),
+            MeshError::NoVertices
+        );
+        assert_eq!(
+            TriMesh::new(vec![Vec3::ZERO], vec![]).unwrap_err(),
+            MeshError::NoTriangles
+        );
     }
 
     #[test]
@@ -565,7 +616,14 @@ mod tests {
 
         // three triangles on one edge, one with a repeated index, one collinear
         let m = TriMesh::new(
-            vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::Z, -Vec3::Y, Vec3::new(2.0, 0.0, 0.0)],
+            vec![
+                Vec3::ZERO,
+                Vec3::X,
+                Vec3::Y,
+                Vec3::Z,
+                -Vec3::Y,
+                Vec3::new(2.0, 0.0, 0.0),
+            ],
             vec![[0, 1, 2], [1, 0, 3], [0, 1, 4], [0, 0, 2], [0, 1, 5]],
         )
         .unwrap();
@@ -574,8 +632,14 @@ mod tests {
         assert_eq!(
             d.degenerate_triangles,
             vec![
-                DegenerateTriangle { triangle: 3, kind: DegeneracyKind::RepeatedIndex },
-                DegenerateTriangle { triangle: 4, kind: DegeneracyKind::ZeroArea }
+                DegenerateTriangle {
+                    triangle: 3,
+                    kind: DegeneracyKind::RepeatedIndex
+                },
+                DegenerateTriangle {
+                    triangle: 4,
+                    kind: DegeneracyKind::ZeroArea
+                }
             ]
         );
     }

@@ -77,7 +77,8 @@ pub fn cotangent_laplacian(mesh: &TriMesh, policy: CotangentPolicy) -> SparseCol
         }
     }
     let n = mesh.vertex_count();
-    SparseColMat::try_new_from_triplets(n, n, &triplets).expect("indices are in range by construction")
+    SparseColMat::try_new_from_triplets(n, n, &triplets)
+        .expect("indices are in range by construction")
 }
 
 /// Which lumped mass matrix [`mass_matrix`] builds.
@@ -109,7 +110,8 @@ pub fn mass_matrix(mesh: &TriMesh, kind: MassKind) -> Vec<f64> {
                 }
             }
             MassKind::Voronoi => {
-                let angle_obtuse = |k: usize| (v[(k + 1) % 3] - v[k]).dot(v[(k + 2) % 3] - v[k]) < 0.0;
+                let angle_obtuse =
+                    |k: usize| (v[(k + 1) % 3] - v[k]).dot(v[(k + 2) % 3] - v[k]) < 0.0;
                 if let Some(k) = (0..3).find(|&k| angle_obtuse(k)) {
                     for (c, &i) in t.iter().enumerate() {
                         m[i as usize] += if c == k { area / 2.0 } else { area / 4.0 };
@@ -160,7 +162,11 @@ mod tests {
 
     #[test]
     fn degenerate_triangles_have_zero_weight() {
-        let m = TriMesh::new(vec![Vec3::ZERO, Vec3::X, Vec3::new(2.0, 0.0, 0.0)], vec![[0, 1, 2], [0, 0, 1]]).unwrap();
+        let m = TriMesh::new(
+            vec![Vec3::ZERO, Vec3::X, Vec3::new(2.0, 0.0, 0.0)],
+            vec![[0, 1, 2], [0, 0, 1]],
+        )
+        .unwrap();
         let w = cotangent_weights(&m, CotangentPolicy::Unclamped);
         assert_eq!(w, vec![[0.0; 3], [0.0; 3]]);
         assert!(mass_matrix(&m, MassKind::Voronoi).iter().all(|&x| x == 0.0));
@@ -179,8 +185,15 @@ mod tests {
     #[test]
     fn clamping_removes_negative_weights() {
         // an obtuse triangle
-        let m = TriMesh::new(vec![Vec3::ZERO, Vec3::new(4.0, 0.0, 0.0), Vec3::new(2.0, 0.2, 0.0)], vec![[0, 1, 2]])
-            .unwrap();
+        let m = TriMesh::new(
+            vec![
+                Vec3::ZERO,
+                Vec3::new(4.0, 0.0, 0.0),
+                Vec3::new(2.0, 0.2, 0.0),
+            ],
+            vec![[0, 1, 2]],
+        )
+        .unwrap();
         let w = cotangent_weights(&m, CotangentPolicy::Unclamped);
         assert!(w[0][2] < 0.0);
         let w = cotangent_weights(&m, CotangentPolicy::ClampNegative);

@@ -11,7 +11,12 @@ use glam::{DMat3, DQuat, DVec3};
 
 /// The rotation closest to `c` and the value of `tr(Rᵀ c)` (the sum of signed singular values).
 pub fn fit_rotation(c: DMat3) -> (DMat3, f64) {
-    let scale = c.x_axis.abs().max(c.y_axis.abs()).max(c.z_axis.abs()).max_element();
+    let scale = c
+        .x_axis
+        .abs()
+        .max(c.y_axis.abs())
+        .max(c.z_axis.abs())
+        .max_element();
     if scale == 0.0 || !scale.is_finite() {
         return (DMat3::IDENTITY, 0.0);
     }
@@ -106,7 +111,10 @@ mod tests {
     use super::*;
 
     fn is_rotation(r: DMat3) -> bool {
-        (r.transpose() * r - DMat3::IDENTITY).to_cols_array().iter().all(|x| x.abs() < 1e-12)
+        (r.transpose() * r - DMat3::IDENTITY)
+            .to_cols_array()
+            .iter()
+            .all(|x| x.abs() < 1e-12)
             && (r.determinant() - 1.0).abs() < 1e-12
     }
 
@@ -114,11 +122,18 @@ mod tests {
     fn recovers_a_rotation_from_rotated_stretch() {
         let q = DQuat::from_euler(glam::EulerRot::XYZ, 0.3, -1.2, 2.5);
         let r0 = DMat3::from_quat(q);
-        for s in [DVec3::new(3.0, 2.0, 1.0), DVec3::new(1.0, 1.0, 1.0), DVec3::new(2.0, 1.0, 0.0)] {
+        for s in [
+            DVec3::new(3.0, 2.0, 1.0),
+            DVec3::new(1.0, 1.0, 1.0),
+            DVec3::new(2.0, 1.0, 0.0),
+        ] {
             let c = r0 * DMat3::from_diagonal(s);
             let (r, tr) = fit_rotation(c);
             assert!(is_rotation(r));
-            assert!((r - r0).to_cols_array().iter().all(|x| x.abs() < 1e-10), "{s:?}");
+            assert!(
+                (r - r0).to_cols_array().iter().all(|x| x.abs() < 1e-10),
+                "{s:?}"
+            );
             assert!((tr - s.element_sum()).abs() < 1e-10);
         }
     }
@@ -128,7 +143,12 @@ mod tests {
         let c = DMat3::from_diagonal(DVec3::new(3.0, 2.0, -1.0));
         let (r, tr) = fit_rotation(c);
         assert!(is_rotation(r));
-        assert!((r - DMat3::IDENTITY).to_cols_array().iter().all(|x| x.abs() < 1e-12));
+        assert!(
+            (r - DMat3::IDENTITY)
+                .to_cols_array()
+                .iter()
+                .all(|x| x.abs() < 1e-12)
+        );
         assert!((tr - 4.0).abs() < 1e-12);
     }
 
@@ -145,7 +165,9 @@ mod tests {
     fn maximises_the_trace_against_random_rotations() {
         let mut seed = 12345u64;
         let mut rnd = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         };
         for _ in 0..200 {

@@ -29,7 +29,11 @@ pub struct WeldedMesh {
 impl WeldedMesh {
     /// Welds `positions` (#V_in) and `triangles` with `relative_tolerance` × bounding-box diagonal.
     /// A tolerance of zero merges only bit-identical positions.
-    pub fn new(positions: &[Vec3], triangles: &[[u32; 3]], relative_tolerance: f32) -> Result<Self, MeshError> {
+    pub fn new(
+        positions: &[Vec3],
+        triangles: &[[u32; 3]],
+        relative_tolerance: f32,
+    ) -> Result<Self, MeshError> {
         // Validate the input first, so errors name input elements.
         let input = TriMesh::new(positions.to_vec(), triangles.to_vec())?;
         let tol = (relative_tolerance.max(0.0) * input.bounding_box_diagonal()).max(0.0);
@@ -42,20 +46,34 @@ impl WeldedMesh {
             }
         }
         let welded_positions = to_input.iter().map(|&i| positions[i as usize]).collect();
-        let welded_triangles = triangles.iter().map(|t| t.map(|i| to_welded[i as usize])).collect();
+        let welded_triangles = triangles
+            .iter()
+            .map(|t| t.map(|i| to_welded[i as usize]))
+            .collect();
         let mesh = TriMesh::new(welded_positions, welded_triangles)?;
-        Ok(Self { mesh, to_welded, to_input })
+        Ok(Self {
+            mesh,
+            to_welded,
+            to_input,
+        })
     }
 
     /// No welding: every input vertex is its own solver vertex.
     pub fn identity(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<Self, MeshError> {
         let mesh = TriMesh::new(positions.to_vec(), triangles.to_vec())?;
         let ids: Vec<u32> = (0..positions.len() as u32).collect();
-        Ok(Self { mesh, to_welded: ids.clone(), to_input: ids })
+        Ok(Self {
+            mesh,
+            to_welded: ids.clone(),
+            to_input: ids,
+        })
     }
 
     /// Welds with [`DEFAULT_WELD_TOLERANCE`].
-    pub fn with_default_tolerance(positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<Self, MeshError> {
+    pub fn with_default_tolerance(
+        positions: &[Vec3],
+        triangles: &[[u32; 3]],
+    ) -> Result<Self, MeshError> {
         Self::new(positions, triangles, DEFAULT_WELD_TOLERANCE)
     }
 
@@ -151,7 +169,14 @@ mod tests {
     #[test]
     fn welds_a_seam_and_keeps_maps() {
         // two triangles sharing an edge, but with the shared vertices duplicated
-        let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::X, Vec3::new(1.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 1e-9)];
+        let p = vec![
+            Vec3::ZERO,
+            Vec3::X,
+            Vec3::Y,
+            Vec3::X,
+            Vec3::new(1.0, 1.0, 0.0),
+            Vec3::new(0.0, 1.0, 1e-9),
+        ];
         let w = WeldedMesh::with_default_tolerance(&p, &[[0, 1, 2], [3, 4, 5]]).unwrap();
         assert_eq!(w.mesh().vertex_count(), 4);
         assert_eq!(w.to_welded(), &[0, 1, 2, 1, 3, 2]);
@@ -164,7 +189,13 @@ mod tests {
 
     #[test]
     fn zero_tolerance_merges_only_identical() {
-        let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(0.0, 1.0, 1e-7), Vec3::new(-0.0, 0.0, 0.0)];
+        let p = vec![
+            Vec3::ZERO,
+            Vec3::X,
+            Vec3::Y,
+            Vec3::new(0.0, 1.0, 1e-7),
+            Vec3::new(-0.0, 0.0, 0.0),
+        ];
         let w = WeldedMesh::new(&p, &[[0, 1, 2], [4, 1, 3]], 0.0).unwrap();
         assert_eq!(w.to_welded(), &[0, 1, 2, 3, 0]);
     }

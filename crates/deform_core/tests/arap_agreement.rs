@@ -10,6 +10,7 @@ use common::*;
 use deform_core::arap::{ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
 use deform_core::io;
 use deform_core::linalg::Parallelism;
+use deform_core::operators::CotangentPolicy;
 
 fn agree(mesh_name: &str, variant: &str, energy: ArapEnergy) -> f64 {
     let fx = fixtures();
@@ -20,11 +21,24 @@ fn agree(mesh_name: &str, variant: &str, energy: ArapEnergy) -> f64 {
     };
     let (idx, targets) = read_constraints(&fx.join(format!("{mesh_name}.txt")));
     let reference = read_f32_positions(&fx.join(format!("{mesh_name}_{variant}.f32")));
-    let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions { energy, ..Default::default() }).unwrap());
+    let ops = Arc::new(
+        ArapOperators::new(
+            &mesh,
+            ArapOptions {
+                energy,
+                cotangent_policy: CotangentPolicy::Unclamped,
+            },
+        )
+        .unwrap(),
+    );
     let solver = ArapSolver::new(ops, &[Handle::hard(idx)], Parallelism::Sequential).unwrap();
     let mut t = solver.targets();
     t.set_positions(0, &targets).unwrap();
-    let params = ArapParams { max_iterations: 10, tolerance: 0.0, ..Default::default() };
+    let params = ArapParams {
+        max_iterations: 10,
+        tolerance: 0.0,
+        ..Default::default()
+    };
     let mut ws = solver.workspace(&params);
     let mut x = mesh.positions().to_vec();
     let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();

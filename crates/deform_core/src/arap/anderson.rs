@@ -82,7 +82,10 @@ impl AndersonState {
                 if other != col && !self.is_live(other) {
                     continue;
                 }
-                let v = dot(&self.df[col * d..(col + 1) * d], &self.df[other * d..(other + 1) * d]);
+                let v = dot(
+                    &self.df[col * d..(col + 1) * d],
+                    &self.df[other * d..(other + 1) * d],
+                );
                 self.gram[col * self.m + other] = v;
                 self.gram[other * self.m + col] = v;
             }
@@ -145,7 +148,9 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// Gaussian elimination with partial pivoting on a k × k row-major system; `b` becomes x.
 fn solve_dense(a: &mut [f64], b: &mut [f64], k: usize) -> bool {
     for c in 0..k {
-        let p = (c..k).max_by(|&i, &j| a[i * k + c].abs().total_cmp(&a[j * k + c].abs())).unwrap();
+        let p = (c..k)
+            .max_by(|&i, &j| a[i * k + c].abs().total_cmp(&a[j * k + c].abs()))
+            .unwrap();
         if a[p * k + c].abs() < 1e-300 {
             return false;
         }
@@ -181,7 +186,11 @@ mod tests {
     #[test]
     fn accelerates_a_linear_fixed_point() {
         let dim = 6;
-        let g = |x: &[f64]| -> Vec<f64> { (0..dim).map(|i| 0.95 * x[i] - 0.02 * x[(i + 1) % dim] + 1.0).collect() };
+        let g = |x: &[f64]| -> Vec<f64> {
+            (0..dim)
+                .map(|i| 0.95 * x[i] - 0.02 * x[(i + 1) % dim] + 1.0)
+                .collect()
+        };
         let fixed = {
             let mut x = vec![0.0; dim];
             for _ in 0..5000 {
@@ -189,7 +198,12 @@ mod tests {
             }
             x
         };
-        let err = |x: &[f64]| x.iter().zip(&fixed).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let err = |x: &[f64]| {
+            x.iter()
+                .zip(&fixed)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max)
+        };
         let mut aa = AndersonState::new(4, dim);
         let mut x = vec![0.0; dim];
         for _ in 0..12 {

@@ -47,6 +47,7 @@
 //! a handle holds them. The factorization is therefore never singular and no NaN can appear.
 
 mod anderson;
+mod lbfgs;
 mod operators;
 mod solver;
 
@@ -101,27 +102,49 @@ pub struct Handle {
 impl Handle {
     /// A hard handle on `vertices`.
     pub fn hard(vertices: impl Into<Vec<u32>>) -> Self {
-        Self { vertices: vertices.into(), constraint: Constraint::Hard }
+        Self {
+            vertices: vertices.into(),
+            constraint: Constraint::Hard,
+        }
     }
 
     /// A soft handle on `vertices` with `weight`.
     pub fn soft(vertices: impl Into<Vec<u32>>, weight: f64) -> Self {
-        Self { vertices: vertices.into(), constraint: Constraint::Soft { weight } }
+        Self {
+            vertices: vertices.into(),
+            constraint: Constraint::Soft { weight },
+        }
     }
 }
 
-/// Anderson acceleration of the local/global fixed point (Peng et al. 2018), safeguarded so that
-/// the energy never increases: an accelerated step that would raise it is replaced by the plain
-/// step and the history is restarted.
+/// How the local/global iterations are accelerated. Both keep the energy monotone.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Anderson {
-    /// Number of previous iterates combined (typically 3 to 8).
-    pub history: usize,
+pub enum Acceleration {
+    /// Anderson acceleration (type II) of the local/global fixed point on the positions (Peng
+    /// et al. 2018), safeguarded: an accelerated step that would raise the energy is replaced by
+    /// the plain step and the history restarts.
+    Anderson {
+        /// Number of previous iterates combined (typically 3 to 8).
+        history: usize,
+    },
+    /// L-BFGS on the energy with the constrained Laplacian as its initial Hessian (Liu et al.
+    /// 2017: a plain local/global step is exactly that preconditioned gradient step), with an
+    /// Armijo backtracking line search. Each iteration costs one local step, one right-hand side
+    /// and one back-substitution, like a plain iteration, plus a sparse product.
+    Lbfgs {
+        /// Number of correction pairs kept (typically 5 to 10).
+        history: usize,
+    },
 }
 
-impl Default for Anderson {
+impl Acceleration {
+    /// L-BFGS with 8 correction pairs: the recommended accelerator.
+    pub const DEFAULT: Self = Self::Lbfgs { history: 8 };
+}
+
+impl Default for Acceleration {
     fn default() -> Self {
-        Self { history: 5 }
+        Self::DEFAULT
     }
 }
 
@@ -133,24 +156,60 @@ pub struct ArapParams {
     /// Stop when an iteration lowers the energy by less than this fraction of it (0: never).
     pub tolerance: f64,
     /// Accelerate the iterations, or not.
-    pub acceleration: Option<Anderson>,
+    pub acceleration: Option<Acceleration>,
     /// Threads for the local step and the back-substitution.
     pub parallelism: Parallelism,
+    /// Where the iterations start.
+    pub initial_guess: InitialGuess,
+}
+
+/// Where a solve starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InitialGuess {
+    /// From the caller's positions with the hard handles moved to their targets (libigl's
+    /// convention; a warm start when positions hold the previous frame).
+    #[default]
+    Positions,
+    /// The first iteration propagates the handles' rotations harmonically over the mesh (three
+    /// extra back-substitutions, then a polar projection per vertex) and takes its global step
+    /// with those rotations instead of the fitted ones. Much better than the start shape after a
+    /// large rotation of a handle; meant for cold starts, not per-frame warm starts. The step is
+    /// kept only if it lowers the energy more than a plain iteration would.
+    PropagatedRotations,
 }
 
 impl Default for ArapParams {
     fn default() -> Self {
-        Self { max_iterations: 10, tolerance: 1e-4, acceleration: None, parallelism: Parallelism::Sequential }
+        Self {
+            max_iterations: 10,
+            tolerance: 1e-4,
+            acceleration: None,
+            parallelism: Parallelism::Sequential,
+            initial_guess: InitialGuess::Positions,
+        }
     }
 }
 
 /// Per-topology options.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArapOptions {
     /// The energy.
     pub energy: ArapEnergy,
-    /// Treatment of obtuse angles in the cotangent weights.
+    /// Treatment of obtuse angles in the cotangent weights. The default clamps negative
+    /// cotangents at zero: with negative weights a vertex's rest covariance can be indefinite,
+    /// the rest shape is then not a minimum of the energy, and a mesh with handles at rest
+    /// drifts (the Stanford bunny of `shared/data` moves by 10 % of its size). Choose
+    /// [`CotangentPolicy::Unclamped`] for results identical to libigl's.
     pub cotangent_policy: CotangentPolicy,
+}
+
+impl Default for ArapOptions {
+    fn default() -> Self {
+        Self {
+            energy: ArapEnergy::Spokes,
+            cotangent_policy: CotangentPolicy::ClampNegative,
+        }
+    }
 }
 
 /// What can go wrong in ARAP.

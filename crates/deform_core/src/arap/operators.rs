@@ -44,7 +44,10 @@ impl<T> PerVertex<T> {
         for i in 0..n {
             offsets[i + 1] += offsets[i];
         }
-        Self { offsets, items: pairs.into_iter().map(|p| p.1).collect() }
+        Self {
+            offsets,
+            items: pairs.into_iter().map(|p| p.1).collect(),
+        }
     }
 
     #[inline]
@@ -115,7 +118,9 @@ impl ArapOperators {
             }
             for k in 0..3 {
                 let (i, j) = (t[(k + 1) % 3], t[(k + 2) % 3]);
-                let s = pattern.slot(i as usize, j as usize).expect("edge in pattern");
+                let s = pattern
+                    .slot(i as usize, j as usize)
+                    .expect("edge in pattern");
                 laplacian[s] -= w[k];
                 laplacian[pattern.diagonal_slot(i as usize)] += w[k];
                 laplacian[pattern.diagonal_slot(j as usize)] += w[k];
@@ -137,11 +142,17 @@ impl ArapOperators {
         }
 
         let (cov, rhs, kappa) = match options.energy {
-            ArapEnergy::Spokes | ArapEnergy::SmoothRotations { .. } => spokes_stencils(n, &rest, &edges),
+            ArapEnergy::Spokes | ArapEnergy::SmoothRotations { .. } => {
+                spokes_stencils(n, &rest, &edges)
+            }
             ArapEnergy::SpokesAndRims => rims_stencils(n, &rest, tris, &weights),
         };
-        let rest_energy = (0..n).map(|i| cov.of(i).iter().map(|t| t.w * t.e.length_squared()).sum()).collect();
-        let rhs_self = (0..n).map(|i| rhs.of(i).iter().map(|t| t.g).sum()).collect();
+        let rest_energy = (0..n)
+            .map(|i| cov.of(i).iter().map(|t| t.w * t.e.length_squared()).sum())
+            .collect();
+        let rhs_self = (0..n)
+            .map(|i| rhs.of(i).iter().map(|t| t.g).sum())
+            .collect();
 
         let (smooth, smooth_weight) = match options.energy {
             ArapEnergy::SmoothRotations { alpha } => {
@@ -169,7 +180,10 @@ impl ArapOperators {
             }
         }
         let vertex_slots = PerVertex::build(n, slots);
-        let mean_diagonal = (0..n).map(|i| laplacian[pattern.diagonal_slot(i)].abs()).sum::<f64>() / n as f64;
+        let mean_diagonal = (0..n)
+            .map(|i| laplacian[pattern.diagonal_slot(i)].abs())
+            .sum::<f64>()
+            / n as f64;
         let symbolic = SymbolicCholesky::new(pattern)?;
         Ok(Self {
             options,
@@ -243,7 +257,13 @@ impl ArapOperators {
         let x: Vec<DVec3> = positions.iter().map(|p| p.as_dvec3()).collect();
         let mut rot = vec![glam::DMat3::IDENTITY; x.len()];
         let prev = rot.clone();
-        Ok(super::solver::local_step(self, &x, &prev, &mut rot, crate::linalg::Parallelism::Sequential))
+        Ok(super::solver::local_step(
+            self,
+            &x,
+            &prev,
+            &mut rot,
+            crate::linalg::Parallelism::Sequential,
+        ))
     }
 }
 
@@ -255,10 +275,32 @@ fn spokes_stencils(n: usize, rest: &[DVec3], edges: &[(u32, u32, f64)]) -> Stenc
     for &(i, j, w) in edges {
         let e = rest[i as usize] - rest[j as usize];
         cov.push((i, CovTerm { a: i, b: j, w, e }));
-        cov.push((j, CovTerm { a: j, b: i, w, e: -e }));
+        cov.push((
+            j,
+            CovTerm {
+                a: j,
+                b: i,
+                w,
+                e: -e,
+            },
+        ));
         // b_i = Σ_j (w/2)(R_i + R_j) e_ij
-        rhs.push((i, RhsTerm { o1: j, o2: u32::MAX, g: 0.5 * w * e }));
-        rhs.push((j, RhsTerm { o1: i, o2: u32::MAX, g: -0.5 * w * e }));
+        rhs.push((
+            i,
+            RhsTerm {
+                o1: j,
+                o2: u32::MAX,
+                g: 0.5 * w * e,
+            },
+        ));
+        rhs.push((
+            j,
+            RhsTerm {
+                o1: i,
+                o2: u32::MAX,
+                g: -0.5 * w * e,
+            },
+        ));
     }
     (PerVertex::build(n, cov), PerVertex::build(n, rhs), 2.0)
 }
@@ -275,14 +317,30 @@ fn rims_stencils(n: usize, rest: &[DVec3], tris: &[[u32; 3]], weights: &[[f64; 3
             // all three edges of the triangle belong to the cell of each of its corners
             for k in 0..3 {
                 let (a, b) = (t[(k + 1) % 3], t[(k + 2) % 3]);
-                cov.push((i, CovTerm { a, b, w: w[k], e: rest[a as usize] - rest[b as usize] }));
+                cov.push((
+                    i,
+                    CovTerm {
+                        a,
+                        b,
+                        w: w[k],
+                        e: rest[a as usize] - rest[b as usize],
+                    },
+                ));
             }
             // b_i = Σ_{t∋i} (R_a + R_b + R_c)/3 Σ_{edges (i,k) of t} c (p_i − p_k)
             let (j, k) = (t[(corner + 1) % 3], t[(corner + 2) % 3]);
             let pi = rest[i as usize];
             // edge (i, j) is opposite corner k: weight w[(corner + 2) % 3]; (i, k) opposite j
-            let g = w[(corner + 2) % 3] * (pi - rest[j as usize]) + w[(corner + 1) % 3] * (pi - rest[k as usize]);
-            rhs.push((i, RhsTerm { o1: j, o2: k, g: g / 3.0 }));
+            let g = w[(corner + 2) % 3] * (pi - rest[j as usize])
+                + w[(corner + 1) % 3] * (pi - rest[k as usize]);
+            rhs.push((
+                i,
+                RhsTerm {
+                    o1: j,
+                    o2: k,
+                    g: g / 3.0,
+                },
+            ));
         }
     }
     (PerVertex::build(n, cov), PerVertex::build(n, rhs), 3.0)

@@ -10,8 +10,9 @@ use glam::{Affine3A, DMat3, DVec3, Quat, Vec3};
 use rayon::prelude::*;
 
 use super::anderson::AndersonState;
+use super::lbfgs::{LbfgsState, dot};
 use super::operators::ArapOperators;
-use super::{ArapError, ArapParams, Constraint, Handle};
+use super::{Acceleration, ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::{CholeskyFactor, Parallelism};
 use crate::rotation::{fit_rotation, trace_at_b};
 
@@ -22,9 +23,14 @@ static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
 enum Role {
     Free,
     /// Exactly at `targets[slot]`.
-    Hard { slot: u32 },
+    Hard {
+        slot: u32,
+    },
     /// Pulled towards `targets[slot]` with diagonal weight `d` (energy `κ d ‖x − t‖²`).
-    Soft { slot: u32, d: f64 },
+    Soft {
+        slot: u32,
+        d: f64,
+    },
     /// In a component without handles: held at its rest position.
     Pinned,
 }
@@ -48,12 +54,18 @@ pub struct ArapSolver {
     soft: Vec<(u32, u32, f64)>,
     pinned_count: usize,
     factor: CholeskyFactor,
+    /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
+    values: Vec<f64>,
 }
 
 impl ArapSolver {
     /// Validates `handles` against the operators' mesh and factorizes the constrained system.
     /// `par` is used for the numeric factorization only.
-    pub fn new(ops: Arc<ArapOperators>, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
+    pub fn new(
+        ops: Arc<ArapOperators>,
+        handles: &[Handle],
+        par: Parallelism,
+    ) -> Result<Self, ArapError> {
         let n = ops.vertex_count();
         let mut roles = vec![Role::Free; n];
         let mut owner = vec![u32::MAX; n];
@@ -71,7 +83,11 @@ impl ArapSolver {
             }
             for &v in &handle.vertices {
                 if v as usize >= n {
-                    return Err(ArapError::HandleVertexOutOfRange { handle: h, vertex: v, vertex_count: n });
+                    return Err(ArapError::HandleVertexOutOfRange {
+                        handle: h,
+                        vertex: v,
+                        vertex_count: n,
+                    });
                 }
                 if owner[v as usize] != u32::MAX {
                     return Err(ArapError::OverlappingHandles {
@@ -85,8 +101,14 @@ impl ArapSolver {
                     Constraint::Hard => Role::Hard { slot },
                     Constraint::Soft { weight } => {
                         let diag = ops.laplacian[ops.symbolic.pattern().diagonal_slot(v as usize)];
-                        let stiffness = diag.abs().max(1e-3 * ops.mean_diagonal).max(f64::MIN_POSITIVE);
-                        Role::Soft { slot, d: weight * stiffness }
+                        let stiffness = diag
+                            .abs()
+                            .max(1e-3 * ops.mean_diagonal)
+                            .max(f64::MIN_POSITIVE);
+                        Role::Soft {
+                            slot,
+                            d: weight * stiffness,
+                        }
                     }
                 };
                 slot += 1;
@@ -123,11 +145,17 @@ impl ArapSolver {
                     soft.push((v as u32, slot, d));
                 }
                 Role::Hard { .. } | Role::Pinned => {
-                    let slot = if let Role::Hard { slot } = *role { slot } else { u32::MAX };
+                    let slot = if let Role::Hard { slot } = *role {
+                        slot
+                    } else {
+                        u32::MAX
+                    };
                     held.push((v as u32, slot));
                     for &(s, other) in ops.vertex_slots.of(v) {
                         let lic = ops.laplacian[s as usize];
-                        if lic != 0.0 && matches!(roles[other as usize], Role::Free | Role::Soft { .. }) {
+                        if lic != 0.0
+                            && matches!(roles[other as usize], Role::Free | Role::Soft { .. })
+                        {
                             couplings.push((other, v as u32, lic));
                         }
                         values[s as usize] = 0.0;
@@ -148,6 +176,7 @@ impl ArapSolver {
             soft,
             pinned_count,
             factor,
+            values,
         })
     }
 
@@ -176,9 +205,18 @@ impl ArapSolver {
         let rest: Vec<Vec3> = self
             .handles
             .iter()
-            .flat_map(|h| h.vertices.iter().map(|&v| self.ops.rest[v as usize].as_vec3()))
+            .flat_map(|h| {
+                h.vertices
+                    .iter()
+                    .map(|&v| self.ops.rest[v as usize].as_vec3())
+            })
             .collect();
-        HandleTargets { solver_id: self.id, offsets: self.offsets.clone(), targets: rest.clone(), rest }
+        HandleTargets {
+            solver_id: self.id,
+            offsets: self.offsets.clone(),
+            targets: rest.clone(),
+            rest,
+        }
     }
 
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
@@ -194,18 +232,21 @@ impl ArapSolver {
             rot: vec![DMat3::IDENTITY; n],
             rot_prev: vec![DMat3::IDENTITY; n],
             rot_cand: vec![DMat3::IDENTITY; n],
+            trial: vec![DVec3::ZERO; n],
+            rot_trial: vec![DMat3::IDENTITY; n],
             rhs: vec![0.0; 3 * n],
             stack: MemBuffer::new(req),
             stack_par: params.parallelism,
-            anderson: params.acceleration.map(|a| AndersonState::new(a.history, 3 * n)),
+            accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(params.max_iterations + 1),
             seconds: Vec::with_capacity(params.max_iterations),
         }
     }
 
     /// Runs local/global iterations from the caller's `positions` (#V, in/out: the warm start on
-    /// entry, the result on return). Hard-held vertices are first moved to their targets (so the
-    /// first local step sees the start shape with the handles moved, as libigl does).
+    /// entry, the result on return). Handle vertices, hard and soft, are first moved to their
+    /// targets (so the first local step sees the start shape with the handles moved, as libigl
+    /// does); vertices of components without handles are put back at rest.
     ///
     /// Allocates nothing when `ws` was made by [`workspace`](Self::workspace) with the same
     /// parallelism, acceleration and at least as many iterations. On error, `positions` is untouched.
@@ -224,7 +265,11 @@ impl ArapSolver {
             return Err(ArapError::ForeignBuffer("workspace"));
         }
         if positions.len() != n {
-            return Err(ArapError::LengthMismatch { what: "positions", expected: n, found: positions.len() });
+            return Err(ArapError::LengthMismatch {
+                what: "positions",
+                expected: n,
+                found: positions.len(),
+            });
         }
         if let Some(vertex) = positions.iter().position(|p| !p.is_finite()) {
             return Err(ArapError::NonFinitePosition { vertex });
@@ -232,7 +277,11 @@ impl ArapSolver {
         for (h, handle) in self.handles.iter().enumerate() {
             let t = &targets.targets[self.offsets[h]..self.offsets[h + 1]];
             if let Some(k) = t.iter().position(|p| !p.is_finite()) {
-                return Err(ArapError::NonFiniteTarget { handle: h, vertex: handle.vertices[k], target: t[k].to_array() });
+                return Err(ArapError::NonFiniteTarget {
+                    handle: h,
+                    vertex: handle.vertices[k],
+                    target: t[k].to_array(),
+                });
             }
         }
         ws.ensure(self, params);
@@ -242,23 +291,28 @@ impl ArapSolver {
             *x = p.as_dvec3();
         }
         for &(v, slot) in &self.held {
-            ws.x[v as usize] = if slot == u32::MAX { self.ops.rest[v as usize] } else { t[slot as usize].as_dvec3() };
+            ws.x[v as usize] = if slot == u32::MAX {
+                self.ops.rest[v as usize]
+            } else {
+                t[slot as usize].as_dvec3()
+            };
+        }
+        for &(v, slot, _) in &self.soft {
+            ws.x[v as usize] = t[slot as usize].as_dvec3();
         }
         ws.energies.clear();
         ws.seconds.clear();
-        if let Some(aa) = &mut ws.anderson {
-            aa.clear();
-        }
+        ws.accel.clear();
         let par = params.parallelism;
 
         // energy of the start, and its rotations
         std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
-        let mut energy = local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par) + self.soft_energy(&ws.x, t);
+        let mut energy = local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par)
+            + self.soft_energy(&ws.x, t);
         ws.energies.push(energy);
-        let initial_energy = energy;
         let mut report = SolveReport {
             iterations: 0,
-            initial_energy,
+            initial_energy: energy,
             energy,
             stop: StopReason::MaxIterations,
             accelerated_steps: 0,
@@ -267,46 +321,30 @@ impl ArapSolver {
         if energy.abs() <= f64::MIN_POSITIVE {
             report.stop = StopReason::AtMinimum;
         }
+        if params.initial_guess == InitialGuess::PropagatedRotations
+            && report.stop != StopReason::AtMinimum
+            && params.max_iterations > 0
+            && !self.held.is_empty()
+        {
+            let clock = Instant::now();
+            energy = self.propagated_iteration(ws, t, par);
+            report.iterations += 1;
+            ws.energies.push(energy);
+            ws.seconds.push(clock.elapsed().as_secs_f64());
+        }
+        let lbfgs = matches!(ws.accel, AccelState::Lbfgs(_));
+        if lbfgs && report.stop != StopReason::AtMinimum {
+            // gradient (over 2κ) at the start
+            self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
+            self.residual(&ws.x, &ws.rhs, &mut ws.f);
+        }
         while report.stop != StopReason::AtMinimum && report.iterations < params.max_iterations {
             let clock = Instant::now();
-            // g = G(x): global step with the rotations of x
-            self.global_step(&ws.rot, &ws.x, t, &mut ws.rhs, &mut ws.g, &mut ws.stack, par);
-            let mut accelerated = false;
-            if let Some(aa) = &mut ws.anderson {
-                for ((f, g), x) in ws.f.iter_mut().zip(&ws.g).zip(&ws.x) {
-                    *f = *g - *x;
-                }
-                aa.push(flat(&ws.f), flat(&ws.g));
-                accelerated = aa.extrapolate(flat(&ws.f), flat(&ws.g), flat_mut(&mut ws.cand));
-                if accelerated {
-                    // keep held vertices exactly in place
-                    for &(v, _) in &self.held {
-                        ws.cand[v as usize] = ws.g[v as usize];
-                    }
-                }
-            }
-            let mut next_energy = f64::INFINITY;
-            if accelerated {
-                next_energy =
-                    local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_cand, par) + self.soft_energy(&ws.cand, t);
-                if next_energy <= energy {
-                    std::mem::swap(&mut ws.x, &mut ws.cand);
-                    std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
-                    std::mem::swap(&mut ws.rot, &mut ws.rot_cand);
-                    report.accelerated_steps += 1;
-                } else {
-                    report.rejected_steps += 1;
-                    if let Some(aa) = &mut ws.anderson {
-                        aa.restart();
-                    }
-                    accelerated = false;
-                }
-            }
-            if !accelerated {
-                std::mem::swap(&mut ws.x, &mut ws.g);
-                std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
-                next_energy = local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par) + self.soft_energy(&ws.x, t);
-            }
+            let next_energy = if lbfgs {
+                self.lbfgs_iteration(ws, t, energy, &mut report, par)
+            } else {
+                self.fixed_point_iteration(ws, t, energy, &mut report, par)
+            };
             report.iterations += 1;
             let previous = energy;
             energy = next_energy;
@@ -314,9 +352,20 @@ impl ArapSolver {
             ws.seconds.push(clock.elapsed().as_secs_f64());
             if energy.abs() <= f64::MIN_POSITIVE {
                 report.stop = StopReason::AtMinimum;
-            } else if params.tolerance > 0.0 && (previous - energy) <= params.tolerance * previous.abs() {
+            } else if params.tolerance > 0.0
+                && (previous - energy) <= params.tolerance * previous.abs()
+            {
                 report.stop = StopReason::Converged;
                 break;
+            }
+            if lbfgs && report.iterations < params.max_iterations {
+                // gradient at the new point, and the curvature pair
+                self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
+                std::mem::swap(&mut ws.f, &mut ws.g);
+                self.residual(&ws.x, &ws.rhs, &mut ws.f);
+                if let AccelState::Lbfgs(state) = &mut ws.accel {
+                    state.push(flat(&ws.x), flat(&ws.cand), flat(&ws.f), flat(&ws.g));
+                }
             }
         }
         report.energy = energy;
@@ -326,24 +375,240 @@ impl ArapSolver {
         Ok(report)
     }
 
+    /// The first iteration of [`InitialGuess::PropagatedRotations`]: rotations fitted at the
+    /// start are kept on held vertices and interpolated harmonically elsewhere (the constrained
+    /// Laplacian applied to each rotation column), projected to rotations, then one global
+    /// step. Falls back to a plain iteration when that would be better.
+    fn propagated_iteration(&self, ws: &mut ArapWorkspace, t: &[Vec3], par: Parallelism) -> f64 {
+        let n = self.ops.vertex_count();
+        for k in 0..3 {
+            let cols = &mut ws.rhs;
+            cols.fill(0.0);
+            for &(v, _, d) in &self.soft {
+                let c = ws.rot[v as usize].col(k) * d;
+                (
+                    cols[v as usize],
+                    cols[n + v as usize],
+                    cols[2 * n + v as usize],
+                ) = (c.x, c.y, c.z);
+            }
+            for &(i, c, l) in &self.couplings {
+                let rc = ws.rot[c as usize].col(k) * l;
+                cols[i as usize] -= rc.x;
+                cols[n + i as usize] -= rc.y;
+                cols[2 * n + i as usize] -= rc.z;
+            }
+            for &(v, _) in &self.held {
+                let c = ws.rot[v as usize].col(k);
+                (
+                    cols[v as usize],
+                    cols[n + v as usize],
+                    cols[2 * n + v as usize],
+                ) = (c.x, c.y, c.z);
+            }
+            self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+            for (i, r) in ws.rot_cand.iter_mut().enumerate() {
+                *r.col_mut(k) = DVec3::new(ws.rhs[i], ws.rhs[n + i], ws.rhs[2 * n + i]);
+            }
+        }
+        let project = |r: &mut DMat3| *r = fit_rotation(*r).0;
+        if par.is_parallel() {
+            ws.rot_cand.par_iter_mut().for_each(project);
+        } else {
+            ws.rot_cand.iter_mut().for_each(project);
+        }
+        self.assemble_rhs(&ws.rot_cand, &ws.x, t, &mut ws.rhs, par);
+        self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+        copy_from_columns(&ws.rhs, &mut ws.cand);
+        let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_trial, par)
+            + self.soft_energy(&ws.cand, t);
+        // compare with the plain iteration
+        self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
+        self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+        copy_from_columns(&ws.rhs, &mut ws.g);
+        let plain = local_step(&self.ops, &ws.g, &ws.rot, &mut ws.rot_cand, par)
+            + self.soft_energy(&ws.g, t);
+        std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
+        if e < plain {
+            std::mem::swap(&mut ws.x, &mut ws.cand);
+            std::mem::swap(&mut ws.rot, &mut ws.rot_trial);
+            e
+        } else {
+            std::mem::swap(&mut ws.x, &mut ws.g);
+            std::mem::swap(&mut ws.rot, &mut ws.rot_cand);
+            plain
+        }
+    }
+
+    /// A plain local/global iteration, or an Anderson-accelerated one. Returns the new energy;
+    /// `ws.x` and `ws.rot` hold the new iterate and its rotations.
+    fn fixed_point_iteration(
+        &self,
+        ws: &mut ArapWorkspace,
+        t: &[Vec3],
+        energy: f64,
+        report: &mut SolveReport,
+        par: Parallelism,
+    ) -> f64 {
+        // g = G(x): global step with the rotations of x
+        self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
+        self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+        copy_from_columns(&ws.rhs, &mut ws.g);
+        if let AccelState::Anderson(aa) = &mut ws.accel {
+            for ((f, g), x) in ws.f.iter_mut().zip(&ws.g).zip(&ws.x) {
+                *f = *g - *x;
+            }
+            aa.push(flat(&ws.f), flat(&ws.g));
+            if aa.extrapolate(flat(&ws.f), flat(&ws.g), flat_mut(&mut ws.cand)) {
+                for &(v, _) in &self.held {
+                    ws.cand[v as usize] = ws.g[v as usize];
+                }
+                let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_cand, par)
+                    + self.soft_energy(&ws.cand, t);
+                if e <= energy {
+                    std::mem::swap(&mut ws.x, &mut ws.cand);
+                    std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
+                    std::mem::swap(&mut ws.rot, &mut ws.rot_cand);
+                    report.accelerated_steps += 1;
+                    return e;
+                }
+                report.rejected_steps += 1;
+                aa.restart();
+            }
+        }
+        std::mem::swap(&mut ws.x, &mut ws.g);
+        std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
+        local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par) + self.soft_energy(&ws.x, t)
+    }
+
+    /// One L-BFGS iteration from `ws.x` with gradient/2κ `ws.f`. Leaves the old iterate in
+    /// `ws.cand`, the new one in `ws.x` with its rotations in `ws.rot`, and returns its energy.
+    fn lbfgs_iteration(
+        &self,
+        ws: &mut ArapWorkspace,
+        t: &[Vec3],
+        energy: f64,
+        report: &mut SolveReport,
+        par: Parallelism,
+    ) -> f64 {
+        let AccelState::Lbfgs(state) = &mut ws.accel else {
+            unreachable!("checked by the caller")
+        };
+        // direction d = -H r, into ws.g
+        ws.g.copy_from_slice(&ws.f);
+        state.first_loop(flat_mut(&mut ws.g));
+        self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.stack, par);
+        state.second_loop(flat_mut(&mut ws.g));
+        let mut slope = -dot(flat(&ws.f), flat(&ws.g));
+        let quasi_newton = state_len_positive(state);
+        if !(slope < 0.0) || !slope.is_finite() {
+            // not a descent direction: forget the memory, take the local/global step
+            state.clear();
+            ws.g.copy_from_slice(&ws.f);
+            self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.stack, par);
+            slope = -dot(flat(&ws.f), flat(&ws.g));
+        }
+        let kappa = self.ops.kappa;
+        let mut step = 1.0;
+        for attempt in 0..12 {
+            for ((c, x), d) in ws.cand.iter_mut().zip(&ws.x).zip(&ws.g) {
+                *c = *x - *d * step;
+            }
+            let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_cand, par)
+                + self.soft_energy(&ws.cand, t);
+            // Armijo on E(x - step·d), dE/dstep = 2κ slope
+            let plain_step = attempt == 0 && !quasi_newton;
+            if e <= energy + 1e-4 * step * 2.0 * kappa * slope || (plain_step && e <= energy) {
+                if quasi_newton {
+                    report.accelerated_steps += 1;
+                }
+                let mut best = e;
+                if attempt == 0 {
+                    // the full step was accepted: try longer ones while they keep improving
+                    for _ in 0..3 {
+                        step *= 2.0;
+                        for ((c, x), d) in ws.trial.iter_mut().zip(&ws.x).zip(&ws.g) {
+                            *c = *x - *d * step;
+                        }
+                        let e2 = local_step(&self.ops, &ws.trial, &ws.rot, &mut ws.rot_trial, par)
+                            + self.soft_energy(&ws.trial, t);
+                        if e2 < best {
+                            best = e2;
+                            std::mem::swap(&mut ws.cand, &mut ws.trial);
+                            std::mem::swap(&mut ws.rot_cand, &mut ws.rot_trial);
+                        } else {
+                            break;
+                        }
+                    }
+                }
+                std::mem::swap(&mut ws.x, &mut ws.cand);
+                std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
+                std::mem::swap(&mut ws.rot, &mut ws.rot_cand);
+                return best;
+            }
+            report.rejected_steps += 1;
+            step *= 0.5;
+        }
+        // the line search failed (round-off near a minimum): stay, and restart the memory
+        state.clear();
+        ws.cand.copy_from_slice(&ws.x);
+        energy
+    }
+
+    /// `r = A x − rhs` (the gradient over 2κ) on every row; zero on held rows. `rhs`: columns.
+    fn residual(&self, x: &[DVec3], rhs: &[f64], r: &mut [DVec3]) {
+        let n = x.len();
+        r.fill(DVec3::ZERO);
+        let pattern = self.ops.symbolic.pattern();
+        pattern.symmetric_mul_add(&self.values, flat3(x), flat3_mut(r));
+        for (i, ri) in r.iter_mut().enumerate() {
+            *ri -= DVec3::new(rhs[i], rhs[n + i], rhs[2 * n + i]);
+        }
+        for &(v, _) in &self.held {
+            r[v as usize] = DVec3::ZERO;
+        }
+    }
+
+    /// `v ← A⁻¹ v`, through the column buffer `cols`.
+    fn apply_inverse(
+        &self,
+        v: &mut [DVec3],
+        cols: &mut [f64],
+        stack: &mut MemBuffer,
+        par: Parallelism,
+    ) {
+        let n = v.len();
+        for (i, p) in v.iter().enumerate() {
+            (cols[i], cols[n + i], cols[2 * n + i]) = (p.x, p.y, p.z);
+        }
+        self.solve_columns(cols, stack, par);
+        copy_from_columns(cols, v);
+    }
+
+    fn solve_columns(&self, cols: &mut [f64], stack: &mut MemBuffer, par: Parallelism) {
+        let n = cols.len() / 3;
+        let mat = MatMut::from_column_major_slice_mut(cols, n, 3);
+        self.factor.solve_in_place(mat, par, MemStack::new(stack));
+    }
+
     /// `Σ_soft κ d ‖x − t‖²`.
     fn soft_energy(&self, x: &[DVec3], t: &[Vec3]) -> f64 {
         self.soft
             .iter()
-            .map(|&(v, slot, d)| self.ops.kappa * d * (x[v as usize] - t[slot as usize].as_dvec3()).length_squared())
+            .map(|&(v, slot, d)| {
+                self.ops.kappa * d * (x[v as usize] - t[slot as usize].as_dvec3()).length_squared()
+            })
             .sum()
     }
 
-    /// One global step: assembles the right-hand side from `rot` and solves into `out`.
-    #[allow(clippy::too_many_arguments)]
-    fn global_step(
+    /// The global step's right-hand side for rotations `rot`, into three columns of `rhs`:
+    /// `b(R) + D t − L_fc x_c` on free rows, `x_c` on held rows.
+    fn assemble_rhs(
         &self,
         rot: &[DMat3],
         x: &[DVec3],
         t: &[Vec3],
         rhs: &mut [f64],
-        out: &mut [DVec3],
-        stack: &mut MemBuffer,
         par: Parallelism,
     ) {
         let n = self.ops.vertex_count();
@@ -362,14 +627,21 @@ impl ArapSolver {
             b
         };
         if par.is_parallel() {
-            c0.par_iter_mut().zip(c1.par_iter_mut()).zip(c2.par_iter_mut()).enumerate().for_each(
-                |(i, ((a, b), c))| {
+            c0.par_iter_mut()
+                .zip(c1.par_iter_mut())
+                .zip(c2.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, ((a, b), c))| {
                     let v = row(i);
                     (*a, *b, *c) = (v.x, v.y, v.z);
-                },
-            );
+                });
         } else {
-            for (i, ((a, b), c)) in c0.iter_mut().zip(c1.iter_mut()).zip(c2.iter_mut()).enumerate() {
+            for (i, ((a, b), c)) in c0
+                .iter_mut()
+                .zip(c1.iter_mut())
+                .zip(c2.iter_mut())
+                .enumerate()
+            {
                 let v = row(i);
                 (*a, *b, *c) = (v.x, v.y, v.z);
             }
@@ -390,17 +662,18 @@ impl ArapSolver {
             let xv = x[v as usize];
             (c0[v as usize], c1[v as usize], c2[v as usize]) = (xv.x, xv.y, xv.z);
         }
-        let mat = MatMut::from_column_major_slice_mut(rhs, n, 3);
-        self.factor.solve_in_place(mat, par, MemStack::new(stack));
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = DVec3::new(rhs[i], rhs[n + i], rhs[2 * n + i]);
-        }
     }
 }
 
 /// The local step: fits every vertex's rotation to `x` into `rot` and returns the ARAP energy of
 /// `x` with those rotations. `prev` holds the previous rotations (used by smooth rotations).
-pub(crate) fn local_step(ops: &ArapOperators, x: &[DVec3], prev: &[DMat3], rot: &mut [DMat3], par: Parallelism) -> f64 {
+pub(crate) fn local_step(
+    ops: &ArapOperators,
+    x: &[DVec3],
+    prev: &[DMat3],
+    rot: &mut [DMat3],
+    par: Parallelism,
+) -> f64 {
     let sw = ops.smooth_weight;
     let fit = |i: usize, r: &mut DMat3| -> f64 {
         let mut c = DMat3::ZERO;
@@ -433,7 +706,11 @@ pub(crate) fn local_step(ops: &ArapOperators, x: &[DVec3], prev: &[DMat3], rot: 
     }
     let rot: &[DMat3] = rot;
     let smooth = |i: usize| -> f64 {
-        ops.smooth.of(i).iter().map(|&(j, w)| w * (6.0 - 2.0 * trace_at_b(rot[i], rot[j as usize]))).sum::<f64>()
+        ops.smooth
+            .of(i)
+            .iter()
+            .map(|&(j, w)| w * (6.0 - 2.0 * trace_at_b(rot[i], rot[j as usize])))
+            .sum::<f64>()
     };
     let smooth_energy: f64 = if par.is_parallel() {
         (0..rot.len()).into_par_iter().map(smooth).sum()
@@ -441,6 +718,27 @@ pub(crate) fn local_step(ops: &ArapOperators, x: &[DVec3], prev: &[DMat3], rot: 
         (0..rot.len()).map(smooth).sum()
     };
     data_energy + sw * smooth_energy
+}
+
+fn copy_from_columns(cols: &[f64], out: &mut [DVec3]) {
+    let n = out.len();
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = DVec3::new(cols[i], cols[n + i], cols[2 * n + i]);
+    }
+}
+
+fn state_len_positive(state: &LbfgsState) -> bool {
+    state.len() > 0
+}
+
+fn flat3(v: &[DVec3]) -> &[[f64; 3]] {
+    // SAFETY: DVec3 is #[repr(C)] { x, y, z: f64 }, the layout of [f64; 3].
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<[f64; 3]>(), v.len()) }
+}
+
+fn flat3_mut(v: &mut [DVec3]) -> &mut [[f64; 3]] {
+    // SAFETY: as in `flat3`.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<[f64; 3]>(), v.len()) }
 }
 
 fn flat(v: &[DVec3]) -> &[f64] {
@@ -470,7 +768,11 @@ impl HandleTargets {
 
     fn range(&self, handle: usize) -> Result<std::ops::Range<usize>, ArapError> {
         if handle + 1 >= self.offsets.len() {
-            return Err(ArapError::LengthMismatch { what: "handle index", expected: self.handle_count(), found: handle });
+            return Err(ArapError::LengthMismatch {
+                what: "handle index",
+                expected: self.handle_count(),
+                found: handle,
+            });
         }
         Ok(self.offsets[handle]..self.offsets[handle + 1])
     }
@@ -489,7 +791,11 @@ impl HandleTargets {
     pub fn set_positions(&mut self, handle: usize, targets: &[Vec3]) -> Result<(), ArapError> {
         let r = self.range(handle)?;
         if targets.len() != r.len() {
-            return Err(ArapError::LengthMismatch { what: "handle targets", expected: r.len(), found: targets.len() });
+            return Err(ArapError::LengthMismatch {
+                what: "handle targets",
+                expected: r.len(),
+                found: targets.len(),
+            });
         }
         self.targets[r].copy_from_slice(targets);
         Ok(())
@@ -506,7 +812,13 @@ impl HandleTargets {
     }
 
     /// Moves `handle` rigidly: `rotation` about `pivot`, then `translation`.
-    pub fn set_rigid(&mut self, handle: usize, rotation: Quat, pivot: Vec3, translation: Vec3) -> Result<(), ArapError> {
+    pub fn set_rigid(
+        &mut self,
+        handle: usize,
+        rotation: Quat,
+        pivot: Vec3,
+        translation: Vec3,
+    ) -> Result<(), ArapError> {
         let t = Affine3A::from_translation(pivot + translation)
             * Affine3A::from_quat(rotation)
             * Affine3A::from_translation(-pivot);
@@ -565,10 +877,12 @@ pub struct ArapWorkspace {
     rot: Vec<DMat3>,
     rot_prev: Vec<DMat3>,
     rot_cand: Vec<DMat3>,
+    trial: Vec<DVec3>,
+    rot_trial: Vec<DMat3>,
     rhs: Vec<f64>,
     stack: MemBuffer,
     stack_par: Parallelism,
-    anderson: Option<AndersonState>,
+    accel: AccelState,
     energies: Vec<f64>,
     seconds: Vec<f64>,
 }
@@ -577,7 +891,7 @@ impl std::fmt::Debug for ArapWorkspace {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ArapWorkspace")
             .field("vertices", &self.x.len())
-            .field("anderson", &self.anderson.as_ref().map(|a| a.history()))
+            .field("acceleration", &self.accel.kind())
             .field("energies", &self.energies)
             .finish_non_exhaustive()
     }
@@ -590,10 +904,8 @@ impl ArapWorkspace {
             self.stack = MemBuffer::new(solver.factor.solve_scratch(3, params.parallelism));
             self.stack_par = params.parallelism;
         }
-        match (params.acceleration, &self.anderson) {
-            (None, _) => self.anderson = None,
-            (Some(a), Some(s)) if s.history() == a.history.clamp(1, 32) && s.dim() == 3 * self.x.len() => {}
-            (Some(a), _) => self.anderson = Some(AndersonState::new(a.history, 3 * self.x.len())),
+        if !self.accel.fits(params.acceleration, self.x.len()) {
+            self.accel = AccelState::new(params.acceleration, self.x.len());
         }
         self.energies.reserve(params.max_iterations + 1);
         self.seconds.reserve(params.max_iterations);
@@ -622,7 +934,67 @@ impl ArapWorkspace {
     /// Heap bytes held by this workspace.
     pub fn heap_bytes(&self) -> usize {
         let n = self.x.len();
-        n * (4 * 24 + 3 * 72 + 24)
-            + self.anderson.as_ref().map_or(0, |a| (2 * a.history() + 2) * a.dim() * 8)
+        n * (4 * 24 + 3 * 72 + 24) + self.accel.heap_bytes()
+    }
+}
+
+/// The accelerator's memory, matching `ArapParams::acceleration`.
+#[derive(Debug, Clone)]
+enum AccelState {
+    None,
+    Anderson(AndersonState),
+    Lbfgs(LbfgsState),
+}
+
+impl AccelState {
+    fn new(acceleration: Option<Acceleration>, n: usize) -> Self {
+        match acceleration {
+            None => Self::None,
+            Some(Acceleration::Anderson { history }) => {
+                Self::Anderson(AndersonState::new(history, 3 * n))
+            }
+            Some(Acceleration::Lbfgs { history }) => Self::Lbfgs(LbfgsState::new(history, 3 * n)),
+        }
+    }
+
+    fn fits(&self, acceleration: Option<Acceleration>, n: usize) -> bool {
+        match (self, acceleration) {
+            (Self::None, None) => true,
+            (Self::Anderson(a), Some(Acceleration::Anderson { history })) => {
+                a.history() == history.clamp(1, 32) && a.dim() == 3 * n
+            }
+            (Self::Lbfgs(a), Some(Acceleration::Lbfgs { history })) => {
+                a.history() == history.clamp(1, 64) && a.dim() == 3 * n
+            }
+            _ => false,
+        }
+    }
+
+    fn clear(&mut self) {
+        match self {
+            Self::None => {}
+            Self::Anderson(a) => a.clear(),
+            Self::Lbfgs(a) => a.clear(),
+        }
+    }
+
+    fn kind(&self) -> Option<Acceleration> {
+        match self {
+            Self::None => None,
+            Self::Anderson(a) => Some(Acceleration::Anderson {
+                history: a.history(),
+            }),
+            Self::Lbfgs(a) => Some(Acceleration::Lbfgs {
+                history: a.history(),
+            }),
+        }
+    }
+
+    fn heap_bytes(&self) -> usize {
+        match self {
+            Self::None => 0,
+            Self::Anderson(a) => (2 * a.history() + 2) * a.dim() * 8,
+            Self::Lbfgs(a) => 2 * a.history() * a.dim() * 8,
+        }
     }
 }

@@ -28,13 +28,18 @@ pub fn read(path: &Path) -> Result<MeshData, IoError> {
 
 /// Reads the triangle primitives of glTF or GLB bytes; `base` resolves relative buffer URIs.
 pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError> {
-    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(bytes).map_err(|e| gerr(e.to_string()))?;
-    let buffers = gltf::import_buffers(&document, base, blob).map_err(|e| gerr(format!("buffers: {e}")))?;
+    let gltf::Gltf { document, blob } =
+        gltf::Gltf::from_slice(bytes).map_err(|e| gerr(e.to_string()))?;
+    let buffers =
+        gltf::import_buffers(&document, base, blob).map_err(|e| gerr(format!("buffers: {e}")))?;
     let mut data = MeshData::default();
-    let scene = document.default_scene().or_else(|| document.scenes().next());
+    let scene = document
+        .default_scene()
+        .or_else(|| document.scenes().next());
     match scene {
         Some(scene) => {
-            let mut stack: Vec<(gltf::Node, Mat4)> = scene.nodes().map(|n| (n, Mat4::IDENTITY)).collect();
+            let mut stack: Vec<(gltf::Node, Mat4)> =
+                scene.nodes().map(|n| (n, Mat4::IDENTITY)).collect();
             let mut visited = 0usize;
             while let Some((node, parent)) = stack.pop() {
                 visited += 1;
@@ -60,11 +65,19 @@ pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError
     Ok(data)
 }
 
-fn append_mesh(mesh: &gltf::Mesh, world: Mat4, buffers: &[gltf::buffer::Data], data: &mut MeshData) -> Result<(), IoError> {
+fn append_mesh(
+    mesh: &gltf::Mesh,
+    world: Mat4,
+    buffers: &[gltf::buffer::Data],
+    data: &mut MeshData,
+) -> Result<(), IoError> {
     use gltf::mesh::Mode;
     for prim in mesh.primitives() {
         let mode = prim.mode();
-        if !matches!(mode, Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+        if !matches!(
+            mode,
+            Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+        ) {
             continue;
         }
         let what = format!("mesh {} primitive {}", mesh.index(), prim.index());
@@ -76,19 +89,32 @@ fn append_mesh(mesh: &gltf::Mesh, world: Mat4, buffers: &[gltf::buffer::Data], d
             let indices: Option<Vec<u32>> = reader.read_indices().map(|it| it.into_u32().collect());
             (positions, indices)
         }))
-        .map_err(|_| gerr(format!("{what}: an accessor's byte range does not fit its buffer")))?;
+        .map_err(|_| {
+            gerr(format!(
+                "{what}: an accessor's byte range does not fit its buffer"
+            ))
+        })?;
         let (positions, indices) = read;
-        let positions = positions.ok_or_else(|| gerr(format!("{what} has no POSITION attribute")))?;
+        let positions =
+            positions.ok_or_else(|| gerr(format!("{what} has no POSITION attribute")))?;
         let count = positions.len();
         let indices: Vec<u32> = indices.unwrap_or_else(|| (0..count as u32).collect());
-        if let Some((k, &i)) = indices.iter().enumerate().find(|&(_, &i)| i as usize >= count) {
+        if let Some((k, &i)) = indices
+            .iter()
+            .enumerate()
+            .find(|&(_, &i)| i as usize >= count)
+        {
             return Err(gerr(format!(
                 "{what}: index accessor entry {k} is {i}, but the POSITION accessor has {count} entries"
             )));
         }
         let base = data.positions.len() as u32;
         let flip = world.determinant() < 0.0;
-        data.positions.extend(positions.iter().map(|p| world.transform_point3(Vec3::from_array(*p))));
+        data.positions.extend(
+            positions
+                .iter()
+                .map(|p| world.transform_point3(Vec3::from_array(*p))),
+        );
         let mut push = |a: u32, b: u32, c: u32| {
             let t = if flip { [a, c, b] } else { [a, b, c] };
             data.triangles.push(t.map(|i| base + i));
@@ -98,7 +124,11 @@ fn append_mesh(mesh: &gltf::Mesh, world: Mat4, buffers: &[gltf::buffer::Data], d
             Mode::TriangleStrip => {
                 for k in 2..indices.len() {
                     let (a, b, c) = (indices[k - 2], indices[k - 1], indices[k]);
-                    if k % 2 == 0 { push(a, b, c) } else { push(b, a, c) }
+                    if k % 2 == 0 {
+                        push(a, b, c)
+                    } else {
+                        push(b, a, c)
+                    }
                 }
             }
             Mode::TriangleFan => {
@@ -123,7 +153,12 @@ pub struct MorphTarget {
 
 /// Serialises one mesh, with optional morph targets, as GLB (`.glb` path) or glTF with an
 /// embedded buffer (any other path).
-pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets: &[MorphTarget]) -> Result<Vec<u8>, IoError> {
+pub fn to_bytes(
+    path: &Path,
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    targets: &[MorphTarget],
+) -> Result<Vec<u8>, IoError> {
     for t in targets {
         if t.positions.len() != positions.len() {
             return Err(gerr(format!(
@@ -134,7 +169,10 @@ pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets
             )));
         }
     }
-    let glb = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+    let glb = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("glb"));
     let mut bin: Vec<u8> = Vec::new();
     let mut views = String::new();
     let mut accessors = String::new();
@@ -147,9 +185,26 @@ pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets
             }
         }
         let (lo, hi) = crate::mesh::bounding_box(data);
-        let _ = write!(views, "{}{{\"buffer\":0,\"byteOffset\":{offset},\"byteLength\":{},\"target\":34962}}", if n_acc > 0 { "," } else { "" }, data.len() * 12);
-        let bounds = if with_bounds { format!(",\"min\":[{},{},{}],\"max\":[{},{},{}]", lo.x, lo.y, lo.z, hi.x, hi.y, hi.z) } else { String::new() };
-        let _ = write!(accessors, "{}{{\"bufferView\":{n_acc},\"componentType\":5126,\"count\":{},\"type\":\"VEC3\"{bounds}}}", if n_acc > 0 { "," } else { "" }, data.len());
+        let _ = write!(
+            views,
+            "{}{{\"buffer\":0,\"byteOffset\":{offset},\"byteLength\":{},\"target\":34962}}",
+            if n_acc > 0 { "," } else { "" },
+            data.len() * 12
+        );
+        let bounds = if with_bounds {
+            format!(
+                ",\"min\":[{},{},{}],\"max\":[{},{},{}]",
+                lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
+            )
+        } else {
+            String::new()
+        };
+        let _ = write!(
+            accessors,
+            "{}{{\"bufferView\":{n_acc},\"componentType\":5126,\"count\":{},\"type\":\"VEC3\"{bounds}}}",
+            if n_acc > 0 { "," } else { "" },
+            data.len()
+        );
         n_acc += 1;
         n_acc - 1
     };
@@ -158,7 +213,12 @@ pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets
     let nrm_acc = add_vec3(&mut bin, &normals, false);
     let mut target_json = Vec::new();
     for t in targets {
-        let dp: Vec<Vec3> = t.positions.iter().zip(positions).map(|(a, b)| *a - *b).collect();
+        let dp: Vec<Vec3> = t
+            .positions
+            .iter()
+            .zip(positions)
+            .map(|(a, b)| *a - *b)
+            .collect();
         let tn = vertex_normals(&t.positions, triangles);
         let dn: Vec<Vec3> = tn.iter().zip(&normals).map(|(a, b)| *a - *b).collect();
         let a = add_vec3(&mut bin, &dp, true);
@@ -172,9 +232,17 @@ pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets
             bin.extend(i.to_le_bytes());
         }
     }
-    let _ = write!(views, ",{{\"buffer\":0,\"byteOffset\":{idx_offset},\"byteLength\":{},\"target\":34963}}", triangles.len() * 12);
+    let _ = write!(
+        views,
+        ",{{\"buffer\":0,\"byteOffset\":{idx_offset},\"byteLength\":{},\"target\":34963}}",
+        triangles.len() * 12
+    );
     let idx_acc = n_acc;
-    let _ = write!(accessors, ",{{\"bufferView\":{idx_acc},\"componentType\":5125,\"count\":{},\"type\":\"SCALAR\"}}", triangles.len() * 3);
+    let _ = write!(
+        accessors,
+        ",{{\"bufferView\":{idx_acc},\"componentType\":5125,\"count\":{},\"type\":\"SCALAR\"}}",
+        triangles.len() * 3
+    );
     let targets_part = if targets.is_empty() {
         String::new()
     } else {
@@ -185,12 +253,19 @@ pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets
     } else {
         let names: Vec<String> = targets.iter().map(|t| json_string(&t.name)).collect();
         let weights = vec!["0"; targets.len()].join(",");
-        format!(",\"weights\":[{weights}],\"extras\":{{\"targetNames\":[{}]}}", names.join(","))
+        format!(
+            ",\"weights\":[{weights}],\"extras\":{{\"targetNames\":[{}]}}",
+            names.join(",")
+        )
     };
     let buffer = if glb {
         format!("{{\"byteLength\":{}}}", bin.len())
     } else {
-        format!("{{\"byteLength\":{},\"uri\":\"data:application/octet-stream;base64,{}\"}}", bin.len(), base64(&bin))
+        format!(
+            "{{\"byteLength\":{},\"uri\":\"data:application/octet-stream;base64,{}\"}}",
+            bin.len(),
+            base64(&bin)
+        )
     };
     let json = format!(
         "{{\"asset\":{{\"version\":\"2.0\",\"generator\":\"deform_core\"}},\"scene\":0,\"scenes\":[{{\"nodes\":[0]}}],\"nodes\":[{{\"mesh\":0}}],\"meshes\":[{{\"primitives\":[{{\"attributes\":{{\"POSITION\":{pos_acc},\"NORMAL\":{nrm_acc}}},\"indices\":{idx_acc},\"mode\":4{targets_part}}}]{mesh_extra}}}],\"buffers\":[{buffer}],\"bufferViews\":[{views}],\"accessors\":[{accessors}]}}"
@@ -220,7 +295,12 @@ pub fn to_bytes(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets
 }
 
 /// Writes a mesh with morph targets to `path` (`.glb` or `.gltf`).
-pub fn write_with_targets(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]], targets: &[MorphTarget]) -> Result<(), IoError> {
+pub fn write_with_targets(
+    path: &Path,
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    targets: &[MorphTarget],
+) -> Result<(), IoError> {
     let bytes = to_bytes(path, positions, triangles, targets)?;
     super::write_atomically(path, &bytes)
 }
@@ -246,7 +326,11 @@ fn base64(bytes: &[u8]) -> String {
     const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
     for chunk in bytes.chunks(3) {
-        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
         let v = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
         for k in 0..4 {
             if k <= chunk.len() {
@@ -267,7 +351,10 @@ mod tests {
     fn glb_and_gltf_round_trip_with_targets() {
         let p = vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::Z];
         let t = vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
-        let pose = MorphTarget { name: "up \"quoted\"".into(), positions: p.iter().map(|v| *v + Vec3::Y).collect() };
+        let pose = MorphTarget {
+            name: "up \"quoted\"".into(),
+            positions: p.iter().map(|v| *v + Vec3::Y).collect(),
+        };
         for name in ["m.glb", "m.gltf"] {
             let bytes = to_bytes(Path::new(name), &p, &t, std::slice::from_ref(&pose)).unwrap();
             let d = read_slice(&bytes, None).unwrap();

@@ -103,13 +103,18 @@ impl MeshFormat {
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, IoError> {
-    std::fs::read(path).map_err(|source| IoError::Io { path: path.to_owned(), source })
+    std::fs::read(path).map_err(|source| IoError::Io {
+        path: path.to_owned(),
+        source,
+    })
 }
 
 /// Reads the positions and triangles of a mesh file, choosing the reader by extension.
 pub fn read_mesh_data(path: impl AsRef<Path>) -> Result<MeshData, IoError> {
     let path = path.as_ref();
-    let format = MeshFormat::from_path(path).ok_or_else(|| IoError::UnsupportedFormat { path: path.to_owned() })?;
+    let format = MeshFormat::from_path(path).ok_or_else(|| IoError::UnsupportedFormat {
+        path: path.to_owned(),
+    })?;
     match format {
         MeshFormat::Obj => obj::parse(&String::from_utf8_lossy(&read_bytes(path)?)),
         MeshFormat::Off => off::parse(&String::from_utf8_lossy(&read_bytes(path)?)),
@@ -117,7 +122,9 @@ pub fn read_mesh_data(path: impl AsRef<Path>) -> Result<MeshData, IoError> {
         #[cfg(feature = "gltf")]
         MeshFormat::Gltf => gltf::read(path),
         #[cfg(not(feature = "gltf"))]
-        MeshFormat::Gltf => Err(IoError::UnsupportedFormat { path: path.to_owned() }),
+        MeshFormat::Gltf => Err(IoError::UnsupportedFormat {
+            path: path.to_owned(),
+        }),
     }
 }
 
@@ -128,21 +135,34 @@ pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh, IoError> {
 
 /// Writes `positions` and `triangles` to `path` (OBJ, glTF or GLB, by extension). The file is
 /// written to a temporary sibling first and renamed, so a failed write leaves no partial file.
-pub fn write_mesh(path: impl AsRef<Path>, positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<(), IoError> {
+pub fn write_mesh(
+    path: impl AsRef<Path>,
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+) -> Result<(), IoError> {
     let path = path.as_ref();
     let bytes = match MeshFormat::from_path(path) {
         Some(MeshFormat::Obj) => obj::to_string(positions, triangles).into_bytes(),
         #[cfg(feature = "gltf")]
         Some(MeshFormat::Gltf) => gltf::to_bytes(path, positions, triangles, &[])?,
-        _ => return Err(IoError::UnsupportedFormat { path: path.to_owned() }),
+        _ => {
+            return Err(IoError::UnsupportedFormat {
+                path: path.to_owned(),
+            });
+        }
     };
     write_atomically(path, &bytes)
 }
 
 /// Writes `bytes` to a temporary file beside `path`, then renames it into place.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
-    let io = |source| IoError::Io { path: path.to_owned(), source };
-    let file_name = path.file_name().ok_or_else(|| io(std::io::Error::other("not a file path")))?;
+    let io = |source| IoError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| io(std::io::Error::other("not a file path")))?;
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(file_name);
     tmp_name.push(".tmp");

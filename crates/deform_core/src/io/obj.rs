@@ -8,7 +8,11 @@ use glam::Vec3;
 use super::{IoError, MeshData, fan};
 
 fn err(line: usize, message: impl Into<String>) -> IoError {
-    IoError::Parse { format: "OBJ", line, message: message.into() }
+    IoError::Parse {
+        format: "OBJ",
+        line,
+        message: message.into(),
+    }
 }
 
 /// Parses OBJ text.
@@ -23,8 +27,15 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
             Some("v") => {
                 let mut c = [0.0f32; 3];
                 for (axis, slot) in c.iter_mut().enumerate() {
-                    let tok = tokens.next().ok_or_else(|| err(line, format!("vertex has no {} coordinate", ["x", "y", "z"][axis])))?;
-                    *slot = tok.parse().map_err(|_| err(line, format!("`{tok}` is not a number")))?;
+                    let tok = tokens.next().ok_or_else(|| {
+                        err(
+                            line,
+                            format!("vertex has no {} coordinate", ["x", "y", "z"][axis]),
+                        )
+                    })?;
+                    *slot = tok
+                        .parse()
+                        .map_err(|_| err(line, format!("`{tok}` is not a number")))?;
                 }
                 data.positions.push(Vec3::from_array(c));
             }
@@ -32,7 +43,9 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
                 poly.clear();
                 for tok in tokens {
                     let idx = tok.split('/').next().unwrap_or("");
-                    let i: i64 = idx.parse().map_err(|_| err(line, format!("`{tok}` is not a vertex index")))?;
+                    let i: i64 = idx
+                        .parse()
+                        .map_err(|_| err(line, format!("`{tok}` is not a vertex index")))?;
                     let n = data.positions.len() as i64;
                     let abs = match i {
                         0 => return Err(err(line, "vertex index 0 (OBJ indices start at 1)")),
@@ -40,7 +53,10 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
                         i => n + i,
                     };
                     if abs < 0 || abs >= n {
-                        return Err(err(line, format!("vertex index {i} out of range: {n} vertices so far")));
+                        return Err(err(
+                            line,
+                            format!("vertex index {i} out of range: {n} vertices so far"),
+                        ));
                     }
                     poly.push(abs as u32);
                 }
@@ -73,7 +89,8 @@ mod tests {
 
     #[test]
     fn parses_corners_polygons_and_negative_indices() {
-        let d = parse("# c\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0 1.0\nvt 0 0\nf 1/1 2/1/1 3//1 -1\n").unwrap();
+        let d = parse("# c\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0 1.0\nvt 0 0\nf 1/1 2/1/1 3//1 -1\n")
+            .unwrap();
         assert_eq!(d.positions.len(), 4);
         assert_eq!(d.triangles, vec![[0, 1, 2], [0, 2, 3]]);
     }
@@ -90,7 +107,11 @@ mod tests {
 
     #[test]
     fn round_trips_exactly() {
-        let p = vec![Vec3::new(0.1, -2.5e-7, 3.0), Vec3::new(1.0 / 3.0, 2.0, 1e10), Vec3::Z];
+        let p = vec![
+            Vec3::new(0.1, -2.5e-7, 3.0),
+            Vec3::new(1.0 / 3.0, 2.0, 1e10),
+            Vec3::Z,
+        ];
         let d = parse(&to_string(&p, &[[0, 1, 2]])).unwrap();
         assert_eq!(d.positions, p);
     }

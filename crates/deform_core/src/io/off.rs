@@ -6,7 +6,11 @@ use glam::Vec3;
 use super::{IoError, MeshData, fan};
 
 fn err(line: usize, message: impl Into<String>) -> IoError {
-    IoError::Parse { format: "OFF", line, message: message.into() }
+    IoError::Parse {
+        format: "OFF",
+        line,
+        message: message.into(),
+    }
 }
 
 /// Parses OFF text.
@@ -21,50 +25,79 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
     let mut header = first.split_whitespace();
     let head = header.next().unwrap_or("");
     if !head.ends_with("OFF") || head.contains('4') || head.starts_with('n') {
-        return Err(err(line, format!("expected an OFF header (OFF, COFF, NOFF, STOFF...), found `{head}`")));
+        return Err(err(
+            line,
+            format!("expected an OFF header (OFF, COFF, NOFF, STOFF...), found `{head}`"),
+        ));
     }
     // the three counts may share the header's line or follow it
     let mut counts: Vec<(usize, &str)> = header.map(|t| (line, t)).collect();
     while counts.len() < 3 {
-        let (l, text) = lines.next().ok_or_else(|| err(line, "file ends before the vertex, face and edge counts"))?;
+        let (l, text) = lines
+            .next()
+            .ok_or_else(|| err(line, "file ends before the vertex, face and edge counts"))?;
         counts.extend(text.split_whitespace().map(|t| (l, t)));
     }
     let count = |k: usize, what: &str| -> Result<usize, IoError> {
         let (l, t) = counts[k];
-        t.parse::<usize>().map_err(|_| err(l, format!("`{t}` is not a valid {what}")))
+        t.parse::<usize>()
+            .map_err(|_| err(l, format!("`{t}` is not a valid {what}")))
     };
     let nv = count(0, "vertex count")?;
     let nf = count(1, "face count")?;
     if nv > 100_000_000 || nf > 100_000_000 {
         return Err(err(counts[0].0, "implausible vertex or face count"));
     }
-    let mut data = MeshData { positions: Vec::with_capacity(nv), triangles: Vec::with_capacity(nf) };
+    let mut data = MeshData {
+        positions: Vec::with_capacity(nv),
+        triangles: Vec::with_capacity(nf),
+    };
     for v in 0..nv {
-        let (line, l) = lines.next().ok_or_else(|| err(0, format!("file ends after {v} of {nv} vertices")))?;
+        let (line, l) = lines
+            .next()
+            .ok_or_else(|| err(0, format!("file ends after {v} of {nv} vertices")))?;
         let mut t = l.split_whitespace();
         let mut c = [0.0f32; 3];
         for (axis, slot) in c.iter_mut().enumerate() {
-            let tok = t.next().ok_or_else(|| err(line, format!("vertex {v} has no {} coordinate", ["x", "y", "z"][axis])))?;
-            *slot = tok.parse().map_err(|_| err(line, format!("`{tok}` is not a number")))?;
+            let tok = t.next().ok_or_else(|| {
+                err(
+                    line,
+                    format!("vertex {v} has no {} coordinate", ["x", "y", "z"][axis]),
+                )
+            })?;
+            *slot = tok
+                .parse()
+                .map_err(|_| err(line, format!("`{tok}` is not a number")))?;
         }
         // trailing normals, colours and texture coordinates are ignored
         data.positions.push(Vec3::from_array(c));
     }
     let mut poly = Vec::new();
     for f in 0..nf {
-        let (line, l) = lines.next().ok_or_else(|| err(0, format!("file ends after {f} of {nf} faces")))?;
+        let (line, l) = lines
+            .next()
+            .ok_or_else(|| err(0, format!("file ends after {f} of {nf} faces")))?;
         let mut t = l.split_whitespace();
         let tok = t.next().unwrap_or("");
-        let k: usize = tok.parse().map_err(|_| err(line, format!("`{tok}` is not a face size")))?;
+        let k: usize = tok
+            .parse()
+            .map_err(|_| err(line, format!("`{tok}` is not a face size")))?;
         if k < 3 {
             return Err(err(line, format!("face {f} has {k} vertices")));
         }
         poly.clear();
         for _ in 0..k {
-            let tok = t.next().ok_or_else(|| err(line, format!("face {f} lists fewer than {k} vertices")))?;
-            let i: usize = tok.parse().map_err(|_| err(line, format!("`{tok}` is not a vertex index")))?;
+            let tok = t
+                .next()
+                .ok_or_else(|| err(line, format!("face {f} lists fewer than {k} vertices")))?;
+            let i: usize = tok
+                .parse()
+                .map_err(|_| err(line, format!("`{tok}` is not a vertex index")))?;
             if i >= nv {
-                return Err(err(line, format!("face {f} refers to vertex {i}, but there are {nv}")));
+                return Err(err(
+                    line,
+                    format!("face {f} refers to vertex {i}, but there are {nv}"),
+                ));
             }
             poly.push(i as u32);
         }

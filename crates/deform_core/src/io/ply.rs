@@ -7,7 +7,11 @@ use glam::Vec3;
 use super::{IoError, MeshData, fan};
 
 fn herr(line: usize, message: impl Into<String>) -> IoError {
-    IoError::Parse { format: "PLY", line, message: message.into() }
+    IoError::Parse {
+        format: "PLY",
+        line,
+        message: message.into(),
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -94,14 +98,14 @@ impl Body<'_> {
                     return Err(herr(self.line, "file ends early"));
                 }
                 let tok = std::str::from_utf8(&self.bytes[start..self.pos]).unwrap_or("?");
-                tok.parse::<f64>().map_err(|_| herr(self.line, format!("`{tok}` is not a number")))
+                tok.parse::<f64>()
+                    .map_err(|_| herr(self.line, format!("`{tok}` is not a number")))
             }
             Encoding::Little | Encoding::Big => {
                 let n = ty.size();
-                let raw = self
-                    .bytes
-                    .get(self.pos..self.pos + n)
-                    .ok_or_else(|| IoError::Binary(format!("file ends early, at byte {}", self.pos)))?;
+                let raw = self.bytes.get(self.pos..self.pos + n).ok_or_else(|| {
+                    IoError::Binary(format!("file ends early, at byte {}", self.pos))
+                })?;
                 self.pos += n;
                 let mut b = [0u8; 8];
                 b[..n].copy_from_slice(raw);
@@ -131,7 +135,11 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
     loop {
-        let end = bytes[pos..].iter().position(|&b| b == b'\n').map(|k| pos + k).ok_or_else(|| herr(line_no + 1, "header has no end_header"))?;
+        let end = bytes[pos..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map(|k| pos + k)
+            .ok_or_else(|| herr(line_no + 1, "header has no end_header"))?;
         let line = String::from_utf8_lossy(&bytes[pos..end]).trim().to_owned();
         pos = end + 1;
         line_no += 1;
@@ -149,18 +157,31 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
             }
             ["comment", ..] | ["obj_info", ..] | [] => {}
             ["element", name, count] => {
-                let count = count.parse().map_err(|_| herr(line_no, format!("`{count}` is not an element count")))?;
-                elements.push(Element { name: name.to_string(), count, properties: Vec::new() });
+                let count = count
+                    .parse()
+                    .map_err(|_| herr(line_no, format!("`{count}` is not an element count")))?;
+                elements.push(Element {
+                    name: name.to_string(),
+                    count,
+                    properties: Vec::new(),
+                });
             }
             ["property", "list", ct, it, name] => {
-                let el = elements.last_mut().ok_or_else(|| herr(line_no, "property before any element"))?;
-                let ct = Scalar::parse(ct).ok_or_else(|| herr(line_no, format!("unknown type `{ct}`")))?;
-                let it = Scalar::parse(it).ok_or_else(|| herr(line_no, format!("unknown type `{it}`")))?;
+                let el = elements
+                    .last_mut()
+                    .ok_or_else(|| herr(line_no, "property before any element"))?;
+                let ct = Scalar::parse(ct)
+                    .ok_or_else(|| herr(line_no, format!("unknown type `{ct}`")))?;
+                let it = Scalar::parse(it)
+                    .ok_or_else(|| herr(line_no, format!("unknown type `{it}`")))?;
                 el.properties.push(Property::List(name.to_string(), ct, it));
             }
             ["property", ty, name] => {
-                let el = elements.last_mut().ok_or_else(|| herr(line_no, "property before any element"))?;
-                let ty = Scalar::parse(ty).ok_or_else(|| herr(line_no, format!("unknown type `{ty}`")))?;
+                let el = elements
+                    .last_mut()
+                    .ok_or_else(|| herr(line_no, "property before any element"))?;
+                let ty = Scalar::parse(ty)
+                    .ok_or_else(|| herr(line_no, format!("unknown type `{ty}`")))?;
                 el.properties.push(Property::Scalar(name.to_string(), ty));
             }
             ["end_header"] => break,
@@ -168,7 +189,12 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
         }
     }
     let encoding = encoding.ok_or_else(|| herr(line_no, "header has no format line"))?;
-    let mut body = Body { bytes, pos, encoding, line: line_no + 1 };
+    let mut body = Body {
+        bytes,
+        pos,
+        encoding,
+        line: line_no + 1,
+    };
     let mut data = MeshData::default();
     let mut poly = Vec::new();
     let mut nv = None;
@@ -178,7 +204,11 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
         let axis = |name: &str| ["x", "y", "z"].iter().position(|a| *a == name);
         if is_vertex {
             for a in ["x", "y", "z"] {
-                if !el.properties.iter().any(|p| matches!(p, Property::Scalar(n, _) if n == a)) {
+                if !el
+                    .properties
+                    .iter()
+                    .any(|p| matches!(p, Property::Scalar(n, _) if n == a))
+                {
                     return Err(herr(0, format!("vertex element has no `{a}` property")));
                 }
             }
@@ -201,23 +231,34 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
                     Property::List(name, ct, it) => {
                         let k = body.read(*ct)?;
                         if !(0.0..=1e6).contains(&k) || k.fract() != 0.0 {
-                            return Err(IoError::Binary(format!("{} {item}: bad list length {k}", el.name)));
+                            return Err(IoError::Binary(format!(
+                                "{} {item}: bad list length {k}",
+                                el.name
+                            )));
                         }
-                        let wanted = is_face && (name == "vertex_indices" || name == "vertex_index");
+                        let wanted =
+                            is_face && (name == "vertex_indices" || name == "vertex_index");
                         poly.clear();
                         for _ in 0..k as usize {
                             let v = body.read(*it)?;
                             if wanted {
-                                let n = nv.ok_or_else(|| herr(0, "face element before the vertex element"))?;
+                                let n = nv.ok_or_else(|| {
+                                    herr(0, "face element before the vertex element")
+                                })?;
                                 if v < 0.0 || v.fract() != 0.0 || v as usize >= n {
-                                    return Err(IoError::Binary(format!("face {item} refers to vertex {v}, but there are {n}")));
+                                    return Err(IoError::Binary(format!(
+                                        "face {item} refers to vertex {v}, but there are {n}"
+                                    )));
                                 }
                                 poly.push(v as u32);
                             }
                         }
                         if wanted {
                             if poly.len() < 3 {
-                                return Err(IoError::Binary(format!("face {item} has {} vertices", poly.len())));
+                                return Err(IoError::Binary(format!(
+                                    "face {item} has {} vertices",
+                                    poly.len()
+                                )));
                             }
                             fan(&poly, &mut data.triangles);
                         }
@@ -240,7 +281,9 @@ mod tests {
 
     #[test]
     fn ascii_and_binary_agree() {
-        let ascii = format!("ply\nformat ascii 1.0\ncomment hi\n{HEADER}0 0 0 1\n1 0 0 2\n1 1 0 3\n0 1 0 4\n4 0 1 2 3\n");
+        let ascii = format!(
+            "ply\nformat ascii 1.0\ncomment hi\n{HEADER}0 0 0 1\n1 0 0 2\n1 1 0 3\n0 1 0 4\n4 0 1 2 3\n"
+        );
         let a = parse(ascii.as_bytes()).unwrap();
         assert_eq!(a.triangles, vec![[0, 1, 2], [0, 2, 3]]);
         for (fmt, be) in [("binary_little_endian", false), ("binary_big_endian", true)] {
@@ -265,7 +308,13 @@ mod tests {
         assert!(parse(b"ply\nformat ascii 1.0\n").is_err());
         let truncated = format!("ply\nformat binary_little_endian 1.0\n{HEADER}\x00\x00");
         assert!(parse(truncated.as_bytes()).is_err());
-        let bad_index = format!("ply\nformat ascii 1.0\n{HEADER}0 0 0 1\n1 0 0 2\n1 1 0 3\n0 1 0 4\n3 0 1 9\n");
-        assert!(parse(bad_index.as_bytes()).unwrap_err().to_string().contains("vertex 9"));
+        let bad_index =
+            format!("ply\nformat ascii 1.0\n{HEADER}0 0 0 1\n1 0 0 2\n1 1 0 3\n0 1 0 4\n3 0 1 9\n");
+        assert!(
+            parse(bad_index.as_bytes())
+                .unwrap_err()
+                .to_string()
+                .contains("vertex 9")
+        );
     }
 }

@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
+use deform_core::TriMesh;
 use deform_core::glam::Vec3;
 use deform_core::io;
-use deform_core::TriMesh;
 
 /// `crates/deform_core/tests/fixtures`.
 pub fn fixtures() -> PathBuf {
@@ -66,5 +66,9 @@ pub fn read_f32_positions(path: &std::path::Path) -> Vec<Vec3> {
 pub fn max_relative_distance(a: &[Vec3], b: &[Vec3], reference: &[Vec3]) -> f64 {
     let (lo, hi) = deform_core::mesh::bounding_box(reference);
     let diag = (hi - lo).length() as f64;
-    a.iter().zip(b).map(|(p, q)| p.as_dvec3().distance(q.as_dvec3())).fold(0.0, f64::max) / diag
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| p.as_dvec3().distance(q.as_dvec3()))
+        .fold(0.0, f64::max)
+        / diag
 }

@@ -1,0 +1,567 @@
+//! Properties of the ARAP solver that users rely on, on real meshes from `shared/data`.
+
+mod common;
+
+use std::sync::Arc;
+
+use common::*;
+use deform_core::TriMesh;
+use deform_core::arap::{
+    Acceleration, ArapEnergy, ArapError, ArapOperators, ArapOptions, ArapParams, ArapSolver,
+    Handle, InitialGuess, StopReason,
+};
+use deform_core::glam::{Affine3A, Quat, Vec3};
+use deform_core::io;
+use deform_core::linalg::Parallelism;
+use deform_core::weld::WeldedMesh;
+
+const ENERGIES: [ArapEnergy; 3] = [
+    ArapEnergy::Spokes,
+    ArapEnergy::SpokesAndRims,
+    ArapEnergy::SmoothRotations { alpha: 0.01 },
+];
+
+fn ops(mesh: &TriMesh, energy: ArapEnergy) -> Arc<ArapOperators> {
+    Arc::new(
+        ArapOperators::new(
+            mesh,
+            ArapOptions {
+                energy,
+                ..Default::default()
+            },
+        )
+        .unwrap(),
+    )
+}
+
+/// Vertices in the lowest and highest `fraction` along the longest bounding-box axis.
+fn ends(mesh: &TriMesh, fraction: f32) -> (Vec<u32>, Vec<u32>) {
+    let (lo, hi) = mesh.bounding_box();
+    let ext = hi - lo;
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
+    let (mut low, mut high) = (Vec::new(), Vec::new());
+    for (i, p) in mesh.positions().iter().enumerate() {
+        let s = (p[axis] - lo[axis]) / ext[axis];
+        if s <= fraction {
+            low.push(i as u32);
+        } else if s >= 1.0 - fraction {
+            high.push(i as u32);
+        }
+    }
+    (low, high)
+}
+
+fn survey(name: &str) -> (TriMesh, Vec<u32>, Vec<Vec3>) {
+    let mesh = shared_mesh(&format!("meshes/deformation-survey/{name}.off"));
+    let (idx, targets) = read_constraints(&fixtures().join(format!("survey_{name}.txt")));
+    (mesh, idx, targets)
+}
+
+#[test]
+fn handles_at_rest_give_the_rest_mesh() {
+    for path in [
+        "meshes/armadillo_remeshed.obj",
+        "meshes/bunny.off",
+        "meshes/bob_small.ply",
+    ] {
+        let mesh = shared_mesh(path);
+        let (low, high) = ends(&mesh, 0.1);
+        for energy in ENERGIES {
+            let solver = ArapSolver::new(
+                ops(&mesh, energy),
+                &[Handle::hard(low.clone()), Handle::soft(high.clone(), 10.0)],
+                Parallelism::Sequential,
+            )
+            .unwrap();
+            let params = ArapParams {
+                max_iterations: 5,
+                tolerance: 0.0,
+                ..Default::default()
+            };
+            let mut ws = solver.workspace(&params);
+            let mut x = mesh.positions().to_vec();
+            let report = solver
+                .solve(&solver.targets(), &mut x, &mut ws, &params)
+                .unwrap();
+            assert!(
+                report.energy.abs() < 1e-9,
+                "{path} {energy:?}: energy {}",
+                report.energy
+            );
+            let d = max_relative_distance(&x, mesh.positions(), mesh.positions());
+            assert!(d < 1e-6, "{path} {energy:?}: moved by {d}");
+        }
+    }
+}
+
+#[test]
+fn a_rigid_motion_of_all_handles_moves_the_mesh_rigidly() {
+    let motion = Affine3A::from_rotation_translation(
+        Quat::from_euler(deform_core::glam::EulerRot::XYZ, 0.4, -0.7, 1.1),
+        Vec3::new(0.3, -2.0, 1.0),
+    );
+    for name in ["cactus", "bar"] {
+        let (mesh, idx, _) = survey(name);
+        for energy in [ArapEnergy::Spokes, ArapEnergy::SpokesAndRims] {
+            let solver = ArapSolver::new(
+                ops(&mesh, energy),
+                &[Handle::hard(idx.clone())],
+                Parallelism::Sequential,
+            )
+            .unwrap();
+            let mut t = solver.targets();
+            t.set_all_transforms(&motion);
+            let params = ArapParams {
+                max_iterations: 300,
+                tolerance: 0.0,
+                acceleration: Some(Acceleration::DEFAULT),
+                ..Default::default()
+            };
+            let mut ws = solver.workspace(&params);
+            let mut x = mesh.positions().to_vec();
+            solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+            let expected: Vec<Vec3> = mesh
+                .positions()
+                .iter()
+                .map(|p| motion.transform_point3(*p))
+                .collect();
+            let d = max_relative_distance(&x, &expected, mesh.positions());
+            assert!(d < 1e-4, "{name} {energy:?}: {d}");
+            // and the fitted rotations are the motion's rotation
+            let r = ws.rotation(0);
+            assert!(
+                r.angle_between(Quat::from_mat3a(&motion.matrix3)) < 1e-3,
+                "{name}: rotation {r:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn energy_never_increases() {
+    let cases = [survey("bar"), survey("cactus")];
+    for (mesh, idx, targets) in &cases {
+        for energy in [ArapEnergy::Spokes, ArapEnergy::SpokesAndRims] {
+            for acceleration in [
+                None,
+                Some(Acceleration::Anderson { history: 5 }),
+                Some(Acceleration::Lbfgs { history: 8 }),
+            ] {
+                let solver = ArapSolver::new(
+                    ops(mesh, energy),
+                    &[Handle::hard(idx.clone())],
+                    Parallelism::Rayon(0),
+                )
+                .unwrap();
+                let mut t = solver.targets();
+                t.set_positions(0, targets).unwrap();
+                let params = ArapParams {
+                    max_iterations: 40,
+                    tolerance: 0.0,
+                    acceleration,
+                    parallelism: Parallelism::Rayon(0),
+                    ..Default::default()
+                };
+                let mut ws = solver.workspace(&params);
+                let mut x = mesh.positions().to_vec();
+                let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+                let e = ws.energies();
+                assert_eq!(e.len(), report.iterations + 1);
+                for w in e.windows(2) {
+                    assert!(
+                        w[1] <= w[0] * (1.0 + 1e-12) + 1e-12,
+                        "{energy:?} {acceleration:?}: {} -> {}",
+                        w[0],
+                        w[1]
+                    );
+                }
+                assert!(e[e.len() - 1] < 0.5 * e[0]);
+            }
+        }
+    }
+}
+
+#[test]
+fn acceleration_reaches_ten_plain_iterations_in_at_most_five() {
+    let bar = io::read_mesh(fixtures().join("bar5000.obj")).unwrap();
+    let (bar_idx, bar_targets) = read_constraints(&fixtures().join("bar5000.txt"));
+    for (name, mesh, idx, targets) in [
+        ("survey bar", survey("bar")),
+        ("survey cactus", survey("cactus")),
+        ("bar5000", (bar, bar_idx, bar_targets)),
+    ]
+    .into_iter()
+    .map(|(n, (m, i, t))| (n, m, i, t))
+    {
+        let solver = ArapSolver::new(
+            ops(&mesh, ArapEnergy::Spokes),
+            &[Handle::hard(idx)],
+            Parallelism::Sequential,
+        )
+        .unwrap();
+        let mut t = solver.targets();
+        t.set_positions(0, &targets).unwrap();
+        let run = |acceleration, initial_guess| {
+            let params = ArapParams {
+                max_iterations: 10,
+                tolerance: 0.0,
+                acceleration,
+                initial_guess,
+                ..Default::default()
+            };
+            let mut ws = solver.workspace(&params);
+            let mut x = mesh.positions().to_vec();
+            solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+            ws.energies().to_vec()
+        };
+        let plain = run(None, InitialGuess::Positions);
+        let goal = plain[10];
+        for (acceleration, init, most) in [
+            (
+                Some(Acceleration::DEFAULT),
+                InitialGuess::PropagatedRotations,
+                5,
+            ),
+            (Some(Acceleration::DEFAULT), InitialGuess::Positions, 7),
+            (
+                Some(Acceleration::Anderson { history: 5 }),
+                InitialGuess::Positions,
+                8,
+            ),
+        ] {
+            let fast = run(acceleration, init);
+            let reached = fast.iter().position(|&e| e <= goal).unwrap_or(usize::MAX);
+            eprintln!(
+                "{name} {acceleration:?} {init:?}: reached plain@10 = {goal:.4} at iteration {reached}"
+            );
+            assert!(
+                reached <= most,
+                "{name} {acceleration:?} {init:?}: energies {fast:?}, goal {goal}"
+            );
+        }
+    }
+}
+
+#[test]
+fn welded_seams_stay_closed() {
+    // the Fox is split along its UV seams: 1728 glTF vertices, fewer distinct positions
+    let data = io::read_mesh_data(shared_data().join("gltf/Fox.glb")).unwrap();
+    let welded = WeldedMesh::with_default_tolerance(&data.positions, &data.triangles).unwrap();
+    assert!(
+        welded.mesh().vertex_count() < data.positions.len(),
+        "the Fox should have seams"
+    );
+    let (low, high) = ends(welded.mesh(), 0.15);
+    let solver = ArapSolver::new(
+        ops(welded.mesh(), ArapEnergy::Spokes),
+        &[Handle::hard(low), Handle::hard(high)],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let mut t = solver.targets();
+    let lift = welded.mesh().bounding_box_diagonal() * 0.2;
+    t.set_transform(1, &Affine3A::from_translation(Vec3::new(0.0, lift, 0.0)))
+        .unwrap();
+    let params = ArapParams::default();
+    let mut ws = solver.workspace(&params);
+    let mut x = welded.mesh().positions().to_vec();
+    solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    let mut out = data.positions.clone();
+    welded.scatter(&x, &mut out);
+    let mut moved = 0;
+    for (i, j) in
+        (0..data.positions.len()).flat_map(|i| (i + 1..data.positions.len()).map(move |j| (i, j)))
+    {
+        if data.positions[i] == data.positions[j] {
+            assert_eq!(out[i], out[j], "seam copies {i} and {j} tore apart");
+        }
+    }
+    for (a, b) in out.iter().zip(&data.positions) {
+        if a.distance(*b) > 1e-3 * lift {
+            moved += 1;
+        }
+    }
+    assert!(moved > data.positions.len() / 4);
+}
+
+#[test]
+fn every_awkward_mesh_is_solved_or_rejected_with_a_typed_error() {
+    let dir = shared_data().join("meshes/awkward");
+    let mut entries: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    entries.sort();
+    assert!(entries.len() >= 10);
+    for path in entries {
+        let data = match io::read_mesh_data(&path) {
+            Ok(d) => d,
+            Err(e) => {
+                eprintln!("{}: rejected: {e}", path.display());
+                continue;
+            }
+        };
+        let welded = match WeldedMesh::with_default_tolerance(&data.positions, &data.triangles) {
+            Ok(w) => w,
+            Err(e) => {
+                eprintln!("{}: rejected: {e}", path.display());
+                continue;
+            }
+        };
+        let mesh = welded.mesh();
+        let (low, high) = ends(mesh, 0.2);
+        for energy in ENERGIES {
+            let ops = ops(mesh, energy);
+            let solver = ArapSolver::new(
+                ops,
+                &[Handle::hard(low.clone()), Handle::hard(high.clone())],
+                Parallelism::Sequential,
+            )
+            .unwrap();
+            let mut t = solver.targets();
+            t.set_rigid(
+                1,
+                Quat::from_rotation_z(0.5),
+                mesh.positions()[high[0] as usize],
+                Vec3::splat(0.1 * mesh.bounding_box_diagonal()),
+            )
+            .unwrap();
+            let params = ArapParams {
+                max_iterations: 8,
+                tolerance: 0.0,
+                acceleration: Some(Acceleration::DEFAULT),
+                ..Default::default()
+            };
+            let mut ws = solver.workspace(&params);
+            let mut x = mesh.positions().to_vec();
+            let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+            assert!(report.energy.is_finite(), "{}", path.display());
+            assert!(
+                x.iter().all(|p| p.is_finite()),
+                "{} {energy:?}: non-finite output",
+                path.display()
+            );
+        }
+        eprintln!(
+            "{}: solved ({} vertices, {} components)",
+            path.display(),
+            mesh.vertex_count(),
+            mesh.diagnose().component_count
+        );
+    }
+}
+
+#[test]
+fn components_without_handles_keep_their_rest_shape() {
+    let mesh = io::read_mesh(shared_data().join("meshes/awkward/platonic_shelf.obj")).unwrap();
+    let (labels, count) = mesh.connected_components();
+    assert_eq!(count, 5);
+    let first: Vec<u32> = (0..mesh.vertex_count() as u32)
+        .filter(|&v| labels[v as usize] == 0)
+        .collect();
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::Spokes),
+        &[Handle::hard(first[..2].to_vec())],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    assert_eq!(
+        solver.pinned_vertex_count(),
+        mesh.vertex_count() - first.len()
+    );
+    let mut t = solver.targets();
+    t.set_transform(0, &Affine3A::from_translation(Vec3::X))
+        .unwrap();
+    let params = ArapParams::default();
+    let mut ws = solver.workspace(&params);
+    let mut x: Vec<Vec3> = mesh.positions().iter().map(|p| *p + Vec3::Y).collect(); // a bad warm start
+    solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    for v in 0..mesh.vertex_count() {
+        if labels[v] != 0 {
+            assert_eq!(
+                x[v],
+                mesh.positions()[v],
+                "vertex {v} of a free component moved"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_rotated_handle_rotates_its_region() {
+    let (mesh, _, _) = survey("bar");
+    let (low, high) = ends(&mesh, 0.1);
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::Spokes),
+        &[Handle::hard(low), Handle::hard(high.clone())],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let mut t = solver.targets();
+    let pivot = high
+        .iter()
+        .map(|&v| mesh.positions()[v as usize])
+        .sum::<Vec3>()
+        / high.len() as f32;
+    let q = Quat::from_rotation_z(1.0);
+    t.set_rigid(1, q, pivot, Vec3::ZERO).unwrap();
+    let params = ArapParams {
+        max_iterations: 30,
+        ..Default::default()
+    };
+    let mut ws = solver.workspace(&params);
+    let mut x = mesh.positions().to_vec();
+    solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    let mut angles = Vec::new();
+    for &v in &high {
+        let expected = pivot + q * (mesh.positions()[v as usize] - pivot);
+        assert!(x[v as usize].distance(expected) < 1e-5);
+        angles.push(ws.rotation(v as usize).angle_between(q));
+    }
+    angles.sort_by(f32::total_cmp);
+    // the handle's own cells are rotated with it (its border cells also see the free region)
+    assert!(
+        angles[angles.len() / 2] < 0.02,
+        "median angle {}",
+        angles[angles.len() / 2]
+    );
+}
+
+#[test]
+fn stiff_soft_handles_approach_hard_ones() {
+    let (mesh, idx, targets) = survey("cactus");
+    let solve = |handle: Handle| {
+        let solver = ArapSolver::new(
+            ops(&mesh, ArapEnergy::Spokes),
+            &[handle],
+            Parallelism::Sequential,
+        )
+        .unwrap();
+        let mut t = solver.targets();
+        t.set_positions(0, &targets).unwrap();
+        let params = ArapParams {
+            max_iterations: 10,
+            tolerance: 0.0,
+            ..Default::default()
+        };
+        let mut ws = solver.workspace(&params);
+        let mut x = mesh.positions().to_vec();
+        solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+        x
+    };
+    let hard = solve(Handle::hard(idx.clone()));
+    let weak = solve(Handle::soft(idx.clone(), 1.0));
+    let stiff = solve(Handle::soft(idx.clone(), 1e5));
+    let d_stiff = max_relative_distance(&stiff, &hard, mesh.positions());
+    let d_weak = max_relative_distance(&weak, &hard, mesh.positions());
+    assert!(d_stiff < 1e-3, "{d_stiff}");
+    assert!(d_weak > 10.0 * d_stiff, "{d_weak} vs {d_stiff}");
+}
+
+#[test]
+fn tolerance_stops_early_and_warm_start_converges_faster() {
+    let (mesh, idx, targets) = survey("cactus");
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::Spokes),
+        &[Handle::hard(idx)],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let mut t = solver.targets();
+    t.set_positions(0, &targets).unwrap();
+    let params = ArapParams {
+        max_iterations: 200,
+        tolerance: 1e-2,
+        ..Default::default()
+    };
+    let mut ws = solver.workspace(&params);
+    let mut x = mesh.positions().to_vec();
+    let first = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    assert_eq!(first.stop, StopReason::Converged);
+    assert!(first.iterations < 200);
+    // next frame, same targets: warm-started from the previous result
+    let second = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    assert!(second.iterations < first.iterations);
+    // (positions round-trip through f32 between frames)
+    assert!(second.initial_energy <= first.energy * (1.0 + 1e-5));
+}
+
+#[test]
+fn bad_input_is_a_typed_error_and_changes_nothing() {
+    let (mesh, idx, _) = survey("cactus");
+    let n = mesh.vertex_count();
+    let o = ops(&mesh, ArapEnergy::Spokes);
+    let err = |h: &[Handle]| ArapSolver::new(o.clone(), h, Parallelism::Sequential).unwrap_err();
+    assert!(matches!(
+        err(&[Handle::hard(vec![n as u32])]),
+        ArapError::HandleVertexOutOfRange { handle: 0, .. }
+    ));
+    assert!(matches!(
+        err(&[Handle::hard(vec![1, 2]), Handle::hard(vec![2])]),
+        ArapError::OverlappingHandles {
+            vertex: 2,
+            first: 0,
+            second: 1
+        }
+    ));
+    assert!(matches!(
+        err(&[Handle::soft(vec![1], f64::NAN)]),
+        ArapError::InvalidSoftWeight { .. }
+    ));
+    assert!(matches!(
+        err(&[Handle::soft(vec![1], 0.0)]),
+        ArapError::InvalidSoftWeight { .. }
+    ));
+    assert!(matches!(
+        err(&[Handle::hard(Vec::new())]),
+        ArapError::EmptyHandle { handle: 0 }
+    ));
+    assert!(matches!(
+        ArapOperators::new(
+            &mesh,
+            ArapOptions {
+                energy: ArapEnergy::SmoothRotations { alpha: -1.0 },
+                ..Default::default()
+            }
+        ),
+        Err(ArapError::InvalidAlpha(_))
+    ));
+
+    let solver = ArapSolver::new(
+        o.clone(),
+        &[Handle::hard(idx.clone())],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let params = ArapParams::default();
+    let mut ws = solver.workspace(&params);
+    let mut t = solver.targets();
+    let mut bad = t.get(0).unwrap().to_vec();
+    bad[3].y = f32::NAN;
+    t.set_positions(0, &bad).unwrap();
+    let mut x = mesh.positions().to_vec();
+    let before = x.clone();
+    let e = solver.solve(&t, &mut x, &mut ws, &params).unwrap_err();
+    assert!(
+        matches!(e, ArapError::NonFiniteTarget { handle: 0, vertex, .. } if vertex == idx[3]),
+        "{e}"
+    );
+    assert_eq!(x, before);
+    let e = solver
+        .solve(&solver.targets(), &mut x[..10].to_vec(), &mut ws, &params)
+        .unwrap_err();
+    assert!(matches!(e, ArapError::LengthMismatch { .. }));
+    let other = ArapSolver::new(o, &[Handle::hard(idx)], Parallelism::Sequential).unwrap();
+    let e = other
+        .solve(&solver.targets(), &mut x, &mut ws, &params)
+        .unwrap_err();
+    assert!(matches!(e, ArapError::ForeignBuffer(_)));
+    assert!(t.set_positions(0, &bad[..2]).is_err());
+    assert!(t.set_positions(5, &bad).is_err());
+}
