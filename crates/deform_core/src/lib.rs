@@ -16,6 +16,8 @@
 //! Public positions are glam `Vec3` (`f32`, the same type Bevy uses); everything numerical is
 //! computed in `f64`.
 #![warn(missing_docs)]
+// index loops read better than iterator chains in the small dense kernels here
+#![allow(clippy::needless_range_loop)]
 
 pub mod arap;
 pub mod io;

@@ -46,6 +46,65 @@ pub fn fit_rotation(c: DMat3) -> (DMat3, f64) {
     (r, trace)
 }
 
+/// [`fit_rotation`] warm-started from `guess` (typically the previous iteration's rotation):
+/// Müller et al.'s iteration (2016, "A Robust Method to Extract the Rotational Part of
+/// Deformations") `R ← exp(ω) R`, `ω = Σ_k r_k × c_k / (|Σ_k r_k · c_k| + ε)` over the columns
+/// of `R` and `c`, which climbs `tr(Rᵀ c)` without ever leaving the rotations. A handful of
+/// steps reach round-off from a warm start; when 24 are not enough (a cold start far from the
+/// answer, or a nearly degenerate `c`) the exact decomposition is used instead.
+pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
+    let scale = c
+        .x_axis
+        .abs()
+        .max(c.y_axis.abs())
+        .max(c.z_axis.abs())
+        .max_element();
+    if scale == 0.0 || !scale.is_finite() {
+        return (DMat3::IDENTITY, 0.0);
+    }
+    let cn = c * (1.0 / scale);
+    let mut q = DQuat::from_mat3(&guess);
+    if !q.is_finite() || (q.length_squared() - 1.0).abs() > 1e-6 {
+        return fit_rotation(c);
+    }
+    for _ in 0..24 {
+        let r = DMat3::from_quat(q);
+        let omega = (r.x_axis.cross(cn.x_axis)
+            + r.y_axis.cross(cn.y_axis)
+            + r.z_axis.cross(cn.z_axis))
+            / ((r.x_axis.dot(cn.x_axis) + r.y_axis.dot(cn.y_axis) + r.z_axis.dot(cn.z_axis)).abs()
+                + 1e-9);
+        let angle = omega.length();
+        if angle < 1e-11 {
+            // a fixed point: S = Rᵀc is symmetric. It is the maximum only if no half-turn about
+            // an eigenvector of S raises the trace, that is λ_i + λ_j ≥ 0 for every pair, that is
+            // tr(S)·I − S is positive semi-definite; saddles are left to the exact method.
+            if is_maximum(r.transpose() * cn) {
+                return (r, trace_at_b(r, c));
+            }
+            break;
+        }
+        q = (DQuat::from_axis_angle(omega / angle, angle) * q).normalize();
+    }
+    fit_rotation(c)
+}
+
+/// Whether `tr(S)·I − S` (S symmetrised) is positive semi-definite, by its principal minors.
+fn is_maximum(s: DMat3) -> bool {
+    let s = (s + s.transpose()) * 0.5;
+    let m = DMat3::from_diagonal(DVec3::splat(s.x_axis.x + s.y_axis.y + s.z_axis.z)) - s;
+    let a = m.to_cols_array_2d();
+    let eps = -1e-9;
+    let minor = |i: usize, j: usize| a[i][i] * a[j][j] - a[i][j] * a[j][i];
+    a[0][0] >= eps
+        && a[1][1] >= eps
+        && a[2][2] >= eps
+        && minor(0, 1) >= eps
+        && minor(0, 2) >= eps
+        && minor(1, 2) >= eps
+        && m.determinant() >= eps
+}
+
 /// `tr(Aᵀ B)`, the Frobenius inner product.
 #[inline]
 pub fn trace_at_b(a: DMat3, b: DMat3) -> f64 {
@@ -63,7 +122,8 @@ pub fn symmetric_eigen(a: DMat3) -> (DMat3, DVec3) {
     }
     for _sweep in 0..32 {
         let off = m[0][1] * m[0][1] + m[0][2] * m[0][2] + m[1][2] * m[1][2];
-        if off <= (1e-17 * norm) * (1e-17 * norm) {
+        // quadratic convergence: about four sweeps reach round-off
+        if off <= (1e-15 * norm) * (1e-15 * norm) {
             break;
         }
         for (p, q) in [(0usize, 1usize), (0, 2), (1, 2)] {
@@ -136,6 +196,59 @@ mod tests {
             );
             assert!((tr - s.element_sum()).abs() < 1e-10);
         }
+    }
+
+    #[test]
+    fn warm_start_agrees_with_the_exact_fit() {
+        let mut seed = 99u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        for k in 0..500 {
+            let c = DMat3::from_cols_array(&std::array::from_fn(|_| rnd()));
+            let (exact, te) = fit_rotation(c);
+            // a guess near the answer, and sometimes a poor one
+            let guess = if k % 3 == 0 {
+                DMat3::IDENTITY
+            } else {
+                exact * DMat3::from_rotation_x(0.2 * rnd())
+            };
+            let (warm, tw) = fit_rotation_from(c, guess);
+            assert!(
+                (tw - te).abs() < 1e-9 * te.abs().max(1.0),
+                "{k}: {tw} vs {te}"
+            );
+            assert!(
+                (warm - exact)
+                    .to_cols_array()
+                    .iter()
+                    .all(|x| x.abs() < 1e-6),
+                "{k}"
+            );
+        }
+        // planar (rank-2) covariance, as on a flat one-ring
+        let r0 = DMat3::from_rotation_z(0.7);
+        let c = r0 * DMat3::from_diagonal(DVec3::new(2.0, 1.0, 0.0));
+        let (w, _) = fit_rotation_from(c, DMat3::IDENTITY);
+        assert!((w - r0).to_cols_array().iter().all(|x| x.abs() < 1e-9));
+    }
+
+    #[test]
+    fn saddle_guess_is_not_taken_for_the_maximum() {
+        // c = diag(3, 2, 1): R = diag(1, -1, -1) is a fixed point (a saddle) of the iteration
+        let c = DMat3::from_diagonal(DVec3::new(3.0, 2.0, 1.0));
+        let saddle = DMat3::from_diagonal(DVec3::new(1.0, -1.0, -1.0));
+        let (r, tr) = fit_rotation_from(c, saddle);
+        assert!(
+            (r - DMat3::IDENTITY)
+                .to_cols_array()
+                .iter()
+                .all(|x| x.abs() < 1e-9)
+        );
+        assert!((tr - 6.0).abs() < 1e-9);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use super::lbfgs::{LbfgsState, dot};
 use super::operators::ArapOperators;
 use super::{Acceleration, ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::{CholeskyFactor, Parallelism};
-use crate::rotation::{fit_rotation, trace_at_b};
+use crate::rotation::{fit_rotation, fit_rotation_from, trace_at_b};
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
 
@@ -222,7 +222,7 @@ impl ArapSolver {
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
     pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
         let n = self.ops.vertex_count();
-        let req = self.factor.solve_scratch(3, params.parallelism);
+        let req = self.factor.solve_scratch(3, Parallelism::Sequential);
         ArapWorkspace {
             solver_id: self.id,
             x: vec![DVec3::ZERO; n],
@@ -236,7 +236,6 @@ impl ArapSolver {
             rot_trial: vec![DMat3::IDENTITY; n],
             rhs: vec![0.0; 3 * n],
             stack: MemBuffer::new(req),
-            stack_par: params.parallelism,
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(params.max_iterations + 1),
             seconds: Vec::with_capacity(params.max_iterations),
@@ -284,7 +283,7 @@ impl ArapSolver {
                 });
             }
         }
-        ws.ensure(self, params);
+        ws.ensure(params);
 
         let t = &targets.targets;
         for (x, p) in ws.x.iter_mut().zip(positions.iter()) {
@@ -501,7 +500,7 @@ impl ArapSolver {
         state.second_loop(flat_mut(&mut ws.g));
         let mut slope = -dot(flat(&ws.f), flat(&ws.g));
         let quasi_newton = state_len_positive(state);
-        if !(slope < 0.0) || !slope.is_finite() {
+        if slope >= 0.0 || !slope.is_finite() {
             // not a descent direction: forget the memory, take the local/global step
             state.clear();
             ws.g.copy_from_slice(&ws.f);
@@ -585,10 +584,14 @@ impl ArapSolver {
         copy_from_columns(cols, v);
     }
 
-    fn solve_columns(&self, cols: &mut [f64], stack: &mut MemBuffer, par: Parallelism) {
+    /// Back-substitution on three columns. Always on one thread: the supernodal triangular
+    /// solve is bound by reading the factor once for all three columns, and faer's parallel
+    /// solve was measured 40x slower on two cores (bar 20k: 125 ms against 2.9 ms).
+    fn solve_columns(&self, cols: &mut [f64], stack: &mut MemBuffer, _par: Parallelism) {
         let n = cols.len() / 3;
         let mat = MatMut::from_column_major_slice_mut(cols, n, 3);
-        self.factor.solve_in_place(mat, par, MemStack::new(stack));
+        self.factor
+            .solve_in_place(mat, Parallelism::Sequential, MemStack::new(stack));
     }
 
     /// `Σ_soft κ d ‖x − t‖²`.
@@ -692,7 +695,7 @@ pub(crate) fn local_step(
                 c += prev[j as usize] * (2.0 * sw * w);
             }
         }
-        let (fitted, _) = fit_rotation(c);
+        let (fitted, _) = fit_rotation_from(c, prev[i]);
         *r = fitted;
         deformed + ops.rest_energy[i] - 2.0 * trace_at_b(fitted, data)
     };
@@ -881,7 +884,6 @@ pub struct ArapWorkspace {
     rot_trial: Vec<DMat3>,
     rhs: Vec<f64>,
     stack: MemBuffer,
-    stack_par: Parallelism,
     accel: AccelState,
     energies: Vec<f64>,
     seconds: Vec<f64>,
@@ -899,11 +901,7 @@ impl std::fmt::Debug for ArapWorkspace {
 
 impl ArapWorkspace {
     /// Re-sizes whatever does not fit `params` (allocates only when they grew or changed).
-    fn ensure(&mut self, solver: &ArapSolver, params: &ArapParams) {
-        if self.stack_par != params.parallelism {
-            self.stack = MemBuffer::new(solver.factor.solve_scratch(3, params.parallelism));
-            self.stack_par = params.parallelism;
-        }
+    fn ensure(&mut self, params: &ArapParams) {
         if !self.accel.fits(params.acceleration, self.x.len()) {
             self.accel = AccelState::new(params.acceleration, self.x.len());
         }

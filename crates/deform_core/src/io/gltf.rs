@@ -225,7 +225,6 @@ pub fn to_bytes(
         let b = add_vec3(&mut bin, &dn, false);
         target_json.push(format!("{{\"POSITION\":{a},\"NORMAL\":{b}}}"));
     }
-    drop(add_vec3);
     let idx_offset = bin.len();
     for t in triangles {
         for i in t {
@@ -274,10 +273,10 @@ pub fn to_bytes(
         return Ok(json.into_bytes());
     }
     let mut json = json.into_bytes();
-    while json.len() % 4 != 0 {
+    while !json.len().is_multiple_of(4) {
         json.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + json.len() + 8 + bin.len();

@@ -1,0 +1,198 @@
+//! End-to-end tests of the `deform` binary.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn deform() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_deform"))
+}
+
+fn fixtures() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deform_core/tests/fixtures")
+}
+
+fn shared() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("deform-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn obj_lines(path: &Path, prefix: &str) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with(prefix))
+        .map(str::to_owned)
+        .collect()
+}
+
+#[test]
+fn arap_writes_the_mesh_in_input_order_and_a_report() {
+    let out = tmp("bar.obj");
+    let report = tmp("bar.json");
+    let status = deform()
+        .args(["arap", "--mesh"])
+        .arg(fixtures().join("bar5000.obj"))
+        .arg("--constraints")
+        .arg(fixtures().join("bar5000.txt"))
+        .args(["--iterations", "6", "--threads", "1", "-o"])
+        .arg(&out)
+        .arg("--report")
+        .arg(&report)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert_eq!(
+        obj_lines(&out, "f "),
+        obj_lines(&fixtures().join("bar5000.obj"), "f ")
+    );
+    assert_eq!(obj_lines(&out, "v ").len(), 5204);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["vertex_count"], 5204);
+    assert_eq!(r["triangle_count"], 10404);
+    assert_eq!(r["iterations"], 6);
+    let e: Vec<f64> = r["energies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(e.len(), 7);
+    assert!(e.windows(2).all(|w| w[1] <= w[0]));
+    assert_eq!(r["per_iteration_seconds"].as_array().unwrap().len(), 6);
+    assert!(r["precompute_seconds"].as_f64().unwrap() > 0.0);
+    // the constrained vertices are at their targets
+    let targets = std::fs::read_to_string(fixtures().join("bar5000.txt")).unwrap();
+    let verts = obj_lines(&out, "v ");
+    for line in targets.lines().filter(|l| !l.starts_with('#')).take(50) {
+        let t: Vec<f64> = line
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        let v: Vec<f64> = verts[t[0] as usize]
+            .split_whitespace()
+            .skip(1)
+            .map(|x| x.parse().unwrap())
+            .collect();
+        for k in 0..3 {
+            assert!((v[k] - t[k + 1]).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn accelerated_and_other_energies_run() {
+    for extra in [
+        &["--accelerate"][..],
+        &["--energy", "spokes-and-rims", "--accelerator", "anderson"],
+        &[
+            "--energy",
+            "smooth-rotations",
+            "--alpha",
+            "0.05",
+            "--weights",
+            "clamped",
+        ],
+    ] {
+        let out = tmp("acc.obj");
+        let st = deform()
+            .args(["arap", "--mesh"])
+            .arg(fixtures().join("bar5000_jit.obj"))
+            .arg("--constraints")
+            .arg(fixtures().join("bar5000_jit.txt"))
+            .args(extra)
+            .arg("-o")
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(st.success(), "{extra:?}");
+    }
+}
+
+#[test]
+fn gltf_input_with_seams_gives_a_closed_obj() {
+    let fox = shared().join("gltf/Fox.glb");
+    let cons = tmp("fox.txt");
+    std::fs::write(&cons, "0 0 0 0\n1 0 10 0\n").unwrap();
+    let out = tmp("fox.obj");
+    let st = deform()
+        .args(["arap", "--mesh"])
+        .arg(&fox)
+        .arg("--constraints")
+        .arg(&cons)
+        .arg("-o")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let data = deform_core_read(&fox);
+    let verts = obj_lines(&out, "v ");
+    assert_eq!(verts.len(), data.len());
+    // vertices that coincide in the file still coincide
+    let mut seen = std::collections::HashMap::new();
+    for (i, p) in data.iter().enumerate() {
+        if let Some(&j) = seen.get(p) {
+            assert_eq!(verts[i], verts[j], "seam copies {i} and {j} differ");
+        } else {
+            seen.insert(*p, i);
+        }
+    }
+}
+
+fn deform_core_read(path: &Path) -> Vec<[u32; 3]> {
+    // bit patterns of positions, to compare exactly
+    deform_core::io::read_mesh_data(path)
+        .unwrap()
+        .positions
+        .iter()
+        .map(|p| p.to_array().map(f32::to_bits))
+        .collect()
+}
+
+fn fails_cleanly(args: &[&str], mesh: &Path, constraints_text: &str, expect: &str) {
+    let cons = tmp(&format!("bad{}.txt", expect.len()));
+    std::fs::write(&cons, constraints_text).unwrap();
+    let out = tmp(&format!("never{}.obj", expect.len()));
+    let _ = std::fs::remove_file(&out);
+    let o = deform()
+        .args(["arap", "--mesh"])
+        .arg(mesh)
+        .arg("--constraints")
+        .arg(&cons)
+        .args(args)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    assert!(err.contains(expect), "{err} should mention {expect}");
+    assert!(!out.exists(), "output written despite the error");
+}
+
+#[test]
+fn bad_input_is_a_one_line_error_and_writes_nothing() {
+    let bar = fixtures().join("bar5000.obj");
+    fails_cleanly(&[], &tmp("missing.obj"), "0 0 0 0\n", "missing.obj");
+    fails_cleanly(
+        &[],
+        &fixtures().join("README.md"),
+        "0 0 0 0\n",
+        "unsupported mesh format",
+    );
+    fails_cleanly(&[], &bar, "99999 0 0 0\n", "out of range");
+    fails_cleanly(&[], &bar, "0 nan 0 0\n", "not finite");
+    fails_cleanly(&[], &bar, "0 1 2\n", "line 1");
+    let broken = tmp("broken.obj");
+    std::fs::write(&broken, "v 0 0 0\nv 1 0 0\nf 1 2 3\n").unwrap();
+    fails_cleanly(&[], &broken, "0 0 0 0\n", "line 3");
+    let nan = tmp("nan.obj");
+    std::fs::write(&nan, "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    fails_cleanly(&[], &nan, "0 0 0 0\n", "vertex 1");
+}
