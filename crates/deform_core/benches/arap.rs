@@ -1,1 +1,162 @@
-fn main() {}
+//! ARAP precompute and per-iteration cost on generated bars (20k, 80k vertices) and the
+//! armadillo (`shared/data`), one thread and both cores. Per-iteration figures are the
+//! `10 iterations` benchmark divided by 10 (it also pays one extra local step).
+//!
+//! `cargo bench -p deform_core --bench arap`; the side-by-side table against libigl comes from
+//! `benches/peers.sh`.
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Duration;
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use deform_core::TriMesh;
+use deform_core::arap::{
+    Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle, HandleTargets,
+};
+use deform_core::glam::{Quat, Vec3};
+use deform_core::linalg::Parallelism;
+
+fn meshes() -> Vec<(&'static str, TriMesh)> {
+    let mut v = vec![
+        ("bar20k", deform_core::shapes::box_bar_with_vertices(20_000)),
+        ("bar80k", deform_core::shapes::box_bar_with_vertices(80_000)),
+    ];
+    let armadillo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/meshes/armadillo_remeshed.obj");
+    if let Ok(m) = deform_core::io::read_mesh(&armadillo) {
+        v.push(("armadillo", m));
+    }
+    v
+}
+
+/// Bottom 5 % pinned, top 5 % turned 90° about the long axis and pushed sideways.
+fn handles(mesh: &TriMesh) -> (Vec<Handle>, Box<dyn Fn(&mut HandleTargets)>) {
+    let (lo, hi) = mesh.bounding_box();
+    let ext = hi - lo;
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
+    let (mut low, mut high) = (Vec::new(), Vec::new());
+    for (i, p) in mesh.positions().iter().enumerate() {
+        let s = (p[axis] - lo[axis]) / ext[axis];
+        if s <= 0.05 {
+            low.push(i as u32);
+        } else if s >= 0.95 {
+            high.push(i as u32);
+        }
+    }
+    let pivot = high
+        .iter()
+        .map(|&v| mesh.positions()[v as usize])
+        .sum::<Vec3>()
+        / high.len() as f32;
+    let mut dir = Vec3::ZERO;
+    dir[axis] = 1.0;
+    let side = ext.length() * 0.2;
+    let set = move |t: &mut HandleTargets| {
+        t.set_rigid(
+            1,
+            Quat::from_axis_angle(dir, std::f32::consts::FRAC_PI_2),
+            pivot,
+            Vec3::new(side, 0.0, 0.0).max(Vec3::ZERO),
+        )
+        .unwrap();
+    };
+    (vec![Handle::hard(low), Handle::hard(high)], Box::new(set))
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("arap");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(8))
+        .warm_up_time(Duration::from_secs(1));
+    for (name, mesh) in meshes() {
+        let (hs, set) = handles(&mesh);
+        group.bench_function(BenchmarkId::new("precompute", name), |b| {
+            b.iter(|| {
+                let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+                black_box(ArapSolver::new(ops, &hs, Parallelism::Sequential).unwrap())
+            })
+        });
+        let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+        let solver = ArapSolver::new(ops, &hs, Parallelism::Sequential).unwrap();
+        let mut targets = solver.targets();
+        set(&mut targets);
+        for (label, par, acceleration) in [
+            ("10_iterations_1_thread", Parallelism::Sequential, None),
+            ("10_iterations_2_threads", Parallelism::Rayon(0), None),
+            (
+                "10_iterations_lbfgs_1_thread",
+                Parallelism::Sequential,
+                Some(Acceleration::DEFAULT),
+            ),
+        ] {
+            let params = ArapParams {
+                max_iterations: 10,
+                tolerance: 0.0,
+                acceleration,
+                parallelism: par,
+                ..Default::default()
+            };
+            let mut ws = solver.workspace(&params);
+            let mut x = mesh.positions().to_vec();
+            group.bench_function(BenchmarkId::new(label, name), |b| {
+                b.iter(|| {
+                    x.copy_from_slice(mesh.positions());
+                    black_box(solver.solve(&targets, &mut x, &mut ws, &params).unwrap())
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+/// The 3×3 rotation fit on 20k covariances (half of them planar, like flat one-rings), cold and
+/// warm-started from the answer perturbed by 1e-3 rad.
+fn rotation_fit(c: &mut Criterion) {
+    use deform_core::glam::{DMat3, DVec3};
+    use deform_core::rotation::{fit_rotation, fit_rotation_from};
+    let mut seed = 1u64;
+    let mut rnd = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    };
+    let cs: Vec<DMat3> = (0..20_000)
+        .map(|k| {
+            let m = DMat3::from_cols_array(&std::array::from_fn(|_| rnd()));
+            if k % 2 == 0 {
+                DMat3::from_cols(m.x_axis, m.y_axis, DVec3::ZERO)
+            } else {
+                m
+            }
+        })
+        .collect();
+    let guesses: Vec<DMat3> = cs
+        .iter()
+        .map(|m| fit_rotation(*m).0 * DMat3::from_rotation_y(1e-3))
+        .collect();
+    let mut group = c.benchmark_group("rotation_fit_20k");
+    group.bench_function("exact", |b| {
+        b.iter(|| cs.iter().map(|m| fit_rotation(*m).1).sum::<f64>())
+    });
+    group.bench_function("warm_1e-3", |b| {
+        b.iter(|| {
+            cs.iter()
+                .zip(&guesses)
+                .map(|(m, g)| fit_rotation_from(*m, *g).1)
+                .sum::<f64>()
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench, rotation_fit);
+criterion_main!(benches);

@@ -25,6 +25,7 @@ pub mod linalg;
 pub mod mesh;
 pub mod operators;
 pub mod rotation;
+pub mod shapes;
 pub mod weld;
 
 pub use glam;

@@ -46,12 +46,25 @@ pub fn fit_rotation(c: DMat3) -> (DMat3, f64) {
     (r, trace)
 }
 
-/// [`fit_rotation`] warm-started from `guess` (typically the previous iteration's rotation):
-/// Müller et al.'s iteration (2016, "A Robust Method to Extract the Rotational Part of
-/// Deformations") `R ← exp(ω) R`, `ω = Σ_k r_k × c_k / (|Σ_k r_k · c_k| + ε)` over the columns
-/// of `R` and `c`, which climbs `tr(Rᵀ c)` without ever leaving the rotations. A handful of
-/// steps reach round-off from a warm start; when 24 are not enough (a cold start far from the
-/// answer, or a nearly degenerate `c`) the exact decomposition is used instead.
+/// Most warm-started steps before [`fit_rotation_from`] falls back to the exact fit.
+pub const NEWTON_STEPS: usize = 6;
+
+/// A Newton step shorter than this (radians) is taken as the answer; see [`fit_rotation_from`].
+const ACCEPT_STEP: f64 = 1.5e-3;
+
+/// [`fit_rotation`] warm-started from `guess` (typically the previous iteration's rotation).
+///
+/// Newton's method on `f(ω) = tr((exp([ω]×) R)ᵀ c)` over rotation vectors: with `M = c Rᵀ`, the
+/// gradient is `g = Σ_k r_k × c_k` (columns of `R` and `c`) and the Hessian is
+/// `−(tr(M)·I − sym(M))`, so each step solves a 3×3 system and `R ← exp([ω]×) R`. This is Müller
+/// et al.'s rotation extraction (2016) with the full Hessian instead of its scalar `tr(M)`, which
+/// makes convergence quadratic (their step contracts only by about ½ on flat one-rings). Steps
+/// are limited to one radian; when the Hessian is not positive definite, Müller's step is taken.
+/// A step shorter than 1.5e-3 rad inside the basin of the maximum is accepted (its error is of
+/// the order of its square, a few 1e-6 rad) as long as it does not lower the trace; a solve's
+/// rotations become exact as its iterations converge.
+/// A fixed point is checked to be the maximum (not a saddle); without convergence within
+/// [`NEWTON_STEPS`] steps, the exact decomposition is used.
 pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
     let scale = c
         .x_axis
@@ -67,24 +80,46 @@ pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
     if !q.is_finite() || (q.length_squared() - 1.0).abs() > 1e-6 {
         return fit_rotation(c);
     }
-    for _ in 0..24 {
+    for _ in 0..NEWTON_STEPS {
         let r = DMat3::from_quat(q);
-        let omega = (r.x_axis.cross(cn.x_axis)
-            + r.y_axis.cross(cn.y_axis)
-            + r.z_axis.cross(cn.z_axis))
-            / ((r.x_axis.dot(cn.x_axis) + r.y_axis.dot(cn.y_axis) + r.z_axis.dot(cn.z_axis)).abs()
-                + 1e-9);
+        let g = r.x_axis.cross(cn.x_axis) + r.y_axis.cross(cn.y_axis) + r.z_axis.cross(cn.z_axis);
+        let m = cn * r.transpose();
+        let tr = m.x_axis.x + m.y_axis.y + m.z_axis.z;
+        let h = DMat3::from_diagonal(DVec3::splat(tr)) - (m + m.transpose()) * 0.5;
+        // Sylvester: H positive definite means R is in the basin of the maximum
+        let tiny = 1e-9 * tr.abs().max(1e-300);
+        let definite = h.x_axis.x > tiny
+            && h.x_axis.x * h.y_axis.y - h.x_axis.y * h.y_axis.x > tiny * tiny
+            && h.determinant() > tiny * tiny * tiny;
+        let mut omega = if definite {
+            h.inverse() * g
+        } else {
+            g / (tr.abs() + 1e-9)
+        };
         let angle = omega.length();
-        if angle < 1e-11 {
-            // a fixed point: S = Rᵀc is symmetric. It is the maximum only if no half-turn about
-            // an eigenvector of S raises the trace, that is λ_i + λ_j ≥ 0 for every pair, that is
-            // tr(S)·I − S is positive semi-definite; saddles are left to the exact method.
-            if is_maximum(r.transpose() * cn) {
+        if angle < 1e-10 {
+            // a fixed point: it is the maximum only if tr(S)·I − S is positive semi-definite
+            if definite || is_maximum(r.transpose() * cn) {
                 return (r, trace_at_b(r, c));
             }
             break;
         }
-        q = (DQuat::from_axis_angle(omega / angle, angle) * q).normalize();
+        if angle > 1.0 {
+            omega /= angle;
+        }
+        // exp(ω) as the quaternion (ω/2, 1) normalised: no trigonometry, the same axis, an
+        // angle of 2·atan(|ω|/2) (exact to third order)
+        let half = omega * 0.5;
+        q = (DQuat::from_xyzw(half.x, half.y, half.z, 1.0) * q).normalize();
+        if definite && angle < ACCEPT_STEP {
+            // quadratic convergence: the error after this step is about angle²,
+            // and the step must not lower the trace (so the local step never raises the energy)
+            let r = DMat3::from_quat(q);
+            let trace = trace_at_b(r, cn);
+            if trace >= tr {
+                return (r, trace * scale);
+            }
+        }
     }
     fit_rotation(c)
 }
@@ -112,53 +147,52 @@ pub fn trace_at_b(a: DMat3, b: DMat3) -> f64 {
 }
 
 /// Eigen-decomposition of a symmetric 3×3 matrix by cyclic Jacobi rotations: eigenvectors as the
-/// columns of the returned matrix, eigenvalues in decreasing order.
+/// columns of the returned matrix, eigenvalues in decreasing order. Only the six distinct
+/// entries are updated; about four sweeps reach round-off.
 pub fn symmetric_eigen(a: DMat3) -> (DMat3, DVec3) {
-    let mut m = a.to_cols_array_2d(); // m[col][row]; symmetric, so m[i][j] = a_ij
-    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let norm: f64 = m.iter().flatten().map(|x| x * x).sum::<f64>().sqrt();
-    if norm == 0.0 {
+    // d: diagonal, o = (a01, a02, a12)
+    let mut d = [a.x_axis.x, a.y_axis.y, a.z_axis.z];
+    let mut o = [
+        0.5 * (a.y_axis.x + a.x_axis.y),
+        0.5 * (a.z_axis.x + a.x_axis.z),
+        0.5 * (a.z_axis.y + a.y_axis.z),
+    ];
+    let mut v = [DVec3::X, DVec3::Y, DVec3::Z]; // columns
+    let norm2 =
+        d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + 2.0 * (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]);
+    if norm2 == 0.0 || !norm2.is_finite() {
         return (DMat3::IDENTITY, DVec3::ZERO);
     }
-    for _sweep in 0..32 {
-        let off = m[0][1] * m[0][1] + m[0][2] * m[0][2] + m[1][2] * m[1][2];
-        // quadratic convergence: about four sweeps reach round-off
-        if off <= (1e-15 * norm) * (1e-15 * norm) {
+    // (p, q, r, index of a_pq in o, of a_pr, of a_qr)
+    const PAIRS: [(usize, usize, usize, usize, usize, usize); 3] =
+        [(0, 1, 2, 0, 1, 2), (0, 2, 1, 1, 0, 2), (1, 2, 0, 2, 0, 1)];
+    for _sweep in 0..16 {
+        let off = o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
+        if off <= 1e-30 * norm2 {
             break;
         }
-        for (p, q) in [(0usize, 1usize), (0, 2), (1, 2)] {
-            let apq = m[p][q];
-            if apq == 0.0 {
+        for &(p, q, _r, ipq, ipr, iqr) in &PAIRS {
+            let apq = o[ipq];
+            if apq.abs() <= 1e-300 {
                 continue;
             }
-            let theta = (m[q][q] - m[p][p]) / (2.0 * apq);
+            let theta = (d[q] - d[p]) / (2.0 * apq);
             let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
             let t = if theta == 0.0 { 1.0 } else { t };
-            let cs = 1.0 / (t * t + 1.0).sqrt();
-            let sn = t * cs;
-            // A' = Jᵀ A J with J the rotation in the (p, q) plane
-            for k in 0..3 {
-                let akp = m[k][p];
-                let akq = m[k][q];
-                m[k][p] = cs * akp - sn * akq;
-                m[k][q] = sn * akp + cs * akq;
-            }
-            for k in 0..3 {
-                let apk = m[p][k];
-                let aqk = m[q][k];
-                m[p][k] = cs * apk - sn * aqk;
-                m[q][k] = sn * apk + cs * aqk;
-            }
-            for row in &mut v {
-                let vp = row[p];
-                let vq = row[q];
-                row[p] = cs * vp - sn * vq;
-                row[q] = sn * vp + cs * vq;
-            }
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            d[p] -= t * apq;
+            d[q] += t * apq;
+            o[ipq] = 0.0;
+            let (apr, aqr) = (o[ipr], o[iqr]);
+            o[ipr] = c * apr - s * aqr;
+            o[iqr] = s * apr + c * aqr;
+            let (vp, vq) = (v[p], v[q]);
+            v[p] = vp * c - vq * s;
+            v[q] = vp * s + vq * c;
         }
     }
-    // v[row][col]: eigenvector k is column k
-    let mut pairs = [0usize, 1, 2].map(|k| (m[k][k], DVec3::new(v[0][k], v[1][k], v[2][k])));
+    let mut pairs = [(d[0], v[0]), (d[1], v[1]), (d[2], v[2])];
     pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
     (
         DMat3::from_cols(pairs[0].1, pairs[1].1, pairs[2].1),

@@ -63,3 +63,11 @@ fn spokes_and_rims_matches_libigl() {
         assert!(d < 1e-4, "{m}: {d}");
     }
 }
+
+#[test]
+fn generated_bar_is_identical_to_the_peers_bar() {
+    let ours = deform_core::shapes::box_bar_with_vertices(5000);
+    let theirs = io::read_mesh(fixtures().join("bar5000.obj")).unwrap();
+    assert_eq!(ours.triangles(), theirs.triangles());
+    assert!(max_relative_distance(ours.positions(), theirs.positions(), theirs.positions()) < 1e-7);
+}
