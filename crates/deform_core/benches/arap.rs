@@ -14,7 +14,7 @@ use deform_core::TriMesh;
 use deform_core::arap::{
     Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle, HandleTargets,
 };
-use deform_core::glam::{Quat, Vec3};
+use deform_core::glam::{Affine3A, Quat, Vec3};
 use deform_core::linalg::Parallelism;
 
 fn meshes() -> Vec<(&'static str, TriMesh)> {
@@ -31,7 +31,7 @@ fn meshes() -> Vec<(&'static str, TriMesh)> {
 }
 
 /// Bottom 5 % pinned, top 5 % turned 90° about the long axis and pushed sideways.
-fn handles(mesh: &TriMesh) -> (Vec<Handle>, Box<dyn Fn(&mut HandleTargets)>) {
+fn handles(mesh: &TriMesh) -> (Vec<Handle>, Affine3A) {
     let (lo, hi) = mesh.bounding_box();
     let ext = hi - lo;
     let axis = if ext.x >= ext.y && ext.x >= ext.z {
@@ -57,17 +57,11 @@ fn handles(mesh: &TriMesh) -> (Vec<Handle>, Box<dyn Fn(&mut HandleTargets)>) {
         / high.len() as f32;
     let mut dir = Vec3::ZERO;
     dir[axis] = 1.0;
-    let side = ext.length() * 0.2;
-    let set = move |t: &mut HandleTargets| {
-        t.set_rigid(
-            1,
-            Quat::from_axis_angle(dir, std::f32::consts::FRAC_PI_2),
-            pivot,
-            Vec3::new(side, 0.0, 0.0).max(Vec3::ZERO),
-        )
-        .unwrap();
-    };
-    (vec![Handle::hard(low), Handle::hard(high)], Box::new(set))
+    let side = Vec3::new(ext.length() * 0.2, 0.0, 0.0);
+    let motion = Affine3A::from_translation(pivot + side)
+        * Affine3A::from_quat(Quat::from_axis_angle(dir, std::f32::consts::FRAC_PI_2))
+        * Affine3A::from_translation(-pivot);
+    (vec![Handle::hard(low), Handle::hard(high)], motion)
 }
 
 fn bench(c: &mut Criterion) {
@@ -77,7 +71,7 @@ fn bench(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(8))
         .warm_up_time(Duration::from_secs(1));
     for (name, mesh) in meshes() {
-        let (hs, set) = handles(&mesh);
+        let (hs, motion) = handles(&mesh);
         group.bench_function(BenchmarkId::new("precompute", name), |b| {
             b.iter(|| {
                 let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
@@ -87,7 +81,7 @@ fn bench(c: &mut Criterion) {
         let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
         let solver = ArapSolver::new(ops, &hs, Parallelism::Sequential).unwrap();
         let mut targets = solver.targets();
-        set(&mut targets);
+        targets.set_transform(1, &motion).unwrap();
         for (label, par, acceleration) in [
             ("10_iterations_1_thread", Parallelism::Sequential, None),
             ("10_iterations_2_threads", Parallelism::Rayon(0), None),
