@@ -11,9 +11,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use deform_core::TriMesh;
-use deform_core::arap::{
-    Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle, HandleTargets,
-};
+use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
 use deform_core::glam::{Affine3A, Quat, Vec3};
 use deform_core::linalg::Parallelism;
 
