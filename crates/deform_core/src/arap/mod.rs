@@ -16,6 +16,31 @@
 //!                                      per frame  local/global iterations, no allocation
 //! ```
 //!
+//! ```
+//! use std::sync::Arc;
+//! use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
+//! use deform_core::glam::{Quat, Vec3};
+//! use deform_core::linalg::Parallelism;
+//!
+//! let mesh = deform_core::shapes::box_bar(4, 4); // a 1 × 1 × 4 bar along z
+//! let bottom: Vec<u32> = (0..mesh.vertex_count() as u32).filter(|&v| mesh.positions()[v as usize].z < 0.01).collect();
+//! let top: Vec<u32> = (0..mesh.vertex_count() as u32).filter(|&v| mesh.positions()[v as usize].z > 3.99).collect();
+//!
+//! let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default())?);
+//! let solver = ArapSolver::new(ops, &[Handle::hard(bottom), Handle::hard(top)], Parallelism::Sequential)?;
+//! let params = ArapParams { max_iterations: 20, acceleration: Some(Acceleration::DEFAULT), ..Default::default() };
+//! let mut workspace = solver.workspace(&params);
+//! let mut targets = solver.targets();
+//! let mut positions = mesh.positions().to_vec();
+//!
+//! // twist the top a quarter turn about the bar's axis
+//! targets.set_rigid(1, Quat::from_rotation_z(std::f32::consts::FRAC_PI_2), Vec3::new(0.5, 0.5, 4.0), Vec3::ZERO)?;
+//! let report = solver.solve(&targets, &mut positions, &mut workspace, &params)?;
+//! assert!(report.energy < report.initial_energy);
+//! assert!(workspace.energies().windows(2).all(|e| e[1] <= e[0]));
+//! # Ok::<(), deform_core::arap::ArapError>(())
+//! ```
+//!
 //! An [`ArapOperators`] can be shared (`Arc`) by every solver on the same mesh, and an
 //! [`ArapSolver`] by every instance with the same mesh and handle layout, each with its own
 //! [`ArapWorkspace`].
