@@ -23,6 +23,7 @@ struct Report {
     solver_vertex_count: usize,
     constrained_vertex_count: usize,
     pinned_vertex_count: usize,
+    factor_nonzeros: usize,
     energy: &'static str,
     accelerator: String,
     initial_guess: String,
@@ -162,6 +163,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             solver_vertex_count: welded.mesh().vertex_count(),
             constrained_vertex_count: cons.len(),
             pinned_vertex_count: solver.pinned_vertex_count(),
+            factor_nonzeros: solver.operators().factor_nnz(),
             energy: match args.energy {
                 EnergyArg::Spokes => "spokes",
                 EnergyArg::SpokesAndRims => "spokes-and-rims",

@@ -53,6 +53,10 @@ pub struct ArapSolver {
     held: Vec<(u32, u32)>,
     soft: Vec<(u32, u32, f64)>,
     pinned_count: usize,
+    /// Per vertex, the region of held vertices (connected through mesh edges) it belongs to,
+    /// `u32::MAX` for vertices that are not held.
+    vertex_region: Vec<u32>,
+    region_count: usize,
     factor: CholeskyFactor,
     /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
     values: Vec<f64>,
@@ -165,6 +169,27 @@ impl ArapSolver {
             }
         }
         couplings.sort_unstable_by_key(|c| c.0);
+        // regions of held vertices, for InitialGuess::PropagatedRotations
+        let mut uf = crate::mesh::UnionFind::new(n);
+        let is_held = |v: usize| matches!(roles[v], Role::Hard { .. } | Role::Pinned);
+        for &(v, _) in &held {
+            for &(_, other) in ops.vertex_slots.of(v as usize) {
+                if is_held(other as usize) {
+                    uf.union(v as usize, other as usize);
+                }
+            }
+        }
+        let mut region_of_root = vec![u32::MAX; n];
+        let mut region_count = 0usize;
+        let mut vertex_region = vec![u32::MAX; n];
+        for &(v, _) in &held {
+            let root = uf.find(v as usize);
+            if region_of_root[root] == u32::MAX {
+                region_of_root[root] = region_count as u32;
+                region_count += 1;
+            }
+            vertex_region[v as usize] = region_of_root[root];
+        }
         let factor = CholeskyFactor::new(&ops.symbolic, &values, par)?;
         Ok(Self {
             id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
@@ -175,6 +200,8 @@ impl ArapSolver {
             held,
             soft,
             pinned_count,
+            vertex_region,
+            region_count,
             factor,
             values,
         })
@@ -234,6 +261,7 @@ impl ArapSolver {
             rot_cand: vec![DMat3::IDENTITY; n],
             trial: vec![DVec3::ZERO; n],
             rot_trial: vec![DMat3::IDENTITY; n],
+            regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); self.region_count],
             rhs: vec![0.0; 3 * n],
             stack: MemBuffer::new(req),
             accel: AccelState::new(params.acceleration, n),
@@ -374,12 +402,40 @@ impl ArapSolver {
         Ok(report)
     }
 
-    /// The first iteration of [`InitialGuess::PropagatedRotations`]: rotations fitted at the
-    /// start are kept on held vertices and interpolated harmonically elsewhere (the constrained
-    /// Laplacian applied to each rotation column), projected to rotations, then one global
-    /// step. Falls back to a plain iteration when that would be better.
+    /// The first iteration of [`InitialGuess::PropagatedRotations`]: each connected region of
+    /// held vertices gets the rotation that best maps its rest positions onto its targets
+    /// (Kabsch); those rotations are interpolated harmonically over the free vertices (the
+    /// constrained Laplacian applied to each rotation column; soft vertices are pulled towards
+    /// their own fitted rotations), projected to rotations, and one global step is taken with
+    /// them. Falls back to a plain iteration when that would be better.
     fn propagated_iteration(&self, ws: &mut ArapWorkspace, t: &[Vec3], par: Parallelism) -> f64 {
         let n = self.ops.vertex_count();
+        let rest = &self.ops.rest;
+        // per-region Kabsch fit: centroids, then covariance
+        let regions = &mut ws.regions;
+        regions.fill((DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO));
+        for &(v, _) in &self.held {
+            let e = &mut regions[self.vertex_region[v as usize] as usize];
+            e.0 += ws.x[v as usize];
+            e.1 += rest[v as usize];
+            e.2 += 1.0;
+        }
+        for e in regions.iter_mut() {
+            e.0 /= e.2;
+            e.1 /= e.2;
+        }
+        for &(v, _) in &self.held {
+            let e = &mut regions[self.vertex_region[v as usize] as usize];
+            let d = ws.x[v as usize] - e.0;
+            let p = rest[v as usize] - e.1;
+            e.3 += DMat3::from_cols(d * p.x, d * p.y, d * p.z);
+        }
+        for e in regions.iter_mut() {
+            e.3 = fit_rotation(e.3).0;
+        }
+        let boundary = |k: usize, v: u32| -> DVec3 {
+            regions[self.vertex_region[v as usize] as usize].3.col(k)
+        };
         for k in 0..3 {
             let cols = &mut ws.rhs;
             cols.fill(0.0);
@@ -392,13 +448,13 @@ impl ArapSolver {
                 ) = (c.x, c.y, c.z);
             }
             for &(i, c, l) in &self.couplings {
-                let rc = ws.rot[c as usize].col(k) * l;
+                let rc = boundary(k, c) * l;
                 cols[i as usize] -= rc.x;
                 cols[n + i as usize] -= rc.y;
                 cols[2 * n + i as usize] -= rc.z;
             }
             for &(v, _) in &self.held {
-                let c = ws.rot[v as usize].col(k);
+                let c = boundary(k, v);
                 (
                     cols[v as usize],
                     cols[n + v as usize],
@@ -882,6 +938,8 @@ pub struct ArapWorkspace {
     rot_cand: Vec<DMat3>,
     trial: Vec<DVec3>,
     rot_trial: Vec<DMat3>,
+    /// Per held region: target centroid, rest centroid, count, covariance then rotation.
+    regions: Vec<(DVec3, DVec3, f64, DMat3)>,
     rhs: Vec<f64>,
     stack: MemBuffer,
     accel: AccelState,
@@ -905,6 +963,9 @@ impl ArapWorkspace {
         if !self.accel.fits(params.acceleration, self.x.len()) {
             self.accel = AccelState::new(params.acceleration, self.x.len());
         }
+        // cleared first: `reserve` counts from the current length
+        self.energies.clear();
+        self.seconds.clear();
         self.energies.reserve(params.max_iterations + 1);
         self.seconds.reserve(params.max_iterations);
     }

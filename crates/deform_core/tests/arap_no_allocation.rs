@@ -1,0 +1,112 @@
+//! The per-frame solve allocates nothing once its workspace exists and a first solve has run
+//! (single-threaded; the rayon path may allocate inside rayon's scheduler).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use deform_core::arap::{
+    Acceleration, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle,
+    InitialGuess,
+};
+use deform_core::glam::{Quat, Vec3};
+use deform_core::linalg::Parallelism;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn solve_allocates_nothing() {
+    let mesh = deform_core::shapes::box_bar(6, 4);
+    let n = mesh.vertex_count() as u32;
+    let bottom: Vec<u32> = (0..n)
+        .filter(|&v| mesh.positions()[v as usize].z < 0.01)
+        .collect();
+    let top: Vec<u32> = (0..n)
+        .filter(|&v| mesh.positions()[v as usize].z > 3.99)
+        .collect();
+    for energy in [
+        ArapEnergy::Spokes,
+        ArapEnergy::SpokesAndRims,
+        ArapEnergy::SmoothRotations { alpha: 0.02 },
+    ] {
+        let ops = Arc::new(
+            ArapOperators::new(
+                &mesh,
+                ArapOptions {
+                    energy,
+                    ..Default::default()
+                },
+            )
+            .unwrap(),
+        );
+        let solver = ArapSolver::new(
+            ops,
+            &[Handle::hard(bottom.clone()), Handle::soft(top.clone(), 5.0)],
+            Parallelism::Sequential,
+        )
+        .unwrap();
+        for (acceleration, initial_guess) in [
+            (None, InitialGuess::Positions),
+            (
+                Some(Acceleration::Anderson { history: 4 }),
+                InitialGuess::Positions,
+            ),
+            (
+                Some(Acceleration::DEFAULT),
+                InitialGuess::PropagatedRotations,
+            ),
+        ] {
+            let params = ArapParams {
+                max_iterations: 6,
+                tolerance: 0.0,
+                acceleration,
+                initial_guess,
+                ..Default::default()
+            };
+            let mut ws = solver.workspace(&params);
+            let mut targets = solver.targets();
+            let mut x = mesh.positions().to_vec();
+            // one warm-up frame: libraries may initialise process-wide state on first use
+            solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
+            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            for frame in 0..5 {
+                let angle = 0.3 * frame as f32;
+                targets
+                    .set_rigid(
+                        1,
+                        Quat::from_rotation_z(angle),
+                        Vec3::new(0.5, 0.5, 4.0),
+                        Vec3::ZERO,
+                    )
+                    .unwrap();
+                solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
+            }
+            let after = ALLOCATIONS.load(Ordering::Relaxed);
+            assert_eq!(
+                after,
+                before,
+                "{energy:?} {acceleration:?}: {} allocations in 5 frames",
+                after - before
+            );
+        }
+    }
+}
