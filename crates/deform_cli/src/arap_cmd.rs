@@ -136,7 +136,9 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     } else {
         vec![Handle::hard(by_solver.keys().copied().collect::<Vec<_>>())]
     };
-    let solver = ArapSolver::new(ops, &handles, par).map_err(|e| e.to_string())?;
+    // faer's parallel numeric factorization was slower than the sequential one on 2 cores
+    let solver =
+        ArapSolver::new(ops, &handles, Parallelism::Sequential).map_err(|e| e.to_string())?;
     let mut targets = solver.targets();
     if !handles.is_empty() {
         let t: Vec<Vec3> = by_solver.values().map(|v| v.1).collect();

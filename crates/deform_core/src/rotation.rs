@@ -75,46 +75,85 @@ pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
     if scale == 0.0 || !scale.is_finite() {
         return (DMat3::IDENTITY, 0.0);
     }
-    let cn = c * (1.0 / scale);
-    let mut q = DQuat::from_mat3(&guess);
-    if !q.is_finite() || (q.length_squared() - 1.0).abs() > 1e-6 {
+    // the guess must be a rotation
+    let ortho = guess.transpose() * guess - DMat3::IDENTITY;
+    if !ortho.is_finite()
+        || ortho.abs().to_cols_array().iter().any(|&e| e > 1e-6)
+        || guess.determinant() < 0.0
+    {
         return fit_rotation(c);
     }
+    fit_rotation_warm(c, guess)
+}
+
+/// [`fit_rotation_from`] without checking that `guess` is a rotation (the local step's own
+/// previous rotations always are).
+pub(crate) fn fit_rotation_warm(c: DMat3, guess: DMat3) -> (DMat3, f64) {
+    let scale = c
+        .x_axis
+        .abs()
+        .max(c.y_axis.abs())
+        .max(c.z_axis.abs())
+        .max_element();
+    if scale == 0.0 || !scale.is_finite() {
+        return (DMat3::IDENTITY, 0.0);
+    }
+    let cn = c * (1.0 / scale);
+    let mut r = guess;
     for _ in 0..NEWTON_STEPS {
-        let r = DMat3::from_quat(q);
         let g = r.x_axis.cross(cn.x_axis) + r.y_axis.cross(cn.y_axis) + r.z_axis.cross(cn.z_axis);
         let m = cn * r.transpose();
         let tr = m.x_axis.x + m.y_axis.y + m.z_axis.z;
-        let h = DMat3::from_diagonal(DVec3::splat(tr)) - (m + m.transpose()) * 0.5;
-        // Sylvester: H positive definite means R is in the basin of the maximum
+        // H = tr(M)·I − sym(M), factored as L D Lᵀ: positive pivots mean R is in the basin of
+        // the maximum (Sylvester), and the same factors solve H ω = g
+        let h00 = tr - m.x_axis.x;
+        let h11 = tr - m.y_axis.y;
+        let h22 = tr - m.z_axis.z;
+        let h01 = -0.5 * (m.y_axis.x + m.x_axis.y);
+        let h02 = -0.5 * (m.z_axis.x + m.x_axis.z);
+        let h12 = -0.5 * (m.z_axis.y + m.y_axis.z);
         let tiny = 1e-9 * tr.abs().max(1e-300);
-        let definite = h.x_axis.x > tiny
-            && h.x_axis.x * h.y_axis.y - h.x_axis.y * h.y_axis.x > tiny * tiny
-            && h.determinant() > tiny * tiny * tiny;
+        let d0 = h00;
+        let (l10, l20) = (h01 / d0, h02 / d0);
+        let d1 = h11 - l10 * h01;
+        let l21 = (h12 - l20 * h01) / d1;
+        let d2 = h22 - l20 * h02 - l21 * l21 * d1;
+        let definite = d0 > tiny && d1 > tiny && d2 > tiny;
         let mut omega = if definite {
-            h.inverse() * g
+            let y0 = g.x;
+            let y1 = g.y - l10 * y0;
+            let y2 = g.z - l20 * y0 - l21 * y1;
+            let z2 = y2 / d2;
+            let z1 = y1 / d1 - l21 * z2;
+            let z0 = y0 / d0 - l10 * z1 - l20 * z2;
+            DVec3::new(z0, z1, z2)
         } else {
             g / (tr.abs() + 1e-9)
         };
-        let angle = omega.length();
-        if angle < 1e-10 {
+        let angle2 = omega.length_squared();
+        if angle2 < 1e-20 {
             // a fixed point: it is the maximum only if tr(S)·I − S is positive semi-definite
             if definite || is_maximum(r.transpose() * cn) {
                 return (r, trace_at_b(r, c));
             }
             break;
         }
-        if angle > 1.0 {
-            omega /= angle;
+        if angle2 > 1.0 {
+            omega /= angle2.sqrt();
         }
-        // exp(ω) as the quaternion (ω/2, 1) normalised: no trigonometry, the same axis, an
-        // angle of 2·atan(|ω|/2) (exact to third order)
-        let half = omega * 0.5;
-        q = (DQuat::from_xyzw(half.x, half.y, half.z, 1.0) * q).normalize();
-        if definite && angle < ACCEPT_STEP {
+        // exp(ω) by the Cayley transform of ω/2: an exact rotation about ω by 2·atan(|ω|/2)
+        // (equal to |ω| to third order), with no trigonometry
+        let a = omega * 0.5;
+        let k = 2.0 / (1.0 + a.length_squared());
+        let ax = DMat3::from_cols(
+            DVec3::new(0.0, a.z, -a.y),
+            DVec3::new(-a.z, 0.0, a.x),
+            DVec3::new(a.y, -a.x, 0.0),
+        );
+        r = (DMat3::IDENTITY + (ax + ax * ax) * k) * r;
+        if definite && angle2 < ACCEPT_STEP * ACCEPT_STEP {
             // quadratic convergence: the error after this step is about angle²,
             // and the step must not lower the trace (so the local step never raises the energy)
-            let r = DMat3::from_quat(q);
             let trace = trace_at_b(r, cn);
             if trace >= tr {
                 return (r, trace * scale);

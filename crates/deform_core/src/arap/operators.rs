@@ -272,7 +272,8 @@ type Stencils = (PerVertex<CovTerm>, PerVertex<RhsTerm>, f64);
 fn spokes_stencils(n: usize, rest: &[DVec3], edges: &[(u32, u32, f64)]) -> Stencils {
     let mut cov = Vec::with_capacity(edges.len() * 2);
     let mut rhs = Vec::with_capacity(edges.len() * 2);
-    for &(i, j, w) in edges {
+    // edges of weight zero (a right angle opposite on both sides, or clamped) contribute nothing
+    for &(i, j, w) in edges.iter().filter(|e| e.2 != 0.0) {
         let e = rest[i as usize] - rest[j as usize];
         cov.push((i, CovTerm { a: i, b: j, w, e }));
         cov.push((
@@ -315,7 +316,7 @@ fn rims_stencils(n: usize, rest: &[DVec3], tris: &[[u32; 3]], weights: &[[f64; 3
         for corner in 0..3 {
             let i = t[corner];
             // all three edges of the triangle belong to the cell of each of its corners
-            for k in 0..3 {
+            for k in (0..3).filter(|&k| w[k] != 0.0) {
                 let (a, b) = (t[(k + 1) % 3], t[(k + 2) % 3]);
                 cov.push((
                     i,

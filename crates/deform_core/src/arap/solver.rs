@@ -14,7 +14,7 @@ use super::lbfgs::{LbfgsState, dot};
 use super::operators::ArapOperators;
 use super::{Acceleration, ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::{CholeskyFactor, Parallelism};
-use crate::rotation::{fit_rotation, fit_rotation_from, trace_at_b};
+use crate::rotation::{fit_rotation, fit_rotation_warm, trace_at_b};
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
 
@@ -249,7 +249,10 @@ impl ArapSolver {
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
     pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
         let n = self.ops.vertex_count();
-        let req = self.factor.solve_scratch(3, Parallelism::Sequential);
+        let scratch = SolveScratch {
+            three: MemBuffer::new(self.factor.solve_scratch(3, Parallelism::Sequential)),
+            two: MemBuffer::new(self.factor.solve_scratch(2, Parallelism::Sequential)),
+        };
         ArapWorkspace {
             solver_id: self.id,
             x: vec![DVec3::ZERO; n],
@@ -263,7 +266,7 @@ impl ArapSolver {
             rot_trial: vec![DMat3::IDENTITY; n],
             regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); self.region_count],
             rhs: vec![0.0; 3 * n],
-            stack: MemBuffer::new(req),
+            scratch,
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(params.max_iterations + 1),
             seconds: Vec::with_capacity(params.max_iterations),
@@ -461,7 +464,7 @@ impl ArapSolver {
                     cols[2 * n + v as usize],
                 ) = (c.x, c.y, c.z);
             }
-            self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+            self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
             for (i, r) in ws.rot_cand.iter_mut().enumerate() {
                 *r.col_mut(k) = DVec3::new(ws.rhs[i], ws.rhs[n + i], ws.rhs[2 * n + i]);
             }
@@ -473,13 +476,13 @@ impl ArapSolver {
             ws.rot_cand.iter_mut().for_each(project);
         }
         self.assemble_rhs(&ws.rot_cand, &ws.x, t, &mut ws.rhs, par);
-        self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+        self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
         copy_from_columns(&ws.rhs, &mut ws.cand);
         let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_trial, par)
             + self.soft_energy(&ws.cand, t);
         // compare with the plain iteration
         self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
-        self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+        self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
         copy_from_columns(&ws.rhs, &mut ws.g);
         let plain = local_step(&self.ops, &ws.g, &ws.rot, &mut ws.rot_cand, par)
             + self.soft_energy(&ws.g, t);
@@ -507,7 +510,7 @@ impl ArapSolver {
     ) -> f64 {
         // g = G(x): global step with the rotations of x
         self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
-        self.solve_columns(&mut ws.rhs, &mut ws.stack, par);
+        self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
         copy_from_columns(&ws.rhs, &mut ws.g);
         if let AccelState::Anderson(aa) = &mut ws.accel {
             for ((f, g), x) in ws.f.iter_mut().zip(&ws.g).zip(&ws.x) {
@@ -552,7 +555,7 @@ impl ArapSolver {
         // direction d = -H r, into ws.g
         ws.g.copy_from_slice(&ws.f);
         state.first_loop(flat_mut(&mut ws.g));
-        self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.stack, par);
+        self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.scratch, par);
         state.second_loop(flat_mut(&mut ws.g));
         let mut slope = -dot(flat(&ws.f), flat(&ws.g));
         let quasi_newton = state_len_positive(state);
@@ -560,7 +563,7 @@ impl ArapSolver {
             // not a descent direction: forget the memory, take the local/global step
             state.clear();
             ws.g.copy_from_slice(&ws.f);
-            self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.stack, par);
+            self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.scratch, par);
             slope = -dot(flat(&ws.f), flat(&ws.g));
         }
         let kappa = self.ops.kappa;
@@ -629,25 +632,45 @@ impl ArapSolver {
         &self,
         v: &mut [DVec3],
         cols: &mut [f64],
-        stack: &mut MemBuffer,
+        scratch: &mut SolveScratch,
         par: Parallelism,
     ) {
         let n = v.len();
         for (i, p) in v.iter().enumerate() {
             (cols[i], cols[n + i], cols[2 * n + i]) = (p.x, p.y, p.z);
         }
-        self.solve_columns(cols, stack, par);
+        self.solve_columns(cols, scratch, par);
         copy_from_columns(cols, v);
     }
 
-    /// Back-substitution on three columns. Always on one thread: the supernodal triangular
-    /// solve is bound by reading the factor once for all three columns, and faer's parallel
-    /// solve was measured 40x slower on two cores (bar 20k: 125 ms against 2.9 ms).
-    fn solve_columns(&self, cols: &mut [f64], stack: &mut MemBuffer, _par: Parallelism) {
+    /// Back-substitution on three columns. faer's own parallel triangular solve was measured
+    /// 40x slower on two cores (bar 20k: 125 ms against 2.9 ms), so with parallelism the columns
+    /// are split instead: x on one thread, y and z on the other, each reading the factor.
+    fn solve_columns(&self, cols: &mut [f64], scratch: &mut SolveScratch, par: Parallelism) {
         let n = cols.len() / 3;
-        let mat = MatMut::from_column_major_slice_mut(cols, n, 3);
-        self.factor
-            .solve_in_place(mat, Parallelism::Sequential, MemStack::new(stack));
+        if par.is_parallel() {
+            let (x, yz) = cols.split_at_mut(n);
+            let (a, b) = (&mut scratch.three, &mut scratch.two);
+            rayon::join(
+                || {
+                    let mat = MatMut::from_column_major_slice_mut(x, n, 1);
+                    self.factor
+                        .solve_in_place(mat, Parallelism::Sequential, MemStack::new(a));
+                },
+                || {
+                    let mat = MatMut::from_column_major_slice_mut(yz, n, 2);
+                    self.factor
+                        .solve_in_place(mat, Parallelism::Sequential, MemStack::new(b));
+                },
+            );
+        } else {
+            let mat = MatMut::from_column_major_slice_mut(cols, n, 3);
+            self.factor.solve_in_place(
+                mat,
+                Parallelism::Sequential,
+                MemStack::new(&mut scratch.three),
+            );
+        }
     }
 
     /// `Σ_soft κ d ‖x − t‖²`.
@@ -751,7 +774,7 @@ pub(crate) fn local_step(
                 c += prev[j as usize] * (2.0 * sw * w);
             }
         }
-        let (fitted, _) = fit_rotation_from(c, prev[i]);
+        let (fitted, _) = fit_rotation_warm(c, prev[i]);
         *r = fitted;
         deformed + ops.rest_energy[i] - 2.0 * trace_at_b(fitted, data)
     };
@@ -941,7 +964,7 @@ pub struct ArapWorkspace {
     /// Per held region: target centroid, rest centroid, count, covariance then rotation.
     regions: Vec<(DVec3, DVec3, f64, DMat3)>,
     rhs: Vec<f64>,
-    stack: MemBuffer,
+    scratch: SolveScratch,
     accel: AccelState,
     energies: Vec<f64>,
     seconds: Vec<f64>,
@@ -1056,4 +1079,11 @@ impl AccelState {
             Self::Lbfgs(a) => 2 * a.history() * a.dim() * 8,
         }
     }
+}
+
+/// Back-substitution scratch: for three columns on one thread, and for the second half of a
+/// split solve.
+struct SolveScratch {
+    three: MemBuffer,
+    two: MemBuffer,
 }
