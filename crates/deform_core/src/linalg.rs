@@ -10,14 +10,15 @@
 
 use std::sync::Arc;
 
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{LltError, LltRegularization};
+use faer::sparse::linalg::cholesky::supernodal::SupernodalLltRef;
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LltRef, SymbolicCholesky as FaerSymbolic, SymmetricOrdering,
-    factorize_symbolic_cholesky,
+    CholeskySymbolicParams, SymbolicCholesky as FaerSymbolic, SymbolicCholeskyRaw,
+    SymmetricOrdering, factorize_symbolic_cholesky,
 };
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par, Side};
+use faer::{Par, Side};
 use thiserror::Error;
 
 /// A failure of the sparse linear algebra.
@@ -194,11 +195,21 @@ impl SymbolicCholesky {
     }
 }
 
-/// A numeric sparse Cholesky factor `A = L Lᵀ` of a symmetric positive definite matrix.
+/// A numeric sparse Cholesky factor `P A Pᵀ = L Lᵀ` of a symmetric positive definite matrix.
+///
+/// faer computes it (supernodal or simplicial, as faer chooses); the factor is then kept as plain
+/// compressed columns (diagonal first in each column, `u32` row indices) and solved by our own
+/// kernels, which run the forward and backward substitutions on several interleaved right-hand
+/// sides in one pass over the factor. On the 80k bar this solves three columns in about 60 % of
+/// faer's supernodal solve time, without changing faer's fast factorization.
 #[derive(Debug, Clone)]
 pub struct CholeskyFactor {
     symbolic: SymbolicCholesky,
-    l_values: Vec<f64>,
+    /// `perm[k]`: the original row at position `k` of the factor.
+    perm: Vec<u32>,
+    col_ptr: Vec<u32>,
+    row_idx: Vec<u32>,
+    values: Vec<f64>,
 }
 
 impl CholeskyFactor {
@@ -216,10 +227,11 @@ impl CholeskyFactor {
                 found: values.len(),
             });
         }
+        let n = pattern.n;
         let sym = &*symbolic.symbolic;
-        let par = par.faer();
+        let fpar = par.faer();
         let mut l_values = vec![0.0f64; sym.len_val()];
-        let req = sym.factorize_numeric_llt_scratch::<f64>(par, Default::default());
+        let req = sym.factorize_numeric_llt_scratch::<f64>(fpar, Default::default());
         let mut buf = MemBuffer::try_new(req)
             .map_err(|_| LinalgError::Factorization("out of memory".into()))?;
         let a = SparseColMatRef::new(pattern.faer(), values);
@@ -228,16 +240,81 @@ impl CholeskyFactor {
             a,
             Side::Lower,
             LltRegularization::default(),
-            par,
+            fpar,
             MemStack::new(&mut buf),
             Default::default(),
         )
         .map_err(|LltError::NonPositivePivot { index }| {
             LinalgError::NotPositiveDefinite { index }
         })?;
+        drop(buf);
+        let perm: Vec<u32> = match sym.perm() {
+            Some(p) => p.arrays().0.iter().map(|&i| i as u32).collect(),
+            None => (0..n as u32).collect(),
+        };
+        if l_values.len() > u32::MAX as usize {
+            return Err(LinalgError::Factorization(
+                "factor too large for 32-bit indices".into(),
+            ));
+        }
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::with_capacity(l_values.len());
+        let mut vals = Vec::with_capacity(l_values.len());
+        col_ptr.push(0u32);
+        match sym.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => {
+                let (cp, ri) = (s.col_ptr(), s.row_idx());
+                for j in 0..n {
+                    let range = cp[j]..cp[j + 1];
+                    // diagonal first, then the rows below it
+                    let diag = range.clone().find(|&k| ri[k] == j);
+                    let Some(d) = diag else {
+                        return Err(LinalgError::Factorization(format!(
+                            "column {j} has no diagonal"
+                        )));
+                    };
+                    row_idx.push(j as u32);
+                    vals.push(l_values[d]);
+                    for k in range.filter(|&k| ri[k] > j) {
+                        row_idx.push(ri[k] as u32);
+                        vals.push(l_values[k]);
+                    }
+                    col_ptr.push(row_idx.len() as u32);
+                }
+            }
+            SymbolicCholeskyRaw::Supernodal(sn) => {
+                let l = SupernodalLltRef::new(sn, &l_values);
+                for s in 0..sn.n_supernodes() {
+                    let node = l.supernode(s);
+                    let start = node.start();
+                    let val = node.val();
+                    let width = val.ncols();
+                    let pattern = node.pattern();
+                    for jj in 0..width {
+                        for ii in jj..width {
+                            row_idx.push((start + ii) as u32);
+                            vals.push(val[(ii, jj)]);
+                        }
+                        for (p, &r) in pattern.iter().enumerate() {
+                            row_idx.push(r as u32);
+                            vals.push(val[(width + p, jj)]);
+                        }
+                        col_ptr.push(row_idx.len() as u32);
+                    }
+                }
+            }
+        }
+        if col_ptr.len() != n + 1 {
+            return Err(LinalgError::Factorization(
+                "factor does not cover every column".into(),
+            ));
+        }
         Ok(Self {
             symbolic: symbolic.clone(),
-            l_values,
+            perm,
+            col_ptr,
+            row_idx,
+            values: vals,
         })
     }
 
@@ -251,34 +328,78 @@ impl CholeskyFactor {
         self.symbolic.pattern.n
     }
 
-    /// Bytes held by the numeric factor's values.
+    /// Number of stored values of `L`.
+    pub fn nnz(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Bytes held by the numeric factor (values, row indices, column pointers, permutation).
     pub fn value_bytes(&self) -> usize {
-        self.l_values.len() * std::mem::size_of::<f64>()
+        self.values.len() * 12 + (self.col_ptr.len() + self.perm.len()) * 4
     }
 
-    /// Scratch needed by [`solve_in_place`](Self::solve_in_place) for `rhs_columns` right-hand sides.
-    pub fn solve_scratch(&self, rhs_columns: usize, par: Parallelism) -> StackReq {
-        self.symbolic
-            .symbolic
-            .solve_in_place_scratch::<f64>(rhs_columns, par.faer())
+    /// `perm[k]`: the original row placed at position `k` of the factor.
+    pub fn permutation(&self) -> &[u32] {
+        &self.perm
     }
 
-    /// Solves `A X = B` in place: `rhs` is B on entry (n × k) and X on return. `stack` must hold
-    /// at least [`solve_scratch`](Self::solve_scratch)`(k)`. Allocates nothing.
-    pub fn solve_in_place(&self, rhs: MatMut<'_, f64>, par: Parallelism, stack: &mut MemStack) {
-        LltRef::new(&self.symbolic.symbolic, &self.l_values).solve_in_place_with_conj(
-            Conj::No,
-            rhs,
-            par.faer(),
-            stack,
-        );
+    /// Solves `A X = B` for `N` interleaved right-hand sides (`rhs`: n rows of N, B on entry and X
+    /// on return), with `scratch` (n rows) for the permuted system. Allocates nothing.
+    pub fn solve_in_place<const N: usize>(&self, rhs: &mut [[f64; N]], scratch: &mut [[f64; N]]) {
+        for (y, &p) in scratch.iter_mut().zip(&self.perm) {
+            *y = rhs[p as usize];
+        }
+        self.solve_permuted(scratch);
+        for (y, &p) in scratch.iter().zip(&self.perm) {
+            rhs[p as usize] = *y;
+        }
+    }
+
+    /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
+    pub fn solve_permuted<const N: usize>(&self, y: &mut [[f64; N]]) {
+        let n = self.col_ptr.len() - 1;
+        assert_eq!(y.len(), n, "right-hand side has the wrong length");
+        let (cp, ri, v) = (&self.col_ptr, &self.row_idx, &self.values);
+        // forward: L z = y, column by column
+        for j in 0..n {
+            let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
+            let inv = 1.0 / v[s];
+            let mut zj = y[j];
+            for c in 0..N {
+                zj[c] *= inv;
+            }
+            y[j] = zj;
+            for k in s + 1..e {
+                let (r, l) = (ri[k] as usize, v[k]);
+                let yr = &mut y[r];
+                for c in 0..N {
+                    yr[c] -= l * zj[c];
+                }
+            }
+        }
+        // backward: Lᵀ w = z
+        for j in (0..n).rev() {
+            let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
+            let mut acc = y[j];
+            for k in s + 1..e {
+                let (r, l) = (ri[k] as usize, v[k]);
+                let yr = y[r];
+                for c in 0..N {
+                    acc[c] -= l * yr[c];
+                }
+            }
+            let inv = 1.0 / v[s];
+            for c in 0..N {
+                acc[c] *= inv;
+            }
+            y[j] = acc;
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faer::Mat;
 
     #[test]
     fn factor_and_solve_a_path_laplacian_plus_identity() {
@@ -302,16 +423,65 @@ mod tests {
         let x: Vec<[f64; 3]> = (0..n).map(|i| [i as f64, (i * i) as f64, 1.0]).collect();
         let mut b = vec![[0.0; 3]; n];
         pattern.symmetric_mul_add(&values, &x, &mut b);
-        let mut rhs = Mat::<f64>::from_fn(n, 3, |i, k| b[i][k]);
-        let mut buf = MemBuffer::new(f.solve_scratch(3, Parallelism::Sequential));
-        f.solve_in_place(
-            rhs.as_mut(),
-            Parallelism::Sequential,
-            MemStack::new(&mut buf),
-        );
+        let mut rhs = b.clone();
+        let mut scratch = vec![[0.0; 3]; n];
+        f.solve_in_place(&mut rhs, &mut scratch);
         for i in 0..n {
             for k in 0..3 {
-                assert!((rhs[(i, k)] - x[i][k]).abs() < 1e-8);
+                assert!((rhs[i][k] - x[i][k]).abs() < 1e-8);
+            }
+        }
+    }
+
+    /// A 3D grid Laplacian (dense enough for faer's supernodal factorization) plus identity.
+    #[test]
+    fn supernodal_factor_solves_a_grid_laplacian() {
+        let m = 14usize;
+        let id = |i: usize, j: usize, k: usize| ((i * m + j) * m + k) as u32;
+        let mut pairs = Vec::new();
+        for i in 0..m {
+            for j in 0..m {
+                for k in 0..m {
+                    if i + 1 < m {
+                        pairs.push((id(i, j, k), id(i + 1, j, k)));
+                    }
+                    if j + 1 < m {
+                        pairs.push((id(i, j, k), id(i, j + 1, k)));
+                    }
+                    if k + 1 < m {
+                        pairs.push((id(i, j, k), id(i, j, k + 1)));
+                    }
+                }
+            }
+        }
+        let n = m * m * m;
+        let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
+        let mut values = vec![0.0; pattern.nnz()];
+        for i in 0..n {
+            values[pattern.diagonal_slot(i)] = 0.5;
+        }
+        for &(a, b) in &pairs {
+            let (a, b) = (a as usize, b as usize);
+            values[pattern.slot(a, b).unwrap()] -= 1.0;
+            values[pattern.diagonal_slot(a)] += 1.0;
+            values[pattern.diagonal_slot(b)] += 1.0;
+        }
+        let sym = SymbolicCholesky::new(pattern.clone()).unwrap();
+        assert!(matches!(
+            sym.symbolic.raw(),
+            SymbolicCholeskyRaw::Supernodal(_)
+        ));
+        let f = CholeskyFactor::new(&sym, &values, Parallelism::Sequential).unwrap();
+        let x: Vec<[f64; 2]> = (0..n).map(|i| [(i % 7) as f64, (i as f64).sin()]).collect();
+        let mut b = vec![[0.0; 3]; n];
+        let x3: Vec<[f64; 3]> = x.iter().map(|v| [v[0], v[1], 0.0]).collect();
+        pattern.symmetric_mul_add(&values, &x3, &mut b);
+        let mut rhs: Vec<[f64; 2]> = b.iter().map(|v| [v[0], v[1]]).collect();
+        let mut scratch = vec![[0.0; 2]; n];
+        f.solve_in_place(&mut rhs, &mut scratch);
+        for i in 0..n {
+            for k in 0..2 {
+                assert!((rhs[i][k] - x[i][k]).abs() < 1e-8, "{i} {k}");
             }
         }
     }

@@ -4,8 +4,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
-use faer::MatMut;
-use faer::dyn_stack::{MemBuffer, MemStack};
 use glam::{Affine3A, DMat3, DVec3, Quat, Vec3};
 use rayon::prelude::*;
 
@@ -250,8 +248,9 @@ impl ArapSolver {
     pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
         let n = self.ops.vertex_count();
         let scratch = SolveScratch {
-            three: MemBuffer::new(self.factor.solve_scratch(3, Parallelism::Sequential)),
-            two: MemBuffer::new(self.factor.solve_scratch(2, Parallelism::Sequential)),
+            three: vec![[0.0; 3]; n],
+            one: vec![[0.0; 1]; n],
+            two: vec![[0.0; 2]; n],
         };
         ArapWorkspace {
             solver_id: self.id,
@@ -643,33 +642,40 @@ impl ArapSolver {
         copy_from_columns(cols, v);
     }
 
-    /// Back-substitution on three columns. faer's own parallel triangular solve was measured
-    /// 40x slower on two cores (bar 20k: 125 ms against 2.9 ms), so with parallelism the columns
-    /// are split instead: x on one thread, y and z on the other, each reading the factor.
+    /// Back-substitution on the three columns of `cols` (column-major, n × 3), permuted and
+    /// interleaved into the scratch for one pass over the factor. With parallelism, x is solved
+    /// on one thread and y, z on the other (each pass reads the factor; faer's own parallel
+    /// triangular solve was measured 40x slower on two cores).
     fn solve_columns(&self, cols: &mut [f64], scratch: &mut SolveScratch, par: Parallelism) {
         let n = cols.len() / 3;
+        let perm = self.factor.permutation();
         if par.is_parallel() {
-            let (x, yz) = cols.split_at_mut(n);
-            let (a, b) = (&mut scratch.three, &mut scratch.two);
+            let (one, two) = (&mut scratch.one, &mut scratch.two);
+            for (k, &p) in perm.iter().enumerate() {
+                let p = p as usize;
+                one[k] = [cols[p]];
+                two[k] = [cols[n + p], cols[2 * n + p]];
+            }
             rayon::join(
-                || {
-                    let mat = MatMut::from_column_major_slice_mut(x, n, 1);
-                    self.factor
-                        .solve_in_place(mat, Parallelism::Sequential, MemStack::new(a));
-                },
-                || {
-                    let mat = MatMut::from_column_major_slice_mut(yz, n, 2);
-                    self.factor
-                        .solve_in_place(mat, Parallelism::Sequential, MemStack::new(b));
-                },
+                || self.factor.solve_permuted(one),
+                || self.factor.solve_permuted(two),
             );
+            for (k, &p) in perm.iter().enumerate() {
+                let p = p as usize;
+                cols[p] = one[k][0];
+                (cols[n + p], cols[2 * n + p]) = (two[k][0], two[k][1]);
+            }
         } else {
-            let mat = MatMut::from_column_major_slice_mut(cols, n, 3);
-            self.factor.solve_in_place(
-                mat,
-                Parallelism::Sequential,
-                MemStack::new(&mut scratch.three),
-            );
+            let three = &mut scratch.three;
+            for (k, &p) in perm.iter().enumerate() {
+                let p = p as usize;
+                three[k] = [cols[p], cols[n + p], cols[2 * n + p]];
+            }
+            self.factor.solve_permuted(three);
+            for (k, &p) in perm.iter().enumerate() {
+                let p = p as usize;
+                (cols[p], cols[n + p], cols[2 * n + p]) = (three[k][0], three[k][1], three[k][2]);
+            }
         }
     }
 
@@ -1081,9 +1087,10 @@ impl AccelState {
     }
 }
 
-/// Back-substitution scratch: for three columns on one thread, and for the second half of a
-/// split solve.
+/// Back-substitution scratch: the permuted right-hand sides, interleaved, for three columns on
+/// one thread or one and two columns on two.
 struct SolveScratch {
-    three: MemBuffer,
-    two: MemBuffer,
+    three: Vec<[f64; 3]>,
+    one: Vec<[f64; 1]>,
+    two: Vec<[f64; 2]>,
 }
