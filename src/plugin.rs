@@ -1,0 +1,607 @@
+//! [`DeformPlugin`], its system sets, events and systems.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use bevy::asset::AssetEventSystems;
+use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
+use bevy::math::Affine3A;
+use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
+use bevy::prelude::*;
+use bevy::tasks::futures::check_ready;
+use bevy::tasks::{AsyncComputeTaskPool, Task};
+use deform_core::arap::{
+    Acceleration, ArapEnergy, ArapError, ArapOperators, ArapOptions, ArapParams, ArapSolver,
+    ArapWorkspace, Handle as CoreHandle, HandleTargets,
+};
+use deform_core::linalg::Parallelism;
+use deform_core::weld::WeldedMesh;
+use thiserror::Error;
+
+use crate::components::*;
+use crate::convert::{MeshConversionError, mesh_triangles};
+
+/// Adds As-Rigid-As-Possible deformation of [`Deformable`] meshes by [`DeformHandle`]s.
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_deform::prelude::*;
+/// App::new().add_plugins((MinimalPlugins, DeformPlugin::default()));
+/// ```
+#[derive(Debug, Clone)]
+pub struct DeformPlugin {
+    schedule: InternedScheduleLabel,
+    parallel: bool,
+}
+
+impl Default for DeformPlugin {
+    fn default() -> Self {
+        Self {
+            schedule: PostUpdate.intern(),
+            parallel: true,
+        }
+    }
+}
+
+impl DeformPlugin {
+    /// Runs the systems in `schedule` instead of `PostUpdate` (they stay ordered after transform
+    /// propagation and before asset events when the schedule is `PostUpdate`).
+    pub fn in_schedule(mut self, schedule: impl ScheduleLabel) -> Self {
+        self.schedule = schedule.intern();
+        self
+    }
+
+    /// Whether each deformable's local step uses rayon (default true). Deformables are always
+    /// solved in parallel with each other.
+    pub fn with_parallel_local_step(mut self, parallel: bool) -> Self {
+        self.parallel = parallel;
+        self
+    }
+}
+
+/// Settings shared by every deformable, from the plugin's builder.
+#[derive(Resource, Debug, Clone, Copy, Reflect)]
+#[reflect(Resource)]
+pub struct DeformSettings {
+    /// Whether a deformable's local step uses rayon.
+    pub parallel_local_step: bool,
+}
+
+/// The plugin's systems, in the order they run (chained), by default in `PostUpdate` after
+/// [`TransformSystems::Propagate`] and before [`AssetEventSystems`], so that handle transforms are
+/// final and the mesh's bounds are recomputed in the same frame.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum DeformSystems {
+    /// Starts precomputation for new deformables (on the async compute pool), collects finished
+    /// precomputations and refactorizations, and restarts them when the handle set changed.
+    /// Run systems that add or remove handles before this.
+    Prepare,
+    /// Reads every handle's transform into its deformable's targets. Move handles before this.
+    SyncHandles,
+    /// Runs the ARAP iterations of every ready deformable, in parallel across deformables.
+    Solve,
+    /// Writes positions, normals and tangents into each deformable's mesh, in place.
+    Writeback,
+}
+
+/// Triggered on a deformable when its precomputation finished and it can be deformed.
+#[derive(EntityEvent, Debug, Clone)]
+pub struct DeformerReady {
+    /// The deformable.
+    pub entity: Entity,
+}
+
+/// Triggered on a deformable that cannot be deformed; it is left as it was.
+#[derive(EntityEvent, Debug, Clone)]
+pub struct DeformerFailed {
+    /// The deformable.
+    pub entity: Entity,
+    /// Why.
+    pub error: DeformError,
+}
+
+/// Everything that can go wrong for one deformable.
+#[derive(Debug, Clone, Error)]
+pub enum DeformError {
+    /// The mesh cannot be read.
+    #[error("mesh: {0}")]
+    Mesh(#[from] MeshConversionError),
+    /// The solver rejected the mesh or the handles.
+    #[error("solver: {0}")]
+    Solver(#[from] ArapError),
+}
+
+impl Plugin for DeformPlugin {
+    fn build(&self, app: &mut App) {
+        app.register_type::<Deformable>()
+            .register_type::<DeformHandle>()
+            .register_type::<HandleOf>()
+            .register_type::<DeformHandles>()
+            .register_type::<DeformStats>()
+            .register_type::<DeformSettings>()
+            .insert_resource(DeformSettings {
+                parallel_local_step: self.parallel,
+            });
+        let sets = (
+            DeformSystems::Prepare,
+            DeformSystems::SyncHandles,
+            DeformSystems::Solve,
+            DeformSystems::Writeback,
+        )
+            .chain();
+        if self.schedule == PostUpdate.intern() {
+            app.configure_sets(
+                PostUpdate,
+                sets.after(TransformSystems::Propagate)
+                    .before(AssetEventSystems),
+            );
+        } else {
+            app.configure_sets(self.schedule, sets);
+        }
+        app.add_systems(
+            self.schedule,
+            (
+                prepare_deformers.in_set(DeformSystems::Prepare),
+                sync_handles.in_set(DeformSystems::SyncHandles),
+                solve_deformers.in_set(DeformSystems::Solve),
+                write_back.in_set(DeformSystems::Writeback),
+            ),
+        );
+    }
+}
+
+/// Per-deformable state, managed by the plugin (added to every [`Deformable`]).
+#[derive(Component, Default)]
+pub struct DeformerState {
+    phase: Phase,
+}
+
+impl DeformerState {
+    /// True once precomputation finished.
+    pub fn is_ready(&self) -> bool {
+        matches!(self.phase, Phase::Ready(_))
+    }
+
+    /// The failure, if the deformable failed.
+    pub fn error(&self) -> Option<&DeformError> {
+        match &self.phase {
+            Phase::Failed(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Default)]
+enum Phase {
+    /// Waiting for the mesh asset.
+    #[default]
+    Waiting,
+    Building(Task<Result<Built, DeformError>>),
+    Ready(Box<Ready>),
+    Failed(DeformError),
+}
+
+/// What precomputation starts from: the mesh as first seen.
+struct Source {
+    positions: Vec<Vec3>,
+    triangles: Vec<[u32; 3]>,
+    normals: Option<Vec<Vec3>>,
+    tangents: Option<Vec<Vec4>>,
+    /// The entity's private copy of the mesh asset.
+    mesh: Handle<Mesh>,
+}
+
+/// The result of precomputation.
+struct Built {
+    source: Arc<Source>,
+    welded: WeldedMesh,
+    ops: Arc<ArapOperators>,
+    deformable: Deformable,
+}
+
+fn spawn_build(source: Arc<Source>, d: Deformable) -> Task<Result<Built, DeformError>> {
+    AsyncComputeTaskPool::get().spawn(async move {
+        let welded = WeldedMesh::new(&source.positions, &source.triangles, d.weld_tolerance)
+            .map_err(|e| DeformError::Mesh(e.into()))?;
+        let options = ArapOptions {
+            energy: energy_of(d.energy),
+            ..Default::default()
+        };
+        let ops = Arc::new(ArapOperators::new(welded.mesh(), options)?);
+        Ok(Built {
+            source,
+            welded,
+            ops,
+            deformable: d,
+        })
+    })
+}
+
+/// One handle as the solver sees it.
+#[derive(Clone, PartialEq)]
+struct LayoutEntry {
+    entity: Entity,
+    handle: DeformHandle,
+}
+
+struct ActiveSolver {
+    solver: Arc<ArapSolver>,
+    targets: HandleTargets,
+    workspace: ArapWorkspace,
+    /// Handle entities in solver handle order, with their rest placement relative to the
+    /// deformable.
+    handles: Vec<(Entity, Affine3A)>,
+    params: ArapParams,
+}
+
+struct Ready {
+    built: Built,
+    /// Current welded positions.
+    positions: Vec<Vec3>,
+    active: Option<ActiveSolver>,
+    layout: Vec<LayoutEntry>,
+    /// Each handle's placement relative to the deformable when first seen.
+    rest_placements: std::collections::HashMap<Entity, Affine3A>,
+    pending: Option<Task<Result<ActiveSolver, DeformError>>>,
+    dirty: bool,
+}
+
+fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
+    ArapParams {
+        max_iterations: d.iterations_per_frame as usize,
+        tolerance: d.tolerance as f64,
+        acceleration: d.accelerate.then_some(Acceleration::DEFAULT),
+        parallelism: if parallel {
+            Parallelism::Rayon(0)
+        } else {
+            Parallelism::Sequential
+        },
+        ..Default::default()
+    }
+}
+
+fn energy_of(e: DeformEnergy) -> ArapEnergy {
+    match e {
+        DeformEnergy::Spokes => ArapEnergy::Spokes,
+        DeformEnergy::SpokesAndRims => ArapEnergy::SpokesAndRims,
+        DeformEnergy::SmoothRotations { alpha } => ArapEnergy::SmoothRotations {
+            alpha: alpha as f64,
+        },
+    }
+}
+
+/// Resolves handle regions to welded vertex indices; a vertex claimed by two handles stays with
+/// the first. Handles that hold no vertex are skipped.
+fn resolve_layout(
+    layout: &[LayoutEntry],
+    welded: &WeldedMesh,
+    input_positions: &[Vec3],
+) -> Vec<(Entity, CoreHandle)> {
+    let mut taken = vec![false; welded.mesh().vertex_count()];
+    let mut out = Vec::new();
+    for entry in layout {
+        let mut vertices = Vec::new();
+        let mut take = |input: usize| {
+            if let Some(&w) = welded.to_welded().get(input)
+                && !taken[w as usize]
+            {
+                taken[w as usize] = true;
+                vertices.push(w);
+            }
+        };
+        match &entry.handle.region {
+            HandleRegion::Vertices(v) => v.iter().for_each(|&i| take(i as usize)),
+            HandleRegion::Sphere { center, radius } => input_positions
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| p.distance(*center) <= *radius)
+                .for_each(|(i, _)| take(i)),
+        }
+        if vertices.is_empty() {
+            continue;
+        }
+        let handle = match entry.handle.stiffness {
+            HandleStiffness::Hard => CoreHandle::hard(vertices),
+            HandleStiffness::Soft(w) => CoreHandle::soft(vertices, w as f64),
+        };
+        out.push((entry.entity, handle));
+    }
+    out
+}
+
+#[allow(clippy::type_complexity)]
+fn prepare_deformers(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    settings: Res<DeformSettings>,
+    mut deformables: Query<(
+        Entity,
+        &Deformable,
+        &mut Mesh3d,
+        Option<&mut DeformerState>,
+        Option<&DeformHandles>,
+    )>,
+    handles: Query<(&DeformHandle, &GlobalTransform)>,
+    globals: Query<&GlobalTransform>,
+) {
+    for (entity, deformable, mut mesh3d, state, handle_list) in &mut deformables {
+        let Some(mut state) = state else {
+            commands.entity(entity).insert(DeformerState::default());
+            continue;
+        };
+        match &mut state.phase {
+            Phase::Waiting => {
+                // wait for the asset; then deform a private copy of it
+                let Some(source) = meshes.get(&mesh3d.0) else {
+                    continue;
+                };
+                let source = source.clone();
+                let input = match mesh_triangles(&source) {
+                    Ok(v) => v,
+                    Err(e) => {
+                        fail(&mut commands, entity, &mut state, e.into());
+                        continue;
+                    }
+                };
+                let copy = meshes.add(source.clone());
+                mesh3d.0 = copy.clone();
+                let normals = match source.attribute(Mesh::ATTRIBUTE_NORMAL) {
+                    Some(VertexAttributeValues::Float32x3(n)) => {
+                        Some(n.iter().map(|v| Vec3::from_array(*v)).collect())
+                    }
+                    _ => None,
+                };
+                let tangents = match source.attribute(Mesh::ATTRIBUTE_TANGENT) {
+                    Some(VertexAttributeValues::Float32x4(t)) => {
+                        Some(t.iter().map(|v| Vec4::from_array(*v)).collect())
+                    }
+                    _ => None,
+                };
+                let (positions, triangles) = input;
+                let source = Arc::new(Source {
+                    positions,
+                    triangles,
+                    normals,
+                    tangents,
+                    mesh: copy,
+                });
+                let task = spawn_build(source, deformable.clone());
+                state.phase = Phase::Building(task);
+            }
+            Phase::Building(task) => {
+                let Some(result) = check_ready(task) else {
+                    continue;
+                };
+                match result {
+                    Ok(built) => {
+                        let positions = built.welded.mesh().positions().to_vec();
+                        state.phase = Phase::Ready(Box::new(Ready {
+                            built,
+                            positions,
+                            active: None,
+                            layout: Vec::new(),
+                            rest_placements: Default::default(),
+                            pending: None,
+                            dirty: true,
+                        }));
+                        commands.entity(entity).insert(DeformStats::default());
+                        commands.trigger(DeformerReady { entity });
+                    }
+                    Err(e) => fail(&mut commands, entity, &mut state, e),
+                }
+            }
+            Phase::Ready(ready) => {
+                if ready.built.deformable.energy != deformable.energy
+                    || ready.built.deformable.weld_tolerance != deformable.weld_tolerance
+                {
+                    // the operators depend on these: rebuild them from the mesh as first seen
+                    // (the mesh holds its current shape until they are ready)
+                    state.phase = Phase::Building(spawn_build(
+                        ready.built.source.clone(),
+                        deformable.clone(),
+                    ));
+                    continue;
+                }
+                ready.built.deformable = deformable.clone();
+                // the current handle layout, in a stable order
+                let mut layout: Vec<LayoutEntry> = handle_list
+                    .map(|h| h.entities())
+                    .unwrap_or(&[])
+                    .iter()
+                    .filter_map(|&e| {
+                        handles.get(e).ok().map(|(h, _)| LayoutEntry {
+                            entity: e,
+                            handle: h.clone(),
+                        })
+                    })
+                    .collect();
+                layout.sort_by_key(|l| l.entity);
+                if layout != ready.layout {
+                    ready.layout = layout;
+                    ready.dirty = true;
+                }
+                // a handle's rest placement is where it is when first seen
+                if let Ok(deformable_global) = globals.get(entity) {
+                    let to_local = deformable_global.affine().inverse();
+                    for entry in &ready.layout {
+                        ready
+                            .rest_placements
+                            .entry(entry.entity)
+                            .or_insert_with(|| {
+                                to_local
+                                    * handles
+                                        .get(entry.entity)
+                                        .map(|(_, g)| g.affine())
+                                        .unwrap_or_default()
+                            });
+                    }
+                    let live: Vec<Entity> = ready.layout.iter().map(|l| l.entity).collect();
+                    ready.rest_placements.retain(|e, _| live.contains(e));
+                }
+                if let Some(task) = &mut ready.pending
+                    && let Some(result) = check_ready(task)
+                {
+                    ready.pending = None;
+                    match result {
+                        Ok(active) => ready.active = Some(active),
+                        Err(e) => warn!("deformable {entity}: handle set rejected: {e}"),
+                    }
+                }
+                if ready.dirty && ready.pending.is_none() {
+                    ready.dirty = false;
+                    let resolved = resolve_layout(
+                        &ready.layout,
+                        &ready.built.welded,
+                        &ready.built.source.positions,
+                    );
+                    if resolved.is_empty() {
+                        ready.active = None;
+                        continue;
+                    }
+                    let placements: Vec<(Entity, Affine3A)> = resolved
+                        .iter()
+                        .map(|(e, _)| {
+                            (
+                                *e,
+                                ready.rest_placements.get(e).copied().unwrap_or_default(),
+                            )
+                        })
+                        .collect();
+                    let core_handles: Vec<CoreHandle> =
+                        resolved.into_iter().map(|(_, h)| h).collect();
+                    let ops = ready.built.ops.clone();
+                    let params = params_of(deformable, settings.parallel_local_step);
+                    ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move {
+                        let solver = Arc::new(ArapSolver::new(
+                            ops,
+                            &core_handles,
+                            Parallelism::Sequential,
+                        )?);
+                        let targets = solver.targets();
+                        let workspace = solver.workspace(&params);
+                        Ok(ActiveSolver {
+                            solver,
+                            targets,
+                            workspace,
+                            handles: placements,
+                            params,
+                        })
+                    }));
+                }
+            }
+            Phase::Failed(_) => {}
+        }
+    }
+}
+
+fn fail(commands: &mut Commands, entity: Entity, state: &mut DeformerState, error: DeformError) {
+    warn!("deformable {entity} cannot be deformed: {error}");
+    commands.trigger(DeformerFailed {
+        entity,
+        error: error.clone(),
+    });
+    state.phase = Phase::Failed(error);
+}
+
+fn sync_handles(
+    mut deformables: Query<(&GlobalTransform, &mut DeformerState, &Deformable)>,
+    handles: Query<&GlobalTransform, With<DeformHandle>>,
+    settings: Res<DeformSettings>,
+) {
+    for (global, mut state, deformable) in &mut deformables {
+        let Phase::Ready(ready) = &mut state.phase else {
+            continue;
+        };
+        let Some(active) = &mut ready.active else {
+            continue;
+        };
+        active.params = params_of(deformable, settings.parallel_local_step);
+        let to_local = global.affine().inverse();
+        for (h, (entity, rest)) in active.handles.iter().enumerate() {
+            let Ok(g) = handles.get(*entity) else {
+                continue;
+            };
+            let delta = to_local * g.affine() * rest.inverse();
+            // a handle whose transform is degenerate keeps its previous targets
+            if delta.is_finite() {
+                let _ = active.targets.set_transform(h, &delta);
+            }
+        }
+    }
+}
+
+fn solve_deformers(mut deformables: Query<(Entity, &mut DeformerState, Option<&mut DeformStats>)>) {
+    deformables
+        .par_iter_mut()
+        .for_each(|(entity, mut state, stats)| {
+            let Phase::Ready(ready) = &mut state.phase else {
+                return;
+            };
+            let Some(active) = &mut ready.active else {
+                return;
+            };
+            let clock = Instant::now();
+            match active.solver.solve(
+                &active.targets,
+                &mut ready.positions,
+                &mut active.workspace,
+                &active.params,
+            ) {
+                Ok(report) => {
+                    if let Some(mut stats) = stats {
+                        *stats = DeformStats {
+                            energy: report.energy,
+                            iterations: report.iterations as u32,
+                            solve_ms: clock.elapsed().as_secs_f32() * 1e3,
+                            solver_vertices: ready.positions.len() as u32,
+                        };
+                    }
+                }
+                Err(e) => warn!("deformable {entity}: solve failed: {e}"),
+            }
+        });
+}
+
+fn write_back(mut meshes: ResMut<Assets<Mesh>>, deformables: Query<&DeformerState>) {
+    for state in &deformables {
+        let Phase::Ready(ready) = &state.phase else {
+            continue;
+        };
+        let Some(active) = &ready.active else {
+            continue;
+        };
+        let Some(mut mesh) = meshes.get_mut(&ready.built.source.mesh) else {
+            continue;
+        };
+        let welded = &ready.built.welded;
+        let map = welded.to_welded();
+        if let Ok(VertexAttributeValues::Float32x3(p)) =
+            mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
+        {
+            for (dst, &w) in p.iter_mut().zip(map) {
+                *dst = ready.positions[w as usize].to_array();
+            }
+        }
+        let rotations = active.workspace.rotations();
+        if let Some(rest) = &ready.built.source.normals
+            && let Ok(VertexAttributeValues::Float32x3(n)) =
+                mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
+        {
+            for ((dst, &w), r) in n.iter_mut().zip(map).zip(rest) {
+                let rotated = (rotations[w as usize] * r.as_dvec3()).as_vec3();
+                *dst = rotated.normalize_or(*r).to_array();
+            }
+        }
+        if let Some(rest) = &ready.built.source.tangents
+            && let Ok(VertexAttributeValues::Float32x4(tangents)) =
+                mesh.try_attribute_mut(Mesh::ATTRIBUTE_TANGENT)
+        {
+            for ((dst, &w), t) in tangents.iter_mut().zip(map).zip(rest) {
+                let xyz = (rotations[w as usize] * t.truncate().as_dvec3())
+                    .as_vec3()
+                    .normalize_or(t.truncate());
+                *dst = xyz.extend(t.w).to_array();
+            }
+        }
+    }
+}

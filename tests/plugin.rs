@@ -1,0 +1,298 @@
+//! Headless integration tests of the plugin: an app with `MinimalPlugins`, assets, meshes and
+//! transforms.
+
+use std::time::Duration;
+
+use bevy::asset::RenderAssetUsages;
+use bevy::mesh::{MeshPlugin, VertexAttributeValues};
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use bevy_deform::prelude::*;
+
+fn app() -> App {
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        MeshPlugin,
+        TransformPlugin,
+        DeformPlugin::default(),
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(
+        1.0 / 60.0,
+    )));
+    app.finish();
+    app.cleanup();
+    app
+}
+
+fn bar_mesh() -> Mesh {
+    // a cylinder along y with rings, so that it can bend (its caps are seams: welded)
+    Cylinder::new(0.2, 2.0)
+        .mesh()
+        .resolution(12)
+        .segments(16)
+        .build()
+}
+
+fn positions(app: &App, entity: Entity) -> Vec<Vec3> {
+    let handle = &app.world().get::<Mesh3d>(entity).unwrap().0;
+    let mesh = app.world().resource::<Assets<Mesh>>().get(handle).unwrap();
+    match mesh.attribute(Mesh::ATTRIBUTE_POSITION).unwrap() {
+        VertexAttributeValues::Float32x3(p) => p.iter().map(|v| Vec3::from_array(*v)).collect(),
+        _ => unreachable!(),
+    }
+}
+
+/// Runs frames until the deformable is ready and its solver active (bounded).
+fn settle(app: &mut App, frames: usize) {
+    for _ in 0..frames {
+        app.update();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn spawn_bar(app: &mut App) -> (Entity, Entity, Entity, Handle<Mesh>) {
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh.clone()),
+            Deformable {
+                iterations_per_frame: 8,
+                ..default()
+            },
+        ))
+        .id();
+    let bottom = app
+        .world_mut()
+        .spawn((
+            DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.35),
+            Transform::from_xyz(0.0, -1.0, 0.0),
+            HandleOf(e),
+        ))
+        .id();
+    let top = app
+        .world_mut()
+        .spawn((
+            DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
+            Transform::from_xyz(0.0, 1.0, 0.0),
+            HandleOf(e),
+        ))
+        .id();
+    (e, bottom, top, mesh)
+}
+
+#[test]
+fn moving_a_handle_moves_its_vertices_and_leaves_the_shared_asset_alone() {
+    let mut app = app();
+    let (e, _bottom, top, original) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    let rest = positions(&app, e);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation += Vec3::new(0.3, 0.0, 0.0);
+    settle(&mut app, 10);
+    let moved = positions(&app, e);
+    let top_vertices: Vec<usize> = (0..rest.len()).filter(|&i| rest[i].y > 0.9).collect();
+    let bottom_vertices: Vec<usize> = (0..rest.len()).filter(|&i| rest[i].y < -0.9).collect();
+    assert!(!top_vertices.is_empty());
+    for &i in &top_vertices {
+        assert!(
+            (moved[i] - rest[i] - Vec3::new(0.3, 0.0, 0.0)).length() < 1e-4,
+            "top vertex {i}"
+        );
+    }
+    for &i in &bottom_vertices {
+        assert!((moved[i] - rest[i]).length() < 1e-4, "bottom vertex {i}");
+    }
+    // the original asset is untouched
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let VertexAttributeValues::Float32x3(p) = meshes
+        .get(&original)
+        .unwrap()
+        .attribute(Mesh::ATTRIBUTE_POSITION)
+        .unwrap()
+    else {
+        unreachable!()
+    };
+    let VertexAttributeValues::Float32x3(built) = bar_mesh()
+        .attribute(Mesh::ATTRIBUTE_POSITION)
+        .unwrap()
+        .clone()
+    else {
+        unreachable!()
+    };
+    assert_eq!(p, &built);
+    let stats = app.world().get::<DeformStats>(e).unwrap();
+    assert!(stats.iterations > 0 && stats.energy.is_finite());
+}
+
+#[test]
+fn rotating_a_handle_rotates_its_region() {
+    let mut app = app();
+    let (e, _, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    let rest = positions(&app, e);
+    let q = Quat::from_rotation_y(0.8);
+    app.world_mut().get_mut::<Transform>(top).unwrap().rotation = q;
+    settle(&mut app, 10);
+    let moved = positions(&app, e);
+    let pivot = Vec3::new(0.0, 1.0, 0.0);
+    for i in (0..rest.len()).filter(|&i| rest[i].y > 0.9) {
+        let expected = pivot + q * (rest[i] - pivot);
+        assert!(
+            (moved[i] - expected).length() < 1e-4,
+            "vertex {i}: {} vs {}",
+            moved[i],
+            expected
+        );
+    }
+}
+
+#[test]
+fn a_bad_mesh_fails_with_an_event_and_no_panic() {
+    let mut app = app();
+    #[derive(Resource, Default)]
+    struct Failures(Vec<String>);
+    app.init_resource::<Failures>();
+    app.add_observer(
+        |event: On<DeformerFailed>, mut failures: ResMut<Failures>| {
+            failures.0.push(event.error.to_string());
+        },
+    );
+    let lines = Mesh::new(
+        bevy::mesh::PrimitiveTopology::LineList,
+        RenderAssetUsages::default(),
+    )
+    .with_inserted_attribute(
+        Mesh::ATTRIBUTE_POSITION,
+        vec![[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0]],
+    );
+    let handle = app.world_mut().resource_mut::<Assets<Mesh>>().add(lines);
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(handle), Deformable::default()))
+        .id();
+    settle(&mut app, 3);
+    let failures = &app.world().resource::<Failures>().0;
+    assert_eq!(failures.len(), 1);
+    assert!(failures[0].contains("TriangleList"), "{failures:?}");
+    assert!(
+        app.world()
+            .get::<DeformerState>(e)
+            .unwrap()
+            .error()
+            .is_some()
+    );
+}
+
+#[test]
+fn a_mesh_that_is_not_loaded_yet_is_waited_for() {
+    let mut app = app();
+    let handle: Handle<Mesh> = Handle::default(); // never loaded
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(handle), Deformable::default()))
+        .id();
+    settle(&mut app, 3);
+    let state = app.world().get::<DeformerState>(e).unwrap();
+    assert!(!state.is_ready() && state.error().is_none());
+}
+
+#[test]
+fn two_entities_sharing_a_mesh_deform_independently() {
+    let mut app = app();
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let a = app
+        .world_mut()
+        .spawn((Mesh3d(mesh.clone()), Deformable::default()))
+        .id();
+    let b = app
+        .world_mut()
+        .spawn((Mesh3d(mesh.clone()), Deformable::default()))
+        .id();
+    let top = app
+        .world_mut()
+        .spawn((
+            DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
+            Transform::from_xyz(0.0, 1.0, 0.0),
+            HandleOf(a),
+        ))
+        .id();
+    app.world_mut().spawn((
+        DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.35),
+        Transform::from_xyz(0.0, -1.0, 0.0),
+        HandleOf(a),
+    ));
+    settle(&mut app, 10);
+    let rest = positions(&app, b);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.5;
+    settle(&mut app, 10);
+    assert_ne!(positions(&app, a), rest);
+    assert_eq!(positions(&app, b), rest);
+}
+
+#[test]
+fn removing_and_re_adding_handles() {
+    let mut app = app();
+    let (e, _bottom, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    let rest = positions(&app, e);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.4;
+    settle(&mut app, 10);
+    let bent = positions(&app, e);
+    assert_ne!(bent, rest);
+    // without the top handle the bar relaxes: nothing pulls it any more, and it does not move
+    app.world_mut().entity_mut(top).despawn();
+    settle(&mut app, 10);
+    let relaxed = positions(&app, e);
+    let max_top_x = |p: &[Vec3]| {
+        p.iter()
+            .zip(&rest)
+            .filter(|(_, r)| r.y > 0.9)
+            .map(|(v, _)| v.x)
+            .fold(f32::MIN, f32::max)
+    };
+    assert!(max_top_x(&relaxed) < max_top_x(&bent));
+    // a new handle at the top, moved the other way
+    let again = app
+        .world_mut()
+        .spawn((
+            DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
+            Transform::from_xyz(0.0, 1.0, 0.0),
+            HandleOf(e),
+        ))
+        .id();
+    settle(&mut app, 5);
+    app.world_mut()
+        .get_mut::<Transform>(again)
+        .unwrap()
+        .translation
+        .x -= 0.3;
+    settle(&mut app, 15);
+    let other_way = positions(&app, e);
+    assert!(
+        other_way
+            .iter()
+            .zip(&rest)
+            .filter(|(_, r)| r.y > 0.9)
+            .all(|(v, r)| v.x < r.x - 0.1)
+    );
+}
