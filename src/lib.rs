@@ -9,13 +9,27 @@
 //! use bevy::prelude::*;
 //! use bevy_deform::prelude::*;
 //!
+//! #[derive(Component)]
+//! struct Top;
+//!
 //! fn setup(mut commands: Commands, mut meshes: ResMut<Assets<Mesh>>) {
-//!     let bar = meshes.add(Cuboid::new(0.5, 2.0, 0.5).mesh().build());
+//!     let bar = meshes.add(Cylinder::new(0.2, 2.0).mesh().resolution(16).segments(20).build());
 //!     let mesh = commands.spawn((Mesh3d(bar), Deformable::default())).id();
-//!     // pin the bottom, drag the top
-//!     commands.spawn((DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.4), Transform::from_xyz(0.0, -1.0, 0.0), HandleOf(mesh)));
-//!     commands.spawn((DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.4), Transform::from_xyz(0.3, 1.0, 0.0), HandleOf(mesh)));
+//!     // a handle's placement when first seen is its rest placement
+//!     commands.spawn((DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.3), Transform::from_xyz(0.0, -1.0, 0.0), HandleOf(mesh)));
+//!     commands.spawn((DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.3), Transform::from_xyz(0.0, 1.0, 0.0), HandleOf(mesh), Top));
 //! }
+//!
+//! fn sway(time: Res<Time>, mut top: Single<&mut Transform, With<Top>>) {
+//!     top.translation.x = 0.5 * time.elapsed_secs().sin();
+//!     top.rotation = Quat::from_rotation_z(-0.5 * time.elapsed_secs().sin());
+//! }
+//!
+//! App::new()
+//!     .add_plugins((DefaultPlugins, DeformPlugin::default()))
+//!     .add_systems(Startup, setup)
+//!     .add_systems(Update, sway)
+//!     .run();
 //! ```
 #![warn(missing_docs)]
 

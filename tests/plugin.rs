@@ -296,3 +296,46 @@ fn removing_and_re_adding_handles() {
             .all(|(v, r)| v.x < r.x - 0.1)
     );
 }
+
+#[test]
+fn no_system_order_ambiguities_involve_the_plugin() {
+    use bevy::ecs::schedule::{LogLevel, ScheduleBuildSettings};
+    let mut app = app();
+    app.edit_schedule(PostUpdate, |s| {
+        s.set_build_settings(ScheduleBuildSettings { ambiguity_detection: LogLevel::Warn, ..default() });
+    });
+    spawn_bar(&mut app);
+    app.update();
+    let world = app.world();
+    let schedule = world.resource::<Schedules>().get(PostUpdate).unwrap();
+    let graph = schedule.graph();
+    let ours: Vec<_> = graph
+        .conflicting_systems()
+        .to_string(graph, world.components())
+        .filter(|(a, b, _)| a.contains("bevy_deform") || b.contains("bevy_deform"))
+        .map(|(a, b, _)| format!("{a} <-> {b}"))
+        .collect();
+    assert!(ours.is_empty(), "ambiguities: {ours:?}");
+}
+
+#[test]
+fn bounds_are_right_in_the_same_frame() {
+    use bevy::camera::primitives::Aabb;
+    use bevy::camera::visibility::VisibilityPlugin;
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, AssetPlugin::default(), MeshPlugin, TransformPlugin, VisibilityPlugin, DeformPlugin::default()))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(1.0 / 60.0)));
+    app.finish();
+    app.cleanup();
+    let (e, _, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    app.world_mut().get_mut::<Transform>(top).unwrap().translation.x += 0.6;
+    // a single frame: the handle moves, the mesh is written, the Aabb follows
+    app.update();
+    let p = positions(&app, e);
+    let max_x = p.iter().map(|v| v.x).fold(f32::MIN, f32::max);
+    let aabb = app.world().get::<Aabb>(e).expect("an Aabb");
+    let aabb_max_x = aabb.center.x + aabb.half_extents.x;
+    assert!(max_x > 0.5, "the top moved ({max_x})");
+    assert!((aabb_max_x - max_x).abs() < 1e-4, "aabb {aabb_max_x} vs mesh {max_x}");
+}
