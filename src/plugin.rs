@@ -244,6 +244,8 @@ struct Ready {
     rest_placements: std::collections::HashMap<Entity, Affine3A>,
     pending: Option<Task<Result<ActiveSolver, DeformError>>>,
     dirty: bool,
+    /// Whether the positions changed since they were last written into the mesh.
+    needs_write: bool,
 }
 
 fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
@@ -383,6 +385,7 @@ fn prepare_deformers(
                             rest_placements: Default::default(),
                             pending: None,
                             dirty: true,
+                            needs_write: false,
                         }));
                         commands.entity(entity).insert(DeformStats::default());
                         commands.trigger(DeformerReady { entity });
@@ -548,6 +551,9 @@ fn solve_deformers(mut deformables: Query<(Entity, &mut DeformerState, Option<&m
                 &active.params,
             ) {
                 Ok(report) => {
+                    // a solve that found the shape at its minimum changed nothing: the mesh is
+                    // not rewritten (and not re-uploaded)
+                    ready.needs_write |= report.iterations > 0;
                     if let Some(mut stats) = stats {
                         *stats = DeformStats {
                             energy: report.energy,
@@ -562,11 +568,15 @@ fn solve_deformers(mut deformables: Query<(Entity, &mut DeformerState, Option<&m
         });
 }
 
-fn write_back(mut meshes: ResMut<Assets<Mesh>>, deformables: Query<&DeformerState>) {
-    for state in &deformables {
-        let Phase::Ready(ready) = &state.phase else {
+fn write_back(mut meshes: ResMut<Assets<Mesh>>, mut deformables: Query<&mut DeformerState>) {
+    for mut state in &mut deformables {
+        let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
+        if !std::mem::take(&mut ready.needs_write) {
+            continue;
+        }
+        let ready = &**ready;
         let Some(active) = &ready.active else {
             continue;
         };

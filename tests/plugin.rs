@@ -302,7 +302,10 @@ fn no_system_order_ambiguities_involve_the_plugin() {
     use bevy::ecs::schedule::{LogLevel, ScheduleBuildSettings};
     let mut app = app();
     app.edit_schedule(PostUpdate, |s| {
-        s.set_build_settings(ScheduleBuildSettings { ambiguity_detection: LogLevel::Warn, ..default() });
+        s.set_build_settings(ScheduleBuildSettings {
+            ambiguity_detection: LogLevel::Warn,
+            ..default()
+        });
     });
     spawn_bar(&mut app);
     app.update();
@@ -323,13 +326,26 @@ fn bounds_are_right_in_the_same_frame() {
     use bevy::camera::primitives::Aabb;
     use bevy::camera::visibility::VisibilityPlugin;
     let mut app = App::new();
-    app.add_plugins((MinimalPlugins, AssetPlugin::default(), MeshPlugin, TransformPlugin, VisibilityPlugin, DeformPlugin::default()))
-        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(1.0 / 60.0)));
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        MeshPlugin,
+        TransformPlugin,
+        VisibilityPlugin,
+        DeformPlugin::default(),
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(
+        1.0 / 60.0,
+    )));
     app.finish();
     app.cleanup();
     let (e, _, top, _) = spawn_bar(&mut app);
     settle(&mut app, 10);
-    app.world_mut().get_mut::<Transform>(top).unwrap().translation.x += 0.6;
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.6;
     // a single frame: the handle moves, the mesh is written, the Aabb follows
     app.update();
     let p = positions(&app, e);
@@ -337,5 +353,8 @@ fn bounds_are_right_in_the_same_frame() {
     let aabb = app.world().get::<Aabb>(e).expect("an Aabb");
     let aabb_max_x = aabb.center.x + aabb.half_extents.x;
     assert!(max_x > 0.5, "the top moved ({max_x})");
-    assert!((aabb_max_x - max_x).abs() < 1e-4, "aabb {aabb_max_x} vs mesh {max_x}");
+    assert!(
+        (aabb_max_x - max_x).abs() < 1e-4,
+        "aabb {aabb_max_x} vs mesh {max_x}"
+    );
 }

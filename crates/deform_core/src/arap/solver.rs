@@ -557,7 +557,7 @@ impl ArapSolver {
         self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.scratch, par);
         state.second_loop(flat_mut(&mut ws.g));
         let mut slope = -dot(flat(&ws.f), flat(&ws.g));
-        let quasi_newton = state_len_positive(state);
+        let quasi_newton = state.len() > 0;
         if slope >= 0.0 || !slope.is_finite() {
             // not a descent direction: forget the memory, take the local/global step
             state.clear();
@@ -815,10 +815,6 @@ fn copy_from_columns(cols: &[f64], out: &mut [DVec3]) {
     }
 }
 
-fn state_len_positive(state: &LbfgsState) -> bool {
-    state.len() > 0
-}
-
 fn flat3(v: &[DVec3]) -> &[[f64; 3]] {
     // SAFETY: DVec3 is #[repr(C)] { x, y, z: f64 }, the layout of [f64; 3].
     unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<[f64; 3]>(), v.len()) }
@@ -1021,8 +1017,12 @@ impl ArapWorkspace {
 
     /// Heap bytes held by this workspace.
     pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
         let n = self.x.len();
-        n * (4 * 24 + 3 * 72 + 24) + self.accel.heap_bytes()
+        // five position buffers, four rotation buffers, the right-hand side, the solve scratch
+        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 6 * 8)
+            + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
+            + self.accel.heap_bytes()
     }
 }
 
