@@ -995,6 +995,18 @@ impl ArapWorkspace {
         self.seconds.reserve(params.max_iterations);
     }
 
+    /// Takes `other`'s rotations as this workspace's warm start (for example when a new handle
+    /// set replaces a solver on the same mesh). Returns false, changing nothing, when the vertex
+    /// counts differ.
+    pub fn warm_start_from(&mut self, other: &ArapWorkspace) -> bool {
+        if other.rot.len() != self.rot.len() {
+            return false;
+        }
+        self.rot.copy_from_slice(&other.rot);
+        self.rot_prev.copy_from_slice(&other.rot);
+        true
+    }
+
     /// Energy before the first iteration and after each one, from the last solve.
     pub fn energies(&self) -> &[f64] {
         &self.energies
