@@ -46,7 +46,7 @@ pub mod prelude {
         HandleStiffness,
     };
     pub use crate::plugin::{
-        DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformerFailed, DeformerReady,
-        DeformerState,
+        DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformerFailed,
+        DeformerReady, DeformerState,
     };
 }

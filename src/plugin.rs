@@ -1,6 +1,8 @@
 //! [`DeformPlugin`], its system sets, events and systems.
 
-use std::sync::Arc;
+use std::collections::{HashMap, HashSet};
+
+use std::sync::{Arc, Weak};
 use std::time::Instant;
 
 use bevy::asset::AssetEventSystems;
@@ -119,6 +121,7 @@ impl Plugin for DeformPlugin {
             .register_type::<DeformHandles>()
             .register_type::<DeformStats>()
             .register_type::<DeformSettings>()
+            .init_resource::<DeformCache>()
             .insert_resource(DeformSettings {
                 parallel_local_step: self.parallel,
             });
@@ -150,6 +153,65 @@ impl Plugin for DeformPlugin {
     }
 }
 
+/// Operators and factorizations shared between deformables: entities that showed the same mesh
+/// asset with the same energy share one [`ArapOperators`], and those that also have the same
+/// handle layout share one [`ArapSolver`] (its numeric factor), so each further instance costs
+/// memory in proportion to its vertex count only. Entries are weak: they go when the last user
+/// does.
+#[derive(Resource, Default)]
+pub struct DeformCache {
+    operators: HashMap<OperatorsKey, (Weak<WeldedMesh>, Weak<ArapOperators>)>,
+    solvers: HashMap<SolverKey, Weak<ArapSolver>>,
+    /// Computations in flight, with the entity computing them.
+    pending_operators: HashMap<OperatorsKey, Entity>,
+    pending_solvers: HashMap<SolverKey, Entity>,
+}
+
+/// Source asset, energy kind, alpha and weld tolerance bits.
+type OperatorsKey = (AssetId<Mesh>, [u64; 3]);
+/// Operators identity and the handles' vertices and stiffness bits.
+type SolverKey = (usize, Vec<(Vec<u32>, u64)>);
+
+impl DeformCache {
+    /// Number of live shared factorizations.
+    pub fn solver_count(&self) -> usize {
+        self.solvers
+            .values()
+            .filter(|w| w.strong_count() > 0)
+            .count()
+    }
+}
+
+fn operators_key(source: AssetId<Mesh>, d: &Deformable) -> OperatorsKey {
+    let (kind, alpha) = match d.energy {
+        DeformEnergy::Spokes => (0, 0.0),
+        DeformEnergy::SpokesAndRims => (1, 0.0),
+        DeformEnergy::SmoothRotations { alpha } => (2, alpha),
+    };
+    (
+        source,
+        [
+            kind,
+            alpha.to_bits() as u64,
+            d.weld_tolerance.to_bits() as u64,
+        ],
+    )
+}
+
+fn solver_key(ops: &Arc<ArapOperators>, handles: &[CoreHandle]) -> SolverKey {
+    let layout = handles
+        .iter()
+        .map(|h| {
+            let stiffness = match h.constraint {
+                deform_core::arap::Constraint::Hard => u64::MAX,
+                deform_core::arap::Constraint::Soft { weight } => weight.to_bits(),
+            };
+            (h.vertices.clone(), stiffness)
+        })
+        .collect();
+    (Arc::as_ptr(ops) as usize, layout)
+}
+
 /// Per-deformable state, managed by the plugin (added to every [`Deformable`]).
 #[derive(Component, Default)]
 pub struct DeformerState {
@@ -160,6 +222,33 @@ impl DeformerState {
     /// True once precomputation finished.
     pub fn is_ready(&self) -> bool {
         matches!(self.phase, Phase::Ready(_))
+    }
+
+    /// Heap bytes this instance holds on its own (positions, handle targets, solver workspace,
+    /// its copy of the source data), excluding the operators and the factorization it may share
+    /// with other instances (see [`DeformCache`]).
+    pub fn instance_bytes(&self) -> usize {
+        let Phase::Ready(ready) = &self.phase else {
+            return 0;
+        };
+        let source = &ready.built.source;
+        let own = ready.positions.len() * 12
+            + source.positions.len() * 12
+            + source.triangles.len() * 12
+            + source.normals.as_ref().map_or(0, |n| n.len() * 12)
+            + source.tangents.as_ref().map_or(0, |t| t.len() * 16);
+        own + ready.active.as_ref().map_or(0, |a| {
+            a.workspace.heap_bytes() + a.targets.as_slice().len() * 24
+        })
+    }
+
+    /// Bytes of the numeric factor this instance uses (shared with every instance of the same
+    /// mesh and handle layout).
+    pub fn shared_factor_bytes(&self) -> usize {
+        match &self.phase {
+            Phase::Ready(ready) => ready.active.as_ref().map_or(0, |a| a.solver.factor_bytes()),
+            _ => 0,
+        }
     }
 
     /// The failure, if the deformable failed.
@@ -189,12 +278,14 @@ struct Source {
     tangents: Option<Vec<Vec4>>,
     /// The entity's private copy of the mesh asset.
     mesh: Handle<Mesh>,
+    /// The asset the entity showed when first seen (entities sharing it share operators).
+    source_id: AssetId<Mesh>,
 }
 
 /// The result of precomputation.
 struct Built {
     source: Arc<Source>,
-    welded: WeldedMesh,
+    welded: Arc<WeldedMesh>,
     ops: Arc<ArapOperators>,
     deformable: Deformable,
 }
@@ -210,7 +301,7 @@ fn spawn_build(source: Arc<Source>, d: Deformable) -> Task<Result<Built, DeformE
         let ops = Arc::new(ArapOperators::new(welded.mesh(), options)?);
         Ok(Built {
             source,
-            welded,
+            welded: Arc::new(welded),
             ops,
             deformable: d,
         })
@@ -246,6 +337,22 @@ struct Ready {
     dirty: bool,
     /// Whether the positions changed since they were last written into the mesh.
     needs_write: bool,
+}
+
+impl Ready {
+    fn new(built: Built) -> Self {
+        let positions = built.welded.mesh().positions().to_vec();
+        Self {
+            built,
+            positions,
+            active: None,
+            layout: Vec::new(),
+            rest_placements: Default::default(),
+            pending: None,
+            dirty: true,
+            needs_write: false,
+        }
+    }
 }
 
 fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
@@ -316,6 +423,7 @@ fn prepare_deformers(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     settings: Res<DeformSettings>,
+    mut cache: ResMut<DeformCache>,
     mut deformables: Query<(
         Entity,
         &Deformable,
@@ -326,6 +434,18 @@ fn prepare_deformers(
     handles: Query<(&DeformHandle, &GlobalTransform)>,
     globals: Query<&GlobalTransform>,
 ) {
+    // entities with a computation in flight (others may wait on them instead of duplicating it)
+    let mut busy: HashSet<Entity> = deformables
+        .iter()
+        .filter(|(_, _, _, state, _)| {
+            state.is_some_and(|s| match &s.phase {
+                Phase::Building(_) => true,
+                Phase::Ready(r) => r.pending.is_some(),
+                _ => false,
+            })
+        })
+        .map(|(e, ..)| e)
+        .collect();
     for (entity, deformable, mut mesh3d, state, handle_list) in &mut deformables {
         let Some(mut state) = state else {
             commands.entity(entity).insert(DeformerState::default());
@@ -334,6 +454,20 @@ fn prepare_deformers(
         match &mut state.phase {
             Phase::Waiting => {
                 // wait for the asset; then deform a private copy of it
+                let source_id = mesh3d.0.id();
+                let key = operators_key(source_id, deformable);
+                let shared = cache
+                    .operators
+                    .get(&key)
+                    .and_then(|(w, o)| Some((w.upgrade()?, o.upgrade()?)));
+                if shared.is_none()
+                    && let Some(owner) = cache.pending_operators.get(&key)
+                    && *owner != entity
+                    && busy.contains(owner)
+                {
+                    // another entity is precomputing the same operators: wait for them
+                    continue;
+                }
                 let Some(source) = meshes.get(&mesh3d.0) else {
                     continue;
                 };
@@ -366,7 +500,22 @@ fn prepare_deformers(
                     normals,
                     tangents,
                     mesh: copy,
+                    source_id,
                 });
+                if let Some((welded, ops)) = shared {
+                    let built = Built {
+                        source,
+                        welded,
+                        ops,
+                        deformable: deformable.clone(),
+                    };
+                    state.phase = Phase::Ready(Box::new(Ready::new(built)));
+                    commands.entity(entity).insert(DeformStats::default());
+                    commands.trigger(DeformerReady { entity });
+                    continue;
+                }
+                cache.pending_operators.insert(key, entity);
+                busy.insert(entity);
                 let task = spawn_build(source, deformable.clone());
                 state.phase = Phase::Building(task);
             }
@@ -376,21 +525,21 @@ fn prepare_deformers(
                 };
                 match result {
                     Ok(built) => {
-                        let positions = built.welded.mesh().positions().to_vec();
-                        state.phase = Phase::Ready(Box::new(Ready {
-                            built,
-                            positions,
-                            active: None,
-                            layout: Vec::new(),
-                            rest_placements: Default::default(),
-                            pending: None,
-                            dirty: true,
-                            needs_write: false,
-                        }));
+                        let key = operators_key(built.source.source_id, &built.deformable);
+                        cache.pending_operators.remove(&key);
+                        cache.operators.insert(
+                            key,
+                            (Arc::downgrade(&built.welded), Arc::downgrade(&built.ops)),
+                        );
+                        state.phase = Phase::Ready(Box::new(Ready::new(built)));
                         commands.entity(entity).insert(DeformStats::default());
                         commands.trigger(DeformerReady { entity });
                     }
-                    Err(e) => fail(&mut commands, entity, &mut state, e),
+                    Err(e) => {
+                        // let the others waiting on these operators try for themselves
+                        cache.pending_operators.retain(|_, owner| *owner != entity);
+                        fail(&mut commands, entity, &mut state, e);
+                    }
                 }
             }
             Phase::Ready(ready) => {
@@ -447,13 +596,19 @@ fn prepare_deformers(
                     ready.pending = None;
                     match result {
                         Ok(mut active) => {
+                            let key = solver_key(&ready.built.ops, active.solver.handles());
+                            cache.pending_solvers.remove(&key);
+                            cache.solvers.insert(key, Arc::downgrade(&active.solver));
                             // keep the rotations: the first frames of the new solver are warm
                             if let Some(old) = &ready.active {
                                 active.workspace.warm_start_from(&old.workspace);
                             }
                             ready.active = Some(active);
                         }
-                        Err(e) => warn!("deformable {entity}: handle set rejected: {e}"),
+                        Err(e) => {
+                            cache.pending_solvers.retain(|_, owner| *owner != entity);
+                            warn!("deformable {entity}: handle set rejected: {e}");
+                        }
                     }
                 }
                 if ready.dirty && ready.pending.is_none() {
@@ -480,6 +635,33 @@ fn prepare_deformers(
                         resolved.into_iter().map(|(_, h)| h).collect();
                     let ops = ready.built.ops.clone();
                     let params = params_of(deformable, settings.parallel_local_step);
+                    let key = solver_key(&ops, &core_handles);
+                    if let Some(solver) = cache.solvers.get(&key).and_then(Weak::upgrade) {
+                        // another instance with this mesh and handle layout: share its factor
+                        let targets = solver.targets();
+                        let mut workspace = solver.workspace(&params);
+                        if let Some(old) = &ready.active {
+                            workspace.warm_start_from(&old.workspace);
+                        }
+                        ready.active = Some(ActiveSolver {
+                            solver,
+                            targets,
+                            workspace,
+                            handles: placements,
+                            params,
+                        });
+                        continue;
+                    }
+                    if let Some(owner) = cache.pending_solvers.get(&key)
+                        && *owner != entity
+                        && busy.contains(owner)
+                    {
+                        // the same factorization is being computed for another instance
+                        ready.dirty = true;
+                        continue;
+                    }
+                    cache.pending_solvers.insert(key, entity);
+                    busy.insert(entity);
                     ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move {
                         let solver = Arc::new(ArapSolver::new(
                             ops,
