@@ -243,6 +243,16 @@ pub fn symmetric_eigen(a: DMat3) -> (DMat3, DVec3) {
 mod tests {
     use super::*;
 
+    /// A seeded uniform generator on [-1, 1) (an LCG: enough for test inputs).
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
     fn is_rotation(r: DMat3) -> bool {
         (r.transpose() * r - DMat3::IDENTITY)
             .to_cols_array()
@@ -273,13 +283,8 @@ mod tests {
 
     #[test]
     fn warm_start_agrees_with_the_exact_fit() {
-        let mut seed = 99u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let seed = 99u64;
+        let mut rnd = uniform(seed);
         for k in 0..500 {
             let c = DMat3::from_cols_array(&std::array::from_fn(|_| rnd()));
             let (exact, te) = fit_rotation(c);
@@ -349,13 +354,8 @@ mod tests {
 
     #[test]
     fn maximises_the_trace_against_random_rotations() {
-        let mut seed = 12345u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let seed = 12345u64;
+        let mut rnd = uniform(seed);
         for _ in 0..200 {
             let c = DMat3::from_cols_array(&std::array::from_fn(|_| rnd()));
             let (r, tr) = fit_rotation(c);

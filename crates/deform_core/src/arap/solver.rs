@@ -336,8 +336,7 @@ impl ArapSolver {
 
         // energy of the start, and its rotations
         std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
-        let mut energy = local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par)
-            + self.soft_energy(&ws.x, t);
+        let mut energy = self.fit_and_measure(&ws.x, &ws.rot_prev, &mut ws.rot, t, par);
         ws.energies.push(energy);
         let mut report = SolveReport {
             iterations: 0,
@@ -477,14 +476,12 @@ impl ArapSolver {
         self.assemble_rhs(&ws.rot_cand, &ws.x, t, &mut ws.rhs, par);
         self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
         copy_from_columns(&ws.rhs, &mut ws.cand);
-        let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_trial, par)
-            + self.soft_energy(&ws.cand, t);
+        let e = self.fit_and_measure(&ws.cand, &ws.rot, &mut ws.rot_trial, t, par);
         // compare with the plain iteration
         self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
         self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
         copy_from_columns(&ws.rhs, &mut ws.g);
-        let plain = local_step(&self.ops, &ws.g, &ws.rot, &mut ws.rot_cand, par)
-            + self.soft_energy(&ws.g, t);
+        let plain = self.fit_and_measure(&ws.g, &ws.rot, &mut ws.rot_cand, t, par);
         std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
         if e < plain {
             std::mem::swap(&mut ws.x, &mut ws.cand);
@@ -520,8 +517,7 @@ impl ArapSolver {
                 for &(v, _) in &self.held {
                     ws.cand[v as usize] = ws.g[v as usize];
                 }
-                let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_cand, par)
-                    + self.soft_energy(&ws.cand, t);
+                let e = self.fit_and_measure(&ws.cand, &ws.rot, &mut ws.rot_cand, t, par);
                 if e <= energy {
                     std::mem::swap(&mut ws.x, &mut ws.cand);
                     std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
@@ -535,7 +531,7 @@ impl ArapSolver {
         }
         std::mem::swap(&mut ws.x, &mut ws.g);
         std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
-        local_step(&self.ops, &ws.x, &ws.rot_prev, &mut ws.rot, par) + self.soft_energy(&ws.x, t)
+        self.fit_and_measure(&ws.x, &ws.rot_prev, &mut ws.rot, t, par)
     }
 
     /// One L-BFGS iteration from `ws.x` with gradient/2κ `ws.f`. Leaves the old iterate in
@@ -571,8 +567,7 @@ impl ArapSolver {
             for ((c, x), d) in ws.cand.iter_mut().zip(&ws.x).zip(&ws.g) {
                 *c = *x - *d * step;
             }
-            let e = local_step(&self.ops, &ws.cand, &ws.rot, &mut ws.rot_cand, par)
-                + self.soft_energy(&ws.cand, t);
+            let e = self.fit_and_measure(&ws.cand, &ws.rot, &mut ws.rot_cand, t, par);
             // Armijo on E(x - step·d), dE/dstep = 2κ slope
             let plain_step = attempt == 0 && !quasi_newton;
             if e <= energy + 1e-4 * step * 2.0 * kappa * slope || (plain_step && e <= energy) {
@@ -587,8 +582,8 @@ impl ArapSolver {
                         for ((c, x), d) in ws.trial.iter_mut().zip(&ws.x).zip(&ws.g) {
                             *c = *x - *d * step;
                         }
-                        let e2 = local_step(&self.ops, &ws.trial, &ws.rot, &mut ws.rot_trial, par)
-                            + self.soft_energy(&ws.trial, t);
+                        let e2 =
+                            self.fit_and_measure(&ws.trial, &ws.rot, &mut ws.rot_trial, t, par);
                         if e2 < best {
                             best = e2;
                             std::mem::swap(&mut ws.cand, &mut ws.trial);
@@ -677,6 +672,19 @@ impl ArapSolver {
                 (cols[p], cols[n + p], cols[2 * n + p]) = (three[k][0], three[k][1], three[k][2]);
             }
         }
+    }
+
+    /// The local step at `x` (rotations into `rot`, warm-started from `prev`) and the total energy
+    /// of `x`: ARAP with those rotations plus the soft handles' penalty.
+    fn fit_and_measure(
+        &self,
+        x: &[DVec3],
+        prev: &[DMat3],
+        rot: &mut [DMat3],
+        t: &[Vec3],
+        par: Parallelism,
+    ) -> f64 {
+        local_step(&self.ops, x, prev, rot, par) + self.soft_energy(x, t)
     }
 
     /// `Σ_soft κ d ‖x − t‖²`.
