@@ -35,8 +35,12 @@ pub(crate) struct PerVertex<T> {
 }
 
 impl<T> PerVertex<T> {
-    fn build(n: usize, mut pairs: Vec<(u32, T)>) -> Self {
-        pairs.sort_by_key(|p| p.0);
+    /// Groups `(owner, item)` pairs by owner, keeping their order within an owner (a counting
+    /// sort: linear, no comparison sort).
+    fn build(n: usize, pairs: Vec<(u32, T)>) -> Self
+    where
+        T: Copy,
+    {
         let mut offsets = vec![0u32; n + 1];
         for (v, _) in &pairs {
             offsets[*v as usize + 1] += 1;
@@ -44,10 +48,15 @@ impl<T> PerVertex<T> {
         for i in 0..n {
             offsets[i + 1] += offsets[i];
         }
-        Self {
-            offsets,
-            items: pairs.into_iter().map(|p| p.1).collect(),
+        let mut next: Vec<u32> = offsets[..n].to_vec();
+        let mut order = vec![0u32; pairs.len()];
+        for (k, (v, _)) in pairs.iter().enumerate() {
+            let slot = &mut next[*v as usize];
+            order[*slot as usize] = k as u32;
+            *slot += 1;
         }
+        let items = order.iter().map(|&k| pairs[k as usize].1).collect();
+        Self { offsets, items }
     }
 
     #[inline]
