@@ -52,6 +52,18 @@ fn settle(app: &mut App, frames: usize) {
     }
 }
 
+/// A hard sphere handle of radius 0.35 on `owner`'s vertices around `center` (mesh-local), placed
+/// at `placement`.
+fn spawn_handle(app: &mut App, owner: Entity, center: Vec3, placement: Vec3) -> Entity {
+    app.world_mut()
+        .spawn((
+            DeformHandle::sphere(center, 0.35),
+            Transform::from_translation(placement),
+            HandleOf(owner),
+        ))
+        .id()
+}
+
 fn spawn_bar(app: &mut App) -> (Entity, Entity, Entity, Handle<Mesh>) {
     let mesh = app
         .world_mut()
@@ -67,22 +79,8 @@ fn spawn_bar(app: &mut App) -> (Entity, Entity, Entity, Handle<Mesh>) {
             },
         ))
         .id();
-    let bottom = app
-        .world_mut()
-        .spawn((
-            DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.35),
-            Transform::from_xyz(0.0, -1.0, 0.0),
-            HandleOf(e),
-        ))
-        .id();
-    let top = app
-        .world_mut()
-        .spawn((
-            DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
-            Transform::from_xyz(0.0, 1.0, 0.0),
-            HandleOf(e),
-        ))
-        .id();
+    let bottom = spawn_handle(app, e, Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, -1.0, 0.0));
+    let top = spawn_handle(app, e, Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 0.0));
     (e, bottom, top, mesh)
 }
 
@@ -220,19 +218,18 @@ fn two_entities_sharing_a_mesh_deform_independently() {
         .world_mut()
         .spawn((Mesh3d(mesh.clone()), Deformable::default()))
         .id();
-    let top = app
-        .world_mut()
-        .spawn((
-            DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
-            Transform::from_xyz(0.0, 1.0, 0.0),
-            HandleOf(a),
-        ))
-        .id();
-    app.world_mut().spawn((
-        DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.35),
-        Transform::from_xyz(0.0, -1.0, 0.0),
-        HandleOf(a),
-    ));
+    let top = spawn_handle(
+        &mut app,
+        a,
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    );
+    spawn_handle(
+        &mut app,
+        a,
+        Vec3::new(0.0, -1.0, 0.0),
+        Vec3::new(0.0, -1.0, 0.0),
+    );
     settle(&mut app, 10);
     let rest = positions(&app, b);
     app.world_mut()
@@ -272,14 +269,12 @@ fn removing_and_re_adding_handles() {
     };
     assert!(max_top_x(&relaxed) < max_top_x(&bent));
     // a new handle at the top, moved the other way
-    let again = app
-        .world_mut()
-        .spawn((
-            DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
-            Transform::from_xyz(0.0, 1.0, 0.0),
-            HandleOf(e),
-        ))
-        .id();
+    let again = spawn_handle(
+        &mut app,
+        e,
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    );
     settle(&mut app, 5);
     app.world_mut()
         .get_mut::<Transform>(again)
@@ -377,20 +372,18 @@ fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
                 Transform::from_xyz(k as f32, 0.0, 0.0),
             ))
             .id();
-        app.world_mut().spawn((
-            DeformHandle::sphere(Vec3::new(0.0, -1.0, 0.0), 0.35),
-            Transform::from_xyz(k as f32, -1.0, 0.0),
-            HandleOf(e),
-        ));
-        tops.push(
-            app.world_mut()
-                .spawn((
-                    DeformHandle::sphere(Vec3::new(0.0, 1.0, 0.0), 0.35),
-                    Transform::from_xyz(k as f32, 1.0, 0.0),
-                    HandleOf(e),
-                ))
-                .id(),
+        spawn_handle(
+            &mut app,
+            e,
+            Vec3::new(0.0, -1.0, 0.0),
+            Vec3::new(k as f32, -1.0, 0.0),
         );
+        tops.push(spawn_handle(
+            &mut app,
+            e,
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(k as f32, 1.0, 0.0),
+        ));
         deformables.push(e);
     }
     settle(&mut app, 20);

@@ -11,15 +11,9 @@ use glam::{DMat3, DQuat, DVec3};
 
 /// The rotation closest to `c` and the value of `tr(Rᵀ c)` (the sum of signed singular values).
 pub fn fit_rotation(c: DMat3) -> (DMat3, f64) {
-    let scale = c
-        .x_axis
-        .abs()
-        .max(c.y_axis.abs())
-        .max(c.z_axis.abs())
-        .max_element();
-    if scale == 0.0 || !scale.is_finite() {
+    let Some(scale) = normalising_scale(c) else {
         return (DMat3::IDENTITY, 0.0);
-    }
+    };
     // Normalise so that tolerances are relative.
     let cn = c * (1.0 / scale);
     let (mut v, _) = symmetric_eigen(cn.transpose() * cn);
@@ -66,15 +60,6 @@ const ACCEPT_STEP: f64 = 1.5e-3;
 /// A fixed point is checked to be the maximum (not a saddle); without convergence within
 /// [`NEWTON_STEPS`] steps, the exact decomposition is used.
 pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
-    let scale = c
-        .x_axis
-        .abs()
-        .max(c.y_axis.abs())
-        .max(c.z_axis.abs())
-        .max_element();
-    if scale == 0.0 || !scale.is_finite() {
-        return (DMat3::IDENTITY, 0.0);
-    }
     // the guess must be a rotation
     let ortho = guess.transpose() * guess - DMat3::IDENTITY;
     if !ortho.is_finite()
@@ -89,15 +74,9 @@ pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
 /// [`fit_rotation_from`] without checking that `guess` is a rotation (the local step's own
 /// previous rotations always are).
 pub(crate) fn fit_rotation_warm(c: DMat3, guess: DMat3) -> (DMat3, f64) {
-    let scale = c
-        .x_axis
-        .abs()
-        .max(c.y_axis.abs())
-        .max(c.z_axis.abs())
-        .max_element();
-    if scale == 0.0 || !scale.is_finite() {
+    let Some(scale) = normalising_scale(c) else {
         return (DMat3::IDENTITY, 0.0);
-    }
+    };
     let cn = c * (1.0 / scale);
     let mut r = guess;
     for _ in 0..NEWTON_STEPS {
@@ -177,6 +156,18 @@ fn is_maximum(s: DMat3) -> bool {
         && minor(0, 2) >= eps
         && minor(1, 2) >= eps
         && m.determinant() >= eps
+}
+
+/// The largest absolute entry of `c`, by which the fits normalise it so that their tolerances
+/// are relative; `None` when `c` is zero or not finite (the fit is then the identity).
+fn normalising_scale(c: DMat3) -> Option<f64> {
+    let scale = c
+        .x_axis
+        .abs()
+        .max(c.y_axis.abs())
+        .max(c.z_axis.abs())
+        .max_element();
+    (scale > 0.0 && scale.is_finite()).then_some(scale)
 }
 
 /// `tr(Aᵀ B)`, the Frobenius inner product.

@@ -39,9 +39,7 @@ fn agree(mesh_name: &str, variant: &str, energy: ArapEnergy) -> f64 {
         tolerance: 0.0,
         ..Default::default()
     };
-    let mut ws = solver.workspace(&params);
-    let mut x = mesh.positions().to_vec();
-    let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    let (x, report, _) = solve_from(&solver, &t, &params, mesh.positions());
     assert_eq!(report.iterations, 10);
     let d = max_relative_distance(&x, &reference, mesh.positions());
     eprintln!("{mesh_name} {variant}: max distance / diagonal = {d:.2e}");

@@ -123,9 +123,7 @@ fn a_rigid_motion_of_all_handles_moves_the_mesh_rigidly() {
                 acceleration: Some(Acceleration::DEFAULT),
                 ..Default::default()
             };
-            let mut ws = solver.workspace(&params);
-            let mut x = mesh.positions().to_vec();
-            solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+            let (x, _, ws) = solve_from(&solver, &t, &params, mesh.positions());
             let expected: Vec<Vec3> = mesh
                 .positions()
                 .iter()
@@ -168,9 +166,7 @@ fn energy_never_increases() {
                     parallelism: Parallelism::Rayon(0),
                     ..Default::default()
                 };
-                let mut ws = solver.workspace(&params);
-                let mut x = mesh.positions().to_vec();
-                let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+                let (_, report, ws) = solve_from(&solver, &t, &params, mesh.positions());
                 let e = ws.energies();
                 assert_eq!(e.len(), report.iterations + 1);
                 for w in e.windows(2) {
@@ -215,9 +211,7 @@ fn acceleration_reaches_ten_plain_iterations_in_at_most_five() {
                 initial_guess,
                 ..Default::default()
             };
-            let mut ws = solver.workspace(&params);
-            let mut x = mesh.positions().to_vec();
-            solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+            let (_, _, ws) = solve_from(&solver, &t, &params, mesh.positions());
             ws.energies().to_vec()
         };
         let plain = run(None, InitialGuess::Positions);
@@ -269,9 +263,7 @@ fn welded_seams_stay_closed() {
     t.set_transform(1, &Affine3A::from_translation(Vec3::new(0.0, lift, 0.0)))
         .unwrap();
     let params = ArapParams::default();
-    let mut ws = solver.workspace(&params);
-    let mut x = welded.mesh().positions().to_vec();
-    solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    let (x, _, _) = solve_from(&solver, &t, &params, welded.mesh().positions());
     let mut out = data.positions.clone();
     welded.scatter(&x, &mut out);
     let mut moved = 0;
@@ -338,9 +330,7 @@ fn every_awkward_mesh_is_solved_or_rejected_with_a_typed_error() {
                 acceleration: Some(Acceleration::DEFAULT),
                 ..Default::default()
             };
-            let mut ws = solver.workspace(&params);
-            let mut x = mesh.positions().to_vec();
-            let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+            let (x, report, _) = solve_from(&solver, &t, &params, mesh.positions());
             assert!(report.energy.is_finite(), "{}", path.display());
             assert!(
                 x.iter().all(|p| p.is_finite()),
@@ -415,9 +405,7 @@ fn a_rotated_handle_rotates_its_region() {
         max_iterations: 30,
         ..Default::default()
     };
-    let mut ws = solver.workspace(&params);
-    let mut x = mesh.positions().to_vec();
-    solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    let (x, _, ws) = solve_from(&solver, &t, &params, mesh.positions());
     let mut angles = Vec::new();
     for &v in &high {
         let expected = pivot + q * (mesh.positions()[v as usize] - pivot);
@@ -450,9 +438,7 @@ fn stiff_soft_handles_approach_hard_ones() {
             tolerance: 0.0,
             ..Default::default()
         };
-        let mut ws = solver.workspace(&params);
-        let mut x = mesh.positions().to_vec();
-        solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+        let (x, _, _) = solve_from(&solver, &t, &params, mesh.positions());
         x
     };
     let hard = solve(Handle::hard(idx.clone()));
@@ -480,9 +466,7 @@ fn tolerance_stops_early_and_warm_start_converges_faster() {
         tolerance: 1e-2,
         ..Default::default()
     };
-    let mut ws = solver.workspace(&params);
-    let mut x = mesh.positions().to_vec();
-    let first = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+    let (mut x, first, mut ws) = solve_from(&solver, &t, &params, mesh.positions());
     assert_eq!(first.stop, StopReason::Converged);
     assert!(first.iterations < 200);
     // next frame, same targets: warm-started from the previous result

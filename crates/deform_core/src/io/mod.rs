@@ -174,6 +174,28 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
     })
 }
 
+/// Parses the three coordinates of a vertex record from `tokens`; `err` builds the format's
+/// error for a message (the caller knows the line). `what` names the vertex in messages.
+pub(crate) fn parse_xyz<'a>(
+    tokens: &mut impl Iterator<Item = &'a str>,
+    what: &str,
+    err: impl Fn(String) -> IoError,
+) -> Result<Vec3, IoError> {
+    let mut c = [0.0f32; 3];
+    for (axis, slot) in c.iter_mut().enumerate() {
+        let tok = tokens.next().ok_or_else(|| {
+            err(format!(
+                "{what} has no {} coordinate",
+                ["x", "y", "z"][axis]
+            ))
+        })?;
+        *slot = tok
+            .parse()
+            .map_err(|_| err(format!("`{tok}` is not a number")))?;
+    }
+    Ok(Vec3::from_array(c))
+}
+
 /// Fan-triangulates a polygon `(v0, v1, ..., vk)` into `out`.
 pub(crate) fn fan(poly: &[u32], out: &mut Vec<[u32; 3]>) {
     for k in 1..poly.len().saturating_sub(1) {

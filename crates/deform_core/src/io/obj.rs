@@ -5,7 +5,7 @@ use std::fmt::Write;
 
 use glam::Vec3;
 
-use super::{IoError, MeshData, fan};
+use super::{IoError, MeshData, fan, parse_xyz};
 
 fn err(line: usize, message: impl Into<String>) -> IoError {
     IoError::Parse {
@@ -25,19 +25,8 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
         let mut tokens = content.split_whitespace();
         match tokens.next() {
             Some("v") => {
-                let mut c = [0.0f32; 3];
-                for (axis, slot) in c.iter_mut().enumerate() {
-                    let tok = tokens.next().ok_or_else(|| {
-                        err(
-                            line,
-                            format!("vertex has no {} coordinate", ["x", "y", "z"][axis]),
-                        )
-                    })?;
-                    *slot = tok
-                        .parse()
-                        .map_err(|_| err(line, format!("`{tok}` is not a number")))?;
-                }
-                data.positions.push(Vec3::from_array(c));
+                let p = parse_xyz(&mut tokens, "vertex", |m| err(line, m))?;
+                data.positions.push(p);
             }
             Some("f") => {
                 poly.clear();

@@ -1,9 +1,7 @@
 //! Object File Format (`OFF`, also the `COFF`/`NOFF`/`CNOFF` variants, whose extra per-vertex
 //! values are skipped). Comments start with `#`.
 
-use glam::Vec3;
-
-use super::{IoError, MeshData, fan};
+use super::{IoError, MeshData, fan, parse_xyz};
 
 fn err(line: usize, message: impl Into<String>) -> IoError {
     IoError::Parse {
@@ -56,21 +54,11 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
         let (line, l) = lines
             .next()
             .ok_or_else(|| err(0, format!("file ends after {v} of {nv} vertices")))?;
-        let mut t = l.split_whitespace();
-        let mut c = [0.0f32; 3];
-        for (axis, slot) in c.iter_mut().enumerate() {
-            let tok = t.next().ok_or_else(|| {
-                err(
-                    line,
-                    format!("vertex {v} has no {} coordinate", ["x", "y", "z"][axis]),
-                )
-            })?;
-            *slot = tok
-                .parse()
-                .map_err(|_| err(line, format!("`{tok}` is not a number")))?;
-        }
+        let p = parse_xyz(&mut l.split_whitespace(), &format!("vertex {v}"), |m| {
+            err(line, m)
+        })?;
         // trailing normals, colours and texture coordinates are ignored
-        data.positions.push(Vec3::from_array(c));
+        data.positions.push(p);
     }
     let mut poly = Vec::new();
     for f in 0..nf {

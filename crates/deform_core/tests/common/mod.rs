@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use deform_core::TriMesh;
+use deform_core::arap::{ArapParams, ArapSolver, ArapWorkspace, HandleTargets, SolveReport};
 use deform_core::glam::Vec3;
 use deform_core::io;
 
@@ -71,4 +72,18 @@ pub fn max_relative_distance(a: &[Vec3], b: &[Vec3], reference: &[Vec3]) -> f64 
         .map(|(p, q)| p.as_dvec3().distance(q.as_dvec3()))
         .fold(0.0, f64::max)
         / diag
+}
+
+/// Solves from `start` with a fresh workspace; returns the positions, the report and the
+/// workspace (energies, rotations).
+pub fn solve_from(
+    solver: &ArapSolver,
+    targets: &HandleTargets,
+    params: &ArapParams,
+    start: &[Vec3],
+) -> (Vec<Vec3>, SolveReport, ArapWorkspace) {
+    let mut ws = solver.workspace(params);
+    let mut x = start.to_vec();
+    let report = solver.solve(targets, &mut x, &mut ws, params).unwrap();
+    (x, report, ws)
 }
