@@ -3,7 +3,8 @@
 //! The Bevy-free geometry core of `bevy_deform`: checked triangle meshes, welding, mesh file
 //! readers and writers, cotangent operators, sparse Cholesky with a symbolic/numeric split, and
 //! an As-Rigid-As-Possible solver (Sorkine & Alexa 2007) with the spokes, spokes-and-rims and
-//! smooth-rotation energies and Anderson acceleration.
+//! smooth-rotation energies and L-BFGS or Anderson acceleration, and gradient-domain (Poisson)
+//! reconstruction with its editing tools (Yu et al. 2004).
 //!
 //! Data is kept in three lifetimes, as types:
 //!
@@ -20,10 +21,13 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod arap;
+pub mod geodesic;
+pub mod gradient;
 pub mod io;
 pub mod linalg;
 pub mod mesh;
 pub mod operators;
+pub mod poisson;
 pub mod rotation;
 pub mod shapes;
 pub mod weld;

@@ -19,6 +19,7 @@ use faer::sparse::linalg::cholesky::{
 };
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Par, Side};
+use glam::DVec3;
 use thiserror::Error;
 
 /// A failure of the sparse linear algebra.
@@ -395,6 +396,18 @@ impl CholeskyFactor {
             y[j] = acc;
         }
     }
+}
+
+/// `DVec3`s as rows of three `f64`.
+pub(crate) fn flat3(v: &[DVec3]) -> &[[f64; 3]] {
+    // SAFETY: DVec3 is #[repr(C)] { x, y, z: f64 }, the layout of [f64; 3].
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<[f64; 3]>(), v.len()) }
+}
+
+/// `DVec3`s as mutable rows of three `f64`.
+pub(crate) fn flat3_mut(v: &mut [DVec3]) -> &mut [[f64; 3]] {
+    // SAFETY: as in `flat3`.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<[f64; 3]>(), v.len()) }
 }
 
 #[cfg(test)]

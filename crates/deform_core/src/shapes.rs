@@ -75,8 +75,27 @@ pub fn box_bar_with_vertices(n: usize) -> TriMesh {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    /// A 1 × 1 × 6 bar with every vertex moved by up to ±0.025 (seeded): irregular triangles.
+    pub(crate) fn jittered_bar() -> TriMesh {
+        let mut mesh = box_bar(3, 6);
+        let mut s = 7u64;
+        let mut r = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) as f32 / (1u64 << 31) as f32) - 0.5
+        };
+        let p: Vec<_> = mesh
+            .positions()
+            .iter()
+            .map(|&p| p + 0.05 * glam::Vec3::new(r(), r(), r()))
+            .collect();
+        mesh.set_positions(&p).expect("same count");
+        mesh
+    }
 
     #[test]
     fn bar_is_a_closed_manifold_with_outward_orientation() {

@@ -11,7 +11,7 @@ use super::anderson::AndersonState;
 use super::lbfgs::{LbfgsState, dot};
 use super::operators::ArapOperators;
 use super::{Acceleration, ArapError, ArapParams, Constraint, Handle, InitialGuess};
-use crate::linalg::{CholeskyFactor, Parallelism};
+use crate::linalg::{CholeskyFactor, Parallelism, flat3, flat3_mut};
 use crate::rotation::{fit_rotation, fit_rotation_warm, trace_at_b};
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
@@ -821,16 +821,6 @@ fn copy_from_columns(cols: &[f64], out: &mut [DVec3]) {
     for (i, o) in out.iter_mut().enumerate() {
         *o = DVec3::new(cols[i], cols[n + i], cols[2 * n + i]);
     }
-}
-
-fn flat3(v: &[DVec3]) -> &[[f64; 3]] {
-    // SAFETY: DVec3 is #[repr(C)] { x, y, z: f64 }, the layout of [f64; 3].
-    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<[f64; 3]>(), v.len()) }
-}
-
-fn flat3_mut(v: &mut [DVec3]) -> &mut [[f64; 3]] {
-    // SAFETY: as in `flat3`.
-    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<[f64; 3]>(), v.len()) }
 }
 
 fn flat(v: &[DVec3]) -> &[f64] {

@@ -12,6 +12,7 @@ pub mod gltf;
 pub mod obj;
 pub mod off;
 pub mod ply;
+pub mod survey;
 
 use std::path::{Path, PathBuf};
 
@@ -100,6 +101,13 @@ impl MeshFormat {
             _ => return None,
         })
     }
+}
+
+fn read_text(path: &Path) -> Result<String, IoError> {
+    std::fs::read_to_string(path).map_err(|source| IoError::Io {
+        path: path.to_owned(),
+        source,
+    })
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, IoError> {
