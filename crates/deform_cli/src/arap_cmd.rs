@@ -11,10 +11,9 @@ use deform_core::glam::Vec3;
 use deform_core::io;
 use deform_core::linalg::Parallelism;
 use deform_core::operators::CotangentPolicy;
-use deform_core::weld::{DEFAULT_WELD_TOLERANCE, WeldedMesh};
 use serde::Serialize;
 
-use crate::{AcceleratorArg, ArapArgs, EnergyArg, InitArg, WeightsArg, constraints};
+use crate::{AcceleratorArg, ArapArgs, EnergyArg, InitArg, WeightsArg, constraints, input};
 
 #[derive(Serialize)]
 struct Report {
@@ -48,30 +47,9 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             args.tolerance
         ));
     }
-    if io::MeshFormat::from_path(&args.output)
-        .is_none_or(|f| !matches!(f, io::MeshFormat::Obj | io::MeshFormat::Gltf))
-    {
-        return Err(format!(
-            "{}: output must be .obj, .gltf or .glb",
-            args.output.display()
-        ));
-    }
-    let par = match args.threads {
-        1 => Parallelism::Sequential,
-        n => {
-            if n > 1 {
-                let _ = rayon_pool(n);
-            }
-            Parallelism::Rayon(n)
-        }
-    };
-    let data = io::read_mesh_data(&args.mesh).map_err(|e| e.to_string())?;
-    let welded = if args.no_weld {
-        WeldedMesh::identity(&data.positions, &data.triangles)
-    } else {
-        WeldedMesh::new(&data.positions, &data.triangles, DEFAULT_WELD_TOLERANCE)
-    }
-    .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
+    input::check_output(&args.output)?;
+    let par = input::parallelism(args.threads);
+    let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let cons = constraints::read(&args.constraints, data.positions.len())?;
 
     // constrained input vertices -> solver vertices (welded copies must agree)
@@ -151,12 +129,10 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     let report = solver
         .solve(&targets, &mut positions, &mut ws, &params)
         .map_err(|e| e.to_string())?;
-    if !report.energy.is_finite() || positions.iter().any(|p| !p.is_finite()) {
-        return Err("the solve produced non-finite positions".into());
+    if !report.energy.is_finite() {
+        return Err("the solve produced a non-finite energy".into());
     }
-    let mut out = data.positions.clone();
-    welded.scatter(&positions, &mut out);
-    io::write_mesh(&args.output, &out, &data.triangles).map_err(|e| e.to_string())?;
+    input::write_unwelded(&args.output, &data, &welded, &positions)?;
 
     if let Some(path) = &args.report {
         let r = Report {
@@ -190,11 +166,4 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
         io::write_atomically(path, json.as_bytes()).map_err(|e| e.to_string())?;
     }
     Ok(())
-}
-
-fn rayon_pool(n: usize) -> Result<(), String> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build_global()
-        .map_err(|e| e.to_string())
 }

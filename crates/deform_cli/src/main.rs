@@ -4,16 +4,21 @@
 //! deform arap --mesh IN --constraints C.txt [--iterations N] [--tolerance T]
 //!             [--energy spokes|spokes-and-rims|smooth-rotations] [--alpha A] [--accelerate]
 //!             [--threads N] -o OUT.obj [--report R.json]
+//! deform poisson-deform --mesh IN --constraints C.txt|C.sel --handle-transform H.txt -o OUT.obj
+//! deform denoise --mesh IN [--iterations N] [--sigma S] -o OUT.obj
 //! deform info --mesh IN
 //! ```
 
 mod arap_cmd;
 mod constraints;
+mod input;
+mod poisson_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use deform_core::poisson::DenoiseParams;
 
 #[derive(Parser)]
 #[command(
@@ -30,6 +35,11 @@ struct Cli {
 enum Command {
     /// As-Rigid-As-Possible deformation with constrained vertices.
     Arap(ArapArgs),
+    /// Poisson (gradient-domain) deformation: a handle region's transform propagated over the
+    /// mesh by geodesic weights (Yu et al. 2004).
+    PoissonDeform(PoissonDeformArgs),
+    /// Denoising: bilateral filtering of the face normals, then Poisson reconstruction.
+    Denoise(DenoiseArgs),
     /// Prints a mesh's counts and problems (degenerate triangles, non-manifold elements...).
     Info {
         /// Mesh file: OBJ, OFF, PLY, glTF or GLB.
@@ -133,10 +143,68 @@ pub struct ArapArgs {
     pub report: Option<PathBuf>,
 }
 
+/// Arguments of `deform poisson-deform`.
+#[derive(clap::Args, Debug)]
+pub struct PoissonDeformArgs {
+    /// Input mesh: OBJ, OFF, PLY, glTF or GLB.
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// The fixed and handle vertices: a constraints file as for `deform arap` (`index x y z`; a
+    /// vertex listed at its rest position is fixed, any other belongs to the handle, and the
+    /// handle transform places it), or a deformation-survey `.sel` file (0 fixed, 1 free,
+    /// 2 handle).
+    #[arg(long)]
+    pub constraints: PathBuf,
+    /// The handle region's transform: a 4×4 matrix, row by row, acting on column vectors
+    /// (rotation, scale and translation; `#` comments; the survey's `.def` files).
+    #[arg(long)]
+    pub handle_transform: PathBuf,
+    /// Do not merge coincident vertices.
+    #[arg(long)]
+    pub no_weld: bool,
+    /// Output mesh (OBJ, glTF or GLB).
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+}
+
+/// Arguments of `deform denoise`.
+#[derive(clap::Args, Debug)]
+pub struct DenoiseArgs {
+    /// Input mesh: OBJ, OFF, PLY, glTF or GLB.
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// Outer iterations (normal filtering, then a Poisson reconstruction).
+    #[arg(long, default_value_t = DenoiseParams::default().iterations)]
+    pub iterations: usize,
+    /// Bilateral filter passes over the normals per iteration.
+    #[arg(long, default_value_t = DenoiseParams::default().normal_iterations)]
+    pub normal_iterations: usize,
+    /// Range width on normal differences (smaller keeps sharper features).
+    #[arg(long, default_value_t = DenoiseParams::default().normal_sigma)]
+    pub sigma: f64,
+    /// Spatial width on centroid distances (default: mean distance between adjacent centroids).
+    #[arg(long)]
+    pub spatial_sigma: Option<f64>,
+    /// Screening weight that holds the low frequencies in place (0: pin one vertex instead).
+    #[arg(long, default_value_t = DenoiseParams::default().screening)]
+    pub screening: f64,
+    /// Threads: 1 runs single-threaded, 0 uses every core.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Do not merge coincident vertices.
+    #[arg(long)]
+    pub no_weld: bool,
+    /// Output mesh (OBJ, glTF or GLB).
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Arap(args) => arap_cmd::run(&args),
+        Command::PoissonDeform(args) => poisson_cmd::run_deform(&args),
+        Command::Denoise(args) => poisson_cmd::run_denoise(&args),
         Command::Info { mesh } => info(&mesh),
     };
     match result {

@@ -196,3 +196,105 @@ fn bad_input_is_a_one_line_error_and_writes_nothing() {
     std::fs::write(&nan, "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
     fails_cleanly(&[], &nan, "0 0 0 0\n", "vertex 1");
 }
+
+fn run_ok(args: &[&std::ffi::OsStr]) {
+    let output = deform().args(args).output().unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+#[test]
+fn poisson_deform_runs_on_the_survey_files_and_on_arap_constraints() {
+    let survey = shared().join("meshes/deformation-survey");
+    let out = tmp("survey_poisson.obj");
+    run_ok(&[
+        "poisson-deform".as_ref(),
+        "--mesh".as_ref(),
+        survey.join("bar.off").as_os_str(),
+        "--constraints".as_ref(),
+        survey.join("bar.sel").as_os_str(),
+        "--handle-transform".as_ref(),
+        survey.join("bar.def").as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_eq!(obj_lines(&out, "v ").len(), 6084);
+
+    // `deform arap`'s format: the pinned bottom stays, the listed top follows the transform
+    let transform = tmp("quarter_turn.txt");
+    std::fs::write(
+        &transform,
+        "# a quarter turn about the bar's axis\n0 -1 0 1\n1 0 0 0\n0 0 1 0\n0 0 0 1\n",
+    )
+    .unwrap();
+    let out = tmp("bar_poisson.obj");
+    run_ok(&[
+        "poisson-deform".as_ref(),
+        "--mesh".as_ref(),
+        fixtures().join("bar5000.obj").as_os_str(),
+        "--constraints".as_ref(),
+        fixtures().join("bar5000.txt").as_os_str(),
+        "--handle-transform".as_ref(),
+        transform.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_eq!(
+        obj_lines(&out, "v ").len(),
+        obj_lines(&fixtures().join("bar5000.obj"), "v ").len()
+    );
+}
+
+#[test]
+fn poisson_deform_refuses_a_singular_transform_and_writes_nothing() {
+    let survey = shared().join("meshes/deformation-survey");
+    let transform = tmp("flat.txt");
+    std::fs::write(&transform, "1 0 0 0\n0 0 0 0\n0 0 1 0\n0 0 0 1\n").unwrap();
+    let out = tmp("never.obj");
+    let output = deform()
+        .arg("poisson-deform")
+        .arg("--mesh")
+        .arg(survey.join("bar.off"))
+        .arg("--constraints")
+        .arg(survey.join("bar.sel"))
+        .arg("--handle-transform")
+        .arg(&transform)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(err.contains("not invertible"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn denoise_writes_a_mesh_and_rejects_bad_parameters() {
+    let out = tmp("bunny_denoised.obj");
+    run_ok(&[
+        "denoise".as_ref(),
+        "--mesh".as_ref(),
+        shared().join("meshes/bunny.off").as_os_str(),
+        "--iterations".as_ref(),
+        "2".as_ref(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_eq!(obj_lines(&out, "v ").len(), 3485);
+    let never = tmp("never_denoised.obj");
+    let output = deform()
+        .arg("denoise")
+        .arg("--mesh")
+        .arg(shared().join("meshes/bunny.off"))
+        .args(["--sigma=-1", "-o"])
+        .arg(&never)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("normal_sigma"));
+    assert!(!never.exists());
+}

@@ -1,0 +1,63 @@
+//! What every command does with its input and output files.
+
+use std::path::{Path, PathBuf};
+
+use deform_core::io::{self, MeshData};
+use deform_core::linalg::Parallelism;
+use deform_core::weld::{DEFAULT_WELD_TOLERANCE, WeldedMesh};
+
+/// Refuses an output path whose format cannot be written, before any work is done.
+pub fn check_output(path: &Path) -> Result<(), String> {
+    if io::MeshFormat::from_path(path)
+        .is_none_or(|f| !matches!(f, io::MeshFormat::Obj | io::MeshFormat::Gltf))
+    {
+        return Err(format!(
+            "{}: output must be .obj, .gltf or .glb",
+            path.display()
+        ));
+    }
+    Ok(())
+}
+
+/// Reads a mesh file and welds coincident vertices (unless `no_weld`), so seams stay closed.
+pub fn read_welded(path: &PathBuf, no_weld: bool) -> Result<(MeshData, WeldedMesh), String> {
+    let data = io::read_mesh_data(path).map_err(|e| e.to_string())?;
+    let welded = if no_weld {
+        WeldedMesh::identity(&data.positions, &data.triangles)
+    } else {
+        WeldedMesh::new(&data.positions, &data.triangles, DEFAULT_WELD_TOLERANCE)
+    }
+    .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok((data, welded))
+}
+
+/// Writes welded positions back in the input's vertex order and faces.
+pub fn write_unwelded(
+    path: &Path,
+    data: &MeshData,
+    welded: &WeldedMesh,
+    positions: &[deform_core::glam::Vec3],
+) -> Result<(), String> {
+    if positions.iter().any(|p| !p.is_finite()) {
+        return Err("the solve produced non-finite positions".into());
+    }
+    let mut out = data.positions.clone();
+    welded.scatter(positions, &mut out);
+    io::write_mesh(path, &out, &data.triangles).map_err(|e| e.to_string())
+}
+
+/// `--threads N`: 1 is single-threaded, 0 every core.
+pub fn parallelism(threads: usize) -> Parallelism {
+    match threads {
+        1 => Parallelism::Sequential,
+        n => {
+            if n > 1 {
+                // the global pool can be built once; a second build is harmless to skip
+                let _ = rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build_global();
+            }
+            Parallelism::Rayon(n)
+        }
+    }
+}
