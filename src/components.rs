@@ -17,16 +17,35 @@ pub enum DeformEnergy {
     },
 }
 
+/// How a [`Deformable`] follows its handles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Reflect, Default)]
+pub enum DeformMethod {
+    /// As-Rigid-As-Possible local/global iterations every frame, warm-started (Sorkine & Alexa
+    /// 2007): [`Deformable::energy`], `iterations_per_frame`, `tolerance` and `accelerate` apply.
+    #[default]
+    Arap,
+    /// Poisson (gradient-domain) deformation (Yu et al. 2004): each handle's transform relative
+    /// to its rest placement (rotation, scale and translation) is propagated over the surface
+    /// with weights from the geodesic distance to every handle, applied to the triangles'
+    /// gradients, and the positions are reconstructed by one back-substitution. Not iterative:
+    /// one solve per frame in which a handle moved, the same answer every time. Handles are held
+    /// exactly (soft stiffness is ignored), and a component with no handle stays at rest.
+    Poisson,
+}
+
 /// Makes the entity's [`Mesh3d`] deformable by [`DeformHandle`]s: As-Rigid-As-Possible
-/// iterations run every frame and write positions, normals and tangents into the entity's own
-/// copy of the mesh (other entities sharing the asset are untouched).
+/// iterations (or a Poisson solve, see [`DeformMethod`]) run every frame and write positions,
+/// normals and tangents into the entity's own copy of the mesh (other entities sharing the asset
+/// are untouched).
 ///
 /// The mesh must keep its data in the main world (`RenderAssetUsages::MAIN_WORLD`, the default
 /// for meshes built in code and for glTF loaded with default settings).
 #[derive(Component, Debug, Clone, PartialEq, Reflect)]
 #[reflect(Component, Default)]
 pub struct Deformable {
-    /// The energy; changing it rebuilds the operators.
+    /// The method; changing it rebuilds the operators.
+    pub method: DeformMethod,
+    /// The ARAP energy; changing it rebuilds the operators.
     pub energy: DeformEnergy,
     /// Local/global iterations per frame (warm-started from the previous frame).
     pub iterations_per_frame: u32,
@@ -41,6 +60,7 @@ pub struct Deformable {
 impl Default for Deformable {
     fn default() -> Self {
         Self {
+            method: DeformMethod::Arap,
             energy: DeformEnergy::Spokes,
             iterations_per_frame: 4,
             tolerance: 1e-4,
@@ -138,9 +158,9 @@ impl DeformHandles {
 #[derive(Component, Debug, Clone, Copy, PartialEq, Default, Reflect)]
 #[reflect(Component)]
 pub struct DeformStats {
-    /// Energy after the frame's iterations.
+    /// ARAP energy after the frame's iterations (0 for [`DeformMethod::Poisson`]).
     pub energy: f64,
-    /// Iterations run this frame.
+    /// Iterations run this frame (1 for a Poisson solve, 0 when nothing moved).
     pub iterations: u32,
     /// Milliseconds spent in the solve this frame.
     pub solve_ms: f32,

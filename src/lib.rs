@@ -42,8 +42,8 @@ pub use deform_core as core;
 /// Everything a user needs.
 pub mod prelude {
     pub use crate::components::{
-        DeformEnergy, DeformHandle, DeformHandles, DeformStats, Deformable, HandleOf, HandleRegion,
-        HandleStiffness,
+        DeformEnergy, DeformHandle, DeformHandles, DeformMethod, DeformStats, Deformable, HandleOf,
+        HandleRegion, HandleStiffness,
     };
     pub use crate::plugin::{
         DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformerFailed,

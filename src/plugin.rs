@@ -16,7 +16,11 @@ use deform_core::arap::{
     Acceleration, ArapEnergy, ArapError, ArapOperators, ArapOptions, ArapParams, ArapSolver,
     ArapWorkspace, Handle as CoreHandle, HandleTargets,
 };
+use deform_core::glam::DMat3;
 use deform_core::linalg::Parallelism;
+use deform_core::poisson::{
+    BoundaryDeformer, BoundaryWorkspace, HandleTransform, PoissonError, PoissonOperator,
+};
 use deform_core::weld::WeldedMesh;
 use thiserror::Error;
 
@@ -80,7 +84,8 @@ pub enum DeformSystems {
     Prepare,
     /// Reads every handle's transform into its deformable's targets. Move handles before this.
     SyncHandles,
-    /// Runs the ARAP iterations of every ready deformable, in parallel across deformables.
+    /// Runs the ARAP iterations (or the Poisson solve) of every ready deformable, in parallel
+    /// across deformables.
     Solve,
     /// Writes positions, normals and tangents into each deformable's mesh, in place.
     Writeback,
@@ -108,14 +113,18 @@ pub enum DeformError {
     /// The mesh cannot be read.
     #[error("mesh: {0}")]
     Mesh(#[from] MeshConversionError),
-    /// The solver rejected the mesh or the handles.
+    /// The ARAP solver rejected the mesh or the handles.
     #[error("solver: {0}")]
     Solver(#[from] ArapError),
+    /// The Poisson method rejected the mesh or the handles.
+    #[error("Poisson: {0}")]
+    Poisson(#[from] PoissonError),
 }
 
 impl Plugin for DeformPlugin {
     fn build(&self, app: &mut App) {
         app.register_type::<Deformable>()
+            .register_type::<DeformMethod>()
             .register_type::<DeformHandle>()
             .register_type::<HandleOf>()
             .register_type::<DeformHandles>()
@@ -154,14 +163,15 @@ impl Plugin for DeformPlugin {
 }
 
 /// Operators and factorizations shared between deformables: entities that showed the same mesh
-/// asset with the same energy share one [`ArapOperators`], and those that also have the same
-/// handle layout share one [`ArapSolver`] (its numeric factor), so each further instance costs
-/// memory in proportion to its vertex count only. Entries are weak: they go when the last user
-/// does.
+/// asset with the same method and energy share one set of operators ([`ArapOperators`] or
+/// [`PoissonOperator`]), and those that also have the same handle layout share one solver
+/// ([`ArapSolver`] or [`BoundaryDeformer`], with its numeric factor), so each further instance
+/// costs memory in proportion to its vertex count only. Entries are weak: they go when the last
+/// user does.
 #[derive(Resource, Default)]
 pub struct DeformCache {
-    operators: HashMap<OperatorsKey, (Weak<WeldedMesh>, Weak<ArapOperators>)>,
-    solvers: HashMap<SolverKey, Weak<ArapSolver>>,
+    operators: HashMap<OperatorsKey, (Weak<WeldedMesh>, WeakOperators)>,
+    solvers: HashMap<SolverKey, WeakSolver>,
     /// Computations in flight, with the entity computing them.
     pending_operators: HashMap<OperatorsKey, Entity>,
     pending_solvers: HashMap<SolverKey, Entity>,
@@ -177,16 +187,260 @@ impl DeformCache {
     pub fn solver_count(&self) -> usize {
         self.solvers
             .values()
-            .filter(|w| w.strong_count() > 0)
+            .filter(|w| w.upgrade().is_some())
             .count()
     }
 }
 
+/// Per-topology operators of one method.
+#[derive(Clone)]
+enum Operators {
+    Arap(Arc<ArapOperators>),
+    Poisson(Arc<PoissonOperator>),
+}
+
+enum WeakOperators {
+    Arap(Weak<ArapOperators>),
+    Poisson(Weak<PoissonOperator>),
+}
+
+impl Operators {
+    /// Identity of the shared operators (for solver keys).
+    fn id(&self) -> usize {
+        match self {
+            Operators::Arap(o) => Arc::as_ptr(o) as usize,
+            Operators::Poisson(o) => Arc::as_ptr(o) as usize,
+        }
+    }
+
+    fn downgrade(&self) -> WeakOperators {
+        match self {
+            Operators::Arap(o) => WeakOperators::Arap(Arc::downgrade(o)),
+            Operators::Poisson(o) => WeakOperators::Poisson(Arc::downgrade(o)),
+        }
+    }
+}
+
+impl WeakOperators {
+    fn upgrade(&self) -> Option<Operators> {
+        match self {
+            WeakOperators::Arap(o) => o.upgrade().map(Operators::Arap),
+            WeakOperators::Poisson(o) => o.upgrade().map(Operators::Poisson),
+        }
+    }
+}
+
+/// A factorized solver for one handle layout, shared between instances.
+#[derive(Clone)]
+enum SharedSolver {
+    Arap(Arc<ArapSolver>),
+    Poisson(Arc<BoundaryDeformer>),
+}
+
+enum WeakSolver {
+    Arap(Weak<ArapSolver>),
+    Poisson(Weak<BoundaryDeformer>),
+}
+
+impl SharedSolver {
+    fn downgrade(&self) -> WeakSolver {
+        match self {
+            SharedSolver::Arap(s) => WeakSolver::Arap(Arc::downgrade(s)),
+            SharedSolver::Poisson(s) => WeakSolver::Poisson(Arc::downgrade(s)),
+        }
+    }
+}
+
+impl WeakSolver {
+    fn upgrade(&self) -> Option<SharedSolver> {
+        match self {
+            WeakSolver::Arap(s) => s.upgrade().map(SharedSolver::Arap),
+            WeakSolver::Poisson(s) => s.upgrade().map(SharedSolver::Poisson),
+        }
+    }
+}
+
+/// One instance's use of a shared solver: its per-frame data.
+enum Engine {
+    Arap {
+        solver: Arc<ArapSolver>,
+        targets: HandleTargets,
+        workspace: ArapWorkspace,
+        params: ArapParams,
+    },
+    Poisson {
+        deformer: Arc<BoundaryDeformer>,
+        workspace: BoundaryWorkspace,
+        /// One per region: the handles', then (when some component has no handle) the rest
+        /// region's identity.
+        transforms: Vec<HandleTransform>,
+        rotations: Vec<DMat3>,
+        /// Whether a transform changed since the last solve.
+        changed: bool,
+    },
+}
+
+/// What one frame's solve did.
+struct FrameSolve {
+    energy: f64,
+    iterations: usize,
+}
+
+impl Engine {
+    fn new(shared: SharedSolver, params: ArapParams) -> Self {
+        match shared {
+            SharedSolver::Arap(solver) => Engine::Arap {
+                targets: solver.targets(),
+                workspace: solver.workspace(&params),
+                solver,
+                params,
+            },
+            SharedSolver::Poisson(deformer) => Engine::Poisson {
+                workspace: deformer.workspace(),
+                transforms: vec![HandleTransform::IDENTITY; deformer.region_count()],
+                rotations: vec![DMat3::IDENTITY; deformer.vertex_count()],
+                changed: true,
+                deformer,
+            },
+        }
+    }
+
+    fn shared(&self) -> SharedSolver {
+        match self {
+            Engine::Arap { solver, .. } => SharedSolver::Arap(solver.clone()),
+            Engine::Poisson { deformer, .. } => SharedSolver::Poisson(deformer.clone()),
+        }
+    }
+
+    /// Carries the previous engine's rotations over (ARAP warm start).
+    fn warm_start_from(&mut self, old: &Engine) {
+        if let (
+            Engine::Arap { workspace, .. },
+            Engine::Arap {
+                workspace: prev, ..
+            },
+        ) = (self, old)
+        {
+            workspace.warm_start_from(prev);
+        }
+    }
+
+    fn set_params(&mut self, new: ArapParams) {
+        if let Engine::Arap { params, .. } = self {
+            *params = new;
+        }
+    }
+
+    /// Sets handle `h`'s transform relative to its rest placement; a degenerate one is ignored
+    /// (the handle keeps its previous targets).
+    fn set_transform(&mut self, h: usize, delta: &Affine3A) {
+        if !delta.is_finite() {
+            return;
+        }
+        match self {
+            Engine::Arap { targets, .. } => {
+                let _ = targets.set_transform(h, delta);
+            }
+            Engine::Poisson {
+                transforms,
+                changed,
+                ..
+            } => {
+                let linear = DMat3::from_cols(
+                    delta.matrix3.x_axis.as_dvec3(),
+                    delta.matrix3.y_axis.as_dvec3(),
+                    delta.matrix3.z_axis.as_dvec3(),
+                );
+                if let (Some(slot), Ok(t)) = (
+                    transforms.get_mut(h),
+                    HandleTransform::new(linear, delta.translation.as_dvec3()),
+                ) && *slot != t
+                {
+                    *slot = t;
+                    *changed = true;
+                }
+            }
+        }
+    }
+
+    fn solve(&mut self, positions: &mut [Vec3]) -> Result<FrameSolve, DeformError> {
+        match self {
+            Engine::Arap {
+                solver,
+                targets,
+                workspace,
+                params,
+            } => {
+                let report = solver.solve(targets, positions, workspace, params)?;
+                Ok(FrameSolve {
+                    energy: report.energy,
+                    iterations: report.iterations,
+                })
+            }
+            Engine::Poisson {
+                deformer,
+                workspace,
+                transforms,
+                rotations,
+                changed,
+            } => {
+                if !std::mem::take(changed) {
+                    return Ok(FrameSolve {
+                        energy: 0.0,
+                        iterations: 0,
+                    });
+                }
+                deformer.deform(transforms, positions, workspace)?;
+                deformer.vertex_rotations(transforms, rotations)?;
+                Ok(FrameSolve {
+                    energy: 0.0,
+                    iterations: 1,
+                })
+            }
+        }
+    }
+
+    /// Per-vertex rotations of the last solve, for normals and tangents.
+    fn rotations(&self) -> &[DMat3] {
+        match self {
+            Engine::Arap { workspace, .. } => workspace.rotations(),
+            Engine::Poisson { rotations, .. } => rotations,
+        }
+    }
+
+    fn factor_bytes(&self) -> usize {
+        match self {
+            Engine::Arap { solver, .. } => solver.factor_bytes(),
+            Engine::Poisson { deformer, .. } => deformer.factor_bytes(),
+        }
+    }
+
+    /// Heap bytes of this instance's own per-frame data.
+    fn heap_bytes(&self) -> usize {
+        match self {
+            Engine::Arap {
+                targets, workspace, ..
+            } => workspace.heap_bytes() + targets.as_slice().len() * 24,
+            Engine::Poisson {
+                transforms,
+                rotations,
+                workspace,
+                ..
+            } => {
+                transforms.len() * std::mem::size_of::<HandleTransform>()
+                    + rotations.len() * std::mem::size_of::<DMat3>()
+                    + workspace.heap_bytes()
+            }
+        }
+    }
+}
+
 fn operators_key(source: AssetId<Mesh>, d: &Deformable) -> OperatorsKey {
-    let (kind, alpha) = match d.energy {
-        DeformEnergy::Spokes => (0, 0.0),
-        DeformEnergy::SpokesAndRims => (1, 0.0),
-        DeformEnergy::SmoothRotations { alpha } => (2, alpha),
+    let (kind, alpha) = match (d.method, d.energy) {
+        (DeformMethod::Poisson, _) => (3, 0.0),
+        (DeformMethod::Arap, DeformEnergy::Spokes) => (0, 0.0),
+        (DeformMethod::Arap, DeformEnergy::SpokesAndRims) => (1, 0.0),
+        (DeformMethod::Arap, DeformEnergy::SmoothRotations { alpha }) => (2, alpha),
     };
     (
         source,
@@ -198,7 +452,7 @@ fn operators_key(source: AssetId<Mesh>, d: &Deformable) -> OperatorsKey {
     )
 }
 
-fn solver_key(ops: &Arc<ArapOperators>, handles: &[CoreHandle]) -> SolverKey {
+fn solver_key(ops: &Operators, handles: &[CoreHandle]) -> SolverKey {
     let layout = handles
         .iter()
         .map(|h| {
@@ -209,7 +463,7 @@ fn solver_key(ops: &Arc<ArapOperators>, handles: &[CoreHandle]) -> SolverKey {
             (h.vertices.clone(), stiffness)
         })
         .collect();
-    (Arc::as_ptr(ops) as usize, layout)
+    (ops.id(), layout)
 }
 
 /// Per-deformable state, managed by the plugin (added to every [`Deformable`]).
@@ -237,16 +491,14 @@ impl DeformerState {
             + source.triangles.len() * 12
             + source.normals.as_ref().map_or(0, |n| n.len() * 12)
             + source.tangents.as_ref().map_or(0, |t| t.len() * 16);
-        own + ready.active.as_ref().map_or(0, |a| {
-            a.workspace.heap_bytes() + a.targets.as_slice().len() * 24
-        })
+        own + ready.active.as_ref().map_or(0, |a| a.engine.heap_bytes())
     }
 
     /// Bytes of the numeric factor this instance uses (shared with every instance of the same
     /// mesh and handle layout).
     pub fn shared_factor_bytes(&self) -> usize {
         match &self.phase {
-            Phase::Ready(ready) => ready.active.as_ref().map_or(0, |a| a.solver.factor_bytes()),
+            Phase::Ready(ready) => ready.active.as_ref().map_or(0, |a| a.engine.factor_bytes()),
             _ => 0,
         }
     }
@@ -286,7 +538,7 @@ struct Source {
 struct Built {
     source: Arc<Source>,
     welded: Arc<WeldedMesh>,
-    ops: Arc<ArapOperators>,
+    ops: Operators,
     deformable: Deformable,
 }
 
@@ -294,11 +546,18 @@ fn spawn_build(source: Arc<Source>, d: Deformable) -> Task<Result<Built, DeformE
     AsyncComputeTaskPool::get().spawn(async move {
         let welded = WeldedMesh::new(&source.positions, &source.triangles, d.weld_tolerance)
             .map_err(|e| DeformError::Mesh(e.into()))?;
-        let options = ArapOptions {
-            energy: energy_of(d.energy),
-            ..Default::default()
+        let ops = match d.method {
+            DeformMethod::Arap => {
+                let options = ArapOptions {
+                    energy: energy_of(d.energy),
+                    ..Default::default()
+                };
+                Operators::Arap(Arc::new(ArapOperators::new(welded.mesh(), options)?))
+            }
+            DeformMethod::Poisson => {
+                Operators::Poisson(Arc::new(PoissonOperator::new(welded.mesh())?))
+            }
         };
-        let ops = Arc::new(ArapOperators::new(welded.mesh(), options)?);
         Ok(Built {
             source,
             welded: Arc::new(welded),
@@ -316,13 +575,12 @@ struct LayoutEntry {
 }
 
 struct ActiveSolver {
-    solver: Arc<ArapSolver>,
-    targets: HandleTargets,
-    workspace: ArapWorkspace,
+    engine: Engine,
+    /// The cache key of the shared solver.
+    key: SolverKey,
     /// Handle entities in solver handle order, with their rest placement relative to the
     /// deformable.
     handles: Vec<(Entity, Affine3A)>,
-    params: ArapParams,
 }
 
 struct Ready {
@@ -527,10 +785,9 @@ fn prepare_deformers(
                     Ok(built) => {
                         let key = operators_key(built.source.source_id, &built.deformable);
                         cache.pending_operators.remove(&key);
-                        cache.operators.insert(
-                            key,
-                            (Arc::downgrade(&built.welded), Arc::downgrade(&built.ops)),
-                        );
+                        cache
+                            .operators
+                            .insert(key, (Arc::downgrade(&built.welded), built.ops.downgrade()));
                         state.phase = Phase::Ready(Box::new(Ready::new(built)));
                         commands.entity(entity).insert(DeformStats::default());
                         commands.trigger(DeformerReady { entity });
@@ -544,6 +801,7 @@ fn prepare_deformers(
             }
             Phase::Ready(ready) => {
                 if ready.built.deformable.energy != deformable.energy
+                    || ready.built.deformable.method != deformable.method
                     || ready.built.deformable.weld_tolerance != deformable.weld_tolerance
                 {
                     // the operators depend on these: rebuild them from the mesh as first seen
@@ -596,12 +854,13 @@ fn prepare_deformers(
                     ready.pending = None;
                     match result {
                         Ok(mut active) => {
-                            let key = solver_key(&ready.built.ops, active.solver.handles());
-                            cache.pending_solvers.remove(&key);
-                            cache.solvers.insert(key, Arc::downgrade(&active.solver));
+                            cache.pending_solvers.remove(&active.key);
+                            cache
+                                .solvers
+                                .insert(active.key.clone(), active.engine.shared().downgrade());
                             // keep the rotations: the first frames of the new solver are warm
                             if let Some(old) = &ready.active {
-                                active.workspace.warm_start_from(&old.workspace);
+                                active.engine.warm_start_from(&old.engine);
                             }
                             ready.active = Some(active);
                         }
@@ -636,19 +895,16 @@ fn prepare_deformers(
                     let ops = ready.built.ops.clone();
                     let params = params_of(deformable, settings.parallel_local_step);
                     let key = solver_key(&ops, &core_handles);
-                    if let Some(solver) = cache.solvers.get(&key).and_then(Weak::upgrade) {
+                    if let Some(shared) = cache.solvers.get(&key).and_then(WeakSolver::upgrade) {
                         // another instance with this mesh and handle layout: share its factor
-                        let targets = solver.targets();
-                        let mut workspace = solver.workspace(&params);
+                        let mut engine = Engine::new(shared, params);
                         if let Some(old) = &ready.active {
-                            workspace.warm_start_from(&old.workspace);
+                            engine.warm_start_from(&old.engine);
                         }
                         ready.active = Some(ActiveSolver {
-                            solver,
-                            targets,
-                            workspace,
+                            engine,
+                            key,
                             handles: placements,
-                            params,
                         });
                         continue;
                     }
@@ -660,27 +916,58 @@ fn prepare_deformers(
                         ready.dirty = true;
                         continue;
                     }
-                    cache.pending_solvers.insert(key, entity);
+                    cache.pending_solvers.insert(key.clone(), entity);
                     busy.insert(entity);
+                    let welded = ready.built.welded.clone();
                     ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move {
-                        let solver = Arc::new(ArapSolver::new(
-                            ops,
-                            &core_handles,
-                            Parallelism::Sequential,
-                        )?);
-                        let targets = solver.targets();
-                        let workspace = solver.workspace(&params);
+                        let shared = build_solver(&ops, &welded, &core_handles)?;
                         Ok(ActiveSolver {
-                            solver,
-                            targets,
-                            workspace,
+                            engine: Engine::new(shared, params),
+                            key,
                             handles: placements,
-                            params,
                         })
                     }));
                 }
             }
             Phase::Failed(_) => {}
+        }
+    }
+}
+
+/// Factorizes the solver of one handle layout (on the async pool).
+fn build_solver(
+    ops: &Operators,
+    welded: &WeldedMesh,
+    handles: &[CoreHandle],
+) -> Result<SharedSolver, DeformError> {
+    match ops {
+        Operators::Arap(ops) => Ok(SharedSolver::Arap(Arc::new(ArapSolver::new(
+            ops.clone(),
+            handles,
+            Parallelism::Sequential,
+        )?))),
+        Operators::Poisson(ops) => {
+            let mut regions: Vec<Vec<u32>> = handles.iter().map(|h| h.vertices.clone()).collect();
+            // components no handle reaches stay at rest, as with ARAP
+            let (component, count) = ops.components();
+            let mut reached = vec![false; count];
+            for v in regions.iter().flatten() {
+                reached[component[*v as usize] as usize] = true;
+            }
+            let rest: Vec<u32> = (0..component.len() as u32)
+                .filter(|&v| !reached[component[v as usize] as usize])
+                .collect();
+            if !rest.is_empty() {
+                regions.push(rest);
+            }
+            Ok(SharedSolver::Poisson(Arc::new(
+                BoundaryDeformer::with_operator(
+                    ops.clone(),
+                    welded.mesh(),
+                    &regions,
+                    Parallelism::Sequential,
+                )?,
+            )))
         }
     }
 }
@@ -709,17 +996,15 @@ fn sync_handles(
         // while a refactorization runs on the async pool, the local step stays on one thread so
         // that the two do not fight over the cores (measured: frames 2.2x the median otherwise)
         let parallel = settings.parallel_local_step && ready.pending.is_none();
-        active.params = params_of(deformable, parallel);
+        active.engine.set_params(params_of(deformable, parallel));
         let to_local = global.affine().inverse();
         for (h, (entity, rest)) in active.handles.iter().enumerate() {
             let Ok(g) = handles.get(*entity) else {
                 continue;
             };
-            let delta = to_local * g.affine() * rest.inverse();
-            // a handle whose transform is degenerate keeps its previous targets
-            if delta.is_finite() {
-                let _ = active.targets.set_transform(h, &delta);
-            }
+            active
+                .engine
+                .set_transform(h, &(to_local * g.affine() * rest.inverse()));
         }
     }
 }
@@ -735,12 +1020,7 @@ fn solve_deformers(mut deformables: Query<(Entity, &mut DeformerState, Option<&m
                 return;
             };
             let clock = Instant::now();
-            match active.solver.solve(
-                &active.targets,
-                &mut ready.positions,
-                &mut active.workspace,
-                &active.params,
-            ) {
+            match active.engine.solve(&mut ready.positions) {
                 Ok(report) => {
                     // a solve that found the shape at its minimum changed nothing: the mesh is
                     // not rewritten (and not re-uploaded)
@@ -783,7 +1063,7 @@ fn write_back(mut meshes: ResMut<Assets<Mesh>>, mut deformables: Query<&mut Defo
                 *dst = ready.positions[w as usize].to_array();
             }
         }
-        let rotations = active.workspace.rotations();
+        let rotations = active.engine.rotations();
         if let Some(rest) = &ready.built.source.normals
             && let Ok(VertexAttributeValues::Float32x3(n)) =
                 mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)

@@ -412,3 +412,50 @@ fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
         assert_eq!(moved, k == 2, "instance {k}");
     }
 }
+
+#[test]
+fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
+    let mut app = app();
+    let (e, _bottom, top, _) = spawn_bar(&mut app);
+    app.world_mut().get_mut::<Deformable>(e).unwrap().method = DeformMethod::Poisson;
+    settle(&mut app, 10);
+    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    let rest = positions(&app, e);
+    // a quarter turn about y and a scale of 1.2 at the top handle (rotation about the handle)
+    let turn = Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
+    {
+        let mut t = app.world_mut().get_mut::<Transform>(top).unwrap();
+        t.rotation = turn;
+        t.scale = Vec3::splat(1.2);
+    }
+    settle(&mut app, 5);
+    let moved = positions(&app, e);
+    let handle_at = Vec3::new(0.0, 1.0, 0.0);
+    for i in (0..rest.len()).filter(|&i| rest[i].distance(handle_at) <= 0.35) {
+        let expected = handle_at + turn * ((rest[i] - handle_at) * 1.2);
+        assert!((moved[i] - expected).length() < 1e-4, "top vertex {i}");
+    }
+    for i in (0..rest.len()).filter(|&i| rest[i].distance(-handle_at) <= 0.35) {
+        assert!((moved[i] - rest[i]).length() < 1e-4, "bottom vertex {i}");
+    }
+    // the middle ring turns part of the way (smooth propagation), not rigidly with the top
+    let middle: Vec<usize> = (0..rest.len())
+        .filter(|&i| rest[i].y.abs() < 0.07 && rest[i].xz().length() > 0.15)
+        .collect();
+    assert!(!middle.is_empty());
+    for &i in &middle {
+        let (a, b) = (rest[i].xz(), moved[i].xz());
+        let angle = a.angle_to(b).abs();
+        assert!(angle > 0.2 && angle < 1.3, "middle vertex {i} turned {angle}");
+    }
+    let stats = *app.world().get::<DeformStats>(e).unwrap();
+    assert_eq!(stats.iterations, 0, "nothing moved in the last frame: no solve");
+
+    // back to ARAP at run time: the operators are rebuilt and the handles still hold
+    app.world_mut().get_mut::<Deformable>(e).unwrap().method = DeformMethod::Arap;
+    settle(&mut app, 20);
+    let arap = positions(&app, e);
+    for i in (0..rest.len()).filter(|&i| rest[i].distance(-handle_at) <= 0.35) {
+        assert!((arap[i] - rest[i]).length() < 1e-4, "bottom vertex {i} under ARAP");
+    }
+}

@@ -133,6 +133,8 @@ pub struct BoundaryDeformer {
     region_count: usize,
     /// `#F × regions` blend weights, row-major.
     weights: Vec<f64>,
+    /// `#V × regions` blend weights at the vertices (for rotating normals), row-major.
+    vertex_weights: Vec<f64>,
     /// Where each region's vertices start in [`PoissonSystem::fixed`].
     offsets: Vec<usize>,
 }
@@ -143,6 +145,14 @@ pub struct BoundaryWorkspace {
     rhs: Vec<DVec3>,
     scratch: Vec<DVec3>,
     fixed: Vec<DVec3>,
+}
+
+impl BoundaryWorkspace {
+    /// Heap bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        (self.rhs.capacity() + self.scratch.capacity() + self.fixed.capacity())
+            * std::mem::size_of::<DVec3>()
+    }
 }
 
 impl BoundaryDeformer {
@@ -185,30 +195,26 @@ impl BoundaryDeformer {
             .collect();
         let k = regions.len();
         let mut weights = vec![0.0; mesh.triangle_count() * k];
+        let mut d = vec![0.0; k];
         for (f, t) in mesh.triangles().iter().enumerate() {
-            let w = &mut weights[f * k..(f + 1) * k];
-            let d: Vec<f64> = distances
-                .iter()
-                .map(|d| t.iter().map(|&v| d[v as usize]).sum::<f64>() / 3.0)
-                .collect();
-            if let Some(inside) = d.iter().position(|&d| d == 0.0) {
-                w[inside] = 1.0;
-                continue;
+            for (d, dist) in d.iter_mut().zip(&distances) {
+                *d = t.iter().map(|&v| dist[v as usize]).sum::<f64>() / 3.0;
             }
-            let mut total = 0.0;
-            for (w, d) in w.iter_mut().zip(&d) {
-                *w = if d.is_finite() { 1.0 / d } else { 0.0 };
-                total += *w;
+            inverse_distance_weights(&d, &mut weights[f * k..(f + 1) * k]);
+        }
+        let mut vertex_weights = vec![0.0; mesh.vertex_count() * k];
+        for v in 0..mesh.vertex_count() {
+            for (d, dist) in d.iter_mut().zip(&distances) {
+                *d = dist[v];
             }
-            if total > 0.0 {
-                w.iter_mut().for_each(|w| *w /= total);
-            }
+            inverse_distance_weights(&d, &mut vertex_weights[v * k..(v + 1) * k]);
         }
         Ok(Self {
             system,
             rest: mesh.positions_f64(),
             region_count: k,
             weights,
+            vertex_weights,
             offsets,
         })
     }
@@ -216,6 +222,16 @@ impl BoundaryDeformer {
     /// Number of regions.
     pub fn region_count(&self) -> usize {
         self.region_count
+    }
+
+    /// Number of vertices of the mesh.
+    pub fn vertex_count(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// Bytes held by the numeric factor.
+    pub fn factor_bytes(&self) -> usize {
+        self.system.factor_bytes()
     }
 
     /// The blend weight of region `region` on triangle `triangle` (in [0, 1]; they sum to 1 over
@@ -269,14 +285,8 @@ impl BoundaryDeformer {
         ws.rhs.fill(DVec3::ZERO);
         let k = self.region_count;
         for f in 0..grad.triangle_count() {
-            let w = &self.weights[f * k..(f + 1) * k];
-            let mut log = DVec3::ZERO;
-            let mut stretch = DMat3::ZERO;
-            for (w, t) in w.iter().zip(transforms) {
-                log += t.rotation_log * *w;
-                stretch += t.stretch * *w;
-            }
-            let m = DMat3::from_quat(DQuat::from_scaled_axis(log)) * stretch;
+            let (rotation, stretch) = blend(&self.weights[f * k..(f + 1) * k], transforms);
+            let m = rotation * stretch;
             // M P_T ∇φ = M ∇φ: the rest Jacobian is the tangent projector
             grad.add_divergence(f, &m, &mut ws.rhs);
         }
@@ -293,6 +303,65 @@ impl BoundaryDeformer {
         }
         Ok(())
     }
+}
+
+impl BoundaryDeformer {
+    /// The blended rotation at every vertex (#V, out), from the vertices' own distance weights:
+    /// what rotates the rest normals and tangents of a deformed mesh.
+    pub fn vertex_rotations(
+        &self,
+        transforms: &[HandleTransform],
+        out: &mut [DMat3],
+    ) -> Result<(), PoissonError> {
+        let (k, n) = (self.region_count, self.rest.len());
+        for (argument, expected, found, per) in [
+            ("transforms", k, transforms.len(), "region"),
+            ("out", n, out.len(), "vertex"),
+        ] {
+            if expected != found {
+                return Err(crate::gradient::LengthMismatch {
+                    argument,
+                    expected,
+                    found,
+                    per,
+                }
+                .into());
+            }
+        }
+        for (v, r) in out.iter_mut().enumerate() {
+            *r = blend(&self.vertex_weights[v * k..(v + 1) * k], transforms).0;
+        }
+        Ok(())
+    }
+}
+
+/// Weights `∝ 1/d_k` summing to 1; a zero distance takes all the weight; unreachable regions
+/// (infinite distance) get none.
+fn inverse_distance_weights(d: &[f64], w: &mut [f64]) {
+    w.fill(0.0);
+    if let Some(inside) = d.iter().position(|&d| d == 0.0) {
+        w[inside] = 1.0;
+        return;
+    }
+    let mut total = 0.0;
+    for (w, d) in w.iter_mut().zip(d) {
+        *w = if d.is_finite() { 1.0 / d } else { 0.0 };
+        total += *w;
+    }
+    if total > 0.0 {
+        w.iter_mut().for_each(|w| *w /= total);
+    }
+}
+
+/// The blended rotation `exp(Σ w log R)` and stretch `Σ w S`.
+fn blend(w: &[f64], transforms: &[HandleTransform]) -> (DMat3, DMat3) {
+    let mut log = DVec3::ZERO;
+    let mut stretch = DMat3::ZERO;
+    for (w, t) in w.iter().zip(transforms) {
+        log += t.rotation_log * *w;
+        stretch += t.stretch * *w;
+    }
+    (DMat3::from_quat(DQuat::from_scaled_axis(log)), stretch)
 }
 
 #[cfg(test)]
