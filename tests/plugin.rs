@@ -446,16 +446,25 @@ fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
     for &i in &middle {
         let (a, b) = (rest[i].xz(), moved[i].xz());
         let angle = a.angle_to(b).abs();
-        assert!(angle > 0.2 && angle < 1.3, "middle vertex {i} turned {angle}");
+        assert!(
+            angle > 0.2 && angle < 1.3,
+            "middle vertex {i} turned {angle}"
+        );
     }
     let stats = *app.world().get::<DeformStats>(e).unwrap();
-    assert_eq!(stats.iterations, 0, "nothing moved in the last frame: no solve");
+    assert_eq!(
+        stats.iterations, 0,
+        "nothing moved in the last frame: no solve"
+    );
 
     // back to ARAP at run time: the operators are rebuilt and the handles still hold
     app.world_mut().get_mut::<Deformable>(e).unwrap().method = DeformMethod::Arap;
     settle(&mut app, 20);
     let arap = positions(&app, e);
     for i in (0..rest.len()).filter(|&i| rest[i].distance(-handle_at) <= 0.35) {
-        assert!((arap[i] - rest[i]).length() < 1e-4, "bottom vertex {i} under ARAP");
+        assert!(
+            (arap[i] - rest[i]).length() < 1e-4,
+            "bottom vertex {i} under ARAP"
+        );
     }
 }
