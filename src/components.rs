@@ -51,6 +51,10 @@ pub struct Deformable {
     pub iterations_per_frame: u32,
     /// Stop a frame's iterations early when one lowers the energy by less than this fraction.
     pub tolerance: f32,
+    /// Stop a frame's iterations once they have taken this many milliseconds (at least one
+    /// iteration runs); `None` for no limit. The next frame continues from where this one
+    /// stopped.
+    pub time_budget_ms: Option<f32>,
     /// Accelerate the iterations (L-BFGS with the factorized Laplacian).
     pub accelerate: bool,
     /// Vertices closer than this fraction of the bounding-box diagonal are welded (seams).
@@ -64,6 +68,7 @@ impl Default for Deformable {
             energy: DeformEnergy::Spokes,
             iterations_per_frame: 4,
             tolerance: 1e-4,
+            time_budget_ms: None,
             accelerate: false,
             weld_tolerance: 1e-6,
         }
@@ -81,6 +86,16 @@ pub enum HandleRegion {
         center: Vec3,
         /// Radius.
         radius: f32,
+    },
+    /// A named vertex group: the vertices whose value of the mesh's vertex attribute `name` (a
+    /// scalar `Float32`, `Uint32` or `Sint32` attribute, such as a glTF custom attribute
+    /// `_HANDLE` loaded through `GltfPlugin::add_custom_vertex_attribute`) is at least
+    /// `threshold`. A mesh without the attribute gives the handle no vertex (a warning is logged).
+    Attribute {
+        /// The attribute's name (`MeshVertexAttribute::name`).
+        name: String,
+        /// The smallest value that selects a vertex.
+        threshold: f32,
     },
 }
 
@@ -124,6 +139,18 @@ impl DeformHandle {
     pub fn sphere(center: Vec3, radius: f32) -> Self {
         Self {
             region: HandleRegion::Sphere { center, radius },
+            stiffness: HandleStiffness::Hard,
+        }
+    }
+
+    /// A hard handle on the vertex group stored in the mesh attribute `name` (vertices whose value
+    /// is at least 0.5).
+    pub fn attribute(name: impl Into<String>) -> Self {
+        Self {
+            region: HandleRegion::Attribute {
+                name: name.into(),
+                threshold: 0.5,
+            },
             stiffness: HandleStiffness::Hard,
         }
     }

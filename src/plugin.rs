@@ -528,6 +528,8 @@ struct Source {
     triangles: Vec<[u32; 3]>,
     normals: Option<Vec<Vec3>>,
     tangents: Option<Vec<Vec4>>,
+    /// Scalar vertex attributes by name (for [`HandleRegion::Attribute`]).
+    groups: HashMap<&'static str, Vec<f32>>,
     /// The entity's private copy of the mesh asset.
     mesh: Handle<Mesh>,
     /// The asset the entity showed when first seen (entities sharing it share operators).
@@ -618,6 +620,10 @@ fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
         max_iterations: d.iterations_per_frame as usize,
         tolerance: d.tolerance as f64,
         acceleration: d.accelerate.then_some(Acceleration::DEFAULT),
+        time_budget: d
+            .time_budget_ms
+            .filter(|ms| ms.is_finite() && *ms >= 0.0)
+            .map(|ms| std::time::Duration::from_secs_f32(ms / 1e3)),
         parallelism: if parallel {
             Parallelism::Rayon(0)
         } else {
@@ -642,8 +648,9 @@ fn energy_of(e: DeformEnergy) -> ArapEnergy {
 fn resolve_layout(
     layout: &[LayoutEntry],
     welded: &WeldedMesh,
-    input_positions: &[Vec3],
+    source: &Source,
 ) -> Vec<(Entity, CoreHandle)> {
+    let input_positions = &source.positions;
     let mut taken = vec![false; welded.mesh().vertex_count()];
     let mut out = Vec::new();
     for entry in layout {
@@ -663,6 +670,17 @@ fn resolve_layout(
                 .enumerate()
                 .filter(|(_, p)| p.distance(*center) <= *radius)
                 .for_each(|(i, _)| take(i)),
+            HandleRegion::Attribute { name, threshold } => match source.groups.get(name.as_str()) {
+                Some(values) => values
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| **v >= *threshold)
+                    .for_each(|(i, _)| take(i)),
+                None => warn!(
+                    "handle {}: the mesh has no scalar vertex attribute named `{name}`",
+                    entry.entity
+                ),
+            },
         }
         if vertices.is_empty() {
             continue;
@@ -751,12 +769,29 @@ fn prepare_deformers(
                     }
                     _ => None,
                 };
+                let groups = source
+                    .attributes()
+                    .filter_map(|(attribute, values)| {
+                        let v: Vec<f32> = match values {
+                            VertexAttributeValues::Float32(v) => v.clone(),
+                            VertexAttributeValues::Uint32(v) => {
+                                v.iter().map(|&x| x as f32).collect()
+                            }
+                            VertexAttributeValues::Sint32(v) => {
+                                v.iter().map(|&x| x as f32).collect()
+                            }
+                            _ => return None,
+                        };
+                        Some((attribute.name, v))
+                    })
+                    .collect();
                 let (positions, triangles) = input;
                 let source = Arc::new(Source {
                     positions,
                     triangles,
                     normals,
                     tangents,
+                    groups,
                     mesh: copy,
                     source_id,
                 });
@@ -872,11 +907,8 @@ fn prepare_deformers(
                 }
                 if ready.dirty && ready.pending.is_none() {
                     ready.dirty = false;
-                    let resolved = resolve_layout(
-                        &ready.layout,
-                        &ready.built.welded,
-                        &ready.built.source.positions,
-                    );
+                    let resolved =
+                        resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
                     if resolved.is_empty() {
                         ready.active = None;
                         continue;

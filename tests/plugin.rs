@@ -468,3 +468,56 @@ fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
         );
     }
 }
+
+#[test]
+fn a_handle_on_a_named_vertex_group_holds_those_vertices() {
+    use bevy::mesh::{MeshVertexAttribute, VertexFormat};
+    const TOP: MeshVertexAttribute =
+        MeshVertexAttribute::new("handle_top", 0x5eed_0001, VertexFormat::Float32);
+    let mut app = app();
+    let mut mesh = bar_mesh();
+    let VertexAttributeValues::Float32x3(p) = mesh.attribute(Mesh::ATTRIBUTE_POSITION).unwrap()
+    else {
+        unreachable!()
+    };
+    let group: Vec<f32> = p
+        .iter()
+        .map(|v| if v[1] > 0.9 { 1.0 } else { 0.0 })
+        .collect();
+    mesh.insert_attribute(TOP, group);
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(mesh), Deformable::default()))
+        .id();
+    spawn_handle(
+        &mut app,
+        e,
+        Vec3::new(0.0, -1.0, 0.0),
+        Vec3::new(0.0, -1.0, 0.0),
+    );
+    let top = app
+        .world_mut()
+        .spawn((
+            DeformHandle::attribute("handle_top"),
+            Transform::default(),
+            HandleOf(e),
+        ))
+        .id();
+    settle(&mut app, 10);
+    let rest = positions(&app, e);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation = Vec3::new(0.0, 0.0, 0.4);
+    settle(&mut app, 10);
+    let moved = positions(&app, e);
+    for i in 0..rest.len() {
+        if rest[i].y > 0.9 {
+            assert!(
+                (moved[i] - rest[i] - Vec3::new(0.0, 0.0, 0.4)).length() < 1e-4,
+                "{i}"
+            );
+        }
+    }
+}

@@ -158,6 +158,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
                 StopReason::Converged => "converged",
                 StopReason::MaxIterations => "max-iterations",
                 StopReason::AtMinimum => "at-minimum",
+                StopReason::TimeBudget => "time-budget",
             },
             accelerated_steps: report.accelerated_steps,
             rejected_steps: report.rejected_steps,

@@ -477,6 +477,29 @@ fn tolerance_stops_early_and_warm_start_converges_faster() {
 }
 
 #[test]
+fn a_time_budget_stops_after_at_least_one_iteration() {
+    let (mesh, idx, targets) = survey("cactus");
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::Spokes),
+        &[Handle::hard(idx)],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let mut t = solver.targets();
+    t.set_positions(0, &targets).unwrap();
+    let params = ArapParams {
+        max_iterations: 1000,
+        tolerance: 0.0,
+        time_budget: Some(std::time::Duration::ZERO),
+        ..Default::default()
+    };
+    let (_, report, ws) = solve_from(&solver, &t, &params, mesh.positions());
+    assert_eq!(report.stop, StopReason::TimeBudget);
+    assert_eq!(report.iterations, 1);
+    assert!(ws.energies()[1] < ws.energies()[0]);
+}
+
+#[test]
 fn bad_input_is_a_typed_error_and_changes_nothing() {
     let (mesh, idx, _) = survey("cactus");
     let n = mesh.vertex_count();

@@ -186,6 +186,9 @@ pub struct ArapParams {
     pub parallelism: Parallelism,
     /// Where the iterations start.
     pub initial_guess: InitialGuess,
+    /// Stop iterating once the solve has run this long (checked after each iteration, so one
+    /// iteration always runs); `None` for no limit. For a per-frame time budget.
+    pub time_budget: Option<std::time::Duration>,
 }
 
 /// Where a solve starts.
@@ -211,6 +214,7 @@ impl Default for ArapParams {
             acceleration: None,
             parallelism: Parallelism::Sequential,
             initial_guess: InitialGuess::Positions,
+            time_budget: None,
         }
     }
 }

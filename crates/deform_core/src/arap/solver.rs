@@ -286,6 +286,7 @@ impl ArapSolver {
         ws: &mut ArapWorkspace,
         params: &ArapParams,
     ) -> Result<SolveReport, ArapError> {
+        let start = Instant::now();
         let n = self.ops.vertex_count();
         if targets.solver_id != self.id {
             return Err(ArapError::ForeignBuffer("handle targets"));
@@ -384,6 +385,12 @@ impl ArapSolver {
                 && (previous - energy) <= params.tolerance * previous.abs()
             {
                 report.stop = StopReason::Converged;
+                break;
+            } else if params
+                .time_budget
+                .is_some_and(|budget| start.elapsed() >= budget)
+            {
+                report.stop = StopReason::TimeBudget;
                 break;
             }
             if lbfgs && report.iterations < params.max_iterations {
@@ -929,6 +936,8 @@ pub enum StopReason {
     MaxIterations,
     /// The energy is zero: the shape is already a minimum (for example handles at rest).
     AtMinimum,
+    /// [`ArapParams::time_budget`](super::ArapParams::time_budget) ran out.
+    TimeBudget,
 }
 
 /// What a solve did.
