@@ -21,8 +21,10 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod arap;
+pub mod deformation_gradient;
 pub mod geodesic;
 pub mod gradient;
+pub mod interpolation;
 pub mod io;
 pub mod linalg;
 pub mod mesh;

@@ -1,0 +1,413 @@
+//! Shape interpolation between K poses of one mesh (same connectivity), with weights that may
+//! leave [0, 1] (extrapolation).
+//!
+//! * [`InterpolationMethod::Linear`]: `x = Σ w_k x_k`, what game engines' morph targets do; it
+//!   shrinks and collapses wherever the poses rotate.
+//! * [`InterpolationMethod::Poisson`] (Xu et al. 2005): every triangle's deformation gradient from
+//!   the reference pose to pose k (see [`crate::deformation_gradient`]) is split into rotation and
+//!   stretch, `A_k = R_k S_k`; rotations are blended in the log domain, `R = exp(Σ w_k log R_k)`,
+//!   stretches linearly, and the positions come from one prefactored Poisson solve with the
+//!   blended gradients. Rotation angles are unwrapped over the mesh (each triangle's rotation
+//!   vector is taken, among its `2π` equivalents, closest to its neighbour's, starting from the
+//!   triangle that moves least), so a part turned by up to about 180° interpolates through the
+//!   turn instead of flipping or collapsing. Known limits: the log blend does not commute with
+//!   a triangle's shear, so the ends of a half-turn twist shrink by up to 9 %; and a full turn
+//!   composed with a shear has no per-triangle log that carries the 2π (the dihedral-angle method
+//!   is the one for such poses). The result is placed with its centroid at the blend of the
+//!   poses' centroids; its orientation comes from the blended rotations.
+//!
+//! Per blend: `O(#F · K)` work for the gradients, the divergence and one back-substitution.
+
+use std::sync::Arc;
+
+use glam::{DMat3, DQuat, DVec3, Vec3};
+use thiserror::Error;
+
+use crate::deformation_gradient::deformation_gradients;
+use crate::linalg::Parallelism;
+use crate::mesh::TriMesh;
+use crate::poisson::{PoissonError, PoissonOperator, PoissonSystem};
+use crate::rotation::fit_rotation;
+
+/// How poses are blended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InterpolationMethod {
+    /// Per-vertex linear blend.
+    Linear,
+    /// Poisson shape interpolation (Xu et al. 2005).
+    #[default]
+    Poisson,
+}
+
+/// Bad poses or weights.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum InterpolationError {
+    /// No pose was given.
+    #[error("no poses")]
+    NoPoses,
+    /// A pose has a different vertex count from the first.
+    #[error("pose {pose} has {found} vertices, pose 0 has {expected}")]
+    VertexCount {
+        /// The pose.
+        pose: usize,
+        /// Pose 0's count.
+        expected: usize,
+        /// This pose's count.
+        found: usize,
+    },
+    /// A pose has a non-finite coordinate.
+    #[error("pose {pose}: vertex {vertex} has a non-finite coordinate")]
+    NonFinitePosition {
+        /// The pose.
+        pose: usize,
+        /// The vertex.
+        vertex: usize,
+    },
+    /// A triangle is degenerate in a pose, so its deformation gradient is undefined.
+    #[error("pose {pose}: triangle {triangle} is degenerate")]
+    DegenerateTriangle {
+        /// The pose.
+        pose: usize,
+        /// The triangle.
+        triangle: usize,
+    },
+    /// The reference index is not a pose.
+    #[error("reference pose {reference} does not exist ({count} poses)")]
+    Reference {
+        /// The index given.
+        reference: usize,
+        /// The number of poses.
+        count: usize,
+    },
+    /// The weight count differs from the pose count.
+    #[error("{found} weights for {expected} poses")]
+    WeightCount {
+        /// Number of poses.
+        expected: usize,
+        /// Number of weights.
+        found: usize,
+    },
+    /// A weight is NaN or infinite.
+    #[error("weight {index} is not finite ({value})")]
+    NonFiniteWeight {
+        /// Which weight.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// The output buffer has the wrong length.
+    #[error("output has {found} positions, the poses have {expected}")]
+    OutputLength {
+        /// Vertex count.
+        expected: usize,
+        /// Buffer length.
+        found: usize,
+    },
+    /// The Poisson system failed.
+    #[error(transparent)]
+    Poisson(#[from] PoissonError),
+}
+
+/// K poses of one mesh, checked, with what each method needs precomputed. Immutable; per-blend
+/// buffers live in an [`InterpolationWorkspace`].
+#[derive(Debug)]
+pub struct PoseInterpolator {
+    triangles: Vec<[u32; 3]>,
+    poses: Vec<Vec<DVec3>>,
+    centroids: Vec<DVec3>,
+    reference: usize,
+    system: PoissonSystem,
+    /// `#F × K` unwrapped rotation vectors (log R), row-major.
+    logs: Vec<DVec3>,
+    /// `#F × K` stretches.
+    stretches: Vec<DMat3>,
+}
+
+/// Buffers for [`PoseInterpolator::blend`].
+#[derive(Debug, Clone, Default)]
+pub struct InterpolationWorkspace {
+    rhs: Vec<DVec3>,
+    scratch: Vec<DVec3>,
+}
+
+impl PoseInterpolator {
+    /// Checks `poses` (#V each, same `triangles`) and precomputes the Poisson system on pose
+    /// `reference` and every triangle's rotation and stretch towards each pose.
+    pub fn new(
+        poses: &[Vec<Vec3>],
+        triangles: &[[u32; 3]],
+        reference: usize,
+    ) -> Result<Self, InterpolationError> {
+        let first = poses.first().ok_or(InterpolationError::NoPoses)?;
+        if reference >= poses.len() {
+            return Err(InterpolationError::Reference {
+                reference,
+                count: poses.len(),
+            });
+        }
+        let n = first.len();
+        for (k, p) in poses.iter().enumerate() {
+            if p.len() != n {
+                return Err(InterpolationError::VertexCount {
+                    pose: k,
+                    expected: n,
+                    found: p.len(),
+                });
+            }
+            if let Some(v) = p.iter().position(|x| !x.is_finite()) {
+                return Err(InterpolationError::NonFinitePosition { pose: k, vertex: v });
+            }
+        }
+        let poses64: Vec<Vec<DVec3>> = poses
+            .iter()
+            .map(|p| p.iter().map(|x| x.as_dvec3()).collect())
+            .collect();
+        let mut gradients = Vec::new();
+        // every pose must be usable as a reference and as a target
+        for (k, p) in poses64.iter().enumerate() {
+            deformation_gradients(p, p, triangles, &mut gradients).map_err(|t| {
+                InterpolationError::DegenerateTriangle {
+                    pose: k,
+                    triangle: t,
+                }
+            })?;
+        }
+        let mesh = TriMesh::new(poses[reference].clone(), triangles.to_vec())
+            .map_err(|e| PoissonError::UnsupportedMesh(format!("pose {reference}: {e}")))?;
+        let ops = Arc::new(PoissonOperator::new(&mesh)?);
+        let anchors = ops.component_anchors();
+        let system = PoissonSystem::new(ops, &anchors, Parallelism::Sequential)?;
+        let (f_count, k_count) = (triangles.len(), poses.len());
+        let mut logs = vec![DVec3::ZERO; f_count * k_count];
+        let mut stretches = vec![DMat3::IDENTITY; f_count * k_count];
+        let adjacency = triangle_adjacency(&mesh);
+        for (k, p) in poses64.iter().enumerate() {
+            deformation_gradients(&poses64[reference], p, triangles, &mut gradients).map_err(
+                |t| InterpolationError::DegenerateTriangle {
+                    pose: reference,
+                    triangle: t,
+                },
+            )?;
+            let mut raw = vec![DVec3::ZERO; f_count];
+            for (f, a) in gradients.iter().enumerate() {
+                let (r, _) = fit_rotation(*a);
+                let s = r.transpose() * *a;
+                stretches[f * k_count + k] = (s + s.transpose()) * 0.5;
+                raw[f] = DQuat::from_mat3(&r).normalize().to_scaled_axis();
+            }
+            for (f, w) in unwrap_rotations(&raw, &adjacency).into_iter().enumerate() {
+                logs[f * k_count + k] = w;
+            }
+        }
+        let centroids = poses64
+            .iter()
+            .map(|p| p.iter().sum::<DVec3>() / n as f64)
+            .collect();
+        Ok(Self {
+            triangles: triangles.to_vec(),
+            poses: poses64,
+            centroids,
+            reference,
+            system,
+            logs,
+            stretches,
+        })
+    }
+
+    /// Number of poses.
+    pub fn pose_count(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// Number of vertices.
+    pub fn vertex_count(&self) -> usize {
+        self.poses[0].len()
+    }
+
+    /// The mesh's triangles.
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// The reference pose.
+    pub fn reference(&self) -> usize {
+        self.reference
+    }
+
+    /// Buffers sized for this interpolator.
+    pub fn workspace(&self) -> InterpolationWorkspace {
+        let n = self.vertex_count();
+        InterpolationWorkspace {
+            rhs: vec![DVec3::ZERO; n],
+            scratch: vec![DVec3::ZERO; n],
+        }
+    }
+
+    /// Blends the poses with `weights` (one per pose, any finite values) into `out` (#V). The
+    /// weights need not sum to 1: what they leave, `1 − Σ w`, goes to the reference pose, as
+    /// morph-target weights leave the rest to the base mesh; weights outside [0, 1] extrapolate. On error `out` is untouched. Allocates nothing once the
+    /// workspace has been used.
+    pub fn blend(
+        &self,
+        method: InterpolationMethod,
+        weights: &[f64],
+        out: &mut [Vec3],
+        ws: &mut InterpolationWorkspace,
+    ) -> Result<(), InterpolationError> {
+        let (n, k) = (self.vertex_count(), self.pose_count());
+        if weights.len() != k {
+            return Err(InterpolationError::WeightCount {
+                expected: k,
+                found: weights.len(),
+            });
+        }
+        if let Some(i) = weights.iter().position(|w| !w.is_finite()) {
+            return Err(InterpolationError::NonFiniteWeight {
+                index: i,
+                value: weights[i],
+            });
+        }
+        if out.len() != n {
+            return Err(InterpolationError::OutputLength {
+                expected: n,
+                found: out.len(),
+            });
+        }
+        let remainder = 1.0 - weights.iter().sum::<f64>();
+        match method {
+            InterpolationMethod::Linear => {
+                let reference = &self.poses[self.reference];
+                for (v, o) in out.iter_mut().enumerate() {
+                    let x: DVec3 = (0..k).map(|p| self.poses[p][v] * weights[p]).sum();
+                    *o = (x + reference[v] * remainder).as_vec3();
+                }
+            }
+            InterpolationMethod::Poisson => {
+                ws.rhs.resize(n, DVec3::ZERO);
+                ws.scratch.resize(n, DVec3::ZERO);
+                ws.rhs.fill(DVec3::ZERO);
+                let grad = self.system.operator().gradient();
+                for f in 0..self.triangles.len() {
+                    let mut log = DVec3::ZERO;
+                    let mut stretch = DMat3::ZERO;
+                    for (p, w) in weights.iter().enumerate() {
+                        log += self.logs[f * k + p] * *w;
+                        stretch += self.stretches[f * k + p] * *w;
+                    }
+                    // what the weights leave is the reference's (log R = 0, S = I)
+                    stretch += DMat3::IDENTITY * remainder;
+                    let m = DMat3::from_quat(DQuat::from_scaled_axis(log)) * stretch;
+                    grad.add_divergence(f, &m, &mut ws.rhs);
+                }
+                let fixed: Vec<DVec3> = self
+                    .system
+                    .fixed()
+                    .iter()
+                    .map(|&a| self.poses[self.reference][a as usize])
+                    .collect();
+                self.system
+                    .solve_positions(&mut ws.rhs, &fixed, &mut ws.scratch)?;
+                let centroid: DVec3 = ws.rhs.iter().sum::<DVec3>() / n as f64;
+                let target: DVec3 = self
+                    .centroids
+                    .iter()
+                    .zip(weights)
+                    .map(|(c, w)| *c * *w)
+                    .sum::<DVec3>()
+                    + self.centroids[self.reference] * remainder;
+                for (o, x) in out.iter_mut().zip(&ws.rhs) {
+                    *o = (*x - centroid + target).as_vec3();
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Triangles sharing an edge, per triangle.
+fn triangle_adjacency(mesh: &TriMesh) -> Vec<Vec<u32>> {
+    let et = mesh.edge_triangles();
+    let mut adj = vec![Vec::new(); mesh.triangle_count()];
+    for e in 0..mesh.edges().len() {
+        let ts = et.triangles_of(e);
+        for &a in ts {
+            for &b in ts {
+                if a != b {
+                    adj[a as usize].push(b);
+                }
+            }
+        }
+    }
+    adj
+}
+
+/// Makes per-triangle rotation vectors continuous over the mesh: breadth-first from the
+/// triangle that rotates least (in each component), each triangle's vector is replaced by the
+/// `2π` equivalent closest to the one it was reached from.
+fn unwrap_rotations(raw: &[DVec3], adjacency: &[Vec<u32>]) -> Vec<DVec3> {
+    let mut out = raw.to_vec();
+    let mut seen = vec![false; raw.len()];
+    let mut order: Vec<usize> = (0..raw.len()).collect();
+    order.sort_by(|&a, &b| raw[a].length().total_cmp(&raw[b].length()));
+    let mut queue = std::collections::VecDeque::new();
+    for root in order {
+        if seen[root] {
+            continue;
+        }
+        seen[root] = true;
+        queue.push_back(root);
+        while let Some(t) = queue.pop_front() {
+            for &u in &adjacency[t] {
+                let u = u as usize;
+                if seen[u] {
+                    continue;
+                }
+                seen[u] = true;
+                out[u] = closest_equivalent(raw[u], out[t]);
+                queue.push_back(u);
+            }
+        }
+    }
+    out
+}
+
+/// Among the rotation vectors equivalent to `w` (`w + 2πn ŵ`), the one closest to `near`.
+fn closest_equivalent(w: DVec3, near: DVec3) -> DVec3 {
+    let angle = w.length();
+    let axis = if angle > 1e-12 {
+        w / angle
+    } else if near.length() > 1e-12 {
+        near.normalize()
+    } else {
+        return w;
+    };
+    let tau = std::f64::consts::TAU;
+    // the projection of `near` on the axis says how many turns to add
+    let n = ((near.dot(axis) - angle) / tau).round();
+    let mut best = axis * (angle + n * tau);
+    for dn in [-1.0, 1.0] {
+        let c = axis * (angle + (n + dn) * tau);
+        if c.distance_squared(near) < best.distance_squared(near) {
+            best = c;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equivalents_continue_a_turn_past_half() {
+        let z = DVec3::Z;
+        // a triangle turned by 200 degrees reads as 160 degrees the other way; next to a neighbour
+        // at 190 degrees it is 200 degrees
+        let raw = -z * (160f64.to_radians());
+        let w = closest_equivalent(raw, z * 190f64.to_radians());
+        assert!((w.z - 200f64.to_radians()).abs() < 1e-12, "{w}");
+        // a full turn reads as none; next to a neighbour near 2π it is 2π
+        let full = closest_equivalent(DVec3::ZERO, z * 6.2);
+        assert!((full.z - std::f64::consts::TAU).abs() < 1e-12, "{full}");
+    }
+}
