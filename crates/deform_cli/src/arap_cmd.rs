@@ -105,6 +105,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             InitArg::Moved => InitialGuess::Positions,
             InitArg::Propagate => InitialGuess::PropagatedRotations,
         },
+        time_budget: None,
     };
 
     let clock = Instant::now();

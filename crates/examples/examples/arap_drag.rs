@@ -471,7 +471,10 @@ fn panel(
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
     let mut changed = false;
-    egui::SidePanel::left("deform").default_width(260.0).show(ctx, |ui| {
+    egui::Window::new("bevy_deform")
+        .default_width(270.0)
+        .default_pos([8.0, 8.0])
+        .show(ctx, |ui| {
         ui.heading("bevy_deform");
         ui.label("Click: pin a region · drag: move it · Shift-drag: rotate · right-click: remove · arrows: orbit");
         ui.separator();
