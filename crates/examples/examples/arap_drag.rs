@@ -63,7 +63,7 @@ struct Orbit {
     distance: f32,
 }
 
-fn main() {
+fn main() -> AppExit {
     let demo =
         std::env::args().any(|a| a == "--demo") || std::env::var_os("DEFORM_CAPTURE").is_some();
     App::new()
@@ -110,14 +110,16 @@ fn main() {
                 record_stats,
             ),
         )
-        .run();
+        .run()
 }
 
-fn setup(mut commands: Commands) {
+fn setup(mut commands: Commands, mut gizmos: ResMut<GizmoConfigStore>) {
+    // handles are drawn over the surface that hides their centres
+    gizmos.config_mut::<DefaultGizmoConfigGroup>().0.depth_bias = -1.0;
     commands.spawn((
         Camera3d::default(),
         Orbit {
-            yaw: 0.6,
+            yaw: -2.4,
             pitch: 0.25,
             distance: 3.2,
         },
@@ -128,7 +130,8 @@ fn setup(mut commands: Commands) {
             illuminance: 9000.0,
             ..default()
         },
-        Transform::from_xyz(3.0, 6.0, 4.0).looking_at(Vec3::ZERO, Vec3::Y),
+        // from behind the camera's start, above its left shoulder
+        Transform::from_xyz(-5.0, 6.0, -2.0).looking_at(Vec3::ZERO, Vec3::Y),
     ));
     commands.insert_resource(GlobalAmbientLight {
         brightness: 500.0,

@@ -16,14 +16,14 @@ const FOX: &str = "models/Fox.glb";
 #[derive(Resource)]
 struct FoxAssets {
     mesh: Handle<Mesh>,
-    material: Handle<StandardMaterial>,
+    texture: Handle<Image>,
     spawned: bool,
 }
 
 #[derive(Component)]
 struct Nod(Vec3);
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins((
             DefaultPlugins.set(AssetPlugin {
@@ -35,11 +35,11 @@ fn main() {
         ))
         .add_systems(Startup, setup)
         .add_systems(Update, (spawn_fox, nod))
-        .run();
+        .run()
 }
 
 fn setup(mut commands: Commands, assets: Res<AssetServer>) {
-    spawn_camera_and_light(&mut commands, Vec3::new(2.2, 1.4, 2.6));
+    spawn_camera_and_light(&mut commands, Vec3::new(1.3, 0.7, 1.5));
     commands.insert_resource(FoxAssets {
         mesh: assets.load(
             GltfAssetLabel::Primitive {
@@ -48,24 +48,26 @@ fn setup(mut commands: Commands, assets: Res<AssetServer>) {
             }
             .from_asset(FOX),
         ),
-        material: assets.load(
-            GltfAssetLabel::Material {
-                index: 0,
-                is_scale_inverted: false,
-            }
-            .from_asset(FOX),
-        ),
+        texture: assets.load(GltfAssetLabel::Texture(0).from_asset(FOX)),
+
         spawned: false,
     });
 }
 
 /// Once the mesh has loaded: drop the skin's joint attributes (the example deforms the bind pose
 /// itself, without the skeleton), spawn the deformable and its handles.
-fn spawn_fox(mut commands: Commands, mut fox: ResMut<FoxAssets>, mut meshes: ResMut<Assets<Mesh>>) {
+fn spawn_fox(
+    mut commands: Commands,
+    mut fox: ResMut<FoxAssets>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut materials: ResMut<Assets<StandardMaterial>>,
+) {
     if fox.spawned {
         return;
     }
-    let Some(mut mesh) = meshes.get_mut(&fox.mesh) else {
+    // a new asset without the skin's joint attributes (changing the loaded one in place could
+    // let the renderer draw a frame of the old, skinned layout)
+    let Some(mut mesh) = meshes.get(&fox.mesh).cloned() else {
         return;
     };
     mesh.remove_attribute(Mesh::ATTRIBUTE_JOINT_INDEX);
@@ -77,12 +79,15 @@ fn spawn_fox(mut commands: Commands, mut fox: ResMut<FoxAssets>, mut meshes: Res
     fox.spawned = true;
     let (lo, hi) = bevy_deform::core::mesh::bounding_box(&p);
     let size = hi - lo;
-    // the fox stands on y = lo.y along z; pin the feet, drag the front third
+    // the fox stands on y = lo.y along z; pin the feet, drag the head (the top of the front third)
     let feet: Vec<u32> = (0..p.len() as u32)
         .filter(|&v| p[v as usize].y < lo.y + 0.12 * size.y)
         .collect();
     let front: Vec<u32> = (0..p.len() as u32)
-        .filter(|&v| p[v as usize].z > hi.z - 0.3 * size.z)
+        .filter(|&v| {
+            let q = p[v as usize];
+            q.z > hi.z - 0.3 * size.z && q.y > lo.y + 0.45 * size.y
+        })
         .collect();
     let centroid =
         |vs: &[u32]| vs.iter().map(|&v| p[v as usize]).sum::<Vec3>() / vs.len().max(1) as f32;
@@ -90,8 +95,12 @@ fn spawn_fox(mut commands: Commands, mut fox: ResMut<FoxAssets>, mut meshes: Res
     let center = (lo + hi) * 0.5;
     let fox_entity = commands
         .spawn((
-            Mesh3d(fox.mesh.clone()),
-            MeshMaterial3d(fox.material.clone()),
+            Mesh3d(meshes.add(mesh)),
+            MeshMaterial3d(materials.add(StandardMaterial {
+                base_color_texture: Some(fox.texture.clone()),
+                perceptual_roughness: 0.8,
+                ..default()
+            })),
             Transform::from_scale(Vec3::splat(scale)).with_translation(-center * scale),
             Deformable::default(),
         ))

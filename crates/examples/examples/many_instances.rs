@@ -15,7 +15,7 @@ const ROWS: usize = 6;
 #[derive(Component)]
 struct Sway(f32);
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins((
             DefaultPlugins,
@@ -26,7 +26,7 @@ fn main() {
         .add_systems(Startup, setup)
         .add_systems(Update, sway)
         .add_systems(EguiPrimaryContextPass, stats)
-        .run();
+        .run()
 }
 
 fn setup(

@@ -47,17 +47,17 @@ fn setup(
 }
 
 fn sway(clock: Res<DemoClock>, mut top: Single<&mut Transform, With<Top>>) {
-    let s = (1.5 * clock.seconds).sin();
+    let s = (0.8 * clock.seconds).sin();
     top.translation.x = 0.6 * s;
     top.rotation = Quat::from_rotation_z(-0.6 * s);
 }
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins((DefaultPlugins, DeformPlugin::default()))
         // screenshots for CI when DEFORM_CAPTURE is set; otherwise only the clock `sway` reads
         .add_plugins(ExampleHarness::new("minimal"))
         .add_systems(Startup, setup)
         .add_systems(Update, sway)
-        .run();
+        .run()
 }
