@@ -265,7 +265,7 @@ enum Engine {
     Arap {
         solver: Arc<ArapSolver>,
         targets: HandleTargets,
-        workspace: ArapWorkspace,
+        workspace: Box<ArapWorkspace>,
         params: ArapParams,
     },
     Poisson {
@@ -291,7 +291,7 @@ impl Engine {
         match shared {
             SharedSolver::Arap(solver) => Engine::Arap {
                 targets: solver.targets(),
-                workspace: solver.workspace(&params),
+                workspace: Box::new(solver.workspace(&params)),
                 solver,
                 params,
             },

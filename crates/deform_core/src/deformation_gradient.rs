@@ -16,7 +16,10 @@ pub fn triangle_frame(v: [DVec3; 3]) -> Option<DMat3> {
         .length_squared()
         .max(e2.length_squared())
         .max((v[2] - v[1]).length_squared());
-    if !(double_area > 1e-12 * longest) || !double_area.is_finite() {
+    // written so that NaN counts as degenerate
+    if !double_area.is_finite()
+        || double_area.partial_cmp(&(1e-12 * longest)) != Some(std::cmp::Ordering::Greater)
+    {
         return None;
     }
     Some(DMat3::from_cols(e1, e2, n / double_area.sqrt()))

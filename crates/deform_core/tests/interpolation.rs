@@ -69,7 +69,8 @@ fn a_half_turn_twist_interpolates_through_the_turn() {
     let rest_lengths = edge_lengths(mesh.positions(), &edges);
     // a full turn is not handled yet: per-triangle logs cannot carry 2π about the axis composed
     // with the twist's shear rotation (the dihedral method will)
-    for degrees in [180f32] {
+    {
+        let degrees = 180f32;
         let angle = degrees.to_radians();
         let poses = vec![mesh.positions().to_vec(), twisted(&mesh, angle)];
         let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
@@ -177,7 +178,7 @@ fn bad_poses_and_weights_are_named() {
     ));
     assert_eq!(out, p, "the output is untouched on error");
     assert!(matches!(
-        PoseInterpolator::new(&[p.clone()], t, 3),
+        PoseInterpolator::new(std::slice::from_ref(&p), t, 3),
         Err(InterpolationError::Reference { .. })
     ));
 }

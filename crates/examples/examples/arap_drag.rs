@@ -64,8 +64,10 @@ struct Orbit {
 }
 
 fn main() -> AppExit {
-    let demo =
-        std::env::args().any(|a| a == "--demo") || std::env::var_os("DEFORM_CAPTURE").is_some();
+    // the scripted drag: with --demo, and under the capture harness unless DEFORM_INTERACTIVE is set
+    let demo = std::env::args().any(|a| a == "--demo")
+        || (std::env::var_os("DEFORM_CAPTURE").is_some()
+            && std::env::var_os("DEFORM_INTERACTIVE").is_none());
     App::new()
         .add_plugins((
             DefaultPlugins.set(WindowPlugin {
