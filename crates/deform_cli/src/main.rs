@@ -6,12 +6,15 @@
 //!             [--threads N] -o OUT.obj [--report R.json]
 //! deform poisson-deform --mesh IN --constraints C.txt|C.sel --handle-transform H.txt -o OUT.obj
 //! deform denoise --mesh IN [--iterations N] [--sigma S] -o OUT.obj
+//! deform interpolate --pose P0 --pose P1 [--pose ...] --weights w0,w1,... [--method linear|poisson]
+//!                    [--reference INDEX] -o OUT.obj
 //! deform info --mesh IN
 //! ```
 
 mod arap_cmd;
 mod constraints;
 mod input;
+mod interpolate_cmd;
 mod poisson_cmd;
 
 use std::path::PathBuf;
@@ -40,6 +43,9 @@ enum Command {
     PoissonDeform(PoissonDeformArgs),
     /// Denoising: bilateral filtering of the face normals, then Poisson reconstruction.
     Denoise(DenoiseArgs),
+    /// Blends poses of one mesh (same connectivity) with weights; weights outside [0, 1]
+    /// extrapolate.
+    Interpolate(InterpolateArgs),
     /// Prints a mesh's counts and problems (degenerate triangles, non-manifold elements...).
     Info {
         /// Mesh file: OBJ, OFF, PLY, glTF or GLB.
@@ -199,12 +205,43 @@ pub struct DenoiseArgs {
     pub output: PathBuf,
 }
 
+/// Interpolation methods.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum MethodArg {
+    /// Per-vertex linear blend (what morph targets do).
+    Linear,
+    /// Poisson shape interpolation (Xu et al. 2005): rotations and stretches of the triangles
+    /// blended, positions from one Poisson solve.
+    Poisson,
+}
+
+/// Arguments of `deform interpolate`.
+#[derive(clap::Args, Debug)]
+pub struct InterpolateArgs {
+    /// A pose: a mesh file with the same triangles as the others (give it once per pose).
+    #[arg(long = "pose", required = true)]
+    pub poses: Vec<PathBuf>,
+    /// One weight per pose, comma-separated; what they leave (1 − Σw) goes to the reference pose.
+    #[arg(long, allow_hyphen_values = true)]
+    pub weights: String,
+    /// Blending method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Poisson)]
+    pub method: MethodArg,
+    /// The pose the gradients are measured from (0-based).
+    #[arg(long, default_value_t = 0)]
+    pub reference: usize,
+    /// Output mesh (OBJ, glTF or GLB).
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Arap(args) => arap_cmd::run(&args),
         Command::PoissonDeform(args) => poisson_cmd::run_deform(&args),
         Command::Denoise(args) => poisson_cmd::run_denoise(&args),
+        Command::Interpolate(args) => interpolate_cmd::run(&args),
         Command::Info { mesh } => info(&mesh),
     };
     match result {

@@ -298,3 +298,38 @@ fn denoise_writes_a_mesh_and_rejects_bad_parameters() {
     assert!(String::from_utf8_lossy(&output.stderr).contains("normal_sigma"));
     assert!(!never.exists());
 }
+
+#[test]
+fn interpolate_blends_the_cylinder_poses_and_names_bad_weights() {
+    let dir = shared().join("poses/cylinder-skinning");
+    let out = tmp("cylinder_mid.obj");
+    run_ok(&[
+        "interpolate".as_ref(),
+        "--pose".as_ref(),
+        dir.join("cylinder.obj").as_os_str(),
+        "--pose".as_ref(),
+        dir.join("cylinder-2.obj").as_os_str(),
+        "--weights".as_ref(),
+        "0.5,0.5".as_ref(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert_eq!(
+        obj_lines(&out, "v ").len(),
+        obj_lines(&dir.join("cylinder.obj"), "v ").len()
+    );
+    let never = tmp("never_interpolated.obj");
+    let output = deform()
+        .arg("interpolate")
+        .arg("--pose")
+        .arg(dir.join("cylinder.obj"))
+        .arg("--pose")
+        .arg(dir.join("cylinder-2.obj"))
+        .args(["--weights", "0.5", "-o"])
+        .arg(&never)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("1 weights for 2 poses"));
+    assert!(!never.exists());
+}

@@ -117,6 +117,8 @@ pub struct PoseInterpolator {
     centroids: Vec<DVec3>,
     reference: usize,
     system: PoissonSystem,
+    /// The anchors' reference positions (the solve's fixed values; the result is re-centred).
+    anchors: Vec<DVec3>,
     /// `#F × K` unwrapped rotation vectors (log R), row-major.
     logs: Vec<DVec3>,
     /// `#F × K` stretches.
@@ -203,7 +205,13 @@ impl PoseInterpolator {
             .iter()
             .map(|p| p.iter().sum::<DVec3>() / n as f64)
             .collect();
+        let anchors = system
+            .fixed()
+            .iter()
+            .map(|&a| poses64[reference][a as usize])
+            .collect();
         Ok(Self {
+            anchors,
             triangles: triangles.to_vec(),
             poses: poses64,
             centroids,
@@ -299,14 +307,8 @@ impl PoseInterpolator {
                     let m = DMat3::from_quat(DQuat::from_scaled_axis(log)) * stretch;
                     grad.add_divergence(f, &m, &mut ws.rhs);
                 }
-                let fixed: Vec<DVec3> = self
-                    .system
-                    .fixed()
-                    .iter()
-                    .map(|&a| self.poses[self.reference][a as usize])
-                    .collect();
                 self.system
-                    .solve_positions(&mut ws.rhs, &fixed, &mut ws.scratch)?;
+                    .solve_positions(&mut ws.rhs, &self.anchors, &mut ws.scratch)?;
                 let centroid: DVec3 = ws.rhs.iter().sum::<DVec3>() / n as f64;
                 let target: DVec3 = self
                     .centroids

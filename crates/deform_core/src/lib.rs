@@ -32,6 +32,7 @@ pub mod operators;
 pub mod poisson;
 pub mod rotation;
 pub mod shapes;
+pub mod transfer;
 pub mod weld;
 
 pub use glam;

@@ -398,6 +398,107 @@ impl CholeskyFactor {
     }
 }
 
+/// A symmetric positive (semi-)definite system in which some unknowns are held at values given per
+/// solve: their rows and columns become identity rows in the factorized matrix (so the sparsity
+/// pattern, and the symbolic factorization, never change), and their couplings to the free
+/// unknowns move to the right-hand side.
+#[derive(Debug, Clone)]
+pub struct HeldSystem {
+    held: Vec<u32>,
+    /// `(free row, index into held, matrix value)`.
+    couplings: Vec<(u32, u32, f64)>,
+    factor: CholeskyFactor,
+}
+
+impl HeldSystem {
+    /// Factorizes the matrix with lower-triangle `values` (one per slot of `symbolic`'s pattern)
+    /// with the unknowns `held` (distinct, in range) held.
+    pub fn new(
+        symbolic: &SymbolicCholesky,
+        values: &[f64],
+        held: &[u32],
+        par: Parallelism,
+    ) -> Result<Self, LinalgError> {
+        let pattern = symbolic.pattern();
+        if values.len() != pattern.nnz() {
+            return Err(LinalgError::ValueCountMismatch {
+                expected: pattern.nnz(),
+                found: values.len(),
+            });
+        }
+        let n = pattern.dim();
+        let mut index = vec![u32::MAX; n];
+        for (k, &v) in held.iter().enumerate() {
+            index[v as usize] = k as u32;
+        }
+        let mut values = values.to_vec();
+        let mut couplings = Vec::new();
+        for c in 0..n {
+            for (r, s) in pattern.column(c).skip(1) {
+                let (hc, hr) = (index[c], index[r]);
+                if hc == u32::MAX && hr == u32::MAX {
+                    continue;
+                }
+                let value = values[s];
+                if hc != u32::MAX && hr == u32::MAX && value != 0.0 {
+                    couplings.push((r as u32, hc, value));
+                }
+                if hr != u32::MAX && hc == u32::MAX && value != 0.0 {
+                    couplings.push((c as u32, hr, value));
+                }
+                values[s] = 0.0;
+            }
+        }
+        for &v in held {
+            values[pattern.diagonal_slot(v as usize)] = 1.0;
+        }
+        couplings.sort_unstable_by_key(|c| c.0);
+        Ok(Self {
+            held: held.to_vec(),
+            couplings,
+            factor: CholeskyFactor::new(symbolic, &values, par)?,
+        })
+    }
+
+    /// The held unknowns, in the order their values are given.
+    pub fn held(&self) -> &[u32] {
+        &self.held
+    }
+
+    /// The numeric factor.
+    pub fn factor(&self) -> &CholeskyFactor {
+        &self.factor
+    }
+
+    /// Solves for `N` right-hand sides: `rhs` (n rows) on entry, the solution on return, with the
+    /// held unknowns at `held_values` (one row each); `scratch`: n rows. Allocates nothing.
+    ///
+    /// # Panics
+    /// When a buffer has the wrong length.
+    pub fn solve<const N: usize>(
+        &self,
+        rhs: &mut [[f64; N]],
+        held_values: &[[f64; N]],
+        scratch: &mut [[f64; N]],
+    ) {
+        assert_eq!(
+            held_values.len(),
+            self.held.len(),
+            "one value per held unknown"
+        );
+        for &(i, k, l) in &self.couplings {
+            let (row, value) = (&mut rhs[i as usize], held_values[k as usize]);
+            for c in 0..N {
+                row[c] -= l * value[c];
+            }
+        }
+        for (&v, value) in self.held.iter().zip(held_values) {
+            rhs[v as usize] = *value;
+        }
+        self.factor.solve_in_place(rhs, scratch);
+    }
+}
+
 /// `DVec3`s as rows of three `f64`.
 pub(crate) fn flat3(v: &[DVec3]) -> &[[f64; 3]] {
     // SAFETY: DVec3 is #[repr(C)] { x, y, z: f64 }, the layout of [f64; 3].

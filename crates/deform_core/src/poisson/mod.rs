@@ -41,7 +41,7 @@ use thiserror::Error;
 
 use crate::gradient::{GradientOperator, LengthMismatch};
 use crate::linalg::{
-    CholeskyFactor, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
+    HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
 };
 use crate::mesh::{TriMesh, UnionFind};
 
@@ -114,8 +114,6 @@ pub struct PoissonOperator {
     symbolic: SymbolicCholesky,
     /// Lower-triangle values of the Laplacian, one per pattern slot.
     laplacian: Vec<f64>,
-    /// Per vertex, its off-diagonal `(slot, other vertex)` entries.
-    neighbours: Vec<Vec<(u32, u32)>>,
     component: Vec<u32>,
     component_count: usize,
 }
@@ -146,20 +144,12 @@ impl PoissonOperator {
                 laplacian[slot] += v;
             }
         });
-        let mut neighbours = vec![Vec::new(); n];
-        for c in 0..n {
-            for (r, s) in pattern.column(c).skip(1) {
-                neighbours[c].push((s as u32, r as u32));
-                neighbours[r].push((s as u32, c as u32));
-            }
-        }
         let symbolic = SymbolicCholesky::new(pattern)?;
         let (component, component_count) = uf.labels();
         Ok(Self {
             gradient,
             symbolic,
             laplacian,
-            neighbours,
             component,
             component_count,
         })
@@ -199,10 +189,7 @@ impl PoissonOperator {
 #[derive(Debug)]
 pub struct PoissonSystem {
     ops: Arc<PoissonOperator>,
-    fixed: Vec<u32>,
-    /// `(free row, index into fixed, L value)`: the coupling moved to the right-hand side.
-    couplings: Vec<(u32, u32, f64)>,
-    factor: CholeskyFactor,
+    system: HeldSystem,
 }
 
 impl PoissonSystem {
@@ -281,25 +268,8 @@ impl PoissonSystem {
         for (v, &w) in screen.iter().enumerate() {
             values[pattern.diagonal_slot(v)] += w;
         }
-        let mut couplings = Vec::new();
-        for (k, &v) in fixed.iter().enumerate() {
-            for &(s, other) in &ops.neighbours[v as usize] {
-                let l = ops.laplacian[s as usize];
-                if index[other as usize] == u32::MAX && l != 0.0 {
-                    couplings.push((other, k as u32, l));
-                }
-                values[s as usize] = 0.0;
-            }
-            values[pattern.diagonal_slot(v as usize)] = 1.0;
-        }
-        couplings.sort_unstable_by_key(|c| c.0);
-        let factor = CholeskyFactor::new(&ops.symbolic, &values, par)?;
-        Ok(Self {
-            ops,
-            fixed: fixed.to_vec(),
-            couplings,
-            factor,
-        })
+        let system = HeldSystem::new(&ops.symbolic, &values, fixed, par)?;
+        Ok(Self { ops, system })
     }
 
     /// The per-topology operator.
@@ -309,12 +279,12 @@ impl PoissonSystem {
 
     /// The fixed vertices, in the order their values are given.
     pub fn fixed(&self) -> &[u32] {
-        &self.fixed
+        self.system.held()
     }
 
     /// Bytes held by the numeric factor.
     pub fn factor_bytes(&self) -> usize {
-        self.factor.value_bytes()
+        self.system.factor().value_bytes()
     }
 
     /// Solves for `N` functions at once. `rhs`: #V rows, the divergence of the target gradients on
@@ -333,7 +303,7 @@ impl PoissonSystem {
             (
                 "fixed_values",
                 fixed_values.len(),
-                self.fixed.len(),
+                self.fixed().len(),
                 "fixed vertex",
             ),
         ] {
@@ -347,16 +317,7 @@ impl PoissonSystem {
                 .into());
             }
         }
-        for &(i, k, l) in &self.couplings {
-            let (row, value) = (&mut rhs[i as usize], fixed_values[k as usize]);
-            for c in 0..N {
-                row[c] -= l * value[c];
-            }
-        }
-        for (&v, value) in self.fixed.iter().zip(fixed_values) {
-            rhs[v as usize] = *value;
-        }
-        self.factor.solve_in_place(rhs, scratch);
+        self.system.solve(rhs, fixed_values, scratch);
         Ok(())
     }
 

@@ -1,0 +1,298 @@
+//! Deformation transfer (Sumner & Popović 2004) between meshes with the same connectivity:
+//! triangle `i` of the source corresponds to triangle `i` of the target.
+//!
+//! Each source pose gives every triangle a deformation gradient `Q_t` from the source reference
+//! (with the paper's fourth vertex, see [`crate::deformation_gradient`]). The target's vertices
+//! — and one fourth vertex per triangle, also unknown as in the paper — are found by least squares,
+//! `min Σ_t ‖T_t(x) − Q_t‖²_F`, where `T_t(x) = [x₂−x₁, x₃−x₁, x₄−x₁] V_t⁻¹` is the target
+//! triangle's own gradient. The normal equations `AᵀA x = Aᵀ q` share one matrix for x, y and z,
+//! factorized once per target (one vertex per connected component is held to fix the
+//! translation); each pose then costs `O(#F)` for the right-hand side and one back-substitution.
+//! The result is placed so that its centroid moves as the source's does.
+
+use glam::{DMat3, DVec3, Vec3};
+use std::sync::Arc;
+use thiserror::Error;
+
+use crate::deformation_gradient::{deformation_gradients, triangle_frame};
+use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern};
+use crate::linalg::{flat3, flat3_mut};
+use crate::mesh::{TriMesh, UnionFind};
+
+/// What can go wrong in a transfer.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TransferError {
+    /// Source and target do not have the same triangles.
+    #[error(
+        "the target's connectivity differs from the source's (triangle {triangle}); meshes with different connectivity need a correspondence"
+    )]
+    ConnectivityMismatch {
+        /// The first differing triangle (or the shorter list's length).
+        triangle: usize,
+    },
+    /// A source pose has a different vertex count from the source reference.
+    #[error("source pose {pose} has {found} vertices, the source reference has {expected}")]
+    PoseVertexCount {
+        /// The pose.
+        pose: usize,
+        /// The reference's count.
+        expected: usize,
+        /// The pose's count.
+        found: usize,
+    },
+    /// A pose has a NaN or infinite coordinate.
+    #[error("source pose {pose}: vertex {vertex} is not finite")]
+    NonFinite {
+        /// The pose.
+        pose: usize,
+        /// The vertex.
+        vertex: usize,
+    },
+    /// A reference triangle is degenerate, so its gradient is undefined.
+    #[error("the {mesh} reference's triangle {triangle} is degenerate")]
+    DegenerateTriangle {
+        /// `"source"` or `"target"`.
+        mesh: &'static str,
+        /// The triangle.
+        triangle: usize,
+    },
+    /// The output buffer has the wrong length.
+    #[error("output has {found} positions, the target has {expected}")]
+    OutputLength {
+        /// The target's vertex count.
+        expected: usize,
+        /// The buffer's length.
+        found: usize,
+    },
+    /// The factorization failed.
+    #[error(transparent)]
+    Linalg(#[from] LinalgError),
+}
+
+/// A source reference and a target reference with the same triangles, factorized: transfers any
+/// pose of the source onto the target. Immutable; per-pose buffers live in a
+/// [`TransferWorkspace`].
+#[derive(Debug)]
+pub struct DeformationTransfer {
+    source_ref: Vec<DVec3>,
+    target_ref: Vec<DVec3>,
+    triangles: Vec<[u32; 3]>,
+    /// Per triangle, `G_t = D V_t⁻¹` (4 × 3, as 4 rows): `T_t(x) = X_t G_t`.
+    g: Vec<[DVec3; 4]>,
+    system: HeldSystem,
+    anchors: Vec<DVec3>,
+}
+
+/// Buffers for [`DeformationTransfer::transfer`].
+#[derive(Debug, Clone, Default)]
+pub struct TransferWorkspace {
+    gradients: Vec<DMat3>,
+    rhs: Vec<DVec3>,
+    scratch: Vec<DVec3>,
+}
+
+impl DeformationTransfer {
+    /// Checks the pair and factorizes the target's system.
+    pub fn new(source_ref: &TriMesh, target_ref: &TriMesh) -> Result<Self, TransferError> {
+        let (st, tt) = (source_ref.triangles(), target_ref.triangles());
+        if let Some(t) = (0..st.len().max(tt.len())).find(|&t| st.get(t) != tt.get(t)) {
+            return Err(TransferError::ConnectivityMismatch { triangle: t });
+        }
+        let source = source_ref.positions_f64();
+        let target = target_ref.positions_f64();
+        let mut check = Vec::new();
+        deformation_gradients(&source, &source, st, &mut check).map_err(|t| {
+            TransferError::DegenerateTriangle {
+                mesh: "source",
+                triangle: t,
+            }
+        })?;
+        let n = target.len();
+        let f = tt.len();
+        // unknowns: the n vertices, then one fourth vertex per triangle
+        let unknowns = |t: usize| -> [u32; 4] {
+            let tri = tt[t];
+            [tri[0], tri[1], tri[2], (n + t) as u32]
+        };
+        let mut g = Vec::with_capacity(f);
+        for (t, tri) in tt.iter().enumerate() {
+            let v = triangle_frame(tri.map(|i| target[i as usize])).ok_or(
+                TransferError::DegenerateTriangle {
+                    mesh: "target",
+                    triangle: t,
+                },
+            )?;
+            let inv = v.inverse();
+            // rows of D V⁻¹, D = [[-1,-1,-1],[1,0,0],[0,1,0],[0,0,1]]
+            let r1 = inv.row(0);
+            let r2 = inv.row(1);
+            let r3 = inv.row(2);
+            g.push([-(r1 + r2 + r3), r1, r2, r3]);
+        }
+        let pattern = Arc::new(SymmetricPattern::from_pairs(
+            n + f,
+            (0..f).flat_map(|t| {
+                let u = unknowns(t);
+                (0..4).flat_map(move |a| (a + 1..4).map(move |b| (u[a], u[b])))
+            }),
+        ));
+        let mut values = vec![0.0; pattern.nnz()];
+        for (t, gt) in g.iter().enumerate() {
+            let u = unknowns(t);
+            for a in 0..4 {
+                for b in 0..=a {
+                    let (i, j) = (u[a] as usize, u[b] as usize);
+                    let slot = pattern.slot(i, j).expect("in the pattern by construction");
+                    let v = gt[a].dot(gt[b]);
+                    // the lower triangle holds (i, j) once; a diagonal pair is met once per a
+                    values[slot] += v;
+                }
+            }
+        }
+        // one held vertex per connected component fixes the translation
+        let mut uf = UnionFind::new(n);
+        for tri in tt {
+            uf.union(tri[0] as usize, tri[1] as usize);
+            uf.union(tri[0] as usize, tri[2] as usize);
+        }
+        let (labels, count) = uf.labels();
+        let mut anchor_of = vec![u32::MAX; count];
+        for (v, &c) in labels.iter().enumerate() {
+            if anchor_of[c as usize] == u32::MAX {
+                anchor_of[c as usize] = v as u32;
+            }
+        }
+        let symbolic = SymbolicCholesky::new(pattern)?;
+        let system = HeldSystem::new(&symbolic, &values, &anchor_of, Parallelism::Sequential)?;
+        let anchors = anchor_of.iter().map(|&a| target[a as usize]).collect();
+        Ok(Self {
+            source_ref: source,
+            target_ref: target,
+            triangles: tt.to_vec(),
+            g,
+            system,
+            anchors,
+        })
+    }
+
+    /// Number of target vertices.
+    pub fn vertex_count(&self) -> usize {
+        self.target_ref.len()
+    }
+
+    /// The shared triangles.
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// Bytes held by the factor.
+    pub fn factor_bytes(&self) -> usize {
+        self.system.factor().value_bytes()
+    }
+
+    /// Buffers for [`transfer`](Self::transfer).
+    pub fn workspace(&self) -> TransferWorkspace {
+        TransferWorkspace::default()
+    }
+
+    /// Transfers the source pose `pose` (#V of the source) onto the target, into `out` (#V of
+    /// the target). `pose_index` only names the pose in errors. On error `out` is untouched.
+    pub fn transfer(
+        &self,
+        pose_index: usize,
+        pose: &[Vec3],
+        out: &mut [Vec3],
+        ws: &mut TransferWorkspace,
+    ) -> Result<(), TransferError> {
+        if pose.len() != self.source_ref.len() {
+            return Err(TransferError::PoseVertexCount {
+                pose: pose_index,
+                expected: self.source_ref.len(),
+                found: pose.len(),
+            });
+        }
+        if let Some(v) = pose.iter().position(|p| !p.is_finite()) {
+            return Err(TransferError::NonFinite {
+                pose: pose_index,
+                vertex: v,
+            });
+        }
+        if out.len() != self.target_ref.len() {
+            return Err(TransferError::OutputLength {
+                expected: self.target_ref.len(),
+                found: out.len(),
+            });
+        }
+        let (n, f) = (self.target_ref.len(), self.triangles.len());
+        let deformed: Vec<DVec3> = pose.iter().map(|p| p.as_dvec3()).collect();
+        deformation_gradients(
+            &self.source_ref,
+            &deformed,
+            &self.triangles,
+            &mut ws.gradients,
+        )
+        .map_err(|t| TransferError::DegenerateTriangle {
+            mesh: "source",
+            triangle: t,
+        })?;
+        ws.rhs.clear();
+        ws.rhs.resize(n + f, DVec3::ZERO);
+        ws.scratch.resize(n + f, DVec3::ZERO);
+        // Aᵀq: for unknown a of triangle t, Σ_rows G_t[a] · Q_t[r, :] per coordinate r
+        for (t, (gt, q)) in self.g.iter().zip(&ws.gradients).enumerate() {
+            let tri = self.triangles[t];
+            let u = [tri[0] as usize, tri[1] as usize, tri[2] as usize, n + t];
+            let qt = q.transpose(); // columns of qt are the rows of Q
+            for a in 0..4 {
+                ws.rhs[u[a]] += DVec3::new(
+                    gt[a].dot(qt.x_axis),
+                    gt[a].dot(qt.y_axis),
+                    gt[a].dot(qt.z_axis),
+                );
+            }
+        }
+        self.system.solve(
+            flat3_mut(&mut ws.rhs),
+            flat3(&self.anchors),
+            flat3_mut(&mut ws.scratch),
+        );
+        // place: the centroid moves as the source's does
+        let source_shift = deformed.iter().sum::<DVec3>() / deformed.len() as f64
+            - self.source_ref.iter().sum::<DVec3>() / self.source_ref.len() as f64;
+        let target_centroid = self.target_ref.iter().sum::<DVec3>() / n as f64;
+        let centroid = ws.rhs[..n].iter().sum::<DVec3>() / n as f64;
+        let shift = target_centroid + source_shift - centroid;
+        for (o, x) in out.iter_mut().zip(&ws.rhs[..n]) {
+            *o = (*x + shift).as_vec3();
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transferring_onto_the_source_itself_reproduces_the_pose() {
+        let mesh = crate::shapes::tests::jittered_bar();
+        let pose: Vec<Vec3> = mesh
+            .positions()
+            .iter()
+            .map(|p| {
+                let q = glam::Quat::from_rotation_z(0.4 * p.z);
+                q * *p + Vec3::new(0.0, 0.1 * p.z * p.z, 0.0)
+            })
+            .collect();
+        let t = DeformationTransfer::new(&mesh, &mesh).unwrap();
+        let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+        t.transfer(0, &pose, &mut out, &mut t.workspace()).unwrap();
+        let diag = mesh.bounding_box_diagonal();
+        let err = out
+            .iter()
+            .zip(&pose)
+            .map(|(a, b)| a.distance(*b))
+            .fold(0.0, f32::max);
+        assert!(err < 1e-5 * diag, "{err}");
+    }
+}

@@ -1,0 +1,82 @@
+//! Deformation transfer between meshes with the same connectivity.
+
+mod common;
+
+use common::shared_mesh;
+use deform_core::glam::{Quat, Vec3};
+use deform_core::transfer::{DeformationTransfer, TransferError};
+
+#[test]
+fn the_horses_poses_transferred_onto_the_horse_are_the_horses_poses() {
+    let reference = shared_mesh("poses/horse-camel/horse-reference.obj");
+    let t = DeformationTransfer::new(&reference, &reference).unwrap();
+    let mut ws = t.workspace();
+    let mut out = vec![Vec3::ZERO; reference.vertex_count()];
+    let diag = reference.bounding_box_diagonal();
+    for k in [1, 4, 7, 10] {
+        let pose = shared_mesh(&format!("poses/horse-camel/horse-{k:02}.obj"));
+        t.transfer(k, pose.positions(), &mut out, &mut ws).unwrap();
+        let err = out
+            .iter()
+            .zip(pose.positions())
+            .map(|(a, b)| a.distance(*b))
+            .fold(0.0, f32::max);
+        assert!(
+            err < 1e-5 * diag,
+            "pose {k}: {err} ({} of the diagonal)",
+            err / diag
+        );
+    }
+}
+
+#[test]
+fn a_rigid_motion_of_the_source_moves_the_target_rigidly() {
+    let source = shared_mesh("poses/horse-camel/horse-reference.obj");
+    // a target with the same connectivity and another shape: the horse stretched and sheared
+    let mut target = source.clone();
+    let p: Vec<Vec3> = source
+        .positions()
+        .iter()
+        .map(|p| Vec3::new(1.3 * p.x + 0.2 * p.y, 0.8 * p.y, p.z))
+        .collect();
+    target.set_positions(&p).unwrap();
+    let q = Quat::from_axis_angle(Vec3::new(0.3, 1.0, 0.2).normalize(), 1.1);
+    let moved: Vec<Vec3> = source
+        .positions()
+        .iter()
+        .map(|p| q * *p + Vec3::new(0.5, -0.2, 0.1))
+        .collect();
+    let t = DeformationTransfer::new(&source, &target).unwrap();
+    let mut out = vec![Vec3::ZERO; target.vertex_count()];
+    t.transfer(0, &moved, &mut out, &mut t.workspace()).unwrap();
+    // the same rotation of the target, up to translation
+    let c_out = out.iter().sum::<Vec3>() / out.len() as f32;
+    let c_t = target.positions().iter().sum::<Vec3>() / out.len() as f32;
+    let diag = target.bounding_box_diagonal();
+    for (o, p) in out.iter().zip(target.positions()) {
+        let expected = q * (*p - c_t);
+        assert!((*o - c_out - expected).length() < 1e-4 * diag);
+    }
+}
+
+#[test]
+fn bad_pairs_and_poses_are_named() {
+    let horse = shared_mesh("poses/horse-camel/horse-reference.obj");
+    let camel = shared_mesh("poses/horse-camel/camel-reference.obj");
+    assert!(matches!(
+        DeformationTransfer::new(&horse, &camel),
+        Err(TransferError::ConnectivityMismatch { .. })
+    ));
+    let t = DeformationTransfer::new(&horse, &horse).unwrap();
+    let mut out = horse.positions().to_vec();
+    let short = &horse.positions()[1..];
+    assert_eq!(
+        t.transfer(3, short, &mut out, &mut t.workspace()),
+        Err(TransferError::PoseVertexCount {
+            pose: 3,
+            expected: horse.vertex_count(),
+            found: horse.vertex_count() - 1
+        })
+    );
+    assert_eq!(out, horse.positions(), "nothing written on error");
+}
