@@ -8,6 +8,8 @@
 //! deform denoise --mesh IN [--iterations N] [--sigma S] -o OUT.obj
 //! deform interpolate --pose P0 --pose P1 [--pose ...] --weights w0,w1,... [--method linear|poisson]
 //!                    [--reference INDEX] -o OUT.obj
+//! deform transfer --source-ref S0 --source-pose S1 [--source-pose ...] --target-ref T0
+//!                 (--out-dir DIR | -o OUT.glb)
 //! deform info --mesh IN
 //! ```
 
@@ -16,6 +18,7 @@ mod constraints;
 mod input;
 mod interpolate_cmd;
 mod poisson_cmd;
+mod transfer_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -46,6 +49,9 @@ enum Command {
     /// Blends poses of one mesh (same connectivity) with weights; weights outside [0, 1]
     /// extrapolate.
     Interpolate(InterpolateArgs),
+    /// Deformation transfer (Sumner & Popović 2004) onto a target with the source's connectivity:
+    /// one OBJ per pose, or a glTF/GLB of the target with one morph target per pose.
+    Transfer(TransferArgs),
     /// Prints a mesh's counts and problems (degenerate triangles, non-manifold elements...).
     Info {
         /// Mesh file: OBJ, OFF, PLY, glTF or GLB.
@@ -235,6 +241,27 @@ pub struct InterpolateArgs {
     pub output: PathBuf,
 }
 
+/// Arguments of `deform transfer`.
+#[derive(clap::Args, Debug)]
+pub struct TransferArgs {
+    /// The source character at rest.
+    #[arg(long)]
+    pub source_ref: PathBuf,
+    /// A pose of the source (same vertices and triangles as --source-ref); give it once per pose.
+    #[arg(long = "source-pose", required = true)]
+    pub source_poses: Vec<PathBuf>,
+    /// The target at rest, with the source's triangles (same count and order).
+    #[arg(long)]
+    pub target_ref: PathBuf,
+    /// Write one OBJ per pose into this folder, named after the pose files.
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// Write the target with one named morph target per pose (.glb or .gltf), for Bevy's
+    /// `MorphWeights` and glTF animations.
+    #[arg(short = 'o', long = "output")]
+    pub output: Option<PathBuf>,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -242,6 +269,7 @@ fn main() -> ExitCode {
         Command::PoissonDeform(args) => poisson_cmd::run_deform(&args),
         Command::Denoise(args) => poisson_cmd::run_denoise(&args),
         Command::Interpolate(args) => interpolate_cmd::run(&args),
+        Command::Transfer(args) => transfer_cmd::run(&args),
         Command::Info { mesh } => info(&mesh),
     };
     match result {

@@ -333,3 +333,55 @@ fn interpolate_blends_the_cylinder_poses_and_names_bad_weights() {
     assert!(String::from_utf8_lossy(&output.stderr).contains("1 weights for 2 poses"));
     assert!(!never.exists());
 }
+
+#[test]
+fn transfer_writes_a_glb_with_one_morph_target_per_pose_or_objs() {
+    let dir = shared().join("poses/horse-camel");
+    let glb = tmp("horse_poses.glb");
+    run_ok(&[
+        "transfer".as_ref(),
+        "--source-ref".as_ref(),
+        dir.join("horse-reference.obj").as_os_str(),
+        "--source-pose".as_ref(),
+        dir.join("horse-01.obj").as_os_str(),
+        "--source-pose".as_ref(),
+        dir.join("horse-02.obj").as_os_str(),
+        "--target-ref".as_ref(),
+        dir.join("horse-reference.obj").as_os_str(),
+        "-o".as_ref(),
+        glb.as_os_str(),
+    ]);
+    let (doc, _, _) = gltf::import(&glb).unwrap();
+    let mesh = doc.meshes().next().unwrap();
+    assert_eq!(mesh.primitives().next().unwrap().morph_targets().count(), 2);
+    let out_dir = tmp("horse_objs");
+    run_ok(&[
+        "transfer".as_ref(),
+        "--source-ref".as_ref(),
+        dir.join("horse-reference.obj").as_os_str(),
+        "--source-pose".as_ref(),
+        dir.join("horse-03.obj").as_os_str(),
+        "--target-ref".as_ref(),
+        dir.join("horse-reference.obj").as_os_str(),
+        "--out-dir".as_ref(),
+        out_dir.as_os_str(),
+    ]);
+    assert!(out_dir.join("horse-03.obj").exists());
+    // a target with other connectivity is refused, and nothing is written
+    let never = tmp("never_camel.glb");
+    let output = deform()
+        .arg("transfer")
+        .arg("--source-ref")
+        .arg(dir.join("horse-reference.obj"))
+        .arg("--source-pose")
+        .arg(dir.join("horse-01.obj"))
+        .arg("--target-ref")
+        .arg(dir.join("camel-reference.obj"))
+        .arg("-o")
+        .arg(&never)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("connectivity"));
+    assert!(!never.exists());
+}

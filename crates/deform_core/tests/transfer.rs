@@ -22,7 +22,7 @@ fn the_horses_poses_transferred_onto_the_horse_are_the_horses_poses() {
             .map(|(a, b)| a.distance(*b))
             .fold(0.0, f32::max);
         assert!(
-            err < 1e-5 * diag,
+            err < 1e-6 * diag,
             "pose {k}: {err} ({} of the diagonal)",
             err / diag
         );
