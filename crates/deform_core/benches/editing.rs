@@ -1,0 +1,109 @@
+//! The gradient-domain tools: deformation transfer (factorization once per target against one
+//! pose), Poisson shape interpolation and boundary-based deformation (one blend or deformation
+//! against its precomputation), on the horse (16,858 triangles) and a generated bar of 31k
+//! triangles, one thread.
+//!
+//! `cargo bench -p deform_core --bench editing`
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use deform_core::TriMesh;
+use deform_core::glam::{DQuat, DVec3, Quat, Vec3};
+use deform_core::interpolation::{InterpolationMethod, PoseInterpolator};
+use deform_core::linalg::Parallelism;
+use deform_core::poisson::{BoundaryDeformer, HandleTransform};
+use deform_core::transfer::DeformationTransfer;
+
+fn twisted(mesh: &TriMesh, angle: f32) -> Vec<Vec3> {
+    let (lo, hi) = mesh.bounding_box();
+    let c = (lo + hi) * 0.5;
+    mesh.positions()
+        .iter()
+        .map(|p| {
+            let t = (p.z - lo.z) / (hi.z - lo.z);
+            let q = Quat::from_rotation_z(angle * t);
+            Vec3::new(c.x, c.y, 0.0) + q * (*p - Vec3::new(c.x, c.y, 0.0))
+        })
+        .collect()
+}
+
+fn meshes() -> Vec<(&'static str, TriMesh, Vec<Vec3>)> {
+    let bar = deform_core::shapes::box_bar_with_vertices(15_600);
+    let pose = twisted(&bar, 1.5);
+    let mut v = vec![("bar31k", bar, pose)];
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/poses/horse-camel");
+    if let (Ok(r), Ok(p)) = (
+        deform_core::io::read_mesh(dir.join("horse-reference.obj")),
+        deform_core::io::read_mesh(dir.join("horse-05.obj")),
+    ) {
+        v.push(("horse", r, p.positions().to_vec()));
+    }
+    v
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("editing");
+    g.sample_size(10).measurement_time(Duration::from_secs(3));
+    for (name, mesh, pose) in meshes() {
+        let tris = mesh.triangle_count();
+        g.bench_function(
+            format!("transfer factorize/{name} ({tris} triangles)"),
+            |b| b.iter(|| black_box(DeformationTransfer::new(&mesh, &mesh).unwrap())),
+        );
+        let t = DeformationTransfer::new(&mesh, &mesh).unwrap();
+        let mut ws = t.workspace();
+        let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+        g.bench_function(format!("transfer one pose/{name}"), |b| {
+            b.iter(|| t.transfer(0, black_box(&pose), &mut out, &mut ws).unwrap())
+        });
+        let poses = vec![mesh.positions().to_vec(), pose.clone()];
+        g.bench_function(format!("interpolation precompute/{name}"), |b| {
+            b.iter(|| black_box(PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap()))
+        });
+        let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+        let mut iws = interp.workspace();
+        g.bench_function(format!("poisson blend/{name}"), |b| {
+            b.iter(|| {
+                interp
+                    .blend(
+                        InterpolationMethod::Poisson,
+                        black_box(&[0.3, 0.7]),
+                        &mut out,
+                        &mut iws,
+                    )
+                    .unwrap()
+            })
+        });
+        let (lo, hi) = mesh.bounding_box();
+        let h = hi.y - lo.y;
+        let p = mesh.positions();
+        let bottom: Vec<u32> = (0..p.len() as u32)
+            .filter(|&v| p[v as usize].y < lo.y + 0.1 * h)
+            .collect();
+        let top: Vec<u32> = (0..p.len() as u32)
+            .filter(|&v| p[v as usize].y > hi.y - 0.1 * h)
+            .collect();
+        let d = BoundaryDeformer::new(&mesh, &[bottom, top], Parallelism::Sequential).unwrap();
+        let mut bws = d.workspace();
+        let turn = HandleTransform::rigid_about(
+            ((lo + hi) * 0.5).as_dvec3(),
+            DQuat::from_rotation_y(0.8),
+            1.0,
+            DVec3::ZERO,
+        )
+        .unwrap();
+        g.bench_function(format!("boundary deform/{name}"), |b| {
+            b.iter(|| {
+                d.deform(&[HandleTransform::IDENTITY, turn], &mut out, &mut bws)
+                    .unwrap()
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
