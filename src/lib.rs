@@ -46,7 +46,7 @@ pub mod prelude {
         HandleRegion, HandleStiffness,
     };
     pub use crate::plugin::{
-        DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformerFailed,
-        DeformerReady, DeformerState,
+        DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformableDefaults,
+        DeformerFailed, DeformerReady, DeformerState,
     };
 }

@@ -38,6 +38,7 @@ use crate::convert::{MeshConversionError, mesh_triangles};
 pub struct DeformPlugin {
     schedule: InternedScheduleLabel,
     parallel: bool,
+    defaults: Deformable,
 }
 
 impl Default for DeformPlugin {
@@ -45,6 +46,7 @@ impl Default for DeformPlugin {
         Self {
             schedule: PostUpdate.intern(),
             parallel: true,
+            defaults: Deformable::default(),
         }
     }
 }
@@ -63,14 +65,44 @@ impl DeformPlugin {
         self.parallel = parallel;
         self
     }
+
+    /// The settings an entity spawned with [`DeformableDefaults`] gets (instead of
+    /// `Deformable::default()`), so an app sets its method, energy, iteration count and budget
+    /// once.
+    pub fn with_defaults(mut self, defaults: Deformable) -> Self {
+        self.defaults = defaults;
+        self
+    }
 }
 
 /// Settings shared by every deformable, from the plugin's builder.
-#[derive(Resource, Debug, Clone, Copy, Reflect)]
+#[derive(Resource, Debug, Clone, Reflect)]
 #[reflect(Resource)]
 pub struct DeformSettings {
     /// Whether a deformable's local step uses rayon.
     pub parallel_local_step: bool,
+    /// What [`DeformableDefaults`] inserts ([`DeformPlugin::with_defaults`]).
+    pub defaults: Deformable,
+}
+
+/// Put on a mesh entity instead of a [`Deformable`] to get the plugin's default settings
+/// ([`DeformPlugin::with_defaults`]); the plugin inserts the `Deformable` when the marker is
+/// added (an explicit `Deformable` on the same entity wins).
+#[derive(Component, Debug, Clone, Copy, Default, Reflect)]
+#[reflect(Component)]
+pub struct DeformableDefaults;
+
+fn insert_defaults(
+    add: On<Add, DeformableDefaults>,
+    mut commands: Commands,
+    settings: Res<DeformSettings>,
+    existing: Query<(), With<Deformable>>,
+) {
+    if !existing.contains(add.entity) {
+        commands
+            .entity(add.entity)
+            .insert(settings.defaults.clone());
+    }
 }
 
 /// The plugin's systems, in the order they run (chained), by default in `PostUpdate` after
@@ -131,9 +163,12 @@ impl Plugin for DeformPlugin {
             .register_type::<DeformStats>()
             .register_type::<DeformSettings>()
             .init_resource::<DeformCache>()
+            .register_type::<DeformableDefaults>()
             .insert_resource(DeformSettings {
                 parallel_local_step: self.parallel,
-            });
+                defaults: self.defaults.clone(),
+            })
+            .add_observer(insert_defaults);
         let sets = (
             DeformSystems::Prepare,
             DeformSystems::SyncHandles,

@@ -521,3 +521,38 @@ fn a_handle_on_a_named_vertex_group_holds_those_vertices() {
         }
     }
 }
+
+#[test]
+fn the_plugins_default_settings_reach_entities_that_ask_for_them() {
+    let mut app = App::new();
+    let defaults = Deformable {
+        method: DeformMethod::Poisson,
+        iterations_per_frame: 2,
+        ..default()
+    };
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        MeshPlugin,
+        TransformPlugin,
+        DeformPlugin::default().with_defaults(defaults.clone()),
+    ));
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let asked = app
+        .world_mut()
+        .spawn((Mesh3d(mesh.clone()), DeformableDefaults))
+        .id();
+    let explicit = app
+        .world_mut()
+        .spawn((Mesh3d(mesh), Deformable::default(), DeformableDefaults))
+        .id();
+    app.update();
+    assert_eq!(app.world().get::<Deformable>(asked), Some(&defaults));
+    assert_eq!(
+        app.world().get::<Deformable>(explicit),
+        Some(&Deformable::default())
+    );
+}
