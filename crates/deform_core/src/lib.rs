@@ -3,8 +3,9 @@
 //! The Bevy-free geometry core of `bevy_deform`: checked triangle meshes, welding, mesh file
 //! readers and writers, cotangent operators, sparse Cholesky with a symbolic/numeric split, and
 //! an As-Rigid-As-Possible solver (Sorkine & Alexa 2007) with the spokes, spokes-and-rims and
-//! smooth-rotation energies and L-BFGS or Anderson acceleration, and gradient-domain (Poisson)
-//! reconstruction with its editing tools (Yu et al. 2004).
+//! smooth-rotation energies and L-BFGS or Anderson acceleration; gradient-domain (Poisson)
+//! reconstruction with its editing tools (Yu et al. 2004); deformation transfer between meshes of
+//! the same connectivity (Sumner & Popović 2004); and shape interpolation (Xu et al. 2005).
 //!
 //! Data is kept in three lifetimes, as types:
 //!
@@ -13,6 +14,11 @@
 //! | per topology | [`arap::ArapOperators`] | rest edges, weights, matrix pattern, symbolic factorization |
 //! | per handle set | [`arap::ArapSolver`] | which vertices are constrained, numeric factorization |
 //! | per frame | [`arap::ArapWorkspace`] + [`arap::ArapSolver::solve`] | rotations, right-hand sides, back-substitution into the caller's buffer |
+//!
+//! The gradient-domain tools follow the same split: [`poisson::PoissonOperator`] (per topology),
+//! [`poisson::PoissonSystem`], [`poisson::BoundaryDeformer`], [`transfer::DeformationTransfer`]
+//! and [`interpolation::PoseInterpolator`] (per constraint set or target, factorized once), and
+//! their `solve`, `deform`, `transfer` and `blend` calls per frame or pose.
 //!
 //! Public positions are glam `Vec3` (`f32`, the same type Bevy uses); everything numerical is
 //! computed in `f64`.
