@@ -547,12 +547,16 @@ impl DeformerState {
     }
 }
 
+/// Each handle's placement relative to its deformable when first seen.
+type RestPlacements = HashMap<Entity, Affine3A>;
+
 #[derive(Default)]
 enum Phase {
     /// Waiting for the mesh asset.
     #[default]
     Waiting,
-    Building(Task<Result<Built, DeformError>>),
+    /// Precomputing; with the handles' rest placements to keep when this is a rebuild.
+    Building(Task<Result<Built, DeformError>>, RestPlacements),
     Ready(Box<Ready>),
     Failed(DeformError),
 }
@@ -627,7 +631,7 @@ struct Ready {
     active: Option<ActiveSolver>,
     layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
-    rest_placements: std::collections::HashMap<Entity, Affine3A>,
+    rest_placements: RestPlacements,
     pending: Option<Task<Result<ActiveSolver, DeformError>>>,
     dirty: bool,
     /// Whether the positions changed since they were last written into the mesh.
@@ -750,7 +754,7 @@ fn prepare_deformers(
         .iter()
         .filter(|(_, _, _, state, _)| {
             state.is_some_and(|s| match &s.phase {
-                Phase::Building(_) => true,
+                Phase::Building(..) => true,
                 Phase::Ready(r) => r.pending.is_some(),
                 _ => false,
             })
@@ -845,9 +849,9 @@ fn prepare_deformers(
                 cache.pending_operators.insert(key, entity);
                 busy.insert(entity);
                 let task = spawn_build(source, deformable.clone());
-                state.phase = Phase::Building(task);
+                state.phase = Phase::Building(task, RestPlacements::default());
             }
-            Phase::Building(task) => {
+            Phase::Building(task, placements) => {
                 let Some(result) = check_ready(task) else {
                     continue;
                 };
@@ -858,7 +862,9 @@ fn prepare_deformers(
                         cache
                             .operators
                             .insert(key, (Arc::downgrade(&built.welded), built.ops.downgrade()));
-                        state.phase = Phase::Ready(Box::new(Ready::new(built)));
+                        let mut ready = Ready::new(built);
+                        ready.rest_placements = std::mem::take(placements);
+                        state.phase = Phase::Ready(Box::new(ready));
                         commands.entity(entity).insert(DeformStats::default());
                         commands.trigger(DeformerReady { entity });
                     }
@@ -875,11 +881,12 @@ fn prepare_deformers(
                     || ready.built.deformable.weld_tolerance != deformable.weld_tolerance
                 {
                     // the operators depend on these: rebuild them from the mesh as first seen
-                    // (the mesh holds its current shape until they are ready)
-                    state.phase = Phase::Building(spawn_build(
-                        ready.built.source.clone(),
-                        deformable.clone(),
-                    ));
+                    // (the mesh holds its current shape until they are ready); the handles keep
+                    // their rest placements, so the new solver takes the shape up where it was
+                    state.phase = Phase::Building(
+                        spawn_build(ready.built.source.clone(), deformable.clone()),
+                        std::mem::take(&mut ready.rest_placements),
+                    );
                     continue;
                 }
                 ready.built.deformable = deformable.clone();

@@ -457,7 +457,8 @@ fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
         "nothing moved in the last frame: no solve"
     );
 
-    // back to ARAP at run time: the operators are rebuilt and the handles still hold
+    // back to ARAP at run time: the operators are rebuilt, the handles keep their rest
+    // placements, so the turned and scaled top stays where it is
     app.world_mut().get_mut::<Deformable>(e).unwrap().method = DeformMethod::Arap;
     settle(&mut app, 20);
     let arap = positions(&app, e);
@@ -465,6 +466,13 @@ fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
         assert!(
             (arap[i] - rest[i]).length() < 1e-4,
             "bottom vertex {i} under ARAP"
+        );
+    }
+    for i in (0..rest.len()).filter(|&i| rest[i].distance(handle_at) <= 0.35) {
+        let expected = handle_at + turn * ((rest[i] - handle_at) * 1.2);
+        assert!(
+            (arap[i] - expected).length() < 1e-4,
+            "top vertex {i} under ARAP"
         );
     }
 }
