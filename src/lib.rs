@@ -36,6 +36,7 @@
 pub mod components;
 pub mod convert;
 pub mod plugin;
+pub mod pose_blend;
 
 pub use deform_core as core;
 
@@ -49,4 +50,5 @@ pub mod prelude {
         DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformableDefaults,
         DeformerFailed, DeformerReady, DeformerState,
     };
+    pub use crate::pose_blend::{BlendMethod, PoseBlend, PoseBlendFailed, PoseBlendState, PoseSet};
 }

@@ -164,6 +164,8 @@ impl Plugin for DeformPlugin {
             .register_type::<DeformSettings>()
             .init_resource::<DeformCache>()
             .register_type::<DeformableDefaults>()
+            .register_type::<crate::pose_blend::PoseBlend>()
+            .init_asset::<crate::pose_blend::PoseSet>()
             .insert_resource(DeformSettings {
                 parallel_local_step: self.parallel,
                 defaults: self.defaults.clone(),
@@ -188,10 +190,14 @@ impl Plugin for DeformPlugin {
         app.add_systems(
             self.schedule,
             (
-                prepare_deformers.in_set(DeformSystems::Prepare),
+                (prepare_deformers, crate::pose_blend::prepare_blends)
+                    .chain()
+                    .in_set(DeformSystems::Prepare),
                 sync_handles.in_set(DeformSystems::SyncHandles),
                 solve_deformers.in_set(DeformSystems::Solve),
-                write_back.in_set(DeformSystems::Writeback),
+                (write_back, crate::pose_blend::apply_blends)
+                    .chain()
+                    .in_set(DeformSystems::Writeback),
             ),
         );
     }

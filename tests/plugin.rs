@@ -564,3 +564,75 @@ fn the_plugins_default_settings_reach_entities_that_ask_for_them() {
         Some(&Deformable::default())
     );
 }
+
+#[test]
+fn a_pose_blend_selecting_a_pose_shows_it_and_bad_poses_fail() {
+    let mut app = app();
+    let mesh = bar_mesh();
+    let VertexAttributeValues::Float32x3(p) = mesh.attribute(Mesh::ATTRIBUTE_POSITION).unwrap()
+    else {
+        unreachable!()
+    };
+    let rest: Vec<Vec3> = p.iter().map(|v| Vec3::from_array(*v)).collect();
+    // a quarter-turn twist about the bar's axis, growing with height
+    let twisted: Vec<Vec3> = rest
+        .iter()
+        .map(|p| Quat::from_rotation_y(0.8 * (p.y + 1.0)) * *p)
+        .collect();
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest.clone(), twisted.clone()],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh.clone()),
+            PoseBlend {
+                poses: set.clone(),
+                weights: vec![0.0, 1.0],
+                method: BlendMethod::Poisson,
+                reference: 0,
+            },
+        ))
+        .id();
+    settle(&mut app, 10);
+    assert!(app.world().get::<PoseBlendState>(e).unwrap().is_ready());
+    let shown = positions(&app, e);
+    for (i, (a, b)) in shown.iter().zip(&twisted).enumerate() {
+        assert!(a.distance(*b) < 1e-3, "vertex {i}: {a} vs {b}");
+    }
+    // a wrong weight count keeps the previous blend
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.5];
+    settle(&mut app, 2);
+    assert_eq!(positions(&app, e), shown);
+
+    // a pose that does not fit the mesh: PoseBlendFailed, the mesh left alone
+    #[derive(Resource, Default)]
+    struct Failed(usize);
+    app.init_resource::<Failed>();
+    app.add_observer(|_: On<PoseBlendFailed>, mut f: ResMut<Failed>| f.0 += 1);
+    let bad = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest.clone(), rest[..10].to_vec()],
+        });
+    let other = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend {
+                poses: bad,
+                weights: vec![0.0, 1.0],
+                method: BlendMethod::Linear,
+                reference: 0,
+            },
+        ))
+        .id();
+    settle(&mut app, 10);
+    assert_eq!(app.world().resource::<Failed>().0, 1);
+    assert_eq!(positions(&app, other), rest);
+}
