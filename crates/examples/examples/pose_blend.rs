@@ -131,7 +131,7 @@ fn panel(
                 w.scripted = false;
                 weights.set_changed();
             }
-            if ui.button("both Poisson / linear+Poisson").clicked() {
+            if ui.button("toggle: left linear or Poisson").clicked() {
                 let all_poisson = blends.iter().all(|b| b.method == BlendMethod::Poisson);
                 for (k, mut b) in blends.iter_mut().enumerate() {
                     b.method = if all_poisson && k == 0 {
