@@ -11,15 +11,31 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     if args.poses.len() < 2 {
         return Err("give at least two --pose files".into());
     }
-    let weights: Vec<f64> = args
-        .weights
-        .split(',')
-        .map(|w| {
-            w.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("--weights: `{w}` is not a number"))
-        })
-        .collect::<Result<_, _>>()?;
+    let parse = |flag: &str, list: &str| -> Result<Vec<f64>, String> {
+        list.split(',')
+            .map(|w| {
+                w.trim()
+                    .parse::<f64>()
+                    .map_err(|_| format!("{flag}: `{w}` is not a number"))
+            })
+            .collect()
+    };
+    let samples: Vec<Vec<f64>> = match (&args.weights, &args.bake) {
+        (Some(w), None) => vec![parse("--weights", w)?],
+        (None, Some(b)) => {
+            if io::MeshFormat::from_path(&args.output) != Some(io::MeshFormat::Gltf) {
+                return Err(format!(
+                    "{}: --bake writes morph targets: the output must be .glb or .gltf",
+                    args.output.display()
+                ));
+            }
+            b.split(';')
+                .filter(|s| !s.trim().is_empty())
+                .map(|s| parse("--bake", s))
+                .collect::<Result<_, _>>()?
+        }
+        _ => return Err("give --weights or --bake".into()),
+    };
     let mut poses: Vec<Vec<Vec3>> = Vec::with_capacity(args.poses.len());
     let mut triangles: Vec<[u32; 3]> = Vec::new();
     for (k, path) in args.poses.iter().enumerate() {
@@ -42,9 +58,33 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         MethodArg::Linear => InterpolationMethod::Linear,
         MethodArg::Poisson => InterpolationMethod::Poisson,
     };
-    let mut out = vec![Vec3::ZERO; interp.vertex_count()];
-    interp
-        .blend(method, &weights, &mut out, &mut interp.workspace())
-        .map_err(|e| e.to_string())?;
-    io::write_mesh(&args.output, &out, &triangles).map_err(|e| e.to_string())
+    let mut ws = interp.workspace();
+    let mut blends = Vec::with_capacity(samples.len());
+    for (k, weights) in samples.iter().enumerate() {
+        let mut out = vec![Vec3::ZERO; interp.vertex_count()];
+        interp
+            .blend(method, weights, &mut out, &mut ws)
+            .map_err(|e| format!("blend {k}: {e}"))?;
+        blends.push(out);
+    }
+    if args.bake.is_none() {
+        return io::write_mesh(&args.output, &blends[0], &triangles).map_err(|e| e.to_string());
+    }
+    let targets: Vec<io::gltf::MorphTarget> = blends
+        .into_iter()
+        .zip(&samples)
+        .enumerate()
+        .map(|(k, (positions, w))| io::gltf::MorphTarget {
+            name: format!(
+                "blend{k} ({})",
+                w.iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            positions,
+        })
+        .collect();
+    io::gltf::write_with_targets(&args.output, &poses[args.reference], &triangles, &targets)
+        .map_err(|e| e.to_string())
 }

@@ -6,8 +6,8 @@
 //!             [--threads N] -o OUT.obj [--report R.json]
 //! deform poisson-deform --mesh IN --constraints C.txt|C.sel --handle-transform H.txt -o OUT.obj
 //! deform denoise --mesh IN [--iterations N] [--sigma S] -o OUT.obj
-//! deform interpolate --pose P0 --pose P1 [--pose ...] --weights w0,w1,... [--method linear|poisson]
-//!                    [--reference INDEX] -o OUT.obj
+//! deform interpolate --pose P0 --pose P1 [--pose ...] (--weights w0,w1,... | --bake "w;w;...")
+//!                    [--method linear|poisson] [--reference INDEX] -o OUT
 //! deform transfer --source-ref S0 --source-pose S1 [--source-pose ...] --target-ref T0
 //!                 (--out-dir DIR | -o OUT.glb)
 //! deform info --mesh IN
@@ -228,14 +228,20 @@ pub struct InterpolateArgs {
     #[arg(long = "pose", required = true)]
     pub poses: Vec<PathBuf>,
     /// One weight per pose, comma-separated; what they leave (1 − Σw) goes to the reference pose.
-    #[arg(long, allow_hyphen_values = true)]
-    pub weights: String,
+    #[arg(long, allow_hyphen_values = true, required_unless_present = "bake")]
+    pub weights: Option<String>,
     /// Blending method.
     #[arg(long, value_enum, default_value_t = MethodArg::Poisson)]
     pub method: MethodArg,
     /// The pose the gradients are measured from (0-based).
     #[arg(long, default_value_t = 0)]
     pub reference: usize,
+    /// Bake blends into morph targets instead: weight vectors separated by `;` (each as in
+    /// --weights), written as the reference pose with one named morph target (position and
+    /// normal deltas) per blend; -o must then be .glb or .gltf. Bevy's `MorphWeights` play them
+    /// back at no CPU cost.
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "weights")]
+    pub bake: Option<String>,
     /// Output mesh (OBJ, glTF or GLB).
     #[arg(short = 'o', long = "output")]
     pub output: PathBuf,

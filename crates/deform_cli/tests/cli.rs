@@ -385,3 +385,36 @@ fn transfer_writes_a_glb_with_one_morph_target_per_pose_or_objs() {
     assert!(String::from_utf8_lossy(&output.stderr).contains("connectivity"));
     assert!(!never.exists());
 }
+
+#[test]
+fn interpolate_bakes_blends_into_morph_targets() {
+    let dir = shared().join("poses/cylinder-skinning");
+    let glb = tmp("cylinder_baked.glb");
+    run_ok(&[
+        "interpolate".as_ref(),
+        "--pose".as_ref(),
+        dir.join("cylinder.obj").as_os_str(),
+        "--pose".as_ref(),
+        dir.join("cylinder-2.obj").as_os_str(),
+        "--bake".as_ref(),
+        "0,0.25;0,0.5;0,0.75;0,1".as_ref(),
+        "-o".as_ref(),
+        glb.as_os_str(),
+    ]);
+    let (doc, _, _) = gltf::import(&glb).unwrap();
+    let prim = doc.meshes().next().unwrap().primitives().next().unwrap();
+    assert_eq!(prim.morph_targets().count(), 4);
+    // baking needs a glTF output
+    let output = deform()
+        .arg("interpolate")
+        .arg("--pose")
+        .arg(dir.join("cylinder.obj"))
+        .arg("--pose")
+        .arg(dir.join("cylinder-2.obj"))
+        .args(["--bake", "0,1", "-o"])
+        .arg(tmp("never_baked.obj"))
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains(".glb"));
+}
