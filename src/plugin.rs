@@ -645,6 +645,14 @@ struct Ready {
 }
 
 impl Ready {
+    /// Statistics before the first solve: the solver's vertex count, nothing solved yet.
+    fn initial_stats(&self) -> DeformStats {
+        DeformStats {
+            solver_vertices: self.positions.len() as u32,
+            ..Default::default()
+        }
+    }
+
     fn new(built: Built) -> Self {
         let positions = built.welded.mesh().positions().to_vec();
         Self {
@@ -847,8 +855,9 @@ fn prepare_deformers(
                         ops,
                         deformable: deformable.clone(),
                     };
-                    state.phase = Phase::Ready(Box::new(Ready::new(built)));
-                    commands.entity(entity).insert(DeformStats::default());
+                    let ready = Ready::new(built);
+                    commands.entity(entity).insert(ready.initial_stats());
+                    state.phase = Phase::Ready(Box::new(ready));
                     commands.trigger(DeformerReady { entity });
                     continue;
                 }
@@ -870,8 +879,8 @@ fn prepare_deformers(
                             .insert(key, (Arc::downgrade(&built.welded), built.ops.downgrade()));
                         let mut ready = Ready::new(built);
                         ready.rest_placements = std::mem::take(placements);
+                        commands.entity(entity).insert(ready.initial_stats());
                         state.phase = Phase::Ready(Box::new(ready));
-                        commands.entity(entity).insert(DeformStats::default());
                         commands.trigger(DeformerReady { entity });
                     }
                     Err(e) => {
