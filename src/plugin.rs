@@ -233,70 +233,43 @@ impl DeformCache {
     }
 }
 
-/// Per-topology operators of one method.
+/// One value per method: the per-topology operators and the per-layout solvers, shared as
+/// `Arc`s between instances and held weakly by [`DeformCache`].
 #[derive(Clone)]
-enum Operators {
-    Arap(Arc<ArapOperators>),
-    Poisson(Arc<PoissonOperator>),
+enum PerMethod<A, P> {
+    Arap(A),
+    Poisson(P),
 }
 
-enum WeakOperators {
-    Arap(Weak<ArapOperators>),
-    Poisson(Weak<PoissonOperator>),
-}
+/// Per-topology operators of one method.
+type Operators = PerMethod<Arc<ArapOperators>, Arc<PoissonOperator>>;
+type WeakOperators = PerMethod<Weak<ArapOperators>, Weak<PoissonOperator>>;
+/// A factorized solver for one handle layout, shared between instances.
+type SharedSolver = PerMethod<Arc<ArapSolver>, Arc<BoundaryDeformer>>;
+type WeakSolver = PerMethod<Weak<ArapSolver>, Weak<BoundaryDeformer>>;
 
-impl Operators {
-    /// Identity of the shared operators (for solver keys).
+impl<A, P> PerMethod<Arc<A>, Arc<P>> {
+    /// Identity of the shared value (for cache keys).
     fn id(&self) -> usize {
         match self {
-            Operators::Arap(o) => Arc::as_ptr(o) as usize,
-            Operators::Poisson(o) => Arc::as_ptr(o) as usize,
+            PerMethod::Arap(o) => Arc::as_ptr(o) as *const () as usize,
+            PerMethod::Poisson(o) => Arc::as_ptr(o) as *const () as usize,
         }
     }
 
-    fn downgrade(&self) -> WeakOperators {
+    fn downgrade(&self) -> PerMethod<Weak<A>, Weak<P>> {
         match self {
-            Operators::Arap(o) => WeakOperators::Arap(Arc::downgrade(o)),
-            Operators::Poisson(o) => WeakOperators::Poisson(Arc::downgrade(o)),
-        }
-    }
-}
-
-impl WeakOperators {
-    fn upgrade(&self) -> Option<Operators> {
-        match self {
-            WeakOperators::Arap(o) => o.upgrade().map(Operators::Arap),
-            WeakOperators::Poisson(o) => o.upgrade().map(Operators::Poisson),
+            PerMethod::Arap(o) => PerMethod::Arap(Arc::downgrade(o)),
+            PerMethod::Poisson(o) => PerMethod::Poisson(Arc::downgrade(o)),
         }
     }
 }
 
-/// A factorized solver for one handle layout, shared between instances.
-#[derive(Clone)]
-enum SharedSolver {
-    Arap(Arc<ArapSolver>),
-    Poisson(Arc<BoundaryDeformer>),
-}
-
-enum WeakSolver {
-    Arap(Weak<ArapSolver>),
-    Poisson(Weak<BoundaryDeformer>),
-}
-
-impl SharedSolver {
-    fn downgrade(&self) -> WeakSolver {
+impl<A, P> PerMethod<Weak<A>, Weak<P>> {
+    fn upgrade(&self) -> Option<PerMethod<Arc<A>, Arc<P>>> {
         match self {
-            SharedSolver::Arap(s) => WeakSolver::Arap(Arc::downgrade(s)),
-            SharedSolver::Poisson(s) => WeakSolver::Poisson(Arc::downgrade(s)),
-        }
-    }
-}
-
-impl WeakSolver {
-    fn upgrade(&self) -> Option<SharedSolver> {
-        match self {
-            WeakSolver::Arap(s) => s.upgrade().map(SharedSolver::Arap),
-            WeakSolver::Poisson(s) => s.upgrade().map(SharedSolver::Poisson),
+            PerMethod::Arap(o) => o.upgrade().map(PerMethod::Arap),
+            PerMethod::Poisson(o) => o.upgrade().map(PerMethod::Poisson),
         }
     }
 }
@@ -1038,14 +1011,7 @@ fn build_solver(
         Operators::Poisson(ops) => {
             let mut regions: Vec<Vec<u32>> = handles.iter().map(|h| h.vertices.clone()).collect();
             // components no handle reaches stay at rest, as with ARAP
-            let (component, count) = ops.components();
-            let mut reached = vec![false; count];
-            for v in regions.iter().flatten() {
-                reached[component[*v as usize] as usize] = true;
-            }
-            let rest: Vec<u32> = (0..component.len() as u32)
-                .filter(|&v| !reached[component[v as usize] as usize])
-                .collect();
+            let rest = ops.components_without(regions.iter().flatten().copied());
             if !rest.is_empty() {
                 regions.push(rest);
             }

@@ -226,10 +226,14 @@ pub(crate) fn apply_blends(
         let BlendPhase::Ready(ready) = &mut state.phase else {
             continue;
         };
-        let wanted = (blend.weights.clone(), blend.method);
-        if ready.shown.as_ref() == Some(&wanted) {
+        if ready
+            .shown
+            .as_ref()
+            .is_some_and(|(w, m)| *w == blend.weights && *m == blend.method)
+        {
             continue;
         }
+        let wanted = (blend.weights.clone(), blend.method);
         let weights: Vec<f64> = blend.weights.iter().map(|&w| w as f64).collect();
         let method = match blend.method {
             BlendMethod::Linear => InterpolationMethod::Linear,

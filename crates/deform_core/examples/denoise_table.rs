@@ -64,13 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("|---|---|---|---|---|---|---|");
     for path in &meshes {
         let clean = deform_core::io::read_mesh(path)?;
-        let p = clean.positions();
-        let edges = clean.edges();
-        let edge = edges
-            .iter()
-            .map(|e| p[e[0] as usize].distance(p[e[1] as usize]))
-            .sum::<f32>()
-            / edges.len() as f32;
+        let edge = clean.mean_edge_length() as f32;
         for &noise in &noises {
             let mut noisy = clean.clone();
             noisy.set_positions(&add_normal_noise(&clean, noise * edge, 1))?;

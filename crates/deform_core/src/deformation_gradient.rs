@@ -25,6 +25,14 @@ pub fn triangle_frame(v: [DVec3; 3]) -> Option<DMat3> {
     Some(DMat3::from_cols(e1, e2, n / double_area.sqrt()))
 }
 
+/// The first triangle of `triangles` that is degenerate at `positions` (see [`triangle_frame`]).
+/// Indices must be in range.
+pub fn first_degenerate_triangle(positions: &[DVec3], triangles: &[[u32; 3]]) -> Option<usize> {
+    triangles
+        .iter()
+        .position(|t| triangle_frame(t.map(|i| positions[i as usize])).is_none())
+}
+
 /// The deformation gradients taking each triangle of `reference` onto the same triangle of
 /// `deformed` (#F, out). Returns the first degenerate triangle of the reference (`Err(t)`);
 /// degenerate deformed triangles give singular gradients, which is what they are.

@@ -207,15 +207,16 @@ impl GradientOperator {
     }
 
     fn check_vertices(&self, argument: &'static str, found: usize) -> Result<(), LengthMismatch> {
-        check(argument, self.vertex_count, found, "vertex")
+        check_length(argument, self.vertex_count, found, "vertex")
     }
 
     fn check_triangles(&self, argument: &'static str, found: usize) -> Result<(), LengthMismatch> {
-        check(argument, self.triangles.len(), found, "triangle")
+        check_length(argument, self.triangles.len(), found, "triangle")
     }
 }
 
-fn check(
+/// `Ok` when `found == expected`, else the [`LengthMismatch`] naming `argument`.
+pub(crate) fn check_length(
     argument: &'static str,
     expected: usize,
     found: usize,

@@ -23,7 +23,7 @@ use std::sync::Arc;
 use glam::{DMat3, DQuat, DVec3, Vec3};
 use thiserror::Error;
 
-use crate::deformation_gradient::deformation_gradients;
+use crate::deformation_gradient::{deformation_gradients, first_degenerate_triangle};
 use crate::linalg::Parallelism;
 use crate::mesh::TriMesh;
 use crate::poisson::{PoissonError, PoissonOperator, PoissonSystem};
@@ -164,18 +164,19 @@ impl PoseInterpolator {
             .iter()
             .map(|p| p.iter().map(|x| x.as_dvec3()).collect())
             .collect();
-        let mut gradients = Vec::new();
-        // every pose must be usable as a reference and as a target
-        for (k, p) in poses64.iter().enumerate() {
-            deformation_gradients(p, p, triangles, &mut gradients).map_err(|t| {
-                InterpolationError::DegenerateTriangle {
-                    pose: k,
-                    triangle: t,
-                }
-            })?;
-        }
+        // validates the indices before anything reads positions through them
         let mesh = TriMesh::new(poses[reference].clone(), triangles.to_vec())
             .map_err(|e| PoissonError::UnsupportedMesh(format!("pose {reference}: {e}")))?;
+        // every pose must be usable as a reference and as a target
+        for (k, p) in poses64.iter().enumerate() {
+            if let Some(t) = first_degenerate_triangle(p, triangles) {
+                return Err(InterpolationError::DegenerateTriangle {
+                    pose: k,
+                    triangle: t,
+                });
+            }
+        }
+        let mut gradients = Vec::new();
         let ops = Arc::new(PoissonOperator::new(&mesh)?);
         let anchors = ops.component_anchors();
         let system = PoissonSystem::new(ops, &anchors, Parallelism::Sequential)?;

@@ -144,6 +144,21 @@ impl TriMesh {
         (hi - lo).length()
     }
 
+    /// The mean length of the mesh's edges (in `f64`); 0 for a mesh without edges.
+    pub fn mean_edge_length(&self) -> f64 {
+        let edges = self.edges();
+        let p = &self.positions;
+        let total: f64 = edges
+            .iter()
+            .map(|e| {
+                p[e[0] as usize]
+                    .as_dvec3()
+                    .distance(p[e[1] as usize].as_dvec3())
+            })
+            .sum();
+        total / edges.len().max(1) as f64
+    }
+
     /// Positions in double precision.
     pub fn positions_f64(&self) -> Vec<DVec3> {
         self.positions.iter().map(|p| p.as_dvec3()).collect()

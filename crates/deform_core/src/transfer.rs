@@ -14,7 +14,9 @@ use glam::{DMat3, DVec3, Vec3};
 use std::sync::Arc;
 use thiserror::Error;
 
-use crate::deformation_gradient::{deformation_gradients, triangle_frame};
+use crate::deformation_gradient::{
+    deformation_gradients, first_degenerate_triangle, triangle_frame,
+};
 use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern};
 use crate::linalg::{flat3, flat3_mut};
 use crate::mesh::{TriMesh, UnionFind};
@@ -86,6 +88,7 @@ pub struct DeformationTransfer {
 /// Buffers for [`DeformationTransfer::transfer`].
 #[derive(Debug, Clone, Default)]
 pub struct TransferWorkspace {
+    pose: Vec<DVec3>,
     gradients: Vec<DMat3>,
     rhs: Vec<DVec3>,
     scratch: Vec<DVec3>,
@@ -100,13 +103,12 @@ impl DeformationTransfer {
         }
         let source = source_ref.positions_f64();
         let target = target_ref.positions_f64();
-        let mut check = Vec::new();
-        deformation_gradients(&source, &source, st, &mut check).map_err(|t| {
-            TransferError::DegenerateTriangle {
+        if let Some(t) = first_degenerate_triangle(&source, st) {
+            return Err(TransferError::DegenerateTriangle {
                 mesh: "source",
                 triangle: t,
-            }
-        })?;
+            });
+        }
         let n = target.len();
         let f = tt.len();
         // unknowns: the n vertices, then one fourth vertex per triangle
@@ -224,10 +226,12 @@ impl DeformationTransfer {
             });
         }
         let (n, f) = (self.target_ref.len(), self.triangles.len());
-        let deformed: Vec<DVec3> = pose.iter().map(|p| p.as_dvec3()).collect();
+        ws.pose.clear();
+        ws.pose.extend(pose.iter().map(|p| p.as_dvec3()));
+        let deformed = &ws.pose;
         deformation_gradients(
             &self.source_ref,
-            &deformed,
+            deformed,
             &self.triangles,
             &mut ws.gradients,
         )

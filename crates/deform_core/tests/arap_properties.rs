@@ -63,6 +63,20 @@ fn survey(name: &str) -> (TriMesh, Vec<u32>, Vec<Vec3>) {
     (mesh, idx, targets)
 }
 
+/// The survey problem `name` as a spokes solver with one hard handle at its targets.
+fn survey_solver(name: &str) -> (TriMesh, ArapSolver, deform_core::arap::HandleTargets) {
+    let (mesh, idx, targets) = survey(name);
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::Spokes),
+        &[Handle::hard(idx)],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let mut t = solver.targets();
+    t.set_positions(0, &targets).unwrap();
+    (mesh, solver, t)
+}
+
 #[test]
 fn handles_at_rest_give_the_rest_mesh() {
     for path in [
@@ -452,15 +466,7 @@ fn stiff_soft_handles_approach_hard_ones() {
 
 #[test]
 fn tolerance_stops_early_and_warm_start_converges_faster() {
-    let (mesh, idx, targets) = survey("cactus");
-    let solver = ArapSolver::new(
-        ops(&mesh, ArapEnergy::Spokes),
-        &[Handle::hard(idx)],
-        Parallelism::Sequential,
-    )
-    .unwrap();
-    let mut t = solver.targets();
-    t.set_positions(0, &targets).unwrap();
+    let (mesh, solver, t) = survey_solver("cactus");
     let params = ArapParams {
         max_iterations: 200,
         tolerance: 1e-2,
@@ -478,15 +484,7 @@ fn tolerance_stops_early_and_warm_start_converges_faster() {
 
 #[test]
 fn a_time_budget_stops_after_at_least_one_iteration() {
-    let (mesh, idx, targets) = survey("cactus");
-    let solver = ArapSolver::new(
-        ops(&mesh, ArapEnergy::Spokes),
-        &[Handle::hard(idx)],
-        Parallelism::Sequential,
-    )
-    .unwrap();
-    let mut t = solver.targets();
-    t.set_positions(0, &targets).unwrap();
+    let (mesh, solver, t) = survey_solver("cactus");
     let params = ArapParams {
         max_iterations: 1000,
         tolerance: 0.0,

@@ -130,13 +130,7 @@ fn errors(clean: &TriMesh, p: &[Vec3]) -> (f32, f32) {
 
 fn denoising_beats_laplacian_smoothing(rel: &str) {
     let clean = shared_mesh(rel);
-    let p = clean.positions();
-    let edges = clean.edges();
-    let edge = edges
-        .iter()
-        .map(|e| p[e[0] as usize].distance(p[e[1] as usize]))
-        .sum::<f32>()
-        / edges.len() as f32;
+    let edge = clean.mean_edge_length() as f32;
     let mut noisy = clean.clone();
     noisy
         .set_positions(&add_normal_noise(&clean, 0.2 * edge, 1))

@@ -20,6 +20,7 @@ use glam::{DMat3, DMat4, DQuat, DVec3, Vec3};
 
 use super::{PoissonError, PoissonOperator, PoissonSystem};
 use crate::geodesic::edge_distances;
+use crate::gradient::check_length;
 use crate::linalg::Parallelism;
 use crate::mesh::TriMesh;
 use crate::rotation::fit_rotation;
@@ -259,24 +260,8 @@ impl BoundaryDeformer {
         workspace: &mut BoundaryWorkspace,
     ) -> Result<(), PoissonError> {
         let n = self.rest.len();
-        if transforms.len() != self.region_count {
-            return Err(crate::gradient::LengthMismatch {
-                argument: "transforms",
-                expected: self.region_count,
-                found: transforms.len(),
-                per: "region",
-            }
-            .into());
-        }
-        if positions.len() != n {
-            return Err(crate::gradient::LengthMismatch {
-                argument: "positions",
-                expected: n,
-                found: positions.len(),
-                per: "vertex",
-            }
-            .into());
-        }
+        check_length("transforms", self.region_count, transforms.len(), "region")?;
+        check_length("positions", n, positions.len(), "vertex")?;
         let ws = workspace;
         ws.rhs.resize(n, DVec3::ZERO);
         ws.scratch.resize(n, DVec3::ZERO);
@@ -314,20 +299,8 @@ impl BoundaryDeformer {
         out: &mut [DMat3],
     ) -> Result<(), PoissonError> {
         let (k, n) = (self.region_count, self.rest.len());
-        for (argument, expected, found, per) in [
-            ("transforms", k, transforms.len(), "region"),
-            ("out", n, out.len(), "vertex"),
-        ] {
-            if expected != found {
-                return Err(crate::gradient::LengthMismatch {
-                    argument,
-                    expected,
-                    found,
-                    per,
-                }
-                .into());
-            }
-        }
+        check_length("transforms", k, transforms.len(), "region")?;
+        check_length("out", n, out.len(), "vertex")?;
         for (v, r) in out.iter_mut().enumerate() {
             *r = blend(&self.vertex_weights[v * k..(v + 1) * k], transforms).0;
         }

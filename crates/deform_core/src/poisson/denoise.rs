@@ -104,17 +104,7 @@ pub fn denoise(
     // screened: every vertex pulled towards its input position with weight μ m_i / ℓ²;
     // unscreened: one vertex per component pinned, centroids restored after each solve
     let (anchors, screen) = if params.screening > 0.0 {
-        let edges = mesh.edges();
-        let p = mesh.positions();
-        let mean_edge = edges
-            .iter()
-            .map(|e| {
-                p[e[0] as usize]
-                    .as_dvec3()
-                    .distance(p[e[1] as usize].as_dvec3())
-            })
-            .sum::<f64>()
-            / edges.len().max(1) as f64;
+        let mean_edge = mesh.mean_edge_length();
         let scale = params.screening / (mean_edge * mean_edge).max(f64::MIN_POSITIVE);
         let mass = crate::operators::mass_matrix(mesh, crate::operators::MassKind::Barycentric);
         (Vec::new(), mass.iter().map(|m| m * scale).collect())

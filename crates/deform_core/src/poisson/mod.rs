@@ -39,7 +39,7 @@ use std::sync::Arc;
 use glam::DVec3;
 use thiserror::Error;
 
-use crate::gradient::{GradientOperator, LengthMismatch};
+use crate::gradient::{GradientOperator, LengthMismatch, check_length};
 use crate::linalg::{
     HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
 };
@@ -171,6 +171,21 @@ impl PoissonOperator {
         (&self.component, self.component_count)
     }
 
+    /// The vertices of every component that holds none of `vertices`: a region to hold at rest
+    /// so that a system fixing `vertices` has no unconstrained component (what ARAP does with
+    /// components that have no handle).
+    pub fn components_without(&self, vertices: impl IntoIterator<Item = u32>) -> Vec<u32> {
+        let mut reached = vec![false; self.component_count];
+        for v in vertices {
+            if let Some(&c) = self.component.get(v as usize) {
+                reached[c as usize] = true;
+            }
+        }
+        (0..self.component.len() as u32)
+            .filter(|&v| !reached[self.component[v as usize] as usize])
+            .collect()
+    }
+
     /// The smallest vertex of every component: fixing these pins each component's translation
     /// and nothing else.
     pub fn component_anchors(&self) -> Vec<u32> {
@@ -216,15 +231,7 @@ impl PoissonSystem {
     ) -> Result<Self, PoissonError> {
         let n = ops.vertex_count();
         if !screen.is_empty() {
-            if screen.len() != n {
-                return Err(LengthMismatch {
-                    argument: "screen",
-                    expected: n,
-                    found: screen.len(),
-                    per: "vertex",
-                }
-                .into());
-            }
+            check_length("screen", n, screen.len(), "vertex")?;
             if screen.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
                 return Err(PoissonError::InvalidParameter {
                     name: "screen",
@@ -297,26 +304,14 @@ impl PoissonSystem {
         scratch: &mut [[f64; N]],
     ) -> Result<(), PoissonError> {
         let n = self.ops.vertex_count();
-        for (argument, found, expected, per) in [
-            ("rhs", rhs.len(), n, "vertex"),
-            ("scratch", scratch.len(), n, "vertex"),
-            (
-                "fixed_values",
-                fixed_values.len(),
-                self.fixed().len(),
-                "fixed vertex",
-            ),
-        ] {
-            if found != expected {
-                return Err(LengthMismatch {
-                    argument,
-                    expected,
-                    found,
-                    per,
-                }
-                .into());
-            }
-        }
+        check_length("rhs", n, rhs.len(), "vertex")?;
+        check_length("scratch", n, scratch.len(), "vertex")?;
+        check_length(
+            "fixed_values",
+            self.fixed().len(),
+            fixed_values.len(),
+            "fixed vertex",
+        )?;
         self.system.solve(rhs, fixed_values, scratch);
         Ok(())
     }
