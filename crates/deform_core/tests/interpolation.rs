@@ -2,7 +2,9 @@
 //! typed errors.
 
 use deform_core::glam::{Quat, Vec3};
-use deform_core::interpolation::{InterpolationError, InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{
+    FrameSolverParams, InterpolationError, InterpolationMethod, PoseInterpolator,
+};
 
 /// The 1 × 1 × 4 bar twisted about its axis by `angle` at the top, proportionally to height.
 fn twisted(mesh: &deform_core::TriMesh, angle: f32) -> Vec<Vec3> {
@@ -50,7 +52,16 @@ fn a_weight_vector_selecting_one_pose_reproduces_it() {
     for (k, pose) in poses.iter().enumerate() {
         let mut w = vec![0.0; 3];
         w[k] = 1.0;
-        for method in [InterpolationMethod::Linear, InterpolationMethod::Poisson] {
+        for method in [
+            InterpolationMethod::Linear,
+            InterpolationMethod::Poisson,
+            InterpolationMethod::Dihedral {
+                orthonormalize: true,
+            },
+            InterpolationMethod::Dihedral {
+                orthonormalize: false,
+            },
+        ] {
             interp.blend(method, &w, &mut out, &mut ws).unwrap();
             let err = out
                 .iter()
@@ -181,4 +192,149 @@ fn bad_poses_and_weights_are_named() {
         PoseInterpolator::new(std::slice::from_ref(&p), t, 3),
         Err(InterpolationError::Reference { .. })
     ));
+}
+
+/// The twist of the top cap relative to the bottom cap about the bar's axis, unwrapped to the
+/// `2π` equivalent nearest `near`.
+fn relative_twist(p: &[Vec3], mesh: &deform_core::TriMesh, near: f32) -> f32 {
+    let rest = mesh.positions();
+    let cap = |z: f32| -> (Vec3, usize) {
+        let vs: Vec<usize> = (0..p.len()).filter(|&i| rest[i].z == z).collect();
+        let centre = vs.iter().map(|&i| p[i]).sum::<Vec3>() / vs.len() as f32;
+        let corner = vs
+            .iter()
+            .copied()
+            .find(|&i| rest[i].x == 1.0 && rest[i].y == 1.0)
+            .unwrap();
+        (centre, corner)
+    };
+    let (bottom, bc) = cap(0.0);
+    let (top, tc) = cap(4.0);
+    let axis = (top - bottom).normalize();
+    let flat = |v: Vec3| (v - axis * v.dot(axis)).normalize();
+    let (a, b) = (flat(p[bc] - bottom), flat(p[tc] - top));
+    let angle = a.cross(b).dot(axis).atan2(a.dot(b));
+    let tau = std::f32::consts::TAU;
+    angle + ((near - angle) / tau).round() * tau
+}
+
+/// The largest and the mean amount by which `out`'s edge lengths leave the range the two poses
+/// give them, relative to the shorter.
+fn length_error(out: &[Vec3], a: &[Vec3], b: &[Vec3], edges: &[[u32; 2]]) -> (f32, f32) {
+    let (la, lb, lo) = (
+        edge_lengths(a, edges),
+        edge_lengths(b, edges),
+        edge_lengths(out, edges),
+    );
+    let errors: Vec<f32> = lo
+        .iter()
+        .zip(la.iter().zip(&lb))
+        .map(|(m, (a, b))| {
+            let (lo, hi) = (a.min(*b), a.max(*b));
+            (lo - m).max(m - hi).max(0.0) / lo
+        })
+        .collect();
+    (
+        errors.iter().copied().fold(0.0, f32::max),
+        errors.iter().sum::<f32>() / errors.len() as f32,
+    )
+}
+
+#[test]
+fn the_dihedral_method_interpolates_half_and_full_turns() {
+    let mesh = deform_core::shapes::box_bar(4, 4);
+    let edges = mesh.edges();
+    let n = mesh.vertex_count();
+    // (twist, worst edge-length error allowed at the midpoint, bottom-cap drift allowed): the
+    // blended lengths and angles of a full turn are not exactly realisable, and the
+    // reconstruction spreads the difference (measured: worst 2.5 %, mean 0.39 %; with four
+    // refinements 1.3 % and 0.3 %; for the half turn 0.87 % and 0.13 %, refined 0.50 % and 0.10 %)
+    for (degrees, worst_allowed, drift_allowed) in [(180f32, 0.01, 0.1), (360.0, 0.03, 0.45)] {
+        let angle = degrees.to_radians();
+        let poses = vec![mesh.positions().to_vec(), twisted(&mesh, angle)];
+        let mut interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+        let mut ws = interp.workspace();
+        let mut out = vec![Vec3::ZERO; n];
+        for refinement_iterations in [0, 4] {
+            interp.set_frame_solver(FrameSolverParams {
+                refinement_iterations,
+                ..Default::default()
+            });
+            let method = InterpolationMethod::Dihedral {
+                orthonormalize: true,
+            };
+            interp
+                .blend(method, &[0.0, 0.5], &mut out, &mut ws)
+                .unwrap();
+            let (worst, mean) = length_error(&out, &poses[0], &poses[1], &edges);
+            let label = format!("{degrees}°, {refinement_iterations} refinements");
+            assert!(mean < 0.005, "{label}: mean edge-length error {mean}");
+            assert!(
+                worst < worst_allowed,
+                "{label}: worst edge-length error {worst}"
+            );
+            let twist = relative_twist(&out, &mesh, angle / 2.0);
+            // intrinsic blending gives a little more than half of the twist (the blended lengths
+            // are longer than the half twist's)
+            assert!(
+                (twist - angle / 2.0).abs() < 0.05 * angle,
+                "{label}: midpoint twist {twist}"
+            );
+            // placed where the poses agree: the bottom cap stays near its rest place (measured:
+            // 0.05 for the half turn; the full turn's blend is 5 % longer and its axis tilts by
+            // a few degrees, which moves the cap by 0.25, refined 0.39)
+            let drift = (0..n)
+                .filter(|&i| mesh.positions()[i].z == 0.0)
+                .map(|i| out[i].distance(poses[0][i]))
+                .fold(0.0, f32::max);
+            assert!(
+                drift < drift_allowed,
+                "{label}: the bottom cap moved by {drift}"
+            );
+            // extrapolation continues the twist
+            interp
+                .blend(method, &[0.0, 1.5], &mut out, &mut ws)
+                .unwrap();
+            let twist = relative_twist(&out, &mesh, 1.5 * angle);
+            assert!(
+                (twist - 1.5 * angle).abs() < 0.1 * 1.5 * angle,
+                "{label}: extrapolated twist {twist}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_rigid_motion_blends_as_a_rigid_motion() {
+    let mesh = deform_core::shapes::box_bar(3, 2);
+    let centre = Vec3::new(0.5, 0.5, 1.0);
+    let rotation = Quat::from_axis_angle(Vec3::new(1.0, 2.0, 0.5).normalize(), 2.0);
+    let shift = Vec3::new(3.0, -1.0, 0.5);
+    let moved: Vec<Vec3> = mesh
+        .positions()
+        .iter()
+        .map(|p| rotation * (*p - centre) + centre + shift)
+        .collect();
+    let poses = vec![mesh.positions().to_vec(), moved];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    let mut ws = interp.workspace();
+    let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+    let half = Quat::IDENTITY.slerp(rotation, 0.5);
+    for orthonormalize in [true, false] {
+        interp
+            .blend(
+                InterpolationMethod::Dihedral { orthonormalize },
+                &[0.0, 0.5],
+                &mut out,
+                &mut ws,
+            )
+            .unwrap();
+        let err = mesh
+            .positions()
+            .iter()
+            .zip(&out)
+            .map(|(p, o)| (half * (*p - centre) + centre + shift * 0.5).distance(*o))
+            .fold(0.0, f32::max);
+        assert!(err < 1e-4, "orthonormalize {orthonormalize}: {err}");
+    }
 }

@@ -12,11 +12,18 @@
 //!   triangle that moves least), so a part turned by up to about 180° interpolates through the
 //!   turn instead of flipping or collapsing. Known limits: the log blend does not commute with
 //!   a triangle's shear, so the ends of a half-turn twist shrink by up to 9 %; and a full turn
-//!   composed with a shear has no per-triangle log that carries the 2π (the dihedral-angle method
-//!   is the one for such poses). The result is placed with its centroid at the blend of the
-//!   poses' centroids; its orientation comes from the blended rotations.
+//!   composed with a shear has no per-triangle log that carries the 2π. The result is placed
+//!   with its centroid at the blend of the poses' centroids; its orientation comes from the
+//!   blended rotations.
+//! * [`InterpolationMethod::Dihedral`] (Winkler et al. 2010, reconstructed linearly as in Wang et
+//!   al. 2012): edge lengths and hinge angles are blended, per-triangle frames solved from the
+//!   hinges' transitions, positions from the frames; see [`dihedral`]. Nothing it blends depends
+//!   on orientation, so full turns interpolate; each component is placed at the blend of the
+//!   poses' centroids and mean rotations.
 //!
-//! Per blend: `O(#F · K)` work for the gradients, the divergence and one back-substitution.
+//! Per Poisson blend: `O(#F · K)` work for the gradients, the divergence and one
+//! back-substitution. A dihedral blend adds a few preconditioned conjugate-gradient iterations on
+//! a `3 #F` frame system (see [`FrameSolveReport`]).
 
 use std::sync::Arc;
 
@@ -24,10 +31,15 @@ use glam::{DMat3, DQuat, DVec3, Vec3};
 use thiserror::Error;
 
 use crate::deformation_gradient::{deformation_gradients, first_degenerate_triangle};
-use crate::linalg::Parallelism;
+use crate::linalg::{LinalgError, Parallelism};
 use crate::mesh::TriMesh;
 use crate::poisson::{PoissonError, PoissonOperator, PoissonSystem};
 use crate::rotation::fit_rotation;
+
+pub mod dihedral;
+
+use dihedral::{DihedralModel, DihedralWorkspace};
+pub use dihedral::{FrameSolveReport, FrameSolverParams};
 
 /// How poses are blended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -37,6 +49,14 @@ pub enum InterpolationMethod {
     /// Poisson shape interpolation (Xu et al. 2005).
     #[default]
     Poisson,
+    /// Dihedral angles and edge lengths (Winkler et al. 2010) reconstructed linearly (Wang et
+    /// al. 2012); see [`dihedral`]. `orthonormalize`: replace each solved frame by its closest
+    /// rotation before the positions are solved (without it, frames shrink where the blended
+    /// angles and lengths disagree).
+    Dihedral {
+        /// Whether frames are made rotations before the position solve.
+        orthonormalize: bool,
+    },
 }
 
 /// Bad poses or weights.
@@ -106,6 +126,9 @@ pub enum InterpolationError {
     /// The Poisson system failed.
     #[error(transparent)]
     Poisson(#[from] PoissonError),
+    /// A sparse factorization of the dihedral method failed.
+    #[error("dihedral method: {0}")]
+    Linalg(LinalgError),
 }
 
 /// K poses of one mesh, checked, with what each method needs precomputed. Immutable; per-blend
@@ -123,6 +146,8 @@ pub struct PoseInterpolator {
     logs: Vec<DVec3>,
     /// `#F × K` stretches.
     stretches: Vec<DMat3>,
+    dihedral: DihedralModel,
+    frame_solver: FrameSolverParams,
 }
 
 /// Buffers for [`PoseInterpolator::blend`].
@@ -130,6 +155,14 @@ pub struct PoseInterpolator {
 pub struct InterpolationWorkspace {
     rhs: Vec<DVec3>,
     scratch: Vec<DVec3>,
+    dihedral: DihedralWorkspace,
+}
+
+impl InterpolationWorkspace {
+    /// What the last dihedral blend's frame solve did (`None` before the first).
+    pub fn frame_solve_report(&self) -> Option<FrameSolveReport> {
+        self.dihedral.report
+    }
 }
 
 impl PoseInterpolator {
@@ -211,7 +244,11 @@ impl PoseInterpolator {
             .iter()
             .map(|&a| poses64[reference][a as usize])
             .collect();
+        let dihedral =
+            DihedralModel::new(&mesh, &poses64, reference).map_err(InterpolationError::Linalg)?;
         Ok(Self {
+            dihedral,
+            frame_solver: FrameSolverParams::default(),
             anchors,
             triangles: triangles.to_vec(),
             poses: poses64,
@@ -221,6 +258,16 @@ impl PoseInterpolator {
             logs,
             stretches,
         })
+    }
+
+    /// Sets how the dihedral method's frame system is solved.
+    pub fn set_frame_solver(&mut self, params: FrameSolverParams) {
+        self.frame_solver = params;
+    }
+
+    /// Bytes held by the precomputed factorizations (Poisson, dihedral frames and positions).
+    pub fn factor_bytes(&self) -> usize {
+        self.system.factor_bytes() + self.dihedral.factor_bytes()
     }
 
     /// Number of poses.
@@ -249,6 +296,7 @@ impl PoseInterpolator {
         InterpolationWorkspace {
             rhs: vec![DVec3::ZERO; n],
             scratch: vec![DVec3::ZERO; n],
+            dihedral: DihedralWorkspace::default(),
         }
     }
 
@@ -322,6 +370,21 @@ impl PoseInterpolator {
                     *o = (*x - centroid + target).as_vec3();
                 }
             }
+            InterpolationMethod::Dihedral { orthonormalize } => {
+                ws.scratch.resize(n, DVec3::ZERO);
+                self.dihedral
+                    .blend(
+                        weights,
+                        orthonormalize,
+                        &self.frame_solver,
+                        &mut ws.scratch,
+                        &mut ws.dihedral,
+                    )
+                    .map_err(InterpolationError::Linalg)?;
+                for (o, x) in out.iter_mut().zip(&ws.scratch) {
+                    *o = x.as_vec3();
+                }
+            }
         }
         Ok(())
     }
@@ -347,7 +410,7 @@ fn triangle_adjacency(mesh: &TriMesh) -> Vec<Vec<u32>> {
 /// Makes per-triangle rotation vectors continuous over the mesh: breadth-first from the
 /// triangle that rotates least (in each component), each triangle's vector is replaced by the
 /// `2π` equivalent closest to the one it was reached from.
-fn unwrap_rotations(raw: &[DVec3], adjacency: &[Vec<u32>]) -> Vec<DVec3> {
+pub(super) fn unwrap_rotations(raw: &[DVec3], adjacency: &[Vec<u32>]) -> Vec<DVec3> {
     let mut out = raw.to_vec();
     let mut seen = vec![false; raw.len()];
     let mut order: Vec<usize> = (0..raw.len()).collect();
@@ -375,7 +438,7 @@ fn unwrap_rotations(raw: &[DVec3], adjacency: &[Vec<u32>]) -> Vec<DVec3> {
 }
 
 /// Among the rotation vectors equivalent to `w` (`w + 2πn ŵ`), the one closest to `near`.
-fn closest_equivalent(w: DVec3, near: DVec3) -> DVec3 {
+pub(super) fn closest_equivalent(w: DVec3, near: DVec3) -> DVec3 {
     let angle = w.length();
     let axis = if angle > 1e-12 {
         w / angle

@@ -1,0 +1,989 @@
+//! Dihedral-angle and edge-length interpolation (Winkler et al. 2010), reconstructed with the
+//! linear construction of Wang et al. 2012, as in the lecture.
+//!
+//! Per pose, every edge's length and every hinge's angle (the angle between the half-planes of
+//! the two triangles around their shared edge, π when flat, in `[0, 2π)` and unwrapped against the
+//! reference pose) are measured once. A blend then:
+//!
+//! 1. blends edge lengths and hinge angles with the weights (what they leave goes to the
+//!    reference), so shapes interpolate in intrinsic, rotation-free quantities;
+//! 2. builds each triangle in its own local frame from its three blended edge lengths, and each
+//!    hinge's transition `R_ij = F_iᵀ F_j` between the frames of its two triangles from the
+//!    blended angle;
+//! 3. solves the frames: unknowns are the transposed frames `X_t = F_tᵀ`, energy
+//!    `Σ_hinges ‖R_ijᵀ X_i − X_j‖²`, one anchor triangle per connected component held. The matrix
+//!    (a connection Laplacian: constant diagonal, `−R_ij` off the diagonal) changes with the
+//!    weights, so it is solved by conjugate gradients preconditioned with a Cholesky factor of the
+//!    same pattern (first the reference pose's, later the last one refactorized), warm-started from
+//!    the previous blend's frames. When that does not converge within
+//!    [`FrameSolverParams::max_iterations`], the matrix is refactorized numerically (symbolic
+//!    factorization reused) and solved directly, and that factor preconditions the next blends;
+//! 4. optionally replaces each frame by its closest rotation (without it, frames shrink where
+//!    the blended transitions disagree);
+//! 5. solves the positions from the frames and the local edge vectors: a graph Laplacian that
+//!    never changes, factorized once;
+//! 6. places each connected component rigidly: its centroid at the blend of the poses' centroids,
+//!    its orientation at the log-blend of the poses' best-fit rotations from the reference.
+//!
+//! Since nothing in steps 1–5 depends on the orientation of a triangle, parts turned by any angle,
+//! a full turn included, interpolate without flips.
+
+use std::f64::consts::TAU;
+
+use glam::{DMat3, DQuat, DVec3};
+
+use crate::linalg::{
+    HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3_mut,
+};
+use crate::mesh::TriMesh;
+use crate::rotation::fit_rotation;
+
+/// How the frame system is solved when the weights change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameSolverParams {
+    /// Conjugate gradients stop when the residual's root mean square per triangle is below this.
+    pub tolerance: f64,
+    /// Iterations after which the matrix is refactorized and solved directly.
+    pub max_iterations: usize,
+    /// Local/global refinements after the linear reconstruction.
+    pub refinement_iterations: usize,
+}
+
+impl Default for FrameSolverParams {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-9,
+            max_iterations: 40,
+            refinement_iterations: 0,
+        }
+    }
+}
+
+/// What the last dihedral blend's frame solve did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameSolveReport {
+    /// Conjugate-gradient iterations.
+    pub iterations: usize,
+    /// Whether the iterations did not converge, so the matrix was refactorized and solved
+    /// directly.
+    pub refactorized: bool,
+    /// The residual's root mean square per triangle at the end.
+    pub residual: f64,
+}
+
+/// One interior edge between two triangles.
+#[derive(Debug, Clone)]
+struct Hinge {
+    /// The two triangles `i`, `j`.
+    triangles: [u32; 2],
+    /// Per triangle: the corners holding the edge's endpoints `p`, `q` (`p < q`).
+    corners: [[u8; 2]; 2],
+    /// Per triangle: +1 when `p → q` follows its winding, −1 otherwise.
+    signs: [f64; 2],
+    /// Slots of the 3 × 3 block `(i, j)` in the frame matrix, row-major.
+    slots: [usize; 9],
+    /// The term's weight.
+    weight: f64,
+}
+
+/// What the dihedral method precomputes for K poses.
+#[derive(Debug)]
+pub(crate) struct DihedralModel {
+    triangles: Vec<[u32; 3]>,
+    /// Per triangle, the edge (index into the mesh's edges) from corner `k` to corner `k + 1`.
+    triangle_edges: Vec<[u32; 3]>,
+    hinges: Vec<Hinge>,
+    /// Per triangle, its number of hinges (the frame matrix's diagonal).
+    degree: Vec<f64>,
+    pose_count: usize,
+    reference: usize,
+    /// `#E × K` edge lengths.
+    lengths: Vec<f64>,
+    /// `#H × K` hinge angles, unwrapped against the reference.
+    angles: Vec<f64>,
+    frame_symbolic: SymbolicCholesky,
+    /// Scalar rows held in the frame system (3 per anchor triangle) and their values.
+    frame_held: Vec<u32>,
+    frame_held_values: Vec<[f64; 3]>,
+    /// The reference pose's frames (`3 #F` rows): the first blend's starting point.
+    reference_frames: Vec<[f64; 3]>,
+    /// The frame matrix at the reference pose, factorized.
+    reference_factor: HeldSystem,
+    positions: HeldSystem,
+    position_held_values: Vec<[f64; 3]>,
+    placement: Placement,
+}
+
+/// Where each vertex component goes: per pose, its centroid and mean rotation from the
+/// reference, so a blend is placed at the blend of those (see [`Placement::place`]).
+#[derive(Debug)]
+struct Placement {
+    /// Vertex components (CSR).
+    offsets: Vec<usize>,
+    vertices: Vec<u32>,
+    /// Their triangles (CSR).
+    triangle_offsets: Vec<usize>,
+    triangles: Vec<u32>,
+    /// Reference triangle areas.
+    areas: Vec<f64>,
+    /// Breadth-first order over the hinge graph from each anchor, and each triangle's parent
+    /// (`u32::MAX` for the anchors).
+    order: Vec<u32>,
+    parent: Vec<u32>,
+    /// The reference frames, transposed.
+    reference_frames_t: Vec<DMat3>,
+    /// `#C × K`: centroids, the rotation vector of the component's anchor (unwrapped over the
+    /// mesh from its least-rotating triangle), and the area-weighted mean of the other
+    /// triangles' rotation vectors relative to the anchor (unwrapped from it).
+    centroids: Vec<DVec3>,
+    anchor_logs: Vec<DVec3>,
+    mean_logs: Vec<DVec3>,
+}
+
+/// Per-blend buffers of the dihedral method (part of
+/// [`InterpolationWorkspace`](super::InterpolationWorkspace)).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct DihedralWorkspace {
+    lengths: Vec<f64>,
+    /// Per triangle, its corners in its local frame.
+    local: Vec<[DVec3; 3]>,
+    transitions: Vec<DMat3>,
+    /// The frame solution, `3 #F` rows (kept: the next blend starts from it).
+    frames: Vec<[f64; 3]>,
+    residual: Vec<[f64; 3]>,
+    preconditioned: Vec<[f64; 3]>,
+    direction: Vec<[f64; 3]>,
+    product: Vec<[f64; 3]>,
+    scratch: Vec<[f64; 3]>,
+    values: Vec<f64>,
+    world_frames: Vec<DMat3>,
+    logs: Vec<DVec3>,
+    rhs: Vec<DVec3>,
+    position_scratch: Vec<DVec3>,
+    /// The factor refactorized at the last weights that needed it.
+    preconditioner: Option<HeldSystem>,
+    pub(crate) report: Option<FrameSolveReport>,
+}
+
+impl DihedralModel {
+    /// Precomputes the method for `poses` (checked by the caller: same size, finite, no degenerate
+    /// triangle) on `mesh` (pose `reference`).
+    pub(crate) fn new(
+        mesh: &TriMesh,
+        poses: &[Vec<DVec3>],
+        reference: usize,
+    ) -> Result<Self, LinalgError> {
+        let triangles = mesh.triangles().to_vec();
+        let edge_triangles = mesh.edge_triangles();
+        let edges = &edge_triangles.edges;
+        let triangle_edges: Vec<[u32; 3]> = triangles
+            .iter()
+            .map(|t| {
+                std::array::from_fn(|k| {
+                    edge_triangles
+                        .find(t[k], t[(k + 1) % 3])
+                        .expect("every triangle side is an edge") as u32
+                })
+            })
+            .collect();
+        let f_count = triangles.len();
+        let mut pairs = Vec::new();
+        let mut hinge_list = Vec::new();
+        for (e, &[p, q]) in edges.iter().enumerate() {
+            let ts = edge_triangles.triangles_of(e);
+            for &j in ts.iter().skip(1) {
+                let i = ts[0];
+                hinge_list.push((i, j, p, q));
+                for a in 0..3 {
+                    for b in 0..3 {
+                        pairs.push((3 * i + a, 3 * j + b));
+                    }
+                }
+            }
+        }
+        let pattern = std::sync::Arc::new(SymmetricPattern::from_pairs(3 * f_count, pairs));
+        let frame_symbolic = SymbolicCholesky::new(pattern.clone())?;
+        let mut degree = vec![0.0; f_count];
+        let hinges: Vec<Hinge> = hinge_list
+            .iter()
+            .map(|&(i, j, p, q)| {
+                let r = &poses[reference];
+                let area = |t: u32| {
+                    let [a, b, c] = triangles[t as usize].map(|v| r[v as usize]);
+                    0.5 * (b - a).cross(c - a).length()
+                };
+                // ‖e‖² / (A_i + A_j): the same for every hinge of a uniformly scaled mesh
+                let weight = r[p as usize].distance_squared(r[q as usize]) / (area(i) + area(j));
+                degree[i as usize] += weight;
+                degree[j as usize] += weight;
+                let locate = |t: u32| {
+                    let tri = triangles[t as usize];
+                    let cp = tri.iter().position(|&v| v == p).expect("edge endpoint") as u8;
+                    let cq = tri.iter().position(|&v| v == q).expect("edge endpoint") as u8;
+                    let follows = (cp + 1) % 3 == cq;
+                    ([cp, cq], if follows { 1.0 } else { -1.0 })
+                };
+                let (ci, si) = locate(i);
+                let (cj, sj) = locate(j);
+                let slots = std::array::from_fn(|k| {
+                    let (a, b) = (k / 3, k % 3);
+                    pattern
+                        .slot((3 * i) as usize + a, (3 * j) as usize + b)
+                        .expect("hinge blocks are in the pattern")
+                });
+                Hinge {
+                    triangles: [i, j],
+                    corners: [ci, cj],
+                    signs: [si, sj],
+                    slots,
+                    weight,
+                }
+            })
+            .collect();
+
+        let k_count = poses.len();
+        let mut lengths = vec![0.0; edges.len() * k_count];
+        let mut angles = vec![0.0; hinges.len() * k_count];
+        for (k, p) in poses.iter().enumerate() {
+            for (e, &[a, b]) in edges.iter().enumerate() {
+                lengths[e * k_count + k] = p[a as usize].distance(p[b as usize]);
+            }
+            for (h, hinge) in hinges.iter().enumerate() {
+                angles[h * k_count + k] = hinge_angle(hinge, &triangles, p);
+            }
+        }
+        // unwrap against the reference: each angle within π of the reference's
+        for h in 0..hinges.len() {
+            let r = angles[h * k_count + reference];
+            for k in 0..k_count {
+                let a = &mut angles[h * k_count + k];
+                *a = r + wrap_pi(*a - r);
+            }
+        }
+
+        // the frame system: anchors at the centre of each component of the hinge graph, held at
+        // their reference frames
+        let reference_pose = &poses[reference];
+        let reference_frames: Vec<[f64; 3]> = triangles
+            .iter()
+            .flat_map(|t| {
+                let f = world_frame(t.map(|v| reference_pose[v as usize]));
+                [f.x_axis, f.y_axis, f.z_axis].map(|c| c.to_array())
+            })
+            .collect();
+        let adjacency = hinge_adjacency(f_count, &hinges);
+        let anchors = central_triangles(&adjacency);
+        let frame_held: Vec<u32> = anchors
+            .iter()
+            .flat_map(|&t| [3 * t, 3 * t + 1, 3 * t + 2])
+            .collect();
+        let frame_held_values = frame_held
+            .iter()
+            .map(|&r| reference_frames[r as usize])
+            .collect();
+        let reference_transitions: Vec<DMat3> = hinges
+            .iter()
+            .map(|h| {
+                let [i, j] = h.triangles.map(|t| {
+                    world_frame(triangles[t as usize].map(|v| reference_pose[v as usize]))
+                });
+                i.transpose() * j
+            })
+            .collect();
+        let mut values = Vec::new();
+        frame_values(
+            &frame_symbolic,
+            &degree,
+            &hinges,
+            &reference_transitions,
+            &mut values,
+        );
+        let reference_factor = HeldSystem::new(
+            &frame_symbolic,
+            &values,
+            &frame_held,
+            Parallelism::Sequential,
+        )?;
+
+        // the position system: Σ over triangle sides of ‖x_b − x_a − g‖²
+        let v_count = mesh.vertex_count();
+        let position_pattern = std::sync::Arc::new(SymmetricPattern::from_pairs(
+            v_count,
+            edges.iter().map(|e| (e[0], e[1])),
+        ));
+        let position_symbolic = SymbolicCholesky::new(position_pattern.clone())?;
+        let mut position_values = vec![0.0; position_pattern.nnz()];
+        for t in &triangles {
+            for k in 0..3 {
+                let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
+                position_values[position_pattern.diagonal_slot(a)] += 1.0;
+                position_values[position_pattern.diagonal_slot(b)] += 1.0;
+                position_values[position_pattern.slot(a, b).expect("edge in pattern")] -= 1.0;
+            }
+        }
+        let (labels, c_count) = mesh.connected_components();
+        let placement = Placement::new(mesh, poses, reference, &adjacency, &anchors);
+        let mut position_held = vec![u32::MAX; c_count];
+        for (v, &c) in labels.iter().enumerate() {
+            if position_held[c as usize] == u32::MAX {
+                position_held[c as usize] = v as u32;
+            }
+        }
+        let positions = HeldSystem::new(
+            &position_symbolic,
+            &position_values,
+            &position_held,
+            Parallelism::Sequential,
+        )?;
+        let position_held_values = position_held
+            .iter()
+            .map(|&v| reference_pose[v as usize].to_array())
+            .collect();
+
+        Ok(Self {
+            placement,
+            triangles,
+            triangle_edges,
+            hinges,
+            degree,
+            pose_count: k_count,
+            reference,
+            lengths,
+            angles,
+            frame_symbolic,
+            frame_held,
+            frame_held_values,
+            reference_frames,
+            reference_factor,
+            positions,
+            position_held_values,
+        })
+    }
+
+    /// Blends into `out` (#V). `weights` are checked by the caller.
+    pub(crate) fn blend(
+        &self,
+        weights: &[f64],
+        orthonormalize: bool,
+        params: &FrameSolverParams,
+        out: &mut [DVec3],
+        ws: &mut DihedralWorkspace,
+    ) -> Result<(), LinalgError> {
+        let k_count = self.pose_count;
+        let f_count = self.triangles.len();
+        let rows = 3 * f_count;
+        let blend = |values: &[f64], item: usize| {
+            let r = values[item * k_count + self.reference];
+            r + weights
+                .iter()
+                .enumerate()
+                .map(|(k, w)| w * (values[item * k_count + k] - r))
+                .sum::<f64>()
+        };
+        // 1–2. blended lengths, local triangles, transitions
+        let e_count = self.lengths.len() / k_count;
+        ws.lengths.resize(e_count, 0.0);
+        for (e, l) in ws.lengths.iter_mut().enumerate() {
+            let reference = self.lengths[e * k_count + self.reference];
+            *l = blend(&self.lengths, e).max(1e-6 * reference);
+        }
+        ws.local.resize(f_count, [DVec3::ZERO; 3]);
+        for (local, edges) in ws.local.iter_mut().zip(&self.triangle_edges) {
+            *local = local_triangle(edges.map(|e| ws.lengths[e as usize]));
+        }
+        ws.transitions.resize(self.hinges.len(), DMat3::IDENTITY);
+        for (h, (hinge, r)) in self.hinges.iter().zip(&mut ws.transitions).enumerate() {
+            let [i, j] = hinge.triangles.map(|t| &ws.local[t as usize]);
+            *r = transition(hinge, i, j, blend(&self.angles, h));
+        }
+
+        // 3. frames
+        for buffer in [
+            &mut ws.residual,
+            &mut ws.preconditioned,
+            &mut ws.direction,
+            &mut ws.product,
+            &mut ws.scratch,
+        ] {
+            buffer.resize(rows, [0.0; 3]);
+        }
+        if ws.frames.len() != rows {
+            ws.frames.clone_from(&self.reference_frames);
+        }
+        let report = self.solve_frames(params, ws)?;
+        ws.report = Some(report);
+
+        // 4. frames as matrices, orthonormalized or not
+        ws.world_frames.resize(f_count, DMat3::IDENTITY);
+        for (t, f) in ws.world_frames.iter_mut().enumerate() {
+            let m = DMat3::from_cols(
+                DVec3::from_array(ws.frames[3 * t]),
+                DVec3::from_array(ws.frames[3 * t + 1]),
+                DVec3::from_array(ws.frames[3 * t + 2]),
+            );
+            *f = if orthonormalize { fit_rotation(m).0 } else { m };
+        }
+
+        // 5. positions
+        let v_count = out.len();
+        ws.rhs.resize(v_count, DVec3::ZERO);
+        ws.position_scratch.resize(v_count, DVec3::ZERO);
+        self.solve_positions(ws);
+        for _ in 0..params.refinement_iterations {
+            for ((tri, local), f) in self
+                .triangles
+                .iter()
+                .zip(&ws.local)
+                .zip(&mut ws.world_frames)
+            {
+                let mut c = DMat3::ZERO;
+                for k in 0..3 {
+                    let (a, b) = (tri[k] as usize, tri[(k + 1) % 3] as usize);
+                    let e = local[(k + 1) % 3] - local[k];
+                    let x = ws.rhs[b] - ws.rhs[a];
+                    c += DMat3::from_cols(x * e.x, x * e.y, x * e.z);
+                }
+                *f = fit_rotation(c).0;
+            }
+            self.solve_positions(ws);
+        }
+
+        // 6. placement
+        ws.logs.resize(f_count, DVec3::ZERO);
+        let frames = &ws.world_frames;
+        if orthonormalize {
+            self.placement.relative_logs(|t| frames[t], &mut ws.logs);
+        } else {
+            self.placement
+                .relative_logs(|t| fit_rotation(frames[t]).0, &mut ws.logs);
+        }
+        self.placement
+            .place(weights, self.reference, &ws.rhs, &ws.logs, out);
+        Ok(())
+    }
+
+    /// The positions from `ws.world_frames` and `ws.local`, into `ws.rhs`.
+    fn solve_positions(&self, ws: &mut DihedralWorkspace) {
+        ws.rhs.fill(DVec3::ZERO);
+        for ((tri, local), f) in self.triangles.iter().zip(&ws.local).zip(&ws.world_frames) {
+            for k in 0..3 {
+                let (a, b) = (tri[k] as usize, tri[(k + 1) % 3] as usize);
+                let g = *f * (local[(k + 1) % 3] - local[k]);
+                ws.rhs[b] += g;
+                ws.rhs[a] -= g;
+            }
+        }
+        self.positions.solve(
+            flat3_mut(&mut ws.rhs),
+            &self.position_held_values,
+            flat3_mut(&mut ws.position_scratch),
+        );
+    }
+
+    /// Conjugate gradients on the frame system from `ws.frames`, refactorizing when they do not
+    /// converge.
+    fn solve_frames(
+        &self,
+        params: &FrameSolverParams,
+        ws: &mut DihedralWorkspace,
+    ) -> Result<FrameSolveReport, LinalgError> {
+        let f_count = self.triangles.len();
+        let threshold = params.tolerance * params.tolerance * f_count as f64;
+        for (&r, v) in self.frame_held.iter().zip(&self.frame_held_values) {
+            ws.frames[r as usize] = *v;
+        }
+        // r = −M x on the free rows
+        self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
+        for r in ws.residual.iter_mut() {
+            *r = r.map(|v| -v);
+        }
+        self.clear_held(&mut ws.residual);
+        let mut rr = dot(&ws.residual, &ws.residual);
+        let mut iterations = 0;
+        if rr > threshold {
+            let factor = ws
+                .preconditioner
+                .as_ref()
+                .unwrap_or(&self.reference_factor)
+                .factor();
+            ws.preconditioned.copy_from_slice(&ws.residual);
+            factor.solve_in_place(&mut ws.preconditioned, &mut ws.scratch);
+            ws.direction.copy_from_slice(&ws.preconditioned);
+            let mut rz = dot(&ws.residual, &ws.preconditioned);
+            while iterations < params.max_iterations && rr > threshold {
+                iterations += 1;
+                self.frame_product(&ws.direction, &ws.transitions, &mut ws.product);
+                self.clear_held(&mut ws.product);
+                let pq = dot(&ws.direction, &ws.product);
+                if pq <= 0.0 || !pq.is_finite() {
+                    break;
+                }
+                let alpha = rz / pq;
+                axpy(alpha, &ws.direction, &mut ws.frames);
+                axpy(-alpha, &ws.product, &mut ws.residual);
+                rr = dot(&ws.residual, &ws.residual);
+                ws.preconditioned.copy_from_slice(&ws.residual);
+                factor.solve_in_place(&mut ws.preconditioned, &mut ws.scratch);
+                let rz_next = dot(&ws.residual, &ws.preconditioned);
+                let beta = rz_next / rz;
+                rz = rz_next;
+                for (d, z) in ws.direction.iter_mut().zip(&ws.preconditioned) {
+                    for c in 0..3 {
+                        d[c] = z[c] + beta * d[c];
+                    }
+                }
+            }
+        }
+        let mut refactorized = false;
+        if rr > threshold || !rr.is_finite() {
+            // the weights moved the matrix too far from the preconditioner's: factorize this one
+            frame_values(
+                &self.frame_symbolic,
+                &self.degree,
+                &self.hinges,
+                &ws.transitions,
+                &mut ws.values,
+            );
+            let system = HeldSystem::new(
+                &self.frame_symbolic,
+                &ws.values,
+                &self.frame_held,
+                Parallelism::Sequential,
+            )?;
+            ws.frames.fill([0.0; 3]);
+            system.solve(&mut ws.frames, &self.frame_held_values, &mut ws.scratch);
+            ws.preconditioner = Some(system);
+            refactorized = true;
+            self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
+            self.clear_held(&mut ws.residual);
+            rr = dot(&ws.residual, &ws.residual);
+        }
+        Ok(FrameSolveReport {
+            iterations,
+            refactorized,
+            residual: (rr / f_count.max(1) as f64).sqrt(),
+        })
+    }
+
+    /// `y = M x` for the frame matrix with `transitions`.
+    fn frame_product(&self, x: &[[f64; 3]], transitions: &[DMat3], y: &mut [[f64; 3]]) {
+        for (t, d) in self.degree.iter().enumerate() {
+            for a in 0..3 {
+                y[3 * t + a] = x[3 * t + a].map(|v| v * d);
+            }
+        }
+        for (hinge, r) in self.hinges.iter().zip(transitions) {
+            let [i, j] = hinge.triangles.map(|t| 3 * t as usize);
+            let m = r.to_cols_array_2d(); // m[col][row]
+            for a in 0..3 {
+                for b in 0..3 {
+                    let v = m[b][a] * hinge.weight; // R[a][b]
+                    for c in 0..3 {
+                        y[i + a][c] -= v * x[j + b][c];
+                        y[j + b][c] -= v * x[i + a][c];
+                    }
+                }
+            }
+        }
+    }
+
+    fn clear_held(&self, y: &mut [[f64; 3]]) {
+        for &r in &self.frame_held {
+            y[r as usize] = [0.0; 3];
+        }
+    }
+
+    /// Bytes held by the two reference factorizations.
+    pub(crate) fn factor_bytes(&self) -> usize {
+        self.reference_factor.factor().value_bytes() + self.positions.factor().value_bytes()
+    }
+}
+
+impl Placement {
+    fn new(
+        mesh: &TriMesh,
+        poses: &[Vec<DVec3>],
+        reference: usize,
+        adjacency: &[Vec<u32>],
+        anchors: &[u32],
+    ) -> Self {
+        let (labels, c_count) = mesh.connected_components();
+        let triangles = mesh.triangles();
+        let csr = |count: usize, items: &mut dyn Iterator<Item = (usize, u32)>| {
+            let items: Vec<(usize, u32)> = items.collect();
+            let mut offsets = vec![0usize; count + 1];
+            for &(c, _) in &items {
+                offsets[c + 1] += 1;
+            }
+            for c in 0..count {
+                offsets[c + 1] += offsets[c];
+            }
+            let mut fill = offsets.clone();
+            let mut out = vec![0u32; items.len()];
+            for (c, x) in items {
+                out[fill[c]] = x;
+                fill[c] += 1;
+            }
+            (offsets, out)
+        };
+        let (offsets, vertices) = csr(
+            c_count,
+            &mut labels
+                .iter()
+                .enumerate()
+                .map(|(v, &c)| (c as usize, v as u32)),
+        );
+        let (triangle_offsets, component_triangles) = csr(
+            c_count,
+            &mut triangles
+                .iter()
+                .enumerate()
+                .map(|(t, tri)| (labels[tri[0] as usize] as usize, t as u32)),
+        );
+        let (order, parent) = breadth_first(adjacency, anchors);
+        let frames = |p: &[DVec3]| -> Vec<DMat3> {
+            triangles
+                .iter()
+                .map(|t| world_frame(t.map(|v| p[v as usize])))
+                .collect()
+        };
+        let reference_frames_t: Vec<DMat3> = frames(&poses[reference])
+            .into_iter()
+            .map(|f| f.transpose())
+            .collect();
+        let areas = triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|v| poses[reference][v as usize]);
+                0.5 * (b - a).cross(c - a).length()
+            })
+            .collect();
+        let mut placement = Self {
+            offsets,
+            vertices,
+            triangle_offsets,
+            triangles: component_triangles,
+            areas,
+            order,
+            parent,
+            reference_frames_t,
+            centroids: Vec::new(),
+            anchor_logs: Vec::new(),
+            mean_logs: Vec::new(),
+        };
+        let k_count = poses.len();
+        let mut relative = vec![DVec3::ZERO; triangles.len()];
+        let mut anchor_of = vec![u32::MAX; triangles.len()];
+        for &t in &placement.order {
+            let p = placement.parent[t as usize];
+            anchor_of[t as usize] = if p == u32::MAX {
+                t
+            } else {
+                anchor_of[p as usize]
+            };
+        }
+        let mut stats = vec![(DVec3::ZERO, DVec3::ZERO, DVec3::ZERO); c_count * k_count];
+        for (k, p) in poses.iter().enumerate() {
+            let frames = frames(p);
+            let absolute: Vec<DVec3> = frames
+                .iter()
+                .zip(&placement.reference_frames_t)
+                .map(|(f, r)| rotation_log(*f * *r))
+                .collect();
+            let absolute = super::unwrap_rotations(&absolute, adjacency);
+            placement.relative_logs(|t| frames[t], &mut relative);
+            for c in 0..c_count {
+                let vs = &placement.vertices[placement.offsets[c]..placement.offsets[c + 1]];
+                let centroid = vs.iter().map(|&v| p[v as usize]).sum::<DVec3>() / vs.len() as f64;
+                let ts = &placement.triangles
+                    [placement.triangle_offsets[c]..placement.triangle_offsets[c + 1]];
+                let anchor = ts
+                    .first()
+                    .map_or(DVec3::ZERO, |&t| absolute[anchor_of[t as usize] as usize]);
+                stats[c * k_count + k] = (centroid, anchor, placement.mean_log(c, &relative));
+            }
+        }
+        placement.centroids = stats.iter().map(|s| s.0).collect();
+        placement.anchor_logs = stats.iter().map(|s| s.1).collect();
+        placement.mean_logs = stats.iter().map(|s| s.2).collect();
+        placement
+    }
+
+    /// Each triangle's rotation from the reference (`frame(t)` its current frame, a rotation)
+    /// relative to its anchor's, as a rotation vector unwrapped from the anchor outwards.
+    fn relative_logs(&self, frame: impl Fn(usize) -> DMat3, out: &mut [DVec3]) {
+        let mut base = DMat3::IDENTITY;
+        for &t in &self.order {
+            let t = t as usize;
+            let rotation = frame(t) * self.reference_frames_t[t];
+            let p = self.parent[t];
+            if p == u32::MAX {
+                base = rotation.transpose();
+                out[t] = DVec3::ZERO;
+            } else {
+                out[t] = super::closest_equivalent(rotation_log(base * rotation), out[p as usize]);
+            }
+        }
+    }
+
+    /// The area-weighted mean of `logs` over component `c`'s triangles.
+    fn mean_log(&self, c: usize, logs: &[DVec3]) -> DVec3 {
+        let ts = &self.triangles[self.triangle_offsets[c]..self.triangle_offsets[c + 1]];
+        let (sum, area) = ts.iter().fold((DVec3::ZERO, 0.0), |(s, a), &t| {
+            let w = self.areas[t as usize];
+            (s + logs[t as usize] * w, a + w)
+        });
+        if area > 0.0 { sum / area } else { DVec3::ZERO }
+    }
+
+    /// Moves each component of `shape` rigidly into `out`: its centroid to the blend of the
+    /// poses' centroids, and its mean rotation to the blend of theirs. `logs`: the shape's
+    /// [`Self::relative_logs`], whose anchors keep their reference frames.
+    ///
+    /// A component's mean rotation is `exp(a) exp(m)`, `a` its anchor's rotation and `m` the mean
+    /// of the others' relative to the anchor; blending `a` and `m` separately places a pose that
+    /// the weights select exactly where it was, while the anchor's own wobble cancels (to first
+    /// order) between `a` and `m`.
+    fn place(
+        &self,
+        weights: &[f64],
+        reference: usize,
+        shape: &[DVec3],
+        logs: &[DVec3],
+        out: &mut [DVec3],
+    ) {
+        let k_count = weights.len();
+        for c in 0..self.offsets.len() - 1 {
+            let vs = &self.vertices[self.offsets[c]..self.offsets[c + 1]];
+            let c_shape = vs.iter().map(|&v| shape[v as usize]).sum::<DVec3>() / vs.len() as f64;
+            let base = self.centroids[c * k_count + reference];
+            let mut centroid = base;
+            let (mut anchor, mut mean) = (DVec3::ZERO, DVec3::ZERO);
+            for (k, w) in weights.iter().enumerate() {
+                let i = c * k_count + k;
+                centroid += (self.centroids[i] - base) * *w;
+                anchor += self.anchor_logs[i] * *w;
+                mean += self.mean_logs[i] * *w;
+            }
+            let rotation = DMat3::from_quat(
+                DQuat::from_scaled_axis(anchor)
+                    * DQuat::from_scaled_axis(mean)
+                    * DQuat::from_scaled_axis(-self.mean_log(c, logs)),
+            );
+            for &v in vs {
+                out[v as usize] = rotation * (shape[v as usize] - c_shape) + centroid;
+            }
+        }
+    }
+}
+
+/// The values of the frame matrix (lower triangle) for `transitions`.
+fn frame_values(
+    symbolic: &SymbolicCholesky,
+    degree: &[f64],
+    hinges: &[Hinge],
+    transitions: &[DMat3],
+    values: &mut Vec<f64>,
+) {
+    let pattern = symbolic.pattern();
+    values.clear();
+    values.resize(pattern.nnz(), 0.0);
+    for (t, d) in degree.iter().enumerate() {
+        for a in 0..3 {
+            values[pattern.diagonal_slot(3 * t + a)] += d;
+        }
+    }
+    for (hinge, r) in hinges.iter().zip(transitions) {
+        let m = r.to_cols_array_2d();
+        for (k, &s) in hinge.slots.iter().enumerate() {
+            // block (i, j) is −R_ij; its mirror (j, i) is −R_ijᵀ, the same stored value
+            values[s] -= m[k % 3][k / 3] * hinge.weight;
+        }
+    }
+}
+
+/// A triangle's orthonormal frame `[a, b, n]` in the world: `a` along its first side, `n` its
+/// normal.
+fn world_frame(v: [DVec3; 3]) -> DMat3 {
+    let a = (v[1] - v[0]).normalize();
+    let n = (v[1] - v[0]).cross(v[2] - v[0]).normalize();
+    DMat3::from_cols(a, n.cross(a), n)
+}
+
+/// A triangle's corners in its own frame from its side lengths (`l[k]`: corner k to k + 1):
+/// `(0, 0, 0)`, `(l₀, 0, 0)` and the third above the first side. Lengths that break the triangle
+/// inequality (possible far out in extrapolation) give a flat triangle.
+fn local_triangle(l: [f64; 3]) -> [DVec3; 3] {
+    let (l01, l12, l20) = (l[0], l[1], l[2]);
+    let x = (l01 * l01 + l20 * l20 - l12 * l12) / (2.0 * l01);
+    let y = (l20 * l20 - x * x).max(0.0).sqrt();
+    [
+        DVec3::ZERO,
+        DVec3::new(l01, 0.0, 0.0),
+        DVec3::new(x, y, 0.0),
+    ]
+}
+
+/// The angle between the half-planes of a hinge's two triangles about its edge `p → q`, from
+/// the first to the second, in `[0, 2π)` (π when flat).
+fn hinge_angle(hinge: &Hinge, triangles: &[[u32; 3]], x: &[DVec3]) -> f64 {
+    let tri = triangles[hinge.triangles[0] as usize];
+    let [cp, cq] = hinge.corners[0];
+    let d = (x[tri[cq as usize] as usize] - x[tri[cp as usize] as usize]).normalize();
+    let [ui, uj] = [0, 1].map(|s| {
+        let t = triangles[hinge.triangles[s] as usize].map(|v| x[v as usize]);
+        let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize();
+        n.cross(d) * hinge.signs[s]
+    });
+    ui.cross(uj).dot(d).atan2(ui.dot(uj)).rem_euclid(TAU)
+}
+
+/// `R_ij = F_iᵀ F_j` for a hinge whose triangles are `local_i`, `local_j` (in their own frames)
+/// and whose angle is `angle`.
+fn transition(hinge: &Hinge, local_i: &[DVec3; 3], local_j: &[DVec3; 3], angle: f64) -> DMat3 {
+    // each triangle's frame in the hinge's frame (e₁ along p → q, e₂ into triangle i):
+    // F = G Hᵀ, H its hinge frame in local coordinates, G the same in the hinge's frame
+    let hinge_frame = |local: &[DVec3; 3], [cp, cq]: [u8; 2], sign: f64| {
+        let d = (local[cq as usize] - local[cp as usize]).normalize();
+        DMat3::from_cols(d, DVec3::new(-d.y, d.x, 0.0) * sign, DVec3::Z)
+    };
+    let [si, sj] = hinge.signs;
+    let hi = hinge_frame(local_i, hinge.corners[0], si);
+    let hj = hinge_frame(local_j, hinge.corners[1], sj);
+    let (s, c) = angle.sin_cos();
+    let gi = DMat3::from_cols(DVec3::X, DVec3::Y, DVec3::Z * si);
+    let gj = DMat3::from_cols(DVec3::X, DVec3::new(0.0, c, s), DVec3::new(0.0, -s, c) * sj);
+    let fi = gi * hi.transpose();
+    let fj = gj * hj.transpose();
+    fi.transpose() * fj
+}
+
+/// The rotation vector of `r`, of length at most π.
+fn rotation_log(r: DMat3) -> DVec3 {
+    let q = DQuat::from_mat3(&r).normalize();
+    let q = if q.w < 0.0 { -q } else { q };
+    q.to_scaled_axis()
+}
+
+/// `a` moved by a multiple of 2π into `(−π, π]`.
+fn wrap_pi(a: f64) -> f64 {
+    let w = a.rem_euclid(TAU);
+    if w > std::f64::consts::PI { w - TAU } else { w }
+}
+
+/// Per triangle, the triangles it shares a hinge with.
+fn hinge_adjacency(f_count: usize, hinges: &[Hinge]) -> Vec<Vec<u32>> {
+    let mut adjacency = vec![Vec::new(); f_count];
+    for h in hinges {
+        let [i, j] = h.triangles;
+        adjacency[i as usize].push(j);
+        adjacency[j as usize].push(i);
+    }
+    adjacency
+}
+
+/// Breadth-first search from each root in turn over triangles not reached yet: the order in
+/// which triangles are reached (each root first in its component) and each one's parent
+/// (`u32::MAX` for roots).
+fn breadth_first(adjacency: &[Vec<u32>], roots: &[u32]) -> (Vec<u32>, Vec<u32>) {
+    let mut parent = vec![u32::MAX; adjacency.len()];
+    let mut seen = vec![false; adjacency.len()];
+    let mut order = Vec::with_capacity(adjacency.len());
+    for &root in roots {
+        if seen[root as usize] {
+            continue;
+        }
+        seen[root as usize] = true;
+        let start = order.len();
+        order.push(root);
+        let mut head = start;
+        while head < order.len() {
+            let t = order[head] as usize;
+            head += 1;
+            for &u in &adjacency[t] {
+                if !seen[u as usize] {
+                    seen[u as usize] = true;
+                    parent[u as usize] = t as u32;
+                    order.push(u);
+                }
+            }
+        }
+    }
+    (order, parent)
+}
+
+/// One triangle per component of the hinge graph, near its centre (the middle of a longest
+/// breadth-first path, found by two searches), so that frames drift least far from it.
+fn central_triangles(adjacency: &[Vec<u32>]) -> Vec<u32> {
+    let all: Vec<u32> = (0..adjacency.len() as u32).collect();
+    let (order, parent) = breadth_first(adjacency, &all);
+    let mut anchors = Vec::new();
+    let mut start = 0;
+    while start < order.len() {
+        // the component of order[start] runs to the next root
+        let end = (start + 1..order.len())
+            .find(|&i| parent[order[i] as usize] == u32::MAX)
+            .unwrap_or(order.len());
+        let far = order[end - 1];
+        let (path_order, path_parent) = breadth_first(adjacency, &[far]);
+        let mut t = *path_order.last().expect("the root is reached");
+        let mut path = vec![t];
+        while path_parent[t as usize] != u32::MAX {
+            t = path_parent[t as usize];
+            path.push(t);
+        }
+        anchors.push(path[path.len() / 2]);
+        start = end;
+    }
+    anchors
+}
+
+fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x[0] * y[0] + x[1] * y[1] + x[2] * y[2])
+        .sum()
+}
+
+fn axpy(alpha: f64, x: &[[f64; 3]], y: &mut [[f64; 3]]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        for c in 0..3 {
+            y[c] += alpha * x[c];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The transitions built from a pose's own lengths and angles are the pose's frame changes.
+    #[test]
+    fn transitions_from_lengths_and_angles_match_the_pose() {
+        let mesh = crate::shapes::box_bar(3, 2);
+        let p: Vec<DVec3> = mesh
+            .positions()
+            .iter()
+            .map(|x| {
+                let x = x.as_dvec3();
+                let q = DQuat::from_rotation_z(1.3 * x.z) * DQuat::from_rotation_x(0.2);
+                q * (x * DVec3::new(1.0, 1.5, 1.0))
+            })
+            .collect();
+        let model = DihedralModel::new(&mesh, std::slice::from_ref(&p), 0).unwrap();
+        for (h, hinge) in model.hinges.iter().enumerate() {
+            let [fi, fj] = hinge
+                .triangles
+                .map(|t| world_frame(model.triangles[t as usize].map(|v| p[v as usize])));
+            let [li, lj] = hinge.triangles.map(|t| {
+                local_triangle(model.triangle_edges[t as usize].map(|e| model.lengths[e as usize]))
+            });
+            let r = transition(hinge, &li, &lj, model.angles[h]);
+            let expected = fi.transpose() * fj;
+            assert!(
+                r.abs_diff_eq(expected, 1e-9),
+                "hinge {h}: {r} vs {expected}"
+            );
+        }
+    }
+}
