@@ -77,6 +77,43 @@ fn bench(c: &mut Criterion) {
                     .unwrap()
             })
         });
+        // the dihedral method, as an animation plays it: the weight moves by 1/60 per blend (a
+        // one-second transition at 60 fps), so each frame solve starts near its answer
+        for orthonormalize in [true, false] {
+            let method = InterpolationMethod::Dihedral { orthonormalize };
+            let label = if orthonormalize {
+                ""
+            } else {
+                ", frames not orthonormalized"
+            };
+            let mut step = 0usize;
+            let mut reports = Vec::new();
+            g.bench_function(format!("dihedral blend, animated{label}/{name}"), |b| {
+                b.iter(|| {
+                    step += 1;
+                    let w = 0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos();
+                    interp
+                        .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
+                        .unwrap();
+                    reports.push(iws.dihedral_report().unwrap());
+                })
+            });
+            print_reports(&reports);
+            // and the worst case: jumping between two weight vectors far apart
+            let mut flip = false;
+            let mut reports = Vec::new();
+            g.bench_function(format!("dihedral blend, jumping{label}/{name}"), |b| {
+                b.iter(|| {
+                    flip = !flip;
+                    let w = if flip { 0.9 } else { 0.1 };
+                    interp
+                        .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
+                        .unwrap();
+                    reports.push(iws.dihedral_report().unwrap());
+                })
+            });
+            print_reports(&reports);
+        }
         let (lo, hi) = mesh.bounding_box();
         let h = hi.y - lo.y;
         let p = mesh.positions();
@@ -103,6 +140,26 @@ fn bench(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+/// Where the dihedral blends' time went.
+fn print_reports(reports: &[deform_core::interpolation::DihedralReport]) {
+    let n = reports.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&deform_core::interpolation::DihedralReport) -> f64| {
+        reports.iter().map(f).sum::<f64>() / n
+    };
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    println!(
+        "    {} blends: {:.1} CG iterations, {:.1} % converged; setup {:.2} ms, frames {:.2} ms, \
+         positions {:.2} ms, placement {:.2} ms",
+        reports.len(),
+        mean(&|r| r.iterations as f64),
+        100.0 * mean(&|r| r.converged as u8 as f64),
+        mean(&|r| ms(r.setup)),
+        mean(&|r| ms(r.frame_solve)),
+        mean(&|r| ms(r.positions)),
+        mean(&|r| ms(r.placement)),
+    );
 }
 
 criterion_group!(benches, bench);

@@ -3,7 +3,7 @@
 
 use deform_core::glam::{Quat, Vec3};
 use deform_core::interpolation::{
-    FrameSolverParams, InterpolationError, InterpolationMethod, PoseInterpolator,
+    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator,
 };
 
 /// The 1 × 1 × 4 bar twisted about its axis by `angle` at the top, proportionally to height.
@@ -256,7 +256,7 @@ fn the_dihedral_method_interpolates_half_and_full_turns() {
         let mut ws = interp.workspace();
         let mut out = vec![Vec3::ZERO; n];
         for refinement_iterations in [0, 4] {
-            interp.set_frame_solver(FrameSolverParams {
+            interp.set_dihedral_params(DihedralParams {
                 refinement_iterations,
                 ..Default::default()
             });

@@ -11,17 +11,21 @@
 //!    hinge's transition `R_ij = F_iᵀ F_j` between the frames of its two triangles from the
 //!    blended angle;
 //! 3. solves the frames: unknowns are the transposed frames `X_t = F_tᵀ`, energy
-//!    `Σ_hinges ‖R_ijᵀ X_i − X_j‖²`, one anchor triangle per connected component held. The matrix
-//!    (a connection Laplacian: constant diagonal, `−R_ij` off the diagonal) changes with the
-//!    weights, so it is solved by conjugate gradients preconditioned with a Cholesky factor of the
-//!    same pattern (first the reference pose's, later the last one refactorized), warm-started from
-//!    the previous blend's frames. When that does not converge within
-//!    [`FrameSolverParams::max_iterations`], the matrix is refactorized numerically (symbolic
-//!    factorization reused) and solved directly, and that factor preconditions the next blends;
+//!    `Σ_hinges w_h ‖R_ijᵀ X_i − X_j‖²`, one anchor triangle per connected component held. The
+//!    matrix (a connection Laplacian: constant diagonal, `−w_h R_ij` off it) changes with the
+//!    weights, so it is solved by conjugate gradients, warm-started from the previous blend's
+//!    frames and preconditioned in the gauge of those frames: with `G_t` the previous frames,
+//!    `G_iᵀ R_ij G_j ≈ I`, so the matrix in the rotated unknowns `G_t X_t` is nearly the scalar
+//!    hinge-graph Laplacian (times the 3 × 3 identity), which never changes and is factorized once.
+//!    A preconditioner application is a rotation per triangle and one scalar back-substitution with
+//!    nine right-hand sides;
 //! 4. optionally replaces each frame by its closest rotation (without it, frames shrink where
 //!    the blended transitions disagree);
 //! 5. solves the positions from the frames and the local edge vectors: a graph Laplacian that
-//!    never changes, factorized once;
+//!    never changes, factorized once; optionally followed by
+//!    [`DihedralParams::refinement_iterations`] local/global steps (each triangle's rotation
+//!    refitted to the positions, then the same back-substitution), which bring the edge lengths
+//!    closer to the blended ones where the blended lengths and angles disagree;
 //! 6. places each connected component rigidly: its centroid at the blend of the poses' centroids,
 //!    its orientation at the log-blend of the poses' best-fit rotations from the reference.
 //!
@@ -29,6 +33,7 @@
 //! a full turn included, interpolate without flips.
 
 use std::f64::consts::TAU;
+use std::time::{Duration, Instant};
 
 use glam::{DMat3, DQuat, DVec3};
 
@@ -38,37 +43,47 @@ use crate::linalg::{
 use crate::mesh::TriMesh;
 use crate::rotation::fit_rotation;
 
-/// How the frame system is solved when the weights change.
+/// How the dihedral method solves its frames and refines its positions.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FrameSolverParams {
+pub struct DihedralParams {
     /// Conjugate gradients stop when the residual's root mean square per triangle is below this.
     pub tolerance: f64,
-    /// Iterations after which the matrix is refactorized and solved directly.
+    /// Most conjugate-gradient iterations per blend; the last iterate is used when they do not
+    /// converge (see [`DihedralReport::converged`]).
     pub max_iterations: usize,
     /// Local/global refinements after the linear reconstruction.
     pub refinement_iterations: usize,
 }
 
-impl Default for FrameSolverParams {
+impl Default for DihedralParams {
     fn default() -> Self {
         Self {
-            tolerance: 1e-9,
+            // on the horse, positions within 4e-6 of the bounding-box diagonal of the exact
+            // solve's, from about 8.5 iterations per animated frame (1e-7: 3.5e-7, 10 iterations)
+            tolerance: 1e-6,
             max_iterations: 40,
             refinement_iterations: 0,
         }
     }
 }
 
-/// What the last dihedral blend's frame solve did.
+/// What the last dihedral blend did and where its time went.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FrameSolveReport {
+pub struct DihedralReport {
     /// Conjugate-gradient iterations.
     pub iterations: usize,
-    /// Whether the iterations did not converge, so the matrix was refactorized and solved
-    /// directly.
-    pub refactorized: bool,
+    /// Whether the residual reached [`DihedralParams::tolerance`].
+    pub converged: bool,
     /// The residual's root mean square per triangle at the end.
     pub residual: f64,
+    /// Time spent blending lengths and angles and building the transitions.
+    pub setup: Duration,
+    /// Time spent solving the frames (and orthonormalizing them).
+    pub frame_solve: Duration,
+    /// Time spent on positions, refinements included.
+    pub positions: Duration,
+    /// Time spent placing the components.
+    pub placement: Duration,
 }
 
 /// One interior edge between two triangles.
@@ -80,8 +95,6 @@ struct Hinge {
     corners: [[u8; 2]; 2],
     /// Per triangle: +1 when `p → q` follows its winding, −1 otherwise.
     signs: [f64; 2],
-    /// Slots of the 3 × 3 block `(i, j)` in the frame matrix, row-major.
-    slots: [usize; 9],
     /// The term's weight.
     weight: f64,
 }
@@ -101,14 +114,13 @@ pub(crate) struct DihedralModel {
     lengths: Vec<f64>,
     /// `#H × K` hinge angles, unwrapped against the reference.
     angles: Vec<f64>,
-    frame_symbolic: SymbolicCholesky,
     /// Scalar rows held in the frame system (3 per anchor triangle) and their values.
     frame_held: Vec<u32>,
     frame_held_values: Vec<[f64; 3]>,
     /// The reference pose's frames (`3 #F` rows): the first blend's starting point.
     reference_frames: Vec<[f64; 3]>,
-    /// The frame matrix at the reference pose, factorized.
-    reference_factor: HeldSystem,
+    /// The scalar hinge-graph Laplacian with the anchors held, factorized: the preconditioner.
+    hinge_laplacian: HeldSystem,
     positions: HeldSystem,
     position_held_values: Vec<[f64; 3]>,
     placement: Placement,
@@ -155,14 +167,15 @@ pub(crate) struct DihedralWorkspace {
     direction: Vec<[f64; 3]>,
     product: Vec<[f64; 3]>,
     scratch: Vec<[f64; 3]>,
-    values: Vec<f64>,
     world_frames: Vec<DMat3>,
     logs: Vec<DVec3>,
     rhs: Vec<DVec3>,
     position_scratch: Vec<DVec3>,
-    /// The factor refactorized at the last weights that needed it.
-    preconditioner: Option<HeldSystem>,
-    pub(crate) report: Option<FrameSolveReport>,
+    /// The preconditioner's gauge: the last blend's frames as rotations (#F).
+    gauge: Vec<DMat3>,
+    gauge_rhs: Vec<[f64; 9]>,
+    gauge_scratch: Vec<[f64; 9]>,
+    pub(crate) report: Option<DihedralReport>,
 }
 
 impl DihedralModel {
@@ -187,22 +200,13 @@ impl DihedralModel {
             })
             .collect();
         let f_count = triangles.len();
-        let mut pairs = Vec::new();
         let mut hinge_list = Vec::new();
         for (e, &[p, q]) in edges.iter().enumerate() {
             let ts = edge_triangles.triangles_of(e);
             for &j in ts.iter().skip(1) {
-                let i = ts[0];
-                hinge_list.push((i, j, p, q));
-                for a in 0..3 {
-                    for b in 0..3 {
-                        pairs.push((3 * i + a, 3 * j + b));
-                    }
-                }
+                hinge_list.push((ts[0], j, p, q));
             }
         }
-        let pattern = std::sync::Arc::new(SymmetricPattern::from_pairs(3 * f_count, pairs));
-        let frame_symbolic = SymbolicCholesky::new(pattern.clone())?;
         let mut degree = vec![0.0; f_count];
         let hinges: Vec<Hinge> = hinge_list
             .iter()
@@ -225,17 +229,10 @@ impl DihedralModel {
                 };
                 let (ci, si) = locate(i);
                 let (cj, sj) = locate(j);
-                let slots = std::array::from_fn(|k| {
-                    let (a, b) = (k / 3, k % 3);
-                    pattern
-                        .slot((3 * i) as usize + a, (3 * j) as usize + b)
-                        .expect("hinge blocks are in the pattern")
-                });
                 Hinge {
                     triangles: [i, j],
                     corners: [ci, cj],
                     signs: [si, sj],
-                    slots,
                     weight,
                 }
             })
@@ -281,27 +278,24 @@ impl DihedralModel {
             .iter()
             .map(|&r| reference_frames[r as usize])
             .collect();
-        let reference_transitions: Vec<DMat3> = hinges
-            .iter()
-            .map(|h| {
-                let [i, j] = h.triangles.map(|t| {
-                    world_frame(triangles[t as usize].map(|v| reference_pose[v as usize]))
-                });
-                i.transpose() * j
-            })
-            .collect();
-        let mut values = Vec::new();
-        frame_values(
-            &frame_symbolic,
-            &degree,
-            &hinges,
-            &reference_transitions,
-            &mut values,
-        );
-        let reference_factor = HeldSystem::new(
-            &frame_symbolic,
-            &values,
-            &frame_held,
+        let hinge_pattern = std::sync::Arc::new(SymmetricPattern::from_pairs(
+            f_count,
+            hinges.iter().map(|h| (h.triangles[0], h.triangles[1])),
+        ));
+        let mut hinge_values = vec![0.0; hinge_pattern.nnz()];
+        for (t, d) in degree.iter().enumerate() {
+            hinge_values[hinge_pattern.diagonal_slot(t)] += d;
+        }
+        for h in &hinges {
+            let [i, j] = h.triangles.map(|t| t as usize);
+            if i != j {
+                hinge_values[hinge_pattern.slot(i, j).expect("hinge in pattern")] -= h.weight;
+            }
+        }
+        let hinge_laplacian = HeldSystem::new(
+            &SymbolicCholesky::new(hinge_pattern)?,
+            &hinge_values,
+            &anchors,
             Parallelism::Sequential,
         )?;
 
@@ -350,11 +344,10 @@ impl DihedralModel {
             reference,
             lengths,
             angles,
-            frame_symbolic,
             frame_held,
             frame_held_values,
             reference_frames,
-            reference_factor,
+            hinge_laplacian,
             positions,
             position_held_values,
         })
@@ -365,10 +358,11 @@ impl DihedralModel {
         &self,
         weights: &[f64],
         orthonormalize: bool,
-        params: &FrameSolverParams,
+        params: &DihedralParams,
         out: &mut [DVec3],
         ws: &mut DihedralWorkspace,
     ) -> Result<(), LinalgError> {
+        let start = Instant::now();
         let k_count = self.pose_count;
         let f_count = self.triangles.len();
         let rows = 3 * f_count;
@@ -398,6 +392,7 @@ impl DihedralModel {
         }
 
         // 3. frames
+        let setup = start.elapsed();
         for buffer in [
             &mut ws.residual,
             &mut ws.preconditioned,
@@ -409,21 +404,23 @@ impl DihedralModel {
         }
         if ws.frames.len() != rows {
             ws.frames.clone_from(&self.reference_frames);
+            ws.gauge = (0..f_count).map(|t| frame_matrix(&ws.frames, t)).collect();
         }
-        let report = self.solve_frames(params, ws)?;
-        ws.report = Some(report);
+        ws.gauge_rhs.resize(f_count, [0.0; 9]);
+        ws.gauge_scratch.resize(f_count, [0.0; 9]);
+        let mut report = self.solve_frames(params, ws)?;
 
         // 4. frames as matrices, orthonormalized or not
         ws.world_frames.resize(f_count, DMat3::IDENTITY);
-        for (t, f) in ws.world_frames.iter_mut().enumerate() {
-            let m = DMat3::from_cols(
-                DVec3::from_array(ws.frames[3 * t]),
-                DVec3::from_array(ws.frames[3 * t + 1]),
-                DVec3::from_array(ws.frames[3 * t + 2]),
-            );
-            *f = if orthonormalize { fit_rotation(m).0 } else { m };
+        for (t, (f, g)) in ws.world_frames.iter_mut().zip(&mut ws.gauge).enumerate() {
+            let m = frame_matrix(&ws.frames, t);
+            let rotation = fit_rotation(m).0;
+            *g = rotation;
+            *f = if orthonormalize { rotation } else { m };
         }
 
+        report.setup = setup;
+        report.frame_solve = start.elapsed() - setup;
         // 5. positions
         let v_count = out.len();
         ws.rhs.resize(v_count, DVec3::ZERO);
@@ -449,16 +446,14 @@ impl DihedralModel {
         }
 
         // 6. placement
+        report.positions = start.elapsed() - report.setup - report.frame_solve;
         ws.logs.resize(f_count, DVec3::ZERO);
-        let frames = &ws.world_frames;
-        if orthonormalize {
-            self.placement.relative_logs(|t| frames[t], &mut ws.logs);
-        } else {
-            self.placement
-                .relative_logs(|t| fit_rotation(frames[t]).0, &mut ws.logs);
-        }
+        let rotations = &ws.gauge;
+        self.placement.relative_logs(|t| rotations[t], &mut ws.logs);
         self.placement
             .place(weights, self.reference, &ws.rhs, &ws.logs, out);
+        report.placement = start.elapsed() - report.setup - report.frame_solve - report.positions;
+        ws.report = Some(report);
         Ok(())
     }
 
@@ -480,13 +475,13 @@ impl DihedralModel {
         );
     }
 
-    /// Conjugate gradients on the frame system from `ws.frames`, refactorizing when they do not
-    /// converge.
+    /// Conjugate gradients on the frame system from `ws.frames`, preconditioned in the gauge
+    /// `ws.gauge`.
     fn solve_frames(
         &self,
-        params: &FrameSolverParams,
+        params: &DihedralParams,
         ws: &mut DihedralWorkspace,
-    ) -> Result<FrameSolveReport, LinalgError> {
+    ) -> Result<DihedralReport, LinalgError> {
         let f_count = self.triangles.len();
         let threshold = params.tolerance * params.tolerance * f_count as f64;
         for (&r, v) in self.frame_held.iter().zip(&self.frame_held_values) {
@@ -501,13 +496,7 @@ impl DihedralModel {
         let mut rr = dot(&ws.residual, &ws.residual);
         let mut iterations = 0;
         if rr > threshold {
-            let factor = ws
-                .preconditioner
-                .as_ref()
-                .unwrap_or(&self.reference_factor)
-                .factor();
-            ws.preconditioned.copy_from_slice(&ws.residual);
-            factor.solve_in_place(&mut ws.preconditioned, &mut ws.scratch);
+            self.precondition(ws);
             ws.direction.copy_from_slice(&ws.preconditioned);
             let mut rz = dot(&ws.residual, &ws.preconditioned);
             while iterations < params.max_iterations && rr > threshold {
@@ -522,8 +511,7 @@ impl DihedralModel {
                 axpy(alpha, &ws.direction, &mut ws.frames);
                 axpy(-alpha, &ws.product, &mut ws.residual);
                 rr = dot(&ws.residual, &ws.residual);
-                ws.preconditioned.copy_from_slice(&ws.residual);
-                factor.solve_in_place(&mut ws.preconditioned, &mut ws.scratch);
+                self.precondition(ws);
                 let rz_next = dot(&ws.residual, &ws.preconditioned);
                 let beta = rz_next / rz;
                 rz = rz_next;
@@ -534,35 +522,43 @@ impl DihedralModel {
                 }
             }
         }
-        let mut refactorized = false;
-        if rr > threshold || !rr.is_finite() {
-            // the weights moved the matrix too far from the preconditioner's: factorize this one
-            frame_values(
-                &self.frame_symbolic,
-                &self.degree,
-                &self.hinges,
-                &ws.transitions,
-                &mut ws.values,
-            );
-            let system = HeldSystem::new(
-                &self.frame_symbolic,
-                &ws.values,
-                &self.frame_held,
-                Parallelism::Sequential,
-            )?;
-            ws.frames.fill([0.0; 3]);
-            system.solve(&mut ws.frames, &self.frame_held_values, &mut ws.scratch);
-            ws.preconditioner = Some(system);
-            refactorized = true;
-            self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
-            self.clear_held(&mut ws.residual);
-            rr = dot(&ws.residual, &ws.residual);
-        }
-        Ok(FrameSolveReport {
+        Ok(DihedralReport {
             iterations,
-            refactorized,
+            converged: rr <= threshold,
             residual: (rr / f_count.max(1) as f64).sqrt(),
+            setup: Duration::ZERO,
+            frame_solve: Duration::ZERO,
+            positions: Duration::ZERO,
+            placement: Duration::ZERO,
         })
+    }
+
+    /// `ws.preconditioned = G L⁻¹ Gᵀ ws.residual`: each triangle's residual rotated into the
+    /// gauge, nine scalar Laplacian solves, rotated back.
+    fn precondition(&self, ws: &mut DihedralWorkspace) {
+        for (t, (y, g)) in ws.gauge_rhs.iter_mut().zip(&ws.gauge).enumerate() {
+            // y = F r: y[i][c] = Σ_a F[i][a] r[a][c], F's column a the gauge image of axis a
+            let cols = g.to_cols_array_2d();
+            for i in 0..3 {
+                for c in 0..3 {
+                    y[3 * i + c] = (0..3).map(|a| cols[a][i] * ws.residual[3 * t + a][c]).sum();
+                }
+            }
+        }
+        self.hinge_laplacian
+            .factor()
+            .solve_in_place(&mut ws.gauge_rhs, &mut ws.gauge_scratch);
+        for (t, (y, g)) in ws.gauge_rhs.iter().zip(&ws.gauge).enumerate() {
+            // z = Fᵀ y
+            let cols = g.to_cols_array_2d();
+            for a in 0..3 {
+                for c in 0..3 {
+                    ws.preconditioned[3 * t + a][c] =
+                        (0..3).map(|i| cols[a][i] * y[3 * i + c]).sum();
+                }
+            }
+        }
+        self.clear_held(&mut ws.preconditioned);
     }
 
     /// `y = M x` for the frame matrix with `transitions`.
@@ -595,7 +591,7 @@ impl DihedralModel {
 
     /// Bytes held by the two reference factorizations.
     pub(crate) fn factor_bytes(&self) -> usize {
-        self.reference_factor.factor().value_bytes() + self.positions.factor().value_bytes()
+        self.hinge_laplacian.factor().value_bytes() + self.positions.factor().value_bytes()
     }
 }
 
@@ -777,29 +773,14 @@ impl Placement {
     }
 }
 
-/// The values of the frame matrix (lower triangle) for `transitions`.
-fn frame_values(
-    symbolic: &SymbolicCholesky,
-    degree: &[f64],
-    hinges: &[Hinge],
-    transitions: &[DMat3],
-    values: &mut Vec<f64>,
-) {
-    let pattern = symbolic.pattern();
-    values.clear();
-    values.resize(pattern.nnz(), 0.0);
-    for (t, d) in degree.iter().enumerate() {
-        for a in 0..3 {
-            values[pattern.diagonal_slot(3 * t + a)] += d;
-        }
-    }
-    for (hinge, r) in hinges.iter().zip(transitions) {
-        let m = r.to_cols_array_2d();
-        for (k, &s) in hinge.slots.iter().enumerate() {
-            // block (i, j) is −R_ij; its mirror (j, i) is −R_ijᵀ, the same stored value
-            values[s] -= m[k % 3][k / 3] * hinge.weight;
-        }
-    }
+/// Triangle `t`'s frame from the frame system's rows (`3 #F`): its columns are the world images
+/// of the local axes.
+fn frame_matrix(rows: &[[f64; 3]], t: usize) -> DMat3 {
+    DMat3::from_cols(
+        DVec3::from_array(rows[3 * t]),
+        DVec3::from_array(rows[3 * t + 1]),
+        DVec3::from_array(rows[3 * t + 2]),
+    )
 }
 
 /// A triangle's orthonormal frame `[a, b, n]` in the world: `a` along its first side, `n` its

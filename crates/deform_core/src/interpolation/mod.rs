@@ -23,7 +23,7 @@
 //!
 //! Per Poisson blend: `O(#F · K)` work for the gradients, the divergence and one
 //! back-substitution. A dihedral blend adds a few preconditioned conjugate-gradient iterations on
-//! a `3 #F` frame system (see [`FrameSolveReport`]).
+//! a `3 #F` frame system (see [`DihedralReport`]).
 
 use std::sync::Arc;
 
@@ -39,7 +39,7 @@ use crate::rotation::fit_rotation;
 pub mod dihedral;
 
 use dihedral::{DihedralModel, DihedralWorkspace};
-pub use dihedral::{FrameSolveReport, FrameSolverParams};
+pub use dihedral::{DihedralParams, DihedralReport};
 
 /// How poses are blended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -147,7 +147,7 @@ pub struct PoseInterpolator {
     /// `#F × K` stretches.
     stretches: Vec<DMat3>,
     dihedral: DihedralModel,
-    frame_solver: FrameSolverParams,
+    dihedral_params: DihedralParams,
 }
 
 /// Buffers for [`PoseInterpolator::blend`].
@@ -160,7 +160,7 @@ pub struct InterpolationWorkspace {
 
 impl InterpolationWorkspace {
     /// What the last dihedral blend's frame solve did (`None` before the first).
-    pub fn frame_solve_report(&self) -> Option<FrameSolveReport> {
+    pub fn dihedral_report(&self) -> Option<DihedralReport> {
         self.dihedral.report
     }
 }
@@ -248,7 +248,7 @@ impl PoseInterpolator {
             DihedralModel::new(&mesh, &poses64, reference).map_err(InterpolationError::Linalg)?;
         Ok(Self {
             dihedral,
-            frame_solver: FrameSolverParams::default(),
+            dihedral_params: DihedralParams::default(),
             anchors,
             triangles: triangles.to_vec(),
             poses: poses64,
@@ -261,8 +261,8 @@ impl PoseInterpolator {
     }
 
     /// Sets how the dihedral method's frame system is solved.
-    pub fn set_frame_solver(&mut self, params: FrameSolverParams) {
-        self.frame_solver = params;
+    pub fn set_dihedral_params(&mut self, params: DihedralParams) {
+        self.dihedral_params = params;
     }
 
     /// Bytes held by the precomputed factorizations (Poisson, dihedral frames and positions).
@@ -376,7 +376,7 @@ impl PoseInterpolator {
                     .blend(
                         weights,
                         orthonormalize,
-                        &self.frame_solver,
+                        &self.dihedral_params,
                         &mut ws.scratch,
                         &mut ws.dihedral,
                     )
