@@ -1,7 +1,7 @@
 //! `deform interpolate`.
 
 use deform_core::glam::Vec3;
-use deform_core::interpolation::{InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
 use deform_core::io;
 
 use crate::{InterpolateArgs, MethodArg, input};
@@ -52,12 +52,21 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         }
         poses.push(data.positions);
     }
-    let interp =
+    let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
     let method = match args.method {
         MethodArg::Linear => InterpolationMethod::Linear,
         MethodArg::Poisson => InterpolationMethod::Poisson,
+        MethodArg::Dihedral => InterpolationMethod::Dihedral {
+            orthonormalize: !args.no_orthonormalize,
+        },
     };
+    // one-off blends: solve the frames to convergence rather than to a frame's budget
+    interp.set_dihedral_params(DihedralParams {
+        refinement_iterations: args.refine,
+        tolerance: 1e-9,
+        max_iterations: 10_000,
+    });
     let mut ws = interp.workspace();
     let mut blends = Vec::with_capacity(samples.len());
     for (k, weights) in samples.iter().enumerate() {
@@ -65,6 +74,12 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         interp
             .blend(method, weights, &mut out, &mut ws)
             .map_err(|e| format!("blend {k}: {e}"))?;
+        if let Some(report) = ws.dihedral_report().filter(|r| !r.converged) {
+            eprintln!(
+                "warning: blend {k}: the frame solve stopped at residual {:.2e} after {} iterations",
+                report.residual, report.iterations
+            );
+        }
         blends.push(out);
     }
     if args.bake.is_none() {

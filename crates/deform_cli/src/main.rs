@@ -219,6 +219,9 @@ pub enum MethodArg {
     /// Poisson shape interpolation (Xu et al. 2005): rotations and stretches of the triangles
     /// blended, positions from one Poisson solve.
     Poisson,
+    /// Dihedral angles and edge lengths (Winkler et al. 2010) reconstructed linearly (Wang et
+    /// al. 2012): handles full turns.
+    Dihedral,
 }
 
 /// Arguments of `deform interpolate`.
@@ -236,6 +239,12 @@ pub struct InterpolateArgs {
     /// The pose the gradients are measured from (0-based).
     #[arg(long, default_value_t = 0)]
     pub reference: usize,
+    /// Dihedral method: use the solved frames as they are instead of their closest rotations.
+    #[arg(long)]
+    pub no_orthonormalize: bool,
+    /// Dihedral method: local/global refinements of the edge lengths after the linear solve.
+    #[arg(long, default_value_t = 0)]
+    pub refine: usize,
     /// Bake blends into morph targets instead: weight vectors separated by `;` (each as in
     /// --weights), written as the reference pose with one named morph target (position and
     /// normal deltas) per blend; -o must then be .glb or .gltf. Bevy's `MorphWeights` play them

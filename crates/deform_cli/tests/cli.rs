@@ -335,6 +335,53 @@ fn interpolate_blends_the_cylinder_poses_and_names_bad_weights() {
 }
 
 #[test]
+fn interpolate_with_the_dihedral_method_reproduces_a_selected_pose() {
+    let dir = shared().join("poses/cylinder-skinning");
+    let out = tmp("cylinder_dihedral.obj");
+    run_ok(&[
+        "interpolate".as_ref(),
+        "--pose".as_ref(),
+        dir.join("cylinder.obj").as_os_str(),
+        "--pose".as_ref(),
+        dir.join("cylinder-2.obj").as_os_str(),
+        "--weights".as_ref(),
+        "0,1".as_ref(),
+        "--method".as_ref(),
+        "dihedral".as_ref(),
+        "--refine".as_ref(),
+        "2".as_ref(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    let coords = |p: &std::path::Path| -> Vec<f64> {
+        obj_lines(p, "v ")
+            .iter()
+            .flat_map(|l| {
+                l.split_whitespace()
+                    .skip(1)
+                    .map(|x| x.parse::<f64>().unwrap())
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    let (got, pose) = (coords(&out), coords(&dir.join("cylinder-2.obj")));
+    assert_eq!(got.len(), pose.len());
+    let worst = got
+        .iter()
+        .zip(&pose)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    // relative to the bounding box's diagonal (the frame solve stops at its tolerance)
+    let axis = |k: usize| {
+        let v = pose.iter().skip(k).step_by(3);
+        v.clone().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
+            - v.fold(f64::INFINITY, |a, &b| a.min(b))
+    };
+    let diagonal = (axis(0).powi(2) + axis(1).powi(2) + axis(2).powi(2)).sqrt();
+    assert!(worst < 1e-4 * diagonal, "{worst} of {diagonal}");
+}
+
+#[test]
 fn transfer_writes_a_glb_with_one_morph_target_per_pose_or_objs() {
     let dir = shared().join("poses/horse-camel");
     let glb = tmp("horse_poses.glb");
