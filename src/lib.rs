@@ -50,5 +50,7 @@ pub mod prelude {
         DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformableDefaults,
         DeformerFailed, DeformerReady, DeformerState,
     };
-    pub use crate::pose_blend::{BlendMethod, PoseBlend, PoseBlendFailed, PoseBlendState, PoseSet};
+    pub use crate::pose_blend::{
+        BlendMethod, PoseBlend, PoseBlendFailed, PoseBlendState, PoseSet, PoseSource,
+    };
 }

@@ -195,7 +195,11 @@ impl Plugin for DeformPlugin {
                     .in_set(DeformSystems::Prepare),
                 sync_handles.in_set(DeformSystems::SyncHandles),
                 solve_deformers.in_set(DeformSystems::Solve),
-                (write_back, crate::pose_blend::apply_blends)
+                (
+                    write_back,
+                    crate::pose_blend::follow_morph_weights,
+                    crate::pose_blend::apply_blends,
+                )
                     .chain()
                     .in_set(DeformSystems::Writeback),
             ),

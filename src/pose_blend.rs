@@ -1,12 +1,18 @@
 //! [`PoseBlend`]: a mesh blended between K poses with weights, every frame the weights change,
-//! by linear or Poisson shape interpolation ([`deform_core::interpolation`]).
+//! by linear, Poisson or dihedral-angle shape interpolation ([`deform_core::interpolation`]).
+//! The poses come from a [`PoseSet`] asset or from the mesh's own morph targets (glTF), and the
+//! weights can follow the entity's `MorphWeights`, so a glTF morph animation plays through the
+//! nonlinear blend. [`PoseBlendState::bake`] samples blends back into morph targets, for playback
+//! at no CPU cost.
 
+use bevy::mesh::morph::{MAX_MORPH_WEIGHTS, MeshMorphWeights, MorphAttributes, MorphWeights};
 use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task};
 use deform_core::interpolation::{
-    InterpolationError, InterpolationMethod, InterpolationWorkspace, PoseInterpolator,
+    DihedralReport, InterpolationError, InterpolationMethod, InterpolationWorkspace,
+    PoseInterpolator,
 };
 use deform_core::weld::WeldedMesh;
 use thiserror::Error;
@@ -29,24 +35,112 @@ pub enum BlendMethod {
     /// positions from one prefactored solve. Handles turns up to about a half turn.
     #[default]
     Poisson,
+    /// Dihedral angles and edge lengths (Winkler et al. 2010), reconstructed linearly (Wang et
+    /// al. 2012) with orthonormalized frames: handles full turns; costs a few
+    /// conjugate-gradient iterations per change of weights. When they do not converge within
+    /// their budget the blend goes on from there in the next frames.
+    Dihedral,
 }
 
-/// Blends the entity's mesh between the poses of a [`PoseSet`] with `weights`, used as Bevy's
-/// `MorphWeights` are: what they leave (`1 − Σ w`) goes to the reference pose, and values outside
-/// [0, 1] extrapolate. The blend is recomputed when the weights, the method or the poses change,
-/// and written into the entity's own copy of the mesh, with smooth normals. Do not put it on a
-/// [`Deformable`](crate::components::Deformable) too.
+impl BlendMethod {
+    fn core(self) -> InterpolationMethod {
+        match self {
+            BlendMethod::Linear => InterpolationMethod::Linear,
+            BlendMethod::Poisson => InterpolationMethod::Poisson,
+            BlendMethod::Dihedral => InterpolationMethod::Dihedral {
+                orthonormalize: true,
+            },
+        }
+    }
+}
+
+/// Where a [`PoseBlend`]'s poses come from.
+#[derive(Debug, Clone, PartialEq, Reflect)]
+pub enum PoseSource {
+    /// A [`PoseSet`] asset: one weight per pose; [`PoseBlend::reference`] names the pose that
+    /// takes what the weights leave.
+    Set(Handle<PoseSet>),
+    /// The mesh's own morph targets (as a glTF file brings them): pose k is the mesh moved by
+    /// target k's position deltas, one weight per target, and the mesh itself is the reference,
+    /// exactly as Bevy's `MorphWeights` read. The entity's copy of the mesh has no morph targets,
+    /// so the GPU does not add them again.
+    MorphTargets,
+}
+
+impl From<Handle<PoseSet>> for PoseSource {
+    fn from(set: Handle<PoseSet>) -> Self {
+        PoseSource::Set(set)
+    }
+}
+
+/// Blends the entity's mesh between poses with `weights`, used as Bevy's `MorphWeights` are:
+/// what they leave (`1 − Σ w`) goes to the reference pose, and values outside [0, 1]
+/// extrapolate. The blend is recomputed when the weights, the method or the poses change, and
+/// written into the entity's own copy of the mesh, with smooth normals; the precomputation runs
+/// on the async compute pool. Do not put it on a [`Deformable`](crate::components::Deformable)
+/// too.
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_deform::prelude::*;
+/// # fn f(mut commands: Commands, scene_mesh: Entity, set: Handle<PoseSet>, mesh: Handle<Mesh>) {
+/// // poses from an asset, blended with the dihedral-angle method
+/// commands.spawn((
+///     Mesh3d(mesh),
+///     PoseBlend::new(set, vec![0.0, 0.5, 0.5]).with_method(BlendMethod::Dihedral),
+/// ));
+/// // a glTF mesh's own morph targets, following the MorphWeights its animation drives
+/// commands.entity(scene_mesh).insert(PoseBlend::from_morph_targets());
+/// # }
+/// ```
 #[derive(Component, Debug, Clone, PartialEq, Reflect)]
 #[reflect(Component)]
 pub struct PoseBlend {
     /// The poses.
-    pub poses: Handle<PoseSet>,
-    /// One weight per pose.
+    pub poses: PoseSource,
+    /// One weight per pose (per morph target for [`PoseSource::MorphTargets`]).
     pub weights: Vec<f32>,
     /// The method.
     pub method: BlendMethod,
-    /// The pose gradients are measured from; changing it rebuilds the precomputation.
+    /// For [`PoseSource::Set`]: the pose the others are measured from, which takes what the
+    /// weights leave; changing it rebuilds the precomputation.
     pub reference: usize,
+    /// Copy `weights` every frame from the entity's morph weights (its `MeshMorphWeights`, which
+    /// a glTF scene points at the node's animated `MorphWeights`, or a `MorphWeights` of its own).
+    pub follow_morph_weights: bool,
+}
+
+impl PoseBlend {
+    /// A Poisson blend of `poses` with `weights`, pose 0 the reference.
+    pub fn new(poses: impl Into<PoseSource>, weights: Vec<f32>) -> Self {
+        Self {
+            poses: poses.into(),
+            weights,
+            method: BlendMethod::default(),
+            reference: 0,
+            follow_morph_weights: false,
+        }
+    }
+
+    /// A Poisson blend of the mesh's own morph targets, following its morph weights.
+    pub fn from_morph_targets() -> Self {
+        Self {
+            follow_morph_weights: true,
+            ..Self::new(PoseSource::MorphTargets, Vec::new())
+        }
+    }
+
+    /// The same with another method.
+    pub fn with_method(mut self, method: BlendMethod) -> Self {
+        self.method = method;
+        self
+    }
+
+    /// The same with another reference pose.
+    pub fn with_reference(mut self, reference: usize) -> Self {
+        self.reference = reference;
+        self
+    }
 }
 
 /// Why a [`PoseBlend`] cannot blend.
@@ -68,6 +162,34 @@ pub enum PoseBlendError {
     /// The poses or weights were refused.
     #[error(transparent)]
     Interpolation(#[from] InterpolationError),
+    /// [`PoseSource::MorphTargets`] on a mesh without morph targets.
+    #[error("the mesh has no morph targets")]
+    NoMorphTargets,
+    /// The mesh's morph targets do not cover its vertices a whole number of times.
+    #[error("the mesh has {found} morph-target entries, not a multiple of its {vertices} vertices")]
+    MorphTargetLayout {
+        /// Entries found.
+        found: usize,
+        /// Vertex count.
+        vertices: usize,
+    },
+    /// The weight count does not match the poses (or morph targets).
+    #[error("{found} weights for {expected} poses")]
+    WeightCount {
+        /// What the poses need.
+        expected: usize,
+        /// What was given.
+        found: usize,
+    },
+    /// [`PoseBlendState::bake`] before the precomputation finished.
+    #[error("the blend is not ready yet")]
+    NotReady,
+    /// More samples than Bevy's morph targets can hold.
+    #[error("{count} samples: Bevy plays at most {MAX_MORPH_WEIGHTS} morph targets")]
+    TooManySamples {
+        /// Samples asked for.
+        count: usize,
+    },
 }
 
 /// Triggered on a [`PoseBlend`] entity whose poses cannot be used; its mesh is left as it was.
@@ -90,6 +212,99 @@ impl PoseBlendState {
     pub fn is_ready(&self) -> bool {
         matches!(self.phase, BlendPhase::Ready(_))
     }
+
+    /// What the last [`BlendMethod::Dihedral`] blend did (iterations, timings).
+    pub fn dihedral_report(&self) -> Option<DihedralReport> {
+        match &self.phase {
+            BlendPhase::Ready(r) => r.workspace.dihedral_report(),
+            _ => None,
+        }
+    }
+
+    /// Samples blends into morph targets: a copy of `mesh` (the [`PoseBlend`]'s mesh, as the
+    /// entity's `Mesh3d` now holds it) at the reference pose, with one morph target (position and
+    /// normal deltas) per weight vector in `samples`, named after its weights. Play it back with
+    /// Bevy's `MorphWeights` (and `MeshMorphWeights`) at no CPU cost: weight 1 on target k shows
+    /// sample k.
+    pub fn bake(
+        &self,
+        mesh: &Mesh,
+        method: BlendMethod,
+        samples: &[Vec<f32>],
+    ) -> Result<Mesh, PoseBlendError> {
+        let BlendPhase::Ready(ready) = &self.phase else {
+            return Err(PoseBlendError::NotReady);
+        };
+        if samples.len() > MAX_MORPH_WEIGHTS {
+            return Err(PoseBlendError::TooManySamples {
+                count: samples.len(),
+            });
+        }
+        let triangles = ready.welded.mesh().triangles();
+        let map = ready.welded.to_welded();
+        let mut ws = ready.interp.workspace();
+        let mut out = vec![Vec3::ZERO; ready.interp.vertex_count()];
+        let reference = ready.interp.reference();
+        let mut base_weights = vec![0.0; ready.interp.pose_count()];
+        base_weights[reference] = 1.0;
+        ready.interp.blend(
+            InterpolationMethod::Linear,
+            &base_weights,
+            &mut out,
+            &mut ws,
+        )?;
+        let base = out.clone();
+        let base_normals = deform_core::mesh::vertex_normals(&base, triangles);
+        let mut targets = Vec::with_capacity(samples.len() * map.len());
+        for weights in samples {
+            let w = ready.weights_for_poses(weights)?;
+            ready.interp.blend(method.core(), &w, &mut out, &mut ws)?;
+            let normals = deform_core::mesh::vertex_normals(&out, triangles);
+            targets.extend(map.iter().map(|&v| {
+                let v = v as usize;
+                MorphAttributes {
+                    position: out[v] - base[v],
+                    normal: normals[v] - base_normals[v],
+                    ..Default::default()
+                }
+            }));
+        }
+        let mut baked = copy_without_morph_targets(mesh).map_err(MeshConversionError::from)?;
+        let (positions, normals): (Vec<[f32; 3]>, Vec<[f32; 3]>) = map
+            .iter()
+            .map(|&v| {
+                (
+                    base[v as usize].to_array(),
+                    base_normals[v as usize].to_array(),
+                )
+            })
+            .unzip();
+        baked.insert_attribute(Mesh::ATTRIBUTE_POSITION, positions);
+        baked.insert_attribute(Mesh::ATTRIBUTE_NORMAL, normals);
+        baked.set_morph_targets(targets);
+        baked.set_morph_target_names(
+            samples
+                .iter()
+                .map(|w| {
+                    let w: Vec<String> = w.iter().map(|x| format!("{x}")).collect();
+                    format!("{method:?} {}", w.join(","))
+                })
+                .collect(),
+        );
+        Ok(baked)
+    }
+}
+
+/// `mesh`'s attributes and indices in a new mesh, without its morph targets.
+fn copy_without_morph_targets(mesh: &Mesh) -> Result<Mesh, bevy::mesh::MeshAccessError> {
+    let mut copy = Mesh::new(mesh.primitive_topology(), mesh.asset_usage);
+    for (attribute, values) in mesh.try_attributes()? {
+        copy.insert_attribute(*attribute, values.clone());
+    }
+    if let Some(indices) = mesh.try_indices_option()? {
+        copy.insert_indices(indices.clone());
+    }
+    Ok(copy)
 }
 
 #[derive(Default)]
@@ -103,10 +318,14 @@ enum BlendPhase {
 
 struct BlendReady {
     interp: PoseInterpolator,
+    /// Whether pose 0 is the mesh itself and the weights are the morph targets' (1..K).
+    morph_targets: bool,
+    /// The entity's morph weights, taken off it (so the GPU does not morph the blend again).
+    morph_weights: Option<MeshMorphWeights>,
     welded: WeldedMesh,
     /// The entity's private copy of the mesh.
     mesh: Handle<Mesh>,
-    poses: AssetId<PoseSet>,
+    poses: Option<AssetId<PoseSet>>,
     reference: usize,
     /// The weights and method of the blend now in the mesh.
     shown: Option<(Vec<f32>, BlendMethod)>,
@@ -114,44 +333,109 @@ struct BlendReady {
     out: Vec<Vec3>,
 }
 
+impl BlendReady {
+    /// The interpolator's weights (one per pose) for a [`PoseBlend`]'s `weights`.
+    fn weights_for_poses(&self, weights: &[f32]) -> Result<Vec<f64>, PoseBlendError> {
+        let expected = self.interp.pose_count() - self.morph_targets as usize;
+        if weights.len() != expected {
+            return Err(PoseBlendError::WeightCount {
+                expected,
+                found: weights.len(),
+            });
+        }
+        let base = self.morph_targets.then_some(0.0);
+        Ok(base
+            .into_iter()
+            .chain(weights.iter().map(|&w| w as f64))
+            .collect())
+    }
+}
+
+/// What [`prepare_blends`] reads and writes per entity.
+type BlendEntity<'a> = (
+    Entity,
+    &'a PoseBlend,
+    &'a mut Mesh3d,
+    Option<&'a mut PoseBlendState>,
+    Option<&'a MeshMorphWeights>,
+);
+
 /// Starts and collects the precomputation of every [`PoseBlend`].
 pub(crate) fn prepare_blends(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     sets: Res<Assets<PoseSet>>,
-    mut blends: Query<(Entity, &PoseBlend, &mut Mesh3d, Option<&mut PoseBlendState>)>,
+    mut blends: Query<BlendEntity>,
 ) {
-    for (entity, blend, mut mesh3d, state) in &mut blends {
+    for (entity, blend, mut mesh3d, state, morph_weights) in &mut blends {
         let Some(mut state) = state else {
             commands.entity(entity).insert(PoseBlendState::default());
             continue;
         };
-        if let BlendPhase::Ready(ready) = &state.phase
-            && (ready.poses != blend.poses.id() || ready.reference != blend.reference)
-        {
-            state.phase = BlendPhase::Waiting;
+        if let BlendPhase::Ready(ready) = &state.phase {
+            let set = match &blend.poses {
+                PoseSource::Set(h) => Some(h.id()),
+                PoseSource::MorphTargets => None,
+            };
+            if ready.poses != set || (set.is_some() && ready.reference != blend.reference) {
+                state.phase = BlendPhase::Waiting;
+            }
         }
         match &mut state.phase {
             BlendPhase::Waiting => {
-                let (Some(source), Some(set)) = (meshes.get(&mesh3d.0), sets.get(&blend.poses))
-                else {
+                let Some(source) = meshes.get(&mesh3d.0) else {
                     continue;
                 };
-                let source = source.clone();
-                let (positions, triangles) = match mesh_triangles(&source) {
+                let (positions, triangles) = match mesh_triangles(source) {
                     Ok(v) => v,
                     Err(e) => {
                         fail(&mut commands, entity, &mut state, e.into());
                         continue;
                     }
                 };
-                let poses = set.poses.clone();
-                let (poses_id, reference) = (blend.poses.id(), blend.reference);
+                let (poses, poses_id, reference, copy) = match &blend.poses {
+                    PoseSource::Set(handle) => {
+                        let Some(set) = sets.get(handle) else {
+                            continue;
+                        };
+                        let copy = source.clone();
+                        (set.poses.clone(), Some(handle.id()), blend.reference, copy)
+                    }
+                    PoseSource::MorphTargets => match morph_target_poses(source, &positions) {
+                        Ok(poses) => {
+                            let copy = copy_without_morph_targets(source)
+                                .map_err(|e| PoseBlendError::Mesh(e.into()));
+                            match copy {
+                                Ok(copy) => (poses, None, 0, copy),
+                                Err(e) => {
+                                    fail(&mut commands, entity, &mut state, e);
+                                    continue;
+                                }
+                            }
+                        }
+                        Err(e) => {
+                            fail(&mut commands, entity, &mut state, e);
+                            continue;
+                        }
+                    },
+                };
+                let morph_targets = poses_id.is_none();
+                let taken = if morph_targets {
+                    commands.entity(entity).remove::<MeshMorphWeights>();
+                    morph_weights.cloned()
+                } else {
+                    None
+                };
                 // the entity's own copy of the mesh, once
-                let copy = meshes.add(source);
+                let copy = meshes.add(copy);
                 mesh3d.0 = copy.clone();
                 state.phase = BlendPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
-                    build(positions, triangles, poses, reference, copy, poses_id)
+                    build(positions, triangles, poses, reference, copy).map(|mut ready| {
+                        ready.poses = poses_id;
+                        ready.morph_targets = morph_targets;
+                        ready.morph_weights = taken;
+                        ready
+                    })
                 }));
             }
             BlendPhase::Building(task) => {
@@ -168,13 +452,37 @@ pub(crate) fn prepare_blends(
     }
 }
 
+/// The mesh and, for each of its morph targets, the mesh moved by the target's position deltas.
+fn morph_target_poses(mesh: &Mesh, positions: &[Vec3]) -> Result<Vec<Vec<Vec3>>, PoseBlendError> {
+    let targets = match mesh.try_morph_targets() {
+        Ok(t) if !t.is_empty() => t,
+        _ => return Err(PoseBlendError::NoMorphTargets),
+    };
+    let n = positions.len();
+    if n == 0 || targets.len() % n != 0 {
+        return Err(PoseBlendError::MorphTargetLayout {
+            found: targets.len(),
+            vertices: n,
+        });
+    }
+    // target-major, as bevy_gltf lays them out: entry k·V + v
+    Ok(std::iter::once(positions.to_vec())
+        .chain(targets.chunks(n).map(|target| {
+            positions
+                .iter()
+                .zip(target)
+                .map(|(p, t)| *p + t.position)
+                .collect()
+        }))
+        .collect())
+}
+
 fn build(
     positions: Vec<Vec3>,
     triangles: Vec<[u32; 3]>,
     poses: Vec<Vec<Vec3>>,
     reference: usize,
     mesh: Handle<Mesh>,
-    poses_id: AssetId<PoseSet>,
 ) -> Result<Box<BlendReady>, PoseBlendError> {
     let welded = WeldedMesh::with_default_tolerance(&positions, &triangles)
         .map_err(|e| PoseBlendError::Mesh(e.into()))?;
@@ -196,9 +504,11 @@ fn build(
     let workspace = interp.workspace();
     Ok(Box::new(BlendReady {
         interp,
+        morph_targets: false,
+        morph_weights: None,
         welded,
         mesh,
-        poses: poses_id,
+        poses: None,
         reference,
         shown: None,
         workspace,
@@ -215,6 +525,31 @@ fn fail(
     warn!("pose blend {entity} cannot blend: {error}");
     commands.trigger(PoseBlendFailed { entity, error });
     state.phase = BlendPhase::Failed;
+}
+
+/// Copies morph weights into the [`PoseBlend`]s that follow them.
+pub(crate) fn follow_morph_weights(
+    mut blends: Query<(&mut PoseBlend, &PoseBlendState, Option<&MorphWeights>)>,
+    weights: Query<&MorphWeights>,
+) {
+    for (mut blend, state, own) in &mut blends {
+        if !blend.follow_morph_weights {
+            continue;
+        }
+        let from_mesh = match &state.phase {
+            BlendPhase::Ready(ready) => match &ready.morph_weights {
+                Some(MeshMorphWeights::Reference(e)) => weights.get(*e).ok().map(|w| w.weights()),
+                Some(MeshMorphWeights::Value { weights }) => Some(weights.as_slice()),
+                None => None,
+            },
+            _ => None,
+        };
+        if let Some(w) = from_mesh.or(own.map(MorphWeights::weights))
+            && blend.weights != w
+        {
+            blend.weights = w.to_vec();
+        }
+    }
 }
 
 /// Blends and writes every [`PoseBlend`] whose weights or method changed.
@@ -234,21 +569,30 @@ pub(crate) fn apply_blends(
             continue;
         }
         let wanted = (blend.weights.clone(), blend.method);
-        let weights: Vec<f64> = blend.weights.iter().map(|&w| w as f64).collect();
-        let method = match blend.method {
-            BlendMethod::Linear => InterpolationMethod::Linear,
-            BlendMethod::Poisson => InterpolationMethod::Poisson,
-        };
-        if let Err(e) = ready
-            .interp
-            .blend(method, &weights, &mut ready.out, &mut ready.workspace)
-        {
+        let result = ready.weights_for_poses(&blend.weights).and_then(|weights| {
+            ready
+                .interp
+                .blend(
+                    blend.method.core(),
+                    &weights,
+                    &mut ready.out,
+                    &mut ready.workspace,
+                )
+                .map_err(PoseBlendError::from)
+        });
+        if let Err(e) = result {
             // the previous blend stays in the mesh; the same weights are not retried
             warn!("pose blend {entity}: {e}");
             ready.shown = Some(wanted);
             continue;
         }
-        ready.shown = Some(wanted);
+        // a dihedral frame solve that ran out of iterations goes on from here next frame
+        let unfinished = blend.method == BlendMethod::Dihedral
+            && ready
+                .workspace
+                .dihedral_report()
+                .is_some_and(|r| !r.converged);
+        ready.shown = (!unfinished).then_some(wanted);
         let Some(mut mesh) = meshes.get_mut(&ready.mesh) else {
             continue;
         };

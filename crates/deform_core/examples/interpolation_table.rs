@@ -5,7 +5,7 @@
 //! `cargo run --release -p deform_core --example interpolation_table -- A.obj B.obj [A.obj B.obj ...]`
 
 use deform_core::glam::Vec3;
-use deform_core::interpolation::{InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
 
 fn dihedrals(p: &[Vec3], mesh: &deform_core::TriMesh) -> Vec<f32> {
     let n = deform_core::mesh::triangle_normals(p, mesh.triangles());
@@ -36,15 +36,51 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let ma = deform_core::io::read_mesh(a)?;
         let mb = deform_core::io::read_mesh(b)?;
         let poses = vec![ma.positions().to_vec(), mb.positions().to_vec()];
-        let interp = PoseInterpolator::new(&poses, ma.triangles(), 0)?;
+        let mut interp = PoseInterpolator::new(&poses, ma.triangles(), 0)?;
+        // one-off blends: frames solved to convergence
+        interp.set_dihedral_params(DihedralParams {
+            tolerance: 1e-9,
+            max_iterations: 10_000,
+            ..DihedralParams::default()
+        });
         let edges = ma.edges();
         let (la, lb) = (lengths(&poses[0], &edges), lengths(&poses[1], &edges));
         let (da, db) = (dihedrals(&poses[0], &ma), dihedrals(&poses[1], &ma));
         let mut out = vec![Vec3::ZERO; ma.vertex_count()];
         let mut ws = interp.workspace();
-        for method in [InterpolationMethod::Linear, InterpolationMethod::Poisson] {
+        let methods = [
+            ("linear", InterpolationMethod::Linear),
+            ("Poisson", InterpolationMethod::Poisson),
+            (
+                "dihedral",
+                InterpolationMethod::Dihedral {
+                    orthonormalize: true,
+                },
+            ),
+            (
+                "dihedral, frames not orthonormalized",
+                InterpolationMethod::Dihedral {
+                    orthonormalize: false,
+                },
+            ),
+        ];
+        for (label, method) in methods {
             let start = std::time::Instant::now();
             interp.blend(method, &[0.5, 0.5], &mut out, &mut ws)?;
+            if let Ok(dir) = std::env::var("DEFORM_TABLE_OBJ") {
+                let file = format!(
+                    "{}_{}.obj",
+                    std::path::Path::new(b)
+                        .file_stem()
+                        .unwrap()
+                        .to_string_lossy(),
+                    label.split(',').next().unwrap()
+                );
+                let suffix = if label.contains("not") { "_raw" } else { "" };
+                let path =
+                    std::path::Path::new(&dir).join(file.replace(".obj", &format!("{suffix}.obj")));
+                deform_core::io::write_mesh(&path, &out, ma.triangles())?;
+            }
             let ms = start.elapsed().as_secs_f64() * 1e3;
             let l = lengths(&out, &edges);
             let edge_err = l
@@ -67,7 +103,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .unwrap_or_default()
             };
             println!(
-                "| {} – {} ({} V) | {method:?} | {:.2} % | {dih_err:.2}° | {ms:.1} ms |",
+                "| {} – {} ({} V) | {label} | {:.2} % | {dih_err:.2}° | {ms:.1} ms |",
                 name(a),
                 name(b),
                 ma.vertex_count(),

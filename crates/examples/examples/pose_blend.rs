@@ -80,12 +80,7 @@ fn setup(
             Mesh3d(mesh.clone()),
             MeshMaterial3d(materials.add(color)),
             Transform::from_xyz(x, 0.0, 0.0),
-            PoseBlend {
-                poses: set.clone(),
-                weights: vec![0.0; 3],
-                method,
-                reference: 0,
-            },
+            PoseBlend::new(set.clone(), vec![0.0; 3]).with_method(method),
         ));
     }
 }
