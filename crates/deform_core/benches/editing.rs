@@ -64,6 +64,10 @@ fn bench(c: &mut Criterion) {
             b.iter(|| black_box(PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap()))
         });
         let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+        println!(
+            "    {name}: the interpolator's factors hold {:.1} MiB",
+            interp.factor_bytes() as f64 / (1 << 20) as f64
+        );
         let mut iws = interp.workspace();
         g.bench_function(format!("poisson blend/{name}"), |b| {
             b.iter(|| {
@@ -88,6 +92,7 @@ fn bench(c: &mut Criterion) {
             };
             let mut step = 0usize;
             let mut reports = Vec::new();
+            let mut iws = interp.workspace();
             g.bench_function(format!("dihedral blend, animated{label}/{name}"), |b| {
                 b.iter(|| {
                     step += 1;
@@ -102,6 +107,7 @@ fn bench(c: &mut Criterion) {
             // and the worst case: jumping between two weight vectors far apart
             let mut flip = false;
             let mut reports = Vec::new();
+            let mut iws = interp.workspace();
             g.bench_function(format!("dihedral blend, jumping{label}/{name}"), |b| {
                 b.iter(|| {
                     flip = !flip;
@@ -144,6 +150,9 @@ fn bench(c: &mut Criterion) {
 
 /// Where the dihedral blends' time went.
 fn print_reports(reports: &[deform_core::interpolation::DihedralReport]) {
+    if reports.is_empty() {
+        return;
+    }
     let n = reports.len().max(1) as f64;
     let mean = |f: &dyn Fn(&deform_core::interpolation::DihedralReport) -> f64| {
         reports.iter().map(f).sum::<f64>() / n

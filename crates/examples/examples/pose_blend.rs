@@ -1,6 +1,7 @@
-//! Shape interpolation in Bevy: one bar, three poses (rest, bent a quarter turn, twisted half a
+//! Shape interpolation in Bevy: one bar, three poses (rest, bent a quarter turn, twisted a full
 //! turn), blended with a slider per pose (from −0.5 to 1.5, so past the poses: extrapolation).
-//! Left: linear blending, what morph targets do; right: Poisson shape interpolation.
+//! Left to right: linear blending (what morph targets do), Poisson shape interpolation and the
+//! dihedral-angle method; each bar's method can be switched in the panel.
 //!
 //! `cargo run --release --example pose_blend`
 
@@ -40,7 +41,7 @@ fn setup(
     mut sets: ResMut<Assets<PoseSet>>,
     mut materials: ResMut<Assets<StandardMaterial>>,
 ) {
-    spawn_camera_and_light(&mut commands, Vec3::new(0.0, 0.6, 6.0));
+    spawn_camera_and_light(&mut commands, Vec3::new(0.0, 0.6, 7.5));
     // a square-ish bar (8 sides) so that twisting shows
     let mesh = Cylinder::new(0.3, 2.4)
         .mesh()
@@ -63,18 +64,19 @@ fn setup(
             center + Vec3::new(-r * angle.cos(), r * angle.sin(), p.z)
         })
         .collect();
-    // twisted: half a turn about the axis at the top
+    // twisted: a full turn about the axis at the top
     let twisted: Vec<Vec3> = rest
         .iter()
-        .map(|p| Quat::from_rotation_y(std::f32::consts::PI * (p.y + 1.2) / 2.4) * *p)
+        .map(|p| Quat::from_rotation_y(std::f32::consts::TAU * (p.y + 1.2) / 2.4) * *p)
         .collect();
     let set = sets.add(PoseSet {
         poses: vec![rest, bent, twisted],
     });
     let mesh = meshes.add(mesh);
     for (x, method, color) in [
-        (-1.6, BlendMethod::Linear, Color::srgb(0.85, 0.45, 0.4)),
-        (1.6, BlendMethod::Poisson, Color::srgb(0.4, 0.7, 0.9)),
+        (-2.2, BlendMethod::Linear, Color::srgb(0.85, 0.45, 0.4)),
+        (0.0, BlendMethod::Poisson, Color::srgb(0.4, 0.7, 0.9)),
+        (2.2, BlendMethod::Dihedral, Color::srgb(0.5, 0.8, 0.45)),
     ] {
         commands.spawn((
             Mesh3d(mesh.clone()),
@@ -108,13 +110,13 @@ fn apply_weights(weights: Res<Weights>, mut blends: Query<&mut PoseBlend>) {
 fn panel(
     mut contexts: EguiContexts,
     mut weights: ResMut<Weights>,
-    mut blends: Query<&mut PoseBlend>,
+    mut blends: Query<(&Transform, &mut PoseBlend, &PoseBlendState)>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
     egui::Window::new("pose blend")
         .default_pos([8.0, 8.0])
         .show(ctx, |ui| {
-            ui.label("left: linear (morph targets) · right: Poisson");
+            ui.label("bars left to right (linear is what morph targets do):");
             let w = weights.bypass_change_detection();
             let mut changed = false;
             for (name, value) in ["bend", "twist"].iter().zip(w.values.iter_mut()) {
@@ -126,15 +128,33 @@ fn panel(
                 w.scripted = false;
                 weights.set_changed();
             }
-            if ui.button("toggle: left linear or Poisson").clicked() {
-                let all_poisson = blends.iter().all(|b| b.method == BlendMethod::Poisson);
-                for (k, mut b) in blends.iter_mut().enumerate() {
-                    b.method = if all_poisson && k == 0 {
-                        BlendMethod::Linear
-                    } else {
-                        BlendMethod::Poisson
-                    };
-                }
+            let mut bars: Vec<(f32, Mut<PoseBlend>, &PoseBlendState)> = blends
+                .iter_mut()
+                .map(|(t, b, s)| (t.translation.x, b, s))
+                .collect();
+            bars.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for (k, (_, blend, state)) in bars.iter_mut().enumerate() {
+                ui.horizontal(|ui| {
+                    ui.label(["left", "middle", "right"].get(k).copied().unwrap_or("bar"));
+                    for (label, method) in [
+                        ("linear", BlendMethod::Linear),
+                        ("Poisson", BlendMethod::Poisson),
+                        ("dihedral", BlendMethod::Dihedral),
+                    ] {
+                        if ui.radio(blend.method == method, label).clicked() {
+                            blend.method = method;
+                        }
+                    }
+                    if let Some(r) = state
+                        .dihedral_report()
+                        .filter(|_| blend.method == BlendMethod::Dihedral)
+                    {
+                        let ms = (r.setup + r.frame_solve + r.positions + r.placement)
+                            .as_secs_f64()
+                            * 1e3;
+                        ui.label(format!("{ms:.1} ms, {} CG iterations", r.iterations));
+                    }
+                });
             }
         });
     Ok(())

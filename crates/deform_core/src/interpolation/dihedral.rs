@@ -18,7 +18,8 @@
 //!    `G_iᵀ R_ij G_j ≈ I`, so the matrix in the rotated unknowns `G_t X_t` is nearly the scalar
 //!    hinge-graph Laplacian (times the 3 × 3 identity), which never changes and is factorized once.
 //!    A preconditioner application is a rotation per triangle and one scalar back-substitution with
-//!    nine right-hand sides;
+//!    nine right-hand sides. A solve that has not converged after a few iterations restarts in the
+//!    gauge of its current frames (so a cold start far from the answer catches up quickly);
 //! 4. optionally replaces each frame by its closest rotation (without it, frames shrink where
 //!    the blended transitions disagree);
 //! 5. solves the positions from the frames and the local edge vectors: a graph Laplacian that
@@ -66,6 +67,10 @@ impl Default for DihedralParams {
         }
     }
 }
+
+/// Conjugate-gradient iterations after which the frame solve, not converged, restarts with its
+/// preconditioner in the gauge of its current frames (then after twice as many, and so on).
+const REGAUGE_AFTER: usize = 10;
 
 /// What the last dihedral blend did and where its time went.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -171,11 +176,57 @@ pub(crate) struct DihedralWorkspace {
     logs: Vec<DVec3>,
     rhs: Vec<DVec3>,
     position_scratch: Vec<DVec3>,
+    /// The blend before the last one: its frames (`3 #F` rows) and the last two weight vectors.
+    previous_frames: Vec<[f64; 3]>,
+    history: WeightHistory,
     /// The preconditioner's gauge: the last blend's frames as rotations (#F).
     gauge: Vec<DMat3>,
     gauge_rhs: Vec<[f64; 9]>,
     gauge_scratch: Vec<[f64; 9]>,
     pub(crate) report: Option<DihedralReport>,
+}
+
+/// The last two weight vectors a workspace blended.
+#[derive(Debug, Clone, Default)]
+struct WeightHistory {
+    last: Vec<f64>,
+    before: Vec<f64>,
+    count: usize,
+}
+
+impl WeightHistory {
+    /// When the last two blends and `weights` lie (nearly) on a line, how far `weights` goes
+    /// past the last blend, in units of the last step.
+    fn step_towards(&self, weights: &[f64]) -> Option<f64> {
+        if self.count < 2 || self.last.len() != weights.len() {
+            return None;
+        }
+        let (mut now, mut prev, mut cross) = (0.0, 0.0, 0.0);
+        for ((w, l), b) in weights.iter().zip(&self.last).zip(&self.before) {
+            let (d, e) = (w - l, l - b);
+            now += d * d;
+            prev += e * e;
+            cross += d * e;
+        }
+        if prev == 0.0 {
+            return None;
+        }
+        if now == 0.0 {
+            return Some(0.0);
+        }
+        (cross > 0.9 * (now * prev).sqrt()).then(|| (now / prev).sqrt().min(2.0))
+    }
+
+    fn push(&mut self, weights: &[f64]) {
+        std::mem::swap(&mut self.last, &mut self.before);
+        self.last.clear();
+        self.last.extend_from_slice(weights);
+        self.count += 1;
+    }
+
+    fn clear(&mut self) {
+        self.count = 0;
+    }
 }
 
 impl DihedralModel {
@@ -405,10 +456,27 @@ impl DihedralModel {
         if ws.frames.len() != rows {
             ws.frames.clone_from(&self.reference_frames);
             ws.gauge = (0..f_count).map(|t| frame_matrix(&ws.frames, t)).collect();
+            ws.history.clear();
         }
         ws.gauge_rhs.resize(f_count, [0.0; 9]);
         ws.gauge_scratch.resize(f_count, [0.0; 9]);
+        // when the weights keep moving the same way (an animation), start from the frames
+        // extrapolated along the last step
+        let step = ws.history.step_towards(weights);
+        ws.previous_frames.resize(rows, [0.0; 3]);
+        if let Some(s) = step {
+            for (x, p) in ws.frames.iter_mut().zip(&mut ws.previous_frames) {
+                let last = *x;
+                for c in 0..3 {
+                    x[c] += s * (last[c] - p[c]);
+                }
+                *p = last;
+            }
+        } else {
+            ws.previous_frames.copy_from_slice(&ws.frames);
+        }
         let mut report = self.solve_frames(params, ws)?;
+        ws.history.push(weights);
 
         // 4. frames as matrices, orthonormalized or not
         ws.world_frames.resize(f_count, DMat3::IDENTITY);
@@ -487,19 +555,33 @@ impl DihedralModel {
         for (&r, v) in self.frame_held.iter().zip(&self.frame_held_values) {
             ws.frames[r as usize] = *v;
         }
-        // r = −M x on the free rows
-        self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
-        for r in ws.residual.iter_mut() {
-            *r = r.map(|v| -v);
-        }
-        self.clear_held(&mut ws.residual);
-        let mut rr = dot(&ws.residual, &ws.residual);
         let mut iterations = 0;
-        if rr > threshold {
+        let mut cycle = REGAUGE_AFTER;
+        let mut rr;
+        loop {
+            // r = −M x on the free rows
+            self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
+            for r in ws.residual.iter_mut() {
+                *r = r.map(|v| -v);
+            }
+            self.clear_held(&mut ws.residual);
+            rr = dot(&ws.residual, &ws.residual);
+            if rr <= threshold || iterations >= params.max_iterations {
+                break;
+            }
+            if iterations > 0 {
+                // the frames have moved away from the gauge: restart in theirs
+                for (t, g) in ws.gauge.iter_mut().enumerate() {
+                    *g = fit_rotation(frame_matrix(&ws.frames, t)).0;
+                }
+            }
             self.precondition(ws);
             ws.direction.copy_from_slice(&ws.preconditioned);
             let mut rz = dot(&ws.residual, &ws.preconditioned);
-            while iterations < params.max_iterations && rr > threshold {
+            // cycles double, so that a long solve ends as plain conjugate gradients
+            let cycle_end = (iterations + cycle).min(params.max_iterations);
+            cycle *= 2;
+            while iterations < cycle_end && rr > threshold {
                 iterations += 1;
                 self.frame_product(&ws.direction, &ws.transitions, &mut ws.product);
                 self.clear_held(&mut ws.product);
@@ -520,6 +602,9 @@ impl DihedralModel {
                         d[c] = z[c] + beta * d[c];
                     }
                 }
+            }
+            if rr <= threshold {
+                break;
             }
         }
         Ok(DihedralReport {
