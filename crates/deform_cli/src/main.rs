@@ -265,9 +265,19 @@ pub struct TransferArgs {
     /// A pose of the source (same vertices and triangles as --source-ref); give it once per pose.
     #[arg(long = "source-pose", required = true)]
     pub source_poses: Vec<PathBuf>,
-    /// The target at rest, with the source's triangles (same count and order).
+    /// The target at rest: with the source's triangles (same count and order), or any mesh when
+    /// --markers or --correspondence is given.
     #[arg(long)]
     pub target_ref: PathBuf,
+    /// Marker pairs for a target with other connectivity: one `source_index target_index` per line
+    /// (0-based; spaces, a comma or a colon between; `#` comments; an optional first line with the
+    /// count, as in Sumner's .cons files).
+    #[arg(long)]
+    pub markers: Option<PathBuf>,
+    /// A saved triangle correspondence: read if the file exists, otherwise computed from
+    /// --markers and written there.
+    #[arg(long)]
+    pub correspondence: Option<PathBuf>,
     /// Write one OBJ per pose into this folder, named after the pose files.
     #[arg(long)]
     pub out_dir: Option<PathBuf>,

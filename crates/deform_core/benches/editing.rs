@@ -1,7 +1,7 @@
 //! The gradient-domain tools: deformation transfer (factorization once per target against one
-//! pose), Poisson shape interpolation and boundary-based deformation (one blend or deformation
-//! against its precomputation), on the horse (16,858 triangles) and a generated bar of 31k
-//! triangles, one thread.
+//! pose), Poisson and dihedral shape interpolation (one blend against the precomputation; the
+//! dihedral one as an animation plays it and jumping) and boundary-based deformation, on the horse
+//! (16,843 triangles) and a generated bar of about 20k vertices (40k triangles), one thread.
 //!
 //! `cargo bench -p deform_core --bench editing`
 
@@ -30,9 +30,9 @@ fn twisted(mesh: &TriMesh, angle: f32) -> Vec<Vec3> {
 }
 
 fn meshes() -> Vec<(&'static str, TriMesh, Vec<Vec3>)> {
-    let bar = deform_core::shapes::box_bar_with_vertices(15_600);
+    let bar = deform_core::shapes::box_bar_with_vertices(20_000);
     let pose = twisted(&bar, 1.5);
-    let mut v = vec![("bar31k", bar, pose)];
+    let mut v = vec![("bar20k", bar, pose)];
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../../shared/data/poses/horse-camel");
     if let (Ok(r), Ok(p)) = (

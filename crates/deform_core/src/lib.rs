@@ -27,6 +27,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod arap;
+pub mod correspondence;
 pub mod deformation_gradient;
 pub mod geodesic;
 pub mod gradient;

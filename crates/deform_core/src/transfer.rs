@@ -1,10 +1,12 @@
-//! Deformation transfer (Sumner & Popović 2004) between meshes with the same connectivity:
-//! triangle `i` of the source corresponds to triangle `i` of the target.
+//! Deformation transfer (Sumner & Popović 2004): between meshes with the same connectivity
+//! (triangle `i` of the source corresponds to triangle `i` of the target, [`DeformationTransfer::new`])
+//! or through a [`Correspondence`] of triangle pairs computed from markers
+//! ([`DeformationTransfer::with_correspondence`]).
 //!
 //! Each source pose gives every triangle a deformation gradient `Q_t` from the source reference
 //! (with the paper's fourth vertex, see [`crate::deformation_gradient`]). The target's vertices
 //! — and one fourth vertex per triangle, also unknown as in the paper — are found by least squares,
-//! `min Σ_t ‖T_t(x) − Q_t‖²_F`, where `T_t(x) = [x₂−x₁, x₃−x₁, x₄−x₁] V_t⁻¹` is the target
+//! `min Σ_(s,t) ‖T_t(x) − Q_s‖²_F` over the corresponding pairs, where `T_t(x) = [x₂−x₁, x₃−x₁, x₄−x₁] V_t⁻¹` is the target
 //! triangle's own gradient. The normal equations `AᵀA x = Aᵀ q` share one matrix for x, y and z,
 //! factorized once per target (one vertex per connected component is held to fix the
 //! translation); each pose then costs `O(#F)` for the right-hand side and one back-substitution.
@@ -14,6 +16,7 @@ use glam::{DMat3, DVec3, Vec3};
 use std::sync::Arc;
 use thiserror::Error;
 
+use crate::correspondence::{Correspondence, CorrespondenceError};
 use crate::deformation_gradient::{
     deformation_gradients, first_degenerate_triangle, triangle_frame,
 };
@@ -66,6 +69,9 @@ pub enum TransferError {
         /// The buffer's length.
         found: usize,
     },
+    /// The correspondence does not fit the meshes.
+    #[error(transparent)]
+    Correspondence(#[from] CorrespondenceError),
     /// The factorization failed.
     #[error(transparent)]
     Linalg(#[from] LinalgError),
@@ -78,8 +84,11 @@ pub enum TransferError {
 pub struct DeformationTransfer {
     source_ref: Vec<DVec3>,
     target_ref: Vec<DVec3>,
+    source_triangles: Vec<[u32; 3]>,
     triangles: Vec<[u32; 3]>,
-    /// Per triangle, `G_t = D V_t⁻¹` (4 × 3, as 4 rows): `T_t(x) = X_t G_t`.
+    /// `[source triangle, target triangle]` pairs.
+    pairs: Vec<[u32; 2]>,
+    /// Per target triangle, `G_t = D V_t⁻¹` (4 × 3, as 4 rows): `T_t(x) = X_t G_t`.
     g: Vec<[DVec3; 4]>,
     system: HeldSystem,
     anchors: Vec<DVec3>,
@@ -101,6 +110,18 @@ impl DeformationTransfer {
         if let Some(t) = (0..st.len().max(tt.len())).find(|&t| st.get(t) != tt.get(t)) {
             return Err(TransferError::ConnectivityMismatch { triangle: t });
         }
+        Self::with_correspondence(source_ref, target_ref, &Correspondence::identity(tt.len()))
+    }
+
+    /// Checks the meshes against `correspondence` (which must cover every target triangle) and
+    /// factorizes the target's system.
+    pub fn with_correspondence(
+        source_ref: &TriMesh,
+        target_ref: &TriMesh,
+        correspondence: &Correspondence,
+    ) -> Result<Self, TransferError> {
+        let (st, tt) = (source_ref.triangles(), target_ref.triangles());
+        correspondence.check(st.len(), tt.len())?;
         let source = source_ref.positions_f64();
         let target = target_ref.positions_f64();
         if let Some(t) = first_degenerate_triangle(&source, st) {
@@ -139,7 +160,8 @@ impl DeformationTransfer {
             }),
         ));
         let mut values = vec![0.0; pattern.nnz()];
-        for (t, gt) in g.iter().enumerate() {
+        for &[_, t] in &correspondence.pairs {
+            let (t, gt) = (t as usize, &g[t as usize]);
             let u = unknowns(t);
             for a in 0..4 {
                 for b in 0..=a {
@@ -170,7 +192,9 @@ impl DeformationTransfer {
         Ok(Self {
             source_ref: source,
             target_ref: target,
+            source_triangles: st.to_vec(),
             triangles: tt.to_vec(),
+            pairs: correspondence.pairs.clone(),
             g,
             system,
             anchors,
@@ -182,7 +206,7 @@ impl DeformationTransfer {
         self.target_ref.len()
     }
 
-    /// The shared triangles.
+    /// The target's triangles.
     pub fn triangles(&self) -> &[[u32; 3]] {
         &self.triangles
     }
@@ -232,7 +256,7 @@ impl DeformationTransfer {
         deformation_gradients(
             &self.source_ref,
             deformed,
-            &self.triangles,
+            &self.source_triangles,
             &mut ws.gradients,
         )
         .map_err(|t| TransferError::DegenerateTriangle {
@@ -243,7 +267,8 @@ impl DeformationTransfer {
         ws.rhs.resize(n + f, DVec3::ZERO);
         ws.scratch.resize(n + f, DVec3::ZERO);
         // Aᵀq: for unknown a of triangle t, Σ_rows G_t[a] · Q_t[r, :] per coordinate r
-        for (t, (gt, q)) in self.g.iter().zip(&ws.gradients).enumerate() {
+        for &[s, t] in &self.pairs {
+            let (t, gt, q) = (t as usize, &self.g[t as usize], &ws.gradients[s as usize]);
             let tri = self.triangles[t];
             let u = [tri[0] as usize, tri[1] as usize, tri[2] as usize, n + t];
             let qt = q.transpose(); // columns of qt are the rows of Q
@@ -270,6 +295,39 @@ impl DeformationTransfer {
             *o = (*x + shift).as_vec3();
         }
         Ok(())
+    }
+}
+
+impl DeformationTransfer {
+    /// After a [`transfer`](Self::transfer) with `ws` that wrote `out`: the target triangles
+    /// turned inside out, whose normal in `out` points against the one the source's deformation
+    /// gives them (their rest normal `n` mapped by the cofactor of their source triangles'
+    /// gradients, `det(Q) Q⁻ᵀ n`, summed over their pairs). Unlike a comparison with the rest
+    /// normal, a part that legitimately turns over (a leg swung back) does not count.
+    pub fn inverted_triangles(&self, out: &[Vec3], ws: &TransferWorkspace) -> Vec<u32> {
+        let mut predicted = vec![DVec3::ZERO; self.triangles.len()];
+        for &[s, t] in &self.pairs {
+            let Some(q) = ws.gradients.get(s as usize) else {
+                return Vec::new();
+            };
+            let cof = DMat3::from_cols(
+                q.y_axis.cross(q.z_axis),
+                q.z_axis.cross(q.x_axis),
+                q.x_axis.cross(q.y_axis),
+            );
+            let [a, b, c] = self.triangles[t as usize].map(|v| self.target_ref[v as usize]);
+            predicted[t as usize] += cof * (b - a).cross(c - a).normalize_or_zero();
+        }
+        self.triangles
+            .iter()
+            .zip(&predicted)
+            .enumerate()
+            .filter(|(_, (tri, n))| {
+                let [a, b, c] = tri.map(|v| out[v as usize].as_dvec3());
+                (b - a).cross(c - a).dot(**n) < 0.0
+            })
+            .map(|(t, _)| t as u32)
+            .collect()
     }
 }
 

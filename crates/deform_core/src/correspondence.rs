@@ -1,0 +1,653 @@
+//! Triangle correspondence between two different meshes from user markers (Sumner & Popović
+//! 2004, §5), for [`DeformationTransfer::with_correspondence`](crate::transfer::DeformationTransfer::with_correspondence).
+//!
+//! The source reference is deformed towards the target: its vertices and one fourth vertex per
+//! triangle (see [`crate::deformation_gradient`]) minimise
+//! `w_S E_S + w_I E_I + w_C E_C` with the markers' source vertices held at their target vertices,
+//! where `E_S = Σ_adjacent ‖T_i − T_j‖²` keeps neighbouring triangles' deformations alike,
+//! `E_I = Σ ‖T_i − I‖²` keeps each deformation near the identity and `E_C = Σ_v ‖x_v − c_v‖²` pulls
+//! each vertex to its closest valid point on the target (the closest point whose surface normal is
+//! within 90° of the vertex's). As in the paper, `w_S = 1`, `w_I = 0.001`; the first solve has no
+//! closest-point term, then `w_C` grows from 1 to 5000 in four steps, with the closest points found
+//! again before each. The triangles are then matched both ways: every deformed source triangle to
+//! the target triangle with the nearest centroid whose normal is within 90° of its own, and every
+//! target triangle to the nearest such source triangle. Closest points and nearest centroids are
+//! queried through R*-trees ([`rstar`]), never over all pairs.
+//!
+//! The result, [`Correspondence`], is a list of (source triangle, target triangle) pairs that
+//! covers every triangle of both meshes; it can be written to and read from a small text file.
+
+use std::io::Write;
+use std::sync::Arc;
+
+use glam::{DVec3, Vec3};
+use rstar::RTree;
+use rstar::primitives::GeomWithData;
+use thiserror::Error;
+
+use crate::deformation_gradient::triangle_frame;
+use crate::linalg::{
+    HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
+};
+use crate::mesh::TriMesh;
+
+/// What can go wrong while reading markers or computing or reading a correspondence.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum CorrespondenceError {
+    /// A marker line could not be read.
+    #[error("markers, line {line}: `{text}` is not `source_index target_index`")]
+    MarkerSyntax {
+        /// 1-based line number.
+        line: usize,
+        /// The line.
+        text: String,
+    },
+    /// No markers were given.
+    #[error("no markers: the correspondence needs at least one source/target vertex pair")]
+    NoMarkers,
+    /// A marker names a vertex the mesh does not have.
+    #[error("marker {marker}: {mesh} vertex {vertex} is out of range ({count} vertices)")]
+    MarkerOutOfRange {
+        /// The marker (0-based, in file order).
+        marker: usize,
+        /// `"source"` or `"target"`.
+        mesh: &'static str,
+        /// The vertex index given.
+        vertex: u32,
+        /// The mesh's vertex count.
+        count: usize,
+    },
+    /// One source vertex is given two different targets.
+    #[error("markers {first} and {second} both place source vertex {vertex}")]
+    DuplicateMarker {
+        /// The earlier marker.
+        first: usize,
+        /// The later marker.
+        second: usize,
+        /// The source vertex.
+        vertex: u32,
+    },
+    /// A reference triangle is degenerate.
+    #[error("the {mesh} reference's triangle {triangle} is degenerate")]
+    DegenerateTriangle {
+        /// `"source"` or `"target"`.
+        mesh: &'static str,
+        /// The triangle.
+        triangle: usize,
+    },
+    /// A correspondence file could not be read.
+    #[error("correspondence, line {line}: {reason}")]
+    FileSyntax {
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A correspondence was made for other meshes.
+    #[error(
+        "the correspondence is for {source_file} source and {target_file} target triangles; the meshes have {source_mesh} and {target_mesh}"
+    )]
+    MeshMismatch {
+        /// Source triangles in the file.
+        source_file: usize,
+        /// Target triangles in the file.
+        target_file: usize,
+        /// Source triangles of the mesh.
+        source_mesh: usize,
+        /// Target triangles of the mesh.
+        target_mesh: usize,
+    },
+    /// A target triangle has no source triangle.
+    #[error("target triangle {triangle} has no corresponding source triangle")]
+    UnmatchedTarget {
+        /// The triangle.
+        triangle: usize,
+    },
+    /// The sparse solve failed.
+    #[error(transparent)]
+    Linalg(#[from] LinalgError),
+}
+
+/// Reads marker pairs: one `source_index target_index` per line (0-based; separated by spaces, a
+/// comma or a colon), `#` starting a comment, and an optional first line holding only the count
+/// (as in Sumner's `.cons` files).
+pub fn parse_markers(text: &str) -> Result<Vec<[u32; 2]>, CorrespondenceError> {
+    let mut markers = Vec::new();
+    let mut first = true;
+    for (k, raw) in text.lines().enumerate() {
+        let line = raw.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line
+            .split(|c: char| c.is_whitespace() || c == ',' || c == ':')
+            .filter(|f| !f.is_empty())
+            .collect();
+        let was_first = std::mem::replace(&mut first, false);
+        let bad = || CorrespondenceError::MarkerSyntax {
+            line: k + 1,
+            text: raw.to_owned(),
+        };
+        match fields.as_slice() {
+            [count] if was_first => {
+                count.parse::<usize>().map_err(|_| bad())?;
+            }
+            [s, t] => markers.push([
+                s.parse::<u32>().map_err(|_| bad())?,
+                t.parse::<u32>().map_err(|_| bad())?,
+            ]),
+            _ => return Err(bad()),
+        }
+    }
+    Ok(markers)
+}
+
+/// The paper's weights and schedule.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CorrespondenceParams {
+    /// `w_S`, deformation smoothness.
+    pub smoothness: f64,
+    /// `w_I`, deformation identity.
+    pub identity: f64,
+    /// `w_C` for each solve with the closest-point term (after one without).
+    pub closest_point_weights: Vec<f64>,
+    /// How many nearest candidates a query examines for a compatible normal before it takes the
+    /// nearest regardless.
+    pub candidates: usize,
+}
+
+impl Default for CorrespondenceParams {
+    fn default() -> Self {
+        Self {
+            smoothness: 1.0,
+            identity: 0.001,
+            // 1 to 5000 in four (geometric) steps
+            closest_point_weights: vec![1.0, 17.1, 292.4, 5000.0],
+            candidates: 64,
+        }
+    }
+}
+
+/// Which step of [`Correspondence::compute`] has finished (for progress reports).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CorrespondenceStep {
+    /// Solve `k` of `of` of the source's deformation towards the target.
+    Solve {
+        /// 1-based.
+        k: usize,
+        /// Number of solves.
+        of: usize,
+    },
+    /// The triangles were matched.
+    Matched,
+}
+
+/// Pairs of corresponding triangles (source, target) covering every triangle of both meshes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Correspondence {
+    /// Source triangle count.
+    pub source_triangles: usize,
+    /// Target triangle count.
+    pub target_triangles: usize,
+    /// `[source triangle, target triangle]`, sorted, no duplicates.
+    pub pairs: Vec<[u32; 2]>,
+}
+
+impl Correspondence {
+    /// The identity correspondence of two meshes with the same triangles.
+    pub fn identity(triangles: usize) -> Self {
+        Self {
+            source_triangles: triangles,
+            target_triangles: triangles,
+            pairs: (0..triangles as u32).map(|t| [t, t]).collect(),
+        }
+    }
+
+    /// Computes the correspondence of `source` and `target` from `markers` (`[source vertex,
+    /// target vertex]`), calling `progress` after each step. Returns it and the deformed source
+    /// (#V of the source), which shows how well the source was fitted.
+    pub fn compute(
+        source: &TriMesh,
+        target: &TriMesh,
+        markers: &[[u32; 2]],
+        params: &CorrespondenceParams,
+        progress: &mut dyn FnMut(CorrespondenceStep),
+    ) -> Result<(Self, Vec<Vec3>), CorrespondenceError> {
+        check_markers(source, target, markers)?;
+        let src = source.positions_f64();
+        let tgt = target.positions_f64();
+        let (n, f) = (src.len(), source.triangle_count());
+        let tris = source.triangles();
+        // per source triangle, G = D V⁻¹ (the gradient's coefficients on its four unknowns)
+        let mut g = Vec::with_capacity(f);
+        for (t, tri) in tris.iter().enumerate() {
+            let v = triangle_frame(tri.map(|i| src[i as usize])).ok_or(
+                CorrespondenceError::DegenerateTriangle {
+                    mesh: "source",
+                    triangle: t,
+                },
+            )?;
+            let inv = v.inverse();
+            let (r1, r2, r3) = (inv.row(0), inv.row(1), inv.row(2));
+            g.push([-(r1 + r2 + r3), r1, r2, r3]);
+        }
+        if let Some(t) =
+            crate::deformation_gradient::first_degenerate_triangle(&tgt, target.triangles())
+        {
+            return Err(CorrespondenceError::DegenerateTriangle {
+                mesh: "target",
+                triangle: t,
+            });
+        }
+        let unknowns = |t: usize| -> [u32; 4] {
+            let tri = tris[t];
+            [tri[0], tri[1], tri[2], (n + t) as u32]
+        };
+        let et = source.edge_triangles();
+        let adjacent: Vec<[usize; 2]> = (0..et.edges.len())
+            .flat_map(|e| {
+                let ts = et.triangles_of(e);
+                ts.iter()
+                    .skip(1)
+                    .map(move |&j| [ts[0] as usize, j as usize])
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let mut entries = Vec::new();
+        for t in 0..f {
+            let u = unknowns(t);
+            for a in u {
+                entries.extend(u.iter().map(|&b| (a, b)));
+            }
+        }
+        for &[i, j] in &adjacent {
+            for a in unknowns(i) {
+                entries.extend(unknowns(j).iter().map(|&b| (a, b)));
+            }
+        }
+        let pattern = Arc::new(SymmetricPattern::from_pairs(n + f, entries));
+        // E_S and E_I: fixed; E_C adds w_C on the vertices' diagonal
+        let mut base = vec![0.0; pattern.nnz()];
+        let add = |u: &[u32], c: &[DVec3], w: f64, values: &mut [f64]| {
+            for (p, &r) in u.iter().enumerate() {
+                for (q, &s) in u.iter().enumerate() {
+                    if r >= s {
+                        let slot = pattern.slot(r as usize, s as usize).expect("in pattern");
+                        values[slot] += w * c[p].dot(c[q]);
+                    }
+                }
+            }
+        };
+        for &[i, j] in &adjacent {
+            let u: Vec<u32> = unknowns(i).iter().chain(&unknowns(j)).copied().collect();
+            let c: Vec<DVec3> = g[i]
+                .iter()
+                .copied()
+                .chain(g[j].iter().map(|x| -*x))
+                .collect();
+            add(&u, &c, params.smoothness, &mut base);
+        }
+        for (t, gt) in g.iter().enumerate() {
+            add(&unknowns(t), gt, params.identity, &mut base);
+        }
+        // a triangle sharing no edge still needs its fourth vertex pinned down: E_I does it
+        let symbolic = SymbolicCholesky::new(pattern.clone())?;
+        let held: Vec<u32> = markers.iter().map(|m| m[0]).collect();
+        let held_values: Vec<DVec3> = markers.iter().map(|m| tgt[m[1] as usize]).collect();
+        let target_normals = crate::mesh::vertex_normals(target.positions(), target.triangles());
+        let target_points: RTree<GeomWithData<[f64; 3], u32>> = RTree::bulk_load(
+            tgt.iter()
+                .enumerate()
+                .map(|(v, p)| GeomWithData::new(p.to_array(), v as u32))
+                .collect(),
+        );
+        let target_vertex_triangles = target.vertex_triangles();
+        let mut x: Vec<DVec3> = src.clone();
+        x.extend((0..f).map(|t| {
+            let tri = tris[t].map(|v| src[v as usize]);
+            let nrm = (tri[1] - tri[0]).cross(tri[2] - tri[0]);
+            tri[0] + nrm / nrm.length().sqrt()
+        }));
+        let schedule: Vec<f64> = std::iter::once(0.0)
+            .chain(params.closest_point_weights.iter().copied())
+            .collect();
+        let mut rhs = vec![DVec3::ZERO; n + f];
+        let mut scratch = vec![DVec3::ZERO; n + f];
+        let mut values = base.clone();
+        for (step, &wc) in schedule.iter().enumerate() {
+            values.copy_from_slice(&base);
+            rhs.fill(DVec3::ZERO);
+            for (t, gt) in g.iter().enumerate() {
+                for (a, &u) in unknowns(t).iter().enumerate() {
+                    rhs[u as usize] += gt[a] * params.identity;
+                }
+            }
+            if wc > 0.0 {
+                let positions: Vec<Vec3> = x[..n].iter().map(|p| p.as_vec3()).collect();
+                let normals = crate::mesh::vertex_normals(&positions, tris);
+                for v in 0..n {
+                    let c = closest_valid_point(
+                        x[v],
+                        normals[v].as_dvec3(),
+                        &target_points,
+                        &target_normals,
+                        &target_vertex_triangles,
+                        target.triangles(),
+                        &tgt,
+                        params.candidates,
+                    );
+                    values[pattern.diagonal_slot(v)] += wc;
+                    rhs[v] += c * wc;
+                }
+            }
+            let system = HeldSystem::new(&symbolic, &values, &held, Parallelism::Sequential)?;
+            system.solve(
+                flat3_mut(&mut rhs),
+                flat3(&held_values),
+                flat3_mut(&mut scratch),
+            );
+            x.copy_from_slice(&rhs);
+            progress(CorrespondenceStep::Solve {
+                k: step + 1,
+                of: schedule.len(),
+            });
+        }
+        let deformed: Vec<Vec3> = x[..n].iter().map(|p| p.as_vec3()).collect();
+        let pairs = match_triangles(
+            &deformed,
+            tris,
+            target.positions(),
+            target.triangles(),
+            params.candidates,
+        );
+        progress(CorrespondenceStep::Matched);
+        Ok((
+            Self {
+                source_triangles: f,
+                target_triangles: target.triangle_count(),
+                pairs,
+            },
+            deformed,
+        ))
+    }
+
+    /// Checks that the correspondence fits meshes with these triangle counts and covers every
+    /// target triangle.
+    pub fn check(
+        &self,
+        source_triangles: usize,
+        target_triangles: usize,
+    ) -> Result<(), CorrespondenceError> {
+        if self.source_triangles != source_triangles || self.target_triangles != target_triangles {
+            return Err(CorrespondenceError::MeshMismatch {
+                source_file: self.source_triangles,
+                target_file: self.target_triangles,
+                source_mesh: source_triangles,
+                target_mesh: target_triangles,
+            });
+        }
+        let mut seen = vec![false; target_triangles];
+        for p in &self.pairs {
+            if p[0] as usize >= source_triangles || p[1] as usize >= target_triangles {
+                return Err(CorrespondenceError::MeshMismatch {
+                    source_file: self.source_triangles,
+                    target_file: self.target_triangles,
+                    source_mesh: source_triangles,
+                    target_mesh: target_triangles,
+                });
+            }
+            seen[p[1] as usize] = true;
+        }
+        match seen.iter().position(|s| !s) {
+            Some(t) => Err(CorrespondenceError::UnmatchedTarget { triangle: t }),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes the text form: a header line `correspondence SOURCE_TRIANGLES TARGET_TRIANGLES`, then
+    /// one `source target` pair per line.
+    pub fn write(&self, mut out: impl Write) -> std::io::Result<()> {
+        writeln!(
+            out,
+            "correspondence {} {}",
+            self.source_triangles, self.target_triangles
+        )?;
+        for [s, t] in &self.pairs {
+            writeln!(out, "{s} {t}")?;
+        }
+        Ok(())
+    }
+
+    /// Reads what [`write`](Self::write) wrote.
+    pub fn read(text: &str) -> Result<Self, CorrespondenceError> {
+        let mut lines = text.lines().enumerate();
+        let bad = |line: usize, reason: &str| CorrespondenceError::FileSyntax {
+            line: line + 1,
+            reason: reason.to_owned(),
+        };
+        let (k, header) = lines.next().ok_or_else(|| bad(0, "empty file"))?;
+        let h: Vec<&str> = header.split_whitespace().collect();
+        let (source_triangles, target_triangles) = match h.as_slice() {
+            ["correspondence", s, t] => (
+                s.parse().map_err(|_| bad(k, "bad source triangle count"))?,
+                t.parse().map_err(|_| bad(k, "bad target triangle count"))?,
+            ),
+            _ => return Err(bad(k, "expected `correspondence SOURCE TARGET`")),
+        };
+        let mut pairs = Vec::new();
+        for (k, line) in lines {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            match f.as_slice() {
+                [] => {}
+                [s, t] => pairs.push([
+                    s.parse().map_err(|_| bad(k, "bad source triangle"))?,
+                    t.parse().map_err(|_| bad(k, "bad target triangle"))?,
+                ]),
+                _ => return Err(bad(k, "expected `source target`")),
+            }
+        }
+        Ok(Self {
+            source_triangles,
+            target_triangles,
+            pairs,
+        })
+    }
+}
+
+fn check_markers(
+    source: &TriMesh,
+    target: &TriMesh,
+    markers: &[[u32; 2]],
+) -> Result<(), CorrespondenceError> {
+    if markers.is_empty() {
+        return Err(CorrespondenceError::NoMarkers);
+    }
+    let mut first = vec![usize::MAX; source.vertex_count()];
+    for (k, &[s, t]) in markers.iter().enumerate() {
+        for (mesh, v, count) in [
+            ("source", s, source.vertex_count()),
+            ("target", t, target.vertex_count()),
+        ] {
+            if v as usize >= count {
+                return Err(CorrespondenceError::MarkerOutOfRange {
+                    marker: k,
+                    mesh,
+                    vertex: v,
+                    count,
+                });
+            }
+        }
+        let seen = &mut first[s as usize];
+        if *seen != usize::MAX {
+            return Err(CorrespondenceError::DuplicateMarker {
+                first: *seen,
+                second: k,
+                vertex: s,
+            });
+        }
+        *seen = k;
+    }
+    Ok(())
+}
+
+/// The closest point to `p` on the target whose normal is within 90° of `normal`: among the
+/// nearest target vertices (at most `candidates`), the first with a compatible normal, refined to
+/// the closest point on its triangles; the nearest vertex when none is compatible.
+#[allow(clippy::too_many_arguments)]
+fn closest_valid_point(
+    p: DVec3,
+    normal: DVec3,
+    points: &RTree<GeomWithData<[f64; 3], u32>>,
+    normals: &[Vec3],
+    vertex_triangles: &crate::mesh::Adjacency,
+    triangles: &[[u32; 3]],
+    positions: &[DVec3],
+    candidates: usize,
+) -> DVec3 {
+    let mut nearest = None;
+    for (k, candidate) in points.nearest_neighbor_iter(&p.to_array()).enumerate() {
+        let v = candidate.data as usize;
+        nearest.get_or_insert(v);
+        if normals[v].as_dvec3().dot(normal) > 0.0 {
+            nearest = Some(v);
+            break;
+        }
+        if k + 1 >= candidates {
+            break;
+        }
+    }
+    let Some(v) = nearest else {
+        return p;
+    };
+    let mut best = positions[v];
+    for &t in vertex_triangles.neighbours(v) {
+        let tri = triangles[t as usize].map(|i| positions[i as usize]);
+        let c = closest_point_on_triangle(p, tri);
+        if c.distance_squared(p) < best.distance_squared(p) {
+            best = c;
+        }
+    }
+    best
+}
+
+/// The point of triangle `t` closest to `p` (Ericson, Real-Time Collision Detection, 5.1.5).
+fn closest_point_on_triangle(p: DVec3, [a, b, c]: [DVec3; 3]) -> DVec3 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    a + ab * (vb * denom) + ac * (vc * denom)
+}
+
+/// Both directions of the centroid matching: each triangle of one mesh to the nearest-centroid
+/// triangle of the other whose normal is within 90° (the nearest when none is).
+fn match_triangles(
+    source: &[Vec3],
+    source_triangles: &[[u32; 3]],
+    target: &[Vec3],
+    target_triangles: &[[u32; 3]],
+    candidates: usize,
+) -> Vec<[u32; 2]> {
+    let centroids_and_normals = |p: &[Vec3], tris: &[[u32; 3]]| -> (Vec<DVec3>, Vec<DVec3>) {
+        tris.iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|v| p[v as usize].as_dvec3());
+                ((a + b + c) / 3.0, (b - a).cross(c - a).normalize_or_zero())
+            })
+            .unzip()
+    };
+    let (sc, sn) = centroids_and_normals(source, source_triangles);
+    let (tc, tn) = centroids_and_normals(target, target_triangles);
+    let tree = |c: &[DVec3]| -> RTree<GeomWithData<[f64; 3], u32>> {
+        RTree::bulk_load(
+            c.iter()
+                .enumerate()
+                .map(|(i, p)| GeomWithData::new(p.to_array(), i as u32))
+                .collect(),
+        )
+    };
+    let (source_tree, target_tree) = (tree(&sc), tree(&tc));
+    let nearest = |tree: &RTree<GeomWithData<[f64; 3], u32>>,
+                   c: DVec3,
+                   n: DVec3,
+                   normals: &[DVec3]|
+     -> Option<u32> {
+        let mut first = None;
+        for (k, cand) in tree.nearest_neighbor_iter(&c.to_array()).enumerate() {
+            first.get_or_insert(cand.data);
+            if normals[cand.data as usize].dot(n) > 0.0 {
+                return Some(cand.data);
+            }
+            if k + 1 >= candidates {
+                break;
+            }
+        }
+        first
+    };
+    let mut pairs: Vec<[u32; 2]> = Vec::with_capacity(sc.len() + tc.len());
+    for s in 0..sc.len() {
+        if let Some(t) = nearest(&target_tree, sc[s], sn[s], &tn) {
+            pairs.push([s as u32, t]);
+        }
+    }
+    for t in 0..tc.len() {
+        if let Some(s) = nearest(&source_tree, tc[t], tn[t], &sn) {
+            pairs.push([s, t as u32]);
+        }
+    }
+    pairs.sort_unstable();
+    pairs.dedup();
+    pairs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn markers_read_sumners_cons_files_and_other_separators() {
+        let text = "3\n750, 3386\n524:3737 # a comment\n\n1409 3060\n";
+        assert_eq!(
+            parse_markers(text).unwrap(),
+            vec![[750, 3386], [524, 3737], [1409, 3060]]
+        );
+        assert!(matches!(
+            parse_markers("1 2\nx 3\n"),
+            Err(CorrespondenceError::MarkerSyntax { line: 2, .. })
+        ));
+    }
+
+    #[test]
+    fn closest_points_on_a_triangle() {
+        let t = [DVec3::ZERO, DVec3::X, DVec3::Y];
+        let near = |p: DVec3, q: DVec3| closest_point_on_triangle(p, t).distance(q) < 1e-12;
+        assert!(near(DVec3::new(0.2, 0.2, 1.0), DVec3::new(0.2, 0.2, 0.0)));
+        assert!(near(DVec3::new(-1.0, -1.0, 0.0), DVec3::ZERO));
+        assert!(near(DVec3::new(2.0, 0.0, 0.0), DVec3::X));
+        assert!(near(DVec3::new(1.0, 1.0, 0.0), DVec3::new(0.5, 0.5, 0.0)));
+    }
+}
