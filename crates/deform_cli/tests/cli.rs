@@ -434,6 +434,57 @@ fn transfer_writes_a_glb_with_one_morph_target_per_pose_or_objs() {
 }
 
 #[test]
+fn transfer_onto_a_different_mesh_through_markers_saves_and_reuses_the_correspondence() {
+    let dir = shared().join("poses/horse-camel");
+    let corr = tmp("horse_camel.corr");
+    let _ = std::fs::remove_file(&corr);
+    let args = |out: &std::path::Path, markers: Option<&std::path::Path>| {
+        let mut c = deform();
+        c.arg("transfer")
+            .arg("--source-ref")
+            .arg(dir.join("horse-reference.obj"))
+            .arg("--source-pose")
+            .arg(dir.join("horse-03.obj"))
+            .arg("--target-ref")
+            .arg(dir.join("camel-reference.obj"))
+            .arg("--correspondence")
+            .arg(&corr)
+            .arg("-o")
+            .arg(out);
+        if let Some(m) = markers {
+            c.arg("--markers").arg(m);
+        }
+        c.output().unwrap()
+    };
+    let glb = tmp("camel_poses.glb");
+    let first = args(&glb, Some(&dir.join("horse_camel.cons")));
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let log = String::from_utf8_lossy(&first.stderr);
+    assert!(log.contains("triangle pairs from 107 markers"), "{log}");
+    assert!(log.contains("are inverted"), "{log}");
+    assert!(corr.exists());
+    let (doc, _, _) = gltf::import(&glb).unwrap();
+    let prim = doc.meshes().next().unwrap().primitives().next().unwrap();
+    assert_eq!(prim.morph_targets().count(), 1);
+    // the second run reads the saved correspondence and needs no markers
+    let glb2 = tmp("camel_poses_again.glb");
+    let second = args(&glb2, None);
+    assert!(second.status.success(), "{}", String::from_utf8_lossy(&second.stderr));
+    assert!(String::from_utf8_lossy(&second.stderr).contains("triangle pairs"));
+    assert_eq!(std::fs::read(&glb).unwrap(), std::fs::read(&glb2).unwrap());
+    // a marker out of range: a clear error, nothing written
+    let _ = std::fs::remove_file(&corr);
+    let bad = tmp("bad_markers.txt");
+    std::fs::write(&bad, "0 0\n5 999999\n").unwrap();
+    let never = tmp("never_camel_markers.glb");
+    let out = args(&never, Some(&bad));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("marker 1: target vertex 999999 is out of range"), "{err}");
+    assert!(!never.exists() && !corr.exists());
+}
+
+#[test]
 fn interpolate_bakes_blends_into_morph_targets() {
     let dir = shared().join("poses/cylinder-skinning");
     let glb = tmp("cylinder_baked.glb");
