@@ -458,7 +458,11 @@ fn transfer_onto_a_different_mesh_through_markers_saves_and_reuses_the_correspon
     };
     let glb = tmp("camel_poses.glb");
     let first = args(&glb, Some(&dir.join("horse_camel.cons")));
-    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
     let log = String::from_utf8_lossy(&first.stderr);
     assert!(log.contains("triangle pairs from 107 markers"), "{log}");
     assert!(log.contains("are inverted"), "{log}");
@@ -469,7 +473,11 @@ fn transfer_onto_a_different_mesh_through_markers_saves_and_reuses_the_correspon
     // the second run reads the saved correspondence and needs no markers
     let glb2 = tmp("camel_poses_again.glb");
     let second = args(&glb2, None);
-    assert!(second.status.success(), "{}", String::from_utf8_lossy(&second.stderr));
+    assert!(
+        second.status.success(),
+        "{}",
+        String::from_utf8_lossy(&second.stderr)
+    );
     assert!(String::from_utf8_lossy(&second.stderr).contains("triangle pairs"));
     assert_eq!(std::fs::read(&glb).unwrap(), std::fs::read(&glb2).unwrap());
     // a marker out of range: a clear error, nothing written
@@ -480,7 +488,10 @@ fn transfer_onto_a_different_mesh_through_markers_saves_and_reuses_the_correspon
     let out = args(&never, Some(&bad));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("marker 1: target vertex 999999 is out of range"), "{err}");
+    assert!(
+        err.contains("marker 1: target vertex 999999 is out of range"),
+        "{err}"
+    );
     assert!(!never.exists() && !corr.exists());
 }
 

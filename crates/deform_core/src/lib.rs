@@ -40,6 +40,7 @@ pub mod poisson;
 pub mod rotation;
 pub mod shapes;
 pub mod transfer;
+pub mod transfer_recipe;
 pub mod weld;
 
 pub use glam;

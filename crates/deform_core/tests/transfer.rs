@@ -80,3 +80,45 @@ fn bad_pairs_and_poses_are_named() {
     );
     assert_eq!(out, horse.positions(), "nothing written on error");
 }
+
+#[test]
+fn a_recipe_transfers_horse_poses_onto_the_camel_into_a_glb_or_writes_nothing() {
+    use deform_core::transfer_recipe::{RecipeError, process_file};
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/poses/horse-camel")
+        .canonicalize()
+        .unwrap();
+    let dir = std::env::temp_dir().join(format!("deform-recipe-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let recipe = dir.join("camel.transfer");
+    let d = data.display();
+    std::fs::write(
+        &recipe,
+        format!(
+            "source: {d}/horse-reference.obj\npose: {d}/horse-02.obj\npose: {d}/horse-06.obj\n\
+             target: {d}/camel-reference.obj\nmarkers: {d}/horse_camel.cons\n"
+        ),
+    )
+    .unwrap();
+    let out = dir.join("camel.glb");
+    let result = process_file(&recipe, &out).unwrap();
+    assert_eq!(result.poses.len(), 2);
+    assert_eq!(result.poses[0].0, "horse-02");
+    let data_out = deform_core::io::read_mesh_data(&out).unwrap();
+    assert_eq!(data_out.positions.len(), result.rest.len());
+    // a missing pose: a clear error naming it, and nothing written
+    let never = dir.join("never.glb");
+    std::fs::write(
+        &recipe,
+        format!(
+            "source: {d}/horse-reference.obj\npose: {d}/horse-99.obj\n\
+             target: {d}/camel-reference.obj\nmarkers: {d}/horse_camel.cons\n"
+        ),
+    )
+    .unwrap();
+    match process_file(&recipe, &never) {
+        Err(RecipeError::File { file, .. }) => assert!(file.ends_with("horse-99.obj"), "{file}"),
+        other => panic!("{other:?}"),
+    }
+    assert!(!never.exists());
+}

@@ -136,6 +136,25 @@ pub fn read_mesh_data(path: impl AsRef<Path>) -> Result<MeshData, IoError> {
     }
 }
 
+/// Reads the positions and triangles of a mesh file's bytes, choosing the reader by `name`'s
+/// extension (glTF files must be self-contained: GLB, or `.gltf` with embedded buffers).
+pub fn read_mesh_bytes(bytes: &[u8], name: &Path) -> Result<MeshData, IoError> {
+    let format = MeshFormat::from_path(name).ok_or_else(|| IoError::UnsupportedFormat {
+        path: name.to_owned(),
+    })?;
+    match format {
+        MeshFormat::Obj => obj::parse(&String::from_utf8_lossy(bytes)),
+        MeshFormat::Off => off::parse(&String::from_utf8_lossy(bytes)),
+        MeshFormat::Ply => ply::parse(bytes),
+        #[cfg(feature = "gltf")]
+        MeshFormat::Gltf => gltf::read_slice(bytes, None),
+        #[cfg(not(feature = "gltf"))]
+        MeshFormat::Gltf => Err(IoError::UnsupportedFormat {
+            path: name.to_owned(),
+        }),
+    }
+}
+
 /// Reads and validates a mesh file.
 pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh, IoError> {
     Ok(read_mesh_data(path)?.into_mesh()?)
