@@ -37,6 +37,8 @@ pub mod components;
 pub mod convert;
 pub mod plugin;
 pub mod pose_blend;
+#[cfg(feature = "transfer_asset")]
+pub mod transfer_asset;
 
 pub use deform_core as core;
 

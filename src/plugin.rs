@@ -171,6 +171,8 @@ impl Plugin for DeformPlugin {
                 defaults: self.defaults.clone(),
             })
             .add_observer(insert_defaults);
+        #[cfg(feature = "transfer_asset")]
+        crate::transfer_asset::register(app);
         let sets = (
             DeformSystems::Prepare,
             DeformSystems::SyncHandles,

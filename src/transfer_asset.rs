@@ -1,0 +1,237 @@
+//! Deformation transfer as an asset-processing step (cargo feature `transfer_asset`).
+//!
+//! A `.transfer` recipe (see [`deform_core::transfer_recipe`]) names a source character, its poses,
+//! a target and, for a target with other connectivity, marker pairs:
+//!
+//! ```text
+//! source: horse-reference.obj
+//! pose: horse-01.obj
+//! pose: horse-02.obj
+//! target: camel-reference.obj
+//! markers: horse_camel.cons
+//! ```
+//!
+//! [`TransferRecipeLoader`] loads it as a [`PoseSet`]: the target at rest (pose 0) and one
+//! transferred pose per `pose:` line, in the target file's vertex order, ready for
+//! [`PoseBlend`](crate::pose_blend::PoseBlend). With `AssetMode::Processed`, the registered
+//! [`TransferProcessor`] (Bevy's [`LoadTransformAndSave`]) runs the transfer once when the asset
+//! processor sees the recipe and saves the poses with [`PoseSetSaver`], so the game only reads them
+//! back ([`PoseSetLoader`], `.poses` files). The files a recipe names are read through the asset
+//! server, relative to the recipe.
+
+use std::collections::HashMap;
+
+use bevy::asset::io::{Reader, Writer};
+use bevy::asset::processor::LoadTransformAndSave;
+use bevy::asset::saver::{AssetSaver, SavedAsset};
+use bevy::asset::transformer::IdentityAssetTransformer;
+use bevy::asset::{AssetLoader, AssetPath, AsyncWriteExt, LoadContext};
+use bevy::prelude::*;
+use deform_core::transfer_recipe::{RecipeError, TransferRecipe};
+use thiserror::Error;
+
+use crate::pose_blend::PoseSet;
+
+/// Why a recipe or a saved pose set cannot be loaded.
+#[derive(Debug, Error)]
+pub enum TransferAssetError {
+    /// Reading or writing the asset failed.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// The recipe is not UTF-8 text.
+    #[error("the recipe is not UTF-8 text")]
+    NotText,
+    /// A path in the recipe is not a valid asset path.
+    #[error("recipe path `{path}`: {reason}")]
+    Path {
+        /// The path as written.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// The recipe, a file it names, or the transfer failed.
+    #[error(transparent)]
+    Recipe(#[from] RecipeError),
+    /// A `.poses` file is malformed.
+    #[error("pose set: {0}")]
+    Format(&'static str),
+}
+
+/// Loads `.transfer` recipes as [`PoseSet`]s, running the transfer.
+#[derive(Debug, Default, TypePath)]
+pub struct TransferRecipeLoader;
+
+impl AssetLoader for TransferRecipeLoader {
+    type Asset = PoseSet;
+    type Settings = ();
+    type Error = TransferAssetError;
+
+    async fn load(
+        &self,
+        reader: &mut dyn Reader,
+        _settings: &(),
+        load_context: &mut LoadContext<'_>,
+    ) -> Result<PoseSet, TransferAssetError> {
+        let mut bytes = Vec::new();
+        reader.read_to_end(&mut bytes).await?;
+        let text = String::from_utf8(bytes).map_err(|_| TransferAssetError::NotText)?;
+        let recipe = TransferRecipe::parse(&text)?;
+        let mut files = HashMap::new();
+        for file in recipe.files() {
+            let path: AssetPath<'static> =
+                load_context.path().resolve_embed_str(file).map_err(|e| {
+                    TransferAssetError::Path {
+                        path: file.to_owned(),
+                        reason: e.to_string(),
+                    }
+                })?;
+            let read = load_context.read_asset_bytes(path).await;
+            files.insert(file.to_owned(), read.map_err(|e| e.to_string()));
+        }
+        let result = recipe.run(&mut |file| {
+            files
+                .get(file)
+                .cloned()
+                .unwrap_or_else(|| Err("not read".into()))
+        })?;
+        Ok(PoseSet {
+            poses: std::iter::once(result.rest)
+                .chain(result.poses.into_iter().map(|(_, p)| p))
+                .collect(),
+        })
+    }
+
+    fn extensions(&self) -> &[&str] {
+        &["transfer"]
+    }
+}
+
+/// The magic bytes of a `.poses` file.
+const MAGIC: &[u8; 8] = b"BDPOSES1";
+
+/// A pose set as bytes: magic, pose count and vertex count (`u32`, little-endian), then every
+/// pose's positions as `f32` triples.
+pub(crate) fn encode(set: &PoseSet) -> Vec<u8> {
+    let n = set.poses.first().map_or(0, Vec::len);
+    let mut out = Vec::with_capacity(16 + set.poses.len() * n * 12);
+    out.extend(MAGIC);
+    out.extend((set.poses.len() as u32).to_le_bytes());
+    out.extend((n as u32).to_le_bytes());
+    for pose in &set.poses {
+        for p in pose {
+            for c in p.to_array() {
+                out.extend(c.to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
+/// The inverse of [`encode`].
+pub(crate) fn decode(bytes: &[u8]) -> Result<PoseSet, TransferAssetError> {
+    let rest = bytes
+        .strip_prefix(MAGIC)
+        .ok_or(TransferAssetError::Format("not a bevy_deform pose set"))?;
+    let word = |i: usize| -> Result<usize, TransferAssetError> {
+        rest.get(4 * i..4 * i + 4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+            .ok_or(TransferAssetError::Format("truncated header"))
+    };
+    let (k, n) = (word(0)?, word(1)?);
+    let data = &rest[8..];
+    if k.checked_mul(n).and_then(|x| x.checked_mul(12)) != Some(data.len()) {
+        return Err(TransferAssetError::Format(
+            "the data does not match the pose and vertex counts",
+        ));
+    }
+    let floats: Vec<f32> = data
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
+        .collect();
+    Ok(PoseSet {
+        poses: floats
+            .chunks(3 * n.max(1))
+            .take(k)
+            .map(|pose| pose.chunks_exact(3).map(Vec3::from_slice).collect())
+            .collect(),
+    })
+}
+
+/// Loads `.poses` files (what [`PoseSetSaver`] writes).
+#[derive(Debug, Default, TypePath)]
+pub struct PoseSetLoader;
+
+impl AssetLoader for PoseSetLoader {
+    type Asset = PoseSet;
+    type Settings = ();
+    type Error = TransferAssetError;
+
+    async fn load(
+        &self,
+        reader: &mut dyn Reader,
+        _settings: &(),
+        _load_context: &mut LoadContext<'_>,
+    ) -> Result<PoseSet, TransferAssetError> {
+        let mut bytes = Vec::new();
+        reader.read_to_end(&mut bytes).await?;
+        decode(&bytes)
+    }
+
+    fn extensions(&self) -> &[&str] {
+        &["poses"]
+    }
+}
+
+/// Saves a [`PoseSet`] in the `.poses` format.
+#[derive(Debug, Default, TypePath)]
+pub struct PoseSetSaver;
+
+impl AssetSaver for PoseSetSaver {
+    type Asset = PoseSet;
+    type Settings = ();
+    type OutputLoader = PoseSetLoader;
+    type Error = TransferAssetError;
+
+    async fn save(
+        &self,
+        writer: &mut Writer,
+        asset: SavedAsset<'_, '_, PoseSet>,
+        _settings: &(),
+        _asset_path: AssetPath<'_>,
+    ) -> Result<(), TransferAssetError> {
+        writer.write_all(&encode(asset.get())).await?;
+        Ok(())
+    }
+}
+
+/// The asset processor of `.transfer` recipes: load (run the transfer), save the poses.
+pub type TransferProcessor =
+    LoadTransformAndSave<TransferRecipeLoader, IdentityAssetTransformer<PoseSet>, PoseSetSaver>;
+
+/// Registers the loaders and the processor.
+pub(crate) fn register(app: &mut App) {
+    app.register_asset_loader(TransferRecipeLoader)
+        .register_asset_loader(PoseSetLoader)
+        .register_asset_processor::<TransferProcessor>(PoseSetSaver.into())
+        .set_default_asset_processor::<TransferProcessor>("transfer");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pose_sets_round_trip_and_bad_bytes_are_refused() {
+        let set = PoseSet {
+            poses: vec![vec![Vec3::X, Vec3::Y], vec![Vec3::Z, Vec3::NEG_ONE]],
+        };
+        assert_eq!(decode(&encode(&set)).unwrap().poses, set.poses);
+        let mut bytes = encode(&set);
+        bytes.pop();
+        assert!(matches!(decode(&bytes), Err(TransferAssetError::Format(_))));
+        assert!(matches!(
+            decode(b"nonsense"),
+            Err(TransferAssetError::Format(_))
+        ));
+    }
+}
