@@ -15,7 +15,7 @@ if [ ${#need[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${need[@]}"
 fi
 out="${DEFORM_CAPTURE:-$CARGO_TARGET_DIR/screenshots}"
-examples="${*:-minimal arap_drag gltf_deform many_instances pose_blend}"
+examples="${*:-minimal arap_drag gltf_deform many_instances pose_blend deformation_transfer}"
 for ex in $examples; do
   echo "== example $ex"
   DEFORM_CAPTURE="$out" WGPU_BACKEND=vulkan \
