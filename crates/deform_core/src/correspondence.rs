@@ -25,7 +25,7 @@ use rstar::RTree;
 use rstar::primitives::GeomWithData;
 use thiserror::Error;
 
-use crate::deformation_gradient::triangle_frame;
+use crate::deformation_gradient::gradient_coefficients;
 use crate::linalg::{
     HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
 };
@@ -218,19 +218,12 @@ impl Correspondence {
         let tgt = target.positions_f64();
         let (n, f) = (src.len(), source.triangle_count());
         let tris = source.triangles();
-        // per source triangle, G = D V⁻¹ (the gradient's coefficients on its four unknowns)
-        let mut g = Vec::with_capacity(f);
-        for (t, tri) in tris.iter().enumerate() {
-            let v = triangle_frame(tri.map(|i| src[i as usize])).ok_or(
-                CorrespondenceError::DegenerateTriangle {
-                    mesh: "source",
-                    triangle: t,
-                },
-            )?;
-            let inv = v.inverse();
-            let (r1, r2, r3) = (inv.row(0), inv.row(1), inv.row(2));
-            g.push([-(r1 + r2 + r3), r1, r2, r3]);
-        }
+        let g = gradient_coefficients(&src, tris).map_err(|t| {
+            CorrespondenceError::DegenerateTriangle {
+                mesh: "source",
+                triangle: t,
+            }
+        })?;
         if let Some(t) =
             crate::deformation_gradient::first_degenerate_triangle(&tgt, target.triangles())
         {

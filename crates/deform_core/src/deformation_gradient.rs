@@ -25,6 +25,26 @@ pub fn triangle_frame(v: [DVec3; 3]) -> Option<DMat3> {
     Some(DMat3::from_cols(e1, e2, n / double_area.sqrt()))
 }
 
+/// Per triangle, the coefficients `G = D V⁻¹` (as its 4 rows, `D = [[−1,−1,−1],[1,0,0],[0,1,0],
+/// [0,0,1]]`, `V` the [`triangle_frame`]) of its gradient on its four unknowns (three corners and
+/// the fourth vertex): `T(x) = Σ_a x_a G[a]ᵀ`. `Err(t)`: triangle `t` is degenerate.
+pub fn gradient_coefficients(
+    positions: &[DVec3],
+    triangles: &[[u32; 3]],
+) -> Result<Vec<[DVec3; 4]>, usize> {
+    triangles
+        .iter()
+        .enumerate()
+        .map(|(t, tri)| {
+            let inv = triangle_frame(tri.map(|i| positions[i as usize]))
+                .ok_or(t)?
+                .inverse();
+            let (r1, r2, r3) = (inv.row(0), inv.row(1), inv.row(2));
+            Ok([-(r1 + r2 + r3), r1, r2, r3])
+        })
+        .collect()
+}
+
 /// The first triangle of `triangles` that is degenerate at `positions` (see [`triangle_frame`]).
 /// Indices must be in range.
 pub fn first_degenerate_triangle(positions: &[DVec3], triangles: &[[u32; 3]]) -> Option<usize> {

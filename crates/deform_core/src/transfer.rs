@@ -18,7 +18,7 @@ use thiserror::Error;
 
 use crate::correspondence::{Correspondence, CorrespondenceError};
 use crate::deformation_gradient::{
-    deformation_gradients, first_degenerate_triangle, triangle_frame,
+    deformation_gradients, first_degenerate_triangle, gradient_coefficients,
 };
 use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern};
 use crate::linalg::{flat3, flat3_mut};
@@ -137,21 +137,11 @@ impl DeformationTransfer {
             let tri = tt[t];
             [tri[0], tri[1], tri[2], (n + t) as u32]
         };
-        let mut g = Vec::with_capacity(f);
-        for (t, tri) in tt.iter().enumerate() {
-            let v = triangle_frame(tri.map(|i| target[i as usize])).ok_or(
-                TransferError::DegenerateTriangle {
-                    mesh: "target",
-                    triangle: t,
-                },
-            )?;
-            let inv = v.inverse();
-            // rows of D V⁻¹, D = [[-1,-1,-1],[1,0,0],[0,1,0],[0,0,1]]
-            let r1 = inv.row(0);
-            let r2 = inv.row(1);
-            let r3 = inv.row(2);
-            g.push([-(r1 + r2 + r3), r1, r2, r3]);
-        }
+        let g =
+            gradient_coefficients(&target, tt).map_err(|t| TransferError::DegenerateTriangle {
+                mesh: "target",
+                triangle: t,
+            })?;
         let pattern = Arc::new(SymmetricPattern::from_pairs(
             n + f,
             (0..f).flat_map(|t| {

@@ -166,8 +166,11 @@ impl InterpolationWorkspace {
 }
 
 impl PoseInterpolator {
-    /// Checks `poses` (#V each, same `triangles`) and precomputes the Poisson system on pose
-    /// `reference` and every triangle's rotation and stretch towards each pose.
+    /// Checks `poses` (#V each, same `triangles`) and precomputes every method: the Poisson system
+    /// on pose `reference` and every triangle's rotation and stretch towards each pose; for the
+    /// dihedral method every edge's length and hinge's angle in each pose and two
+    /// factorizations (the hinge-graph Laplacian and the position Laplacian). About twice the
+    /// Poisson precomputation alone (81 ms on the horse, one thread).
     pub fn new(
         poses: &[Vec<Vec3>],
         triangles: &[[u32; 3]],
