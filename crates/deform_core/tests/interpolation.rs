@@ -245,17 +245,18 @@ fn the_dihedral_method_interpolates_half_and_full_turns() {
     let mesh = deform_core::shapes::box_bar(4, 4);
     let edges = mesh.edges();
     let n = mesh.vertex_count();
-    // (twist, worst edge-length error allowed at the midpoint, bottom-cap drift allowed): the
-    // blended lengths and angles of a full turn are not exactly realisable, and the
-    // reconstruction spreads the difference (measured: worst 2.5 %, mean 0.39 %; with four
-    // refinements 1.3 % and 0.3 %; for the half turn 0.87 % and 0.13 %, refined 0.50 % and 0.10 %)
+    // (twist, worst edge-length error allowed at the midpoint without refinement, bottom-cap
+    // drift allowed): the blended lengths and angles of a full turn are not exactly realisable,
+    // and the linear reconstruction spreads the difference (measured: worst 2.5 %, mean 0.39 %;
+    // for the half turn 0.87 % and 0.13 %); 32 local/global refinements bring every edge within
+    // 1 % of the poses' range (measured 0.96 % and 0.46 %)
     for (degrees, worst_allowed, drift_allowed) in [(180f32, 0.01, 0.1), (360.0, 0.03, 0.45)] {
         let angle = degrees.to_radians();
         let poses = vec![mesh.positions().to_vec(), twisted(&mesh, angle)];
         let mut interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
         let mut ws = interp.workspace();
         let mut out = vec![Vec3::ZERO; n];
-        for refinement_iterations in [0, 4] {
+        for refinement_iterations in [0, 32] {
             interp.set_dihedral_params(DihedralParams {
                 refinement_iterations,
                 ..Default::default()

@@ -42,7 +42,7 @@ use crate::linalg::{
     HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3_mut,
 };
 use crate::mesh::TriMesh;
-use crate::rotation::fit_rotation;
+use crate::rotation::{fit_rotation, fit_rotation_from};
 
 /// How the dihedral method solves its frames and refines its positions.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -482,7 +482,8 @@ impl DihedralModel {
         ws.world_frames.resize(f_count, DMat3::IDENTITY);
         for (t, (f, g)) in ws.world_frames.iter_mut().zip(&mut ws.gauge).enumerate() {
             let m = frame_matrix(&ws.frames, t);
-            let rotation = fit_rotation(m).0;
+            // warm-started from the gauge, the last blend's rotation: a few 3 × 3 products
+            let rotation = fit_rotation_from(m, *g).0;
             *g = rotation;
             *f = if orthonormalize { rotation } else { m };
         }
@@ -508,7 +509,7 @@ impl DihedralModel {
                     let x = ws.rhs[b] - ws.rhs[a];
                     c += DMat3::from_cols(x * e.x, x * e.y, x * e.z);
                 }
-                *f = fit_rotation(c).0;
+                *f = fit_rotation_from(c, *f).0;
             }
             self.solve_positions(ws);
         }
@@ -572,7 +573,7 @@ impl DihedralModel {
             if iterations > 0 {
                 // the frames have moved away from the gauge: restart in theirs
                 for (t, g) in ws.gauge.iter_mut().enumerate() {
-                    *g = fit_rotation(frame_matrix(&ws.frames, t)).0;
+                    *g = fit_rotation_from(frame_matrix(&ws.frames, t), *g).0;
                 }
             }
             self.precondition(ws);
