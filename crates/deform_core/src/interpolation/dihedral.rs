@@ -42,7 +42,7 @@ use crate::linalg::{
     HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3_mut,
 };
 use crate::mesh::TriMesh;
-use crate::rotation::{fit_rotation, fit_rotation_from};
+use crate::rotation::fit_rotation_from;
 
 /// How the dihedral method solves its frames and refines its positions.
 #[derive(Debug, Clone, Copy, PartialEq)]
