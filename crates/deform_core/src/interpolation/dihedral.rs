@@ -14,7 +14,8 @@
 //!    `Σ_hinges w_h ‖R_ijᵀ X_i − X_j‖²`, one anchor triangle per connected component held. The
 //!    matrix (a connection Laplacian: constant diagonal, `−w_h R_ij` off it) changes with the
 //!    weights, so it is solved by conjugate gradients, warm-started from the previous blend's
-//!    frames and preconditioned in the gauge of those frames: with `G_t` the previous frames,
+//!    frames (extrapolated along the last step when the weights keep moving the same way) and
+//!    preconditioned in the gauge of those frames: with `G_t` the previous frames,
 //!    `G_iᵀ R_ij G_j ≈ I`, so the matrix in the rotated unknowns `G_t X_t` is nearly the scalar
 //!    hinge-graph Laplacian (times the 3 × 3 identity), which never changes and is factorized once.
 //!    A preconditioner application is a rotation per triangle and one scalar back-substitution with
@@ -28,7 +29,10 @@
 //!    refitted to the positions, then the same back-substitution), which bring the edge lengths
 //!    closer to the blended ones where the blended lengths and angles disagree;
 //! 6. places each connected component rigidly: its centroid at the blend of the poses' centroids,
-//!    its orientation at the log-blend of the poses' best-fit rotations from the reference.
+//!    its mean rotation (its anchor's rotation times the area-weighted mean of the other
+//!    triangles' rotation vectors relative to the anchor, unwrapped outwards from it) at the blend
+//!    of the poses' mean rotations, so that a pose the weights select comes back where it was and
+//!    no single triangle decides the placement.
 //!
 //! Since nothing in steps 1–5 depends on the orientation of a triangle, parts turned by any angle,
 //! a full turn included, interpolate without flips.
