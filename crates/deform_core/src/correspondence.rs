@@ -67,6 +67,12 @@ pub enum CorrespondenceError {
         /// The source vertex.
         vertex: u32,
     },
+    /// A connected part of the source has no marker, so nothing places it on the target.
+    #[error("the source's connected part containing vertex {vertex} has no marker")]
+    UnmarkedComponent {
+        /// A vertex of that part.
+        vertex: u32,
+    },
     /// A reference triangle is degenerate.
     #[error("the {mesh} reference's triangle {triangle} is degenerate")]
     DegenerateTriangle {
@@ -285,8 +291,17 @@ impl Correspondence {
         }
         // a triangle sharing no edge still needs its fourth vertex pinned down: E_I does it
         let symbolic = SymbolicCholesky::new(pattern.clone())?;
-        let held: Vec<u32> = markers.iter().map(|m| m[0]).collect();
-        let held_values: Vec<DVec3> = markers.iter().map(|m| tgt[m[1] as usize]).collect();
+        let mut held: Vec<u32> = markers.iter().map(|m| m[0]).collect();
+        let mut held_values: Vec<DVec3> = markers.iter().map(|m| tgt[m[1] as usize]).collect();
+        // vertices in no triangle have no equation: they stay where they are
+        let mut free = vec![true; n];
+        for &v in tris.iter().flatten().chain(&held) {
+            free[v as usize] = false;
+        }
+        for v in (0..n).filter(|&v| free[v]) {
+            held.push(v as u32);
+            held_values.push(src[v]);
+        }
         let target_normals = crate::mesh::vertex_normals(target.positions(), target.triangles());
         let target_points: RTree<GeomWithData<[f64; 3], u32>> = RTree::bulk_load(
             tgt.iter()
@@ -479,6 +494,18 @@ fn check_markers(
             });
         }
         *seen = k;
+    }
+    // every connected part with triangles needs a marker
+    let (labels, count) = source.connected_components();
+    let mut marked = vec![false; count];
+    for &[s, _] in markers {
+        marked[labels[s as usize] as usize] = true;
+    }
+    for t in source.triangles() {
+        let c = labels[t[0] as usize] as usize;
+        if !marked[c] {
+            return Err(CorrespondenceError::UnmarkedComponent { vertex: t[0] });
+        }
     }
     Ok(())
 }

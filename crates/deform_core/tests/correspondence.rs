@@ -109,6 +109,19 @@ fn bad_markers_and_mismatched_correspondences_are_named() {
             vertex: 3
         })
     ));
+    // two separate bars, a marker on one only: the other part is named
+    let mut two = a.positions().to_vec();
+    let offset = two.len() as u32;
+    two.extend(a.positions().iter().map(|p| *p + Vec3::new(5.0, 0.0, 0.0)));
+    let mut tris = a.triangles().to_vec();
+    tris.extend(a.triangles().iter().map(|t| t.map(|v| v + offset)));
+    let two = deform_core::TriMesh::new(two, tris).unwrap();
+    assert_eq!(
+        Correspondence::compute(&two, &b, &[[0, 0]], &params, &mut |_| {}).unwrap_err(),
+        CorrespondenceError::UnmarkedComponent {
+            vertex: two.triangles()[a.triangle_count()][0]
+        }
+    );
     // a correspondence made for other meshes is refused
     let other = Correspondence::identity(a.triangle_count());
     assert!(matches!(
