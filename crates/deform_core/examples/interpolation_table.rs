@@ -3,6 +3,9 @@
 //! two poses' own edge lengths and dihedral angles, for each method.
 //!
 //! `cargo run --release -p deform_core --example interpolation_table -- A.obj B.obj [A.obj B.obj ...]`
+//!
+//! With `DEFORM_TABLE_OBJ=DIR`, each blend is also written to `DIR/<B>_<method>.obj` (`_raw` for
+//! the dihedral method without orthonormalization), for pictures.
 
 use deform_core::glam::Vec3;
 use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
