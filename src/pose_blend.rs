@@ -256,8 +256,9 @@ impl PoseBlendState {
         let base = out.clone();
         let base_normals = deform_core::mesh::vertex_normals(&base, triangles);
         let mut targets = Vec::with_capacity(samples.len() * map.len());
+        let mut w = Vec::new();
         for weights in samples {
-            let w = ready.weights_for_poses(weights)?;
+            ready.pose_weights(weights, &mut w)?;
             ready.interp.blend(method.core(), &w, &mut out, &mut ws)?;
             let normals = deform_core::mesh::vertex_normals(&out, triangles);
             targets.extend(map.iter().map(|&v| {
@@ -327,15 +328,19 @@ struct BlendReady {
     mesh: Handle<Mesh>,
     poses: Option<AssetId<PoseSet>>,
     reference: usize,
-    /// The weights and method of the blend now in the mesh.
-    shown: Option<(Vec<f32>, BlendMethod)>,
+    /// The weights and method of the blend now in the mesh (`None`: nothing final shown yet).
+    shown_weights: Vec<f32>,
+    shown_method: Option<BlendMethod>,
     workspace: InterpolationWorkspace,
+    /// Per-blend buffers: the interpolator's weights, the positions and the normals.
+    weights: Vec<f64>,
     out: Vec<Vec3>,
+    normals: Vec<Vec3>,
 }
 
 impl BlendReady {
-    /// The interpolator's weights (one per pose) for a [`PoseBlend`]'s `weights`.
-    fn weights_for_poses(&self, weights: &[f32]) -> Result<Vec<f64>, PoseBlendError> {
+    /// The interpolator's weights (one per pose) for a [`PoseBlend`]'s `weights`, into `out`.
+    fn pose_weights(&self, weights: &[f32], out: &mut Vec<f64>) -> Result<(), PoseBlendError> {
         let expected = self.interp.pose_count() - self.morph_targets as usize;
         if weights.len() != expected {
             return Err(PoseBlendError::WeightCount {
@@ -343,11 +348,13 @@ impl BlendReady {
                 found: weights.len(),
             });
         }
-        let base = self.morph_targets.then_some(0.0);
-        Ok(base
-            .into_iter()
-            .chain(weights.iter().map(|&w| w as f64))
-            .collect())
+        out.clear();
+        if self.morph_targets {
+            // pose 0 is the mesh itself, which takes what the targets' weights leave
+            out.push(0.0);
+        }
+        out.extend(weights.iter().map(|&w| w as f64));
+        Ok(())
     }
 }
 
@@ -401,23 +408,20 @@ pub(crate) fn prepare_blends(
                         let copy = source.clone();
                         (set.poses.clone(), Some(handle.id()), blend.reference, copy)
                     }
-                    PoseSource::MorphTargets => match morph_target_poses(source, &positions) {
-                        Ok(poses) => {
+                    PoseSource::MorphTargets => {
+                        let made = morph_target_poses(source, &positions).and_then(|poses| {
                             let copy = copy_without_morph_targets(source)
-                                .map_err(|e| PoseBlendError::Mesh(e.into()));
-                            match copy {
-                                Ok(copy) => (poses, None, 0, copy),
-                                Err(e) => {
-                                    fail(&mut commands, entity, &mut state, e);
-                                    continue;
-                                }
+                                .map_err(|e| PoseBlendError::Mesh(e.into()))?;
+                            Ok((poses, copy))
+                        });
+                        match made {
+                            Ok((poses, copy)) => (poses, None, 0, copy),
+                            Err(e) => {
+                                fail(&mut commands, entity, &mut state, e);
+                                continue;
                             }
                         }
-                        Err(e) => {
-                            fail(&mut commands, entity, &mut state, e);
-                            continue;
-                        }
-                    },
+                    }
                 };
                 let morph_targets = poses_id.is_none();
                 let taken = if morph_targets {
@@ -510,9 +514,12 @@ fn build(
         mesh,
         poses: None,
         reference,
-        shown: None,
+        shown_weights: Vec::new(),
+        shown_method: None,
         workspace,
+        weights: Vec::new(),
         out: vec![Vec3::ZERO; n],
+        normals: Vec::new(),
     }))
 }
 
@@ -547,7 +554,9 @@ pub(crate) fn follow_morph_weights(
         if let Some(w) = from_mesh.or(own.map(MorphWeights::weights))
             && blend.weights != w
         {
-            blend.weights = w.to_vec();
+            let weights = &mut blend.weights;
+            weights.clear();
+            weights.extend_from_slice(w);
         }
     }
 }
@@ -561,38 +570,40 @@ pub(crate) fn apply_blends(
         let BlendPhase::Ready(ready) = &mut state.phase else {
             continue;
         };
-        if ready
-            .shown
-            .as_ref()
-            .is_some_and(|(w, m)| *w == blend.weights && *m == blend.method)
-        {
+        if ready.shown_method == Some(blend.method) && ready.shown_weights == blend.weights {
             continue;
         }
-        let wanted = (blend.weights.clone(), blend.method);
-        let result = ready.weights_for_poses(&blend.weights).and_then(|weights| {
-            ready
-                .interp
-                .blend(
-                    blend.method.core(),
-                    &weights,
-                    &mut ready.out,
-                    &mut ready.workspace,
-                )
-                .map_err(PoseBlendError::from)
-        });
+        let mut weights = std::mem::take(&mut ready.weights);
+        let result = ready
+            .pose_weights(&blend.weights, &mut weights)
+            .and_then(|()| {
+                ready
+                    .interp
+                    .blend(
+                        blend.method.core(),
+                        &weights,
+                        &mut ready.out,
+                        &mut ready.workspace,
+                    )
+                    .map_err(PoseBlendError::from)
+            });
+        ready.weights = weights;
+        ready.shown_weights.clone_from(&blend.weights);
+        ready.shown_method = Some(blend.method);
         if let Err(e) = result {
             // the previous blend stays in the mesh; the same weights are not retried
             warn!("pose blend {entity}: {e}");
-            ready.shown = Some(wanted);
             continue;
         }
         // a dihedral frame solve that ran out of iterations goes on from here next frame
-        let unfinished = blend.method == BlendMethod::Dihedral
+        if blend.method == BlendMethod::Dihedral
             && ready
                 .workspace
                 .dihedral_report()
-                .is_some_and(|r| !r.converged);
-        ready.shown = (!unfinished).then_some(wanted);
+                .is_some_and(|r| !r.converged)
+        {
+            ready.shown_method = None;
+        }
         let Some(mut mesh) = meshes.get_mut(&ready.mesh) else {
             continue;
         };
@@ -604,13 +615,16 @@ pub(crate) fn apply_blends(
                 *dst = ready.out[w as usize].to_array();
             }
         }
-        let normals =
-            deform_core::mesh::vertex_normals(&ready.out, ready.welded.mesh().triangles());
+        deform_core::mesh::vertex_normals_into(
+            &ready.out,
+            ready.welded.mesh().triangles(),
+            &mut ready.normals,
+        );
         if let Ok(VertexAttributeValues::Float32x3(n)) =
             mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
         {
             for (dst, &w) in n.iter_mut().zip(map) {
-                *dst = normals[w as usize].to_array();
+                *dst = ready.normals[w as usize].to_array();
             }
         }
     }

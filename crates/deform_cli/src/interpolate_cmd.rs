@@ -64,8 +64,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     // one-off blends: solve the frames to convergence rather than to a frame's budget
     interp.set_dihedral_params(DihedralParams {
         refinement_iterations: args.refine,
-        tolerance: 1e-9,
-        max_iterations: 10_000,
+        ..DihedralParams::converged()
     });
     let mut ws = interp.workspace();
     let mut blends = Vec::with_capacity(samples.len());

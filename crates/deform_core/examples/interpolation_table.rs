@@ -41,11 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let poses = vec![ma.positions().to_vec(), mb.positions().to_vec()];
         let mut interp = PoseInterpolator::new(&poses, ma.triangles(), 0)?;
         // one-off blends: frames solved to convergence
-        interp.set_dihedral_params(DihedralParams {
-            tolerance: 1e-9,
-            max_iterations: 10_000,
-            ..DihedralParams::default()
-        });
+        interp.set_dihedral_params(DihedralParams::converged());
         let edges = ma.edges();
         let (la, lb) = (lengths(&poses[0], &edges), lengths(&poses[1], &edges));
         let (da, db) = (dihedrals(&poses[0], &ma), dihedrals(&poses[1], &ma));

@@ -303,12 +303,7 @@ impl Correspondence {
             held_values.push(src[v]);
         }
         let target_normals = crate::mesh::vertex_normals(target.positions(), target.triangles());
-        let target_points: RTree<GeomWithData<[f64; 3], u32>> = RTree::bulk_load(
-            tgt.iter()
-                .enumerate()
-                .map(|(v, p)| GeomWithData::new(p.to_array(), v as u32))
-                .collect(),
-        );
+        let target_points = point_tree(&tgt);
         let target_vertex_triangles = target.vertex_triangles();
         let mut x: Vec<DVec3> = src.clone();
         x.extend((0..f).map(|t| {
@@ -517,26 +512,16 @@ fn check_markers(
 fn closest_valid_point(
     p: DVec3,
     normal: DVec3,
-    points: &RTree<GeomWithData<[f64; 3], u32>>,
+    points: &PointTree,
     normals: &[Vec3],
     vertex_triangles: &crate::mesh::Adjacency,
     triangles: &[[u32; 3]],
     positions: &[DVec3],
     candidates: usize,
 ) -> DVec3 {
-    let mut nearest = None;
-    for (k, candidate) in points.nearest_neighbor_iter(&p.to_array()).enumerate() {
-        let v = candidate.data as usize;
-        nearest.get_or_insert(v);
-        if normals[v].as_dvec3().dot(normal) > 0.0 {
-            nearest = Some(v);
-            break;
-        }
-        if k + 1 >= candidates {
-            break;
-        }
-    }
-    let Some(v) = nearest else {
+    let Some(v) = nearest_compatible(points, p, candidates, |v| {
+        normals[v].as_dvec3().dot(normal) > 0.0
+    }) else {
         return p;
     };
     let mut best = positions[v];
@@ -548,6 +533,41 @@ fn closest_valid_point(
         }
     }
     best
+}
+
+/// Points in an R*-tree, each with its index.
+type PointTree = RTree<GeomWithData<[f64; 3], u32>>;
+
+fn point_tree(points: &[DVec3]) -> PointTree {
+    RTree::bulk_load(
+        points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| GeomWithData::new(p.to_array(), i as u32))
+            .collect(),
+    )
+}
+
+/// Among the (at most `candidates`) points nearest `p`, the first that is `compatible`; the
+/// nearest when none is; `None` for an empty tree.
+fn nearest_compatible(
+    tree: &PointTree,
+    p: DVec3,
+    candidates: usize,
+    compatible: impl Fn(usize) -> bool,
+) -> Option<usize> {
+    let mut nearest = None;
+    for candidate in tree
+        .nearest_neighbor_iter(&p.to_array())
+        .take(candidates.max(1))
+    {
+        let i = candidate.data as usize;
+        nearest.get_or_insert(i);
+        if compatible(i) {
+            return Some(i);
+        }
+    }
+    nearest
 }
 
 /// The point of triangle `t` closest to `p` (Ericson, Real-Time Collision Detection, 5.1.5).
@@ -602,31 +622,9 @@ fn match_triangles(
     };
     let (sc, sn) = centroids_and_normals(source, source_triangles);
     let (tc, tn) = centroids_and_normals(target, target_triangles);
-    let tree = |c: &[DVec3]| -> RTree<GeomWithData<[f64; 3], u32>> {
-        RTree::bulk_load(
-            c.iter()
-                .enumerate()
-                .map(|(i, p)| GeomWithData::new(p.to_array(), i as u32))
-                .collect(),
-        )
-    };
-    let (source_tree, target_tree) = (tree(&sc), tree(&tc));
-    let nearest = |tree: &RTree<GeomWithData<[f64; 3], u32>>,
-                   c: DVec3,
-                   n: DVec3,
-                   normals: &[DVec3]|
-     -> Option<u32> {
-        let mut first = None;
-        for (k, cand) in tree.nearest_neighbor_iter(&c.to_array()).enumerate() {
-            first.get_or_insert(cand.data);
-            if normals[cand.data as usize].dot(n) > 0.0 {
-                return Some(cand.data);
-            }
-            if k + 1 >= candidates {
-                break;
-            }
-        }
-        first
+    let (source_tree, target_tree) = (point_tree(&sc), point_tree(&tc));
+    let nearest = |tree: &PointTree, c: DVec3, n: DVec3, normals: &[DVec3]| {
+        nearest_compatible(tree, c, candidates, |i| normals[i].dot(n) > 0.0).map(|i| i as u32)
     };
     let mut pairs: Vec<[u32; 2]> = Vec::with_capacity(sc.len() + tc.len());
     for s in 0..sc.len() {

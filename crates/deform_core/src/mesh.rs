@@ -515,7 +515,15 @@ pub fn triangle_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3>
 
 /// Area-weighted per-vertex unit normals, #V.
 pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
-    let mut normals = vec![Vec3::ZERO; positions.len()];
+    let mut normals = Vec::new();
+    vertex_normals_into(positions, triangles, &mut normals);
+    normals
+}
+
+/// [`vertex_normals`] into `normals` (resized to #V), allocating nothing once it has the size.
+pub fn vertex_normals_into(positions: &[Vec3], triangles: &[[u32; 3]], normals: &mut Vec<Vec3>) {
+    normals.clear();
+    normals.resize(positions.len(), Vec3::ZERO);
     for t in triangles {
         let [a, b, c] = t.map(|i| positions[i as usize]);
         let n = (b - a).cross(c - a);
@@ -523,10 +531,9 @@ pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
             normals[i as usize] += n;
         }
     }
-    for n in &mut normals {
+    for n in normals.iter_mut() {
         *n = n.normalize_or_zero();
     }
-    normals
 }
 
 /// Disjoint sets with path halving and union by size.

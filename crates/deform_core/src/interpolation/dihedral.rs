@@ -72,6 +72,18 @@ impl Default for DihedralParams {
     }
 }
 
+impl DihedralParams {
+    /// For one-off blends (baking, the command line) rather than a frame's budget: frames solved
+    /// to a residual of 1e-9, with up to 10,000 iterations.
+    pub fn converged() -> Self {
+        Self {
+            tolerance: 1e-9,
+            max_iterations: 10_000,
+            ..Self::default()
+        }
+    }
+}
+
 /// Conjugate-gradient iterations after which the frame solve, not converged, restarts with its
 /// preconditioner in the gauge of its current frames (then after twice as many, and so on).
 const REGAUGE_AFTER: usize = 10;
@@ -151,8 +163,6 @@ struct Placement {
     /// (`u32::MAX` for the anchors).
     order: Vec<u32>,
     parent: Vec<u32>,
-    /// The reference frames, transposed.
-    reference_frames_t: Vec<DMat3>,
     /// `#C × K`: centroids, the rotation vector of the component's anchor (unwrapped over the
     /// mesh from its least-rotating triangle), and the area-weighted mean of the other
     /// triangles' rotation vectors relative to the anchor (unwrapped from it).
@@ -371,7 +381,14 @@ impl DihedralModel {
             }
         }
         let (labels, c_count) = mesh.connected_components();
-        let placement = Placement::new(mesh, poses, reference, &adjacency, &anchors);
+        let placement = Placement::new(
+            mesh,
+            poses,
+            reference,
+            &reference_frames,
+            &adjacency,
+            &anchors,
+        );
         let mut position_held = vec![u32::MAX; c_count];
         for (v, &c) in labels.iter().enumerate() {
             if position_held[c as usize] == u32::MAX {
@@ -522,7 +539,8 @@ impl DihedralModel {
         report.positions = start.elapsed() - report.setup - report.frame_solve;
         ws.logs.resize(f_count, DVec3::ZERO);
         let rotations = &ws.gauge;
-        self.placement.relative_logs(|t| rotations[t], &mut ws.logs);
+        self.placement
+            .relative_logs(&self.reference_frames, |t| rotations[t], &mut ws.logs);
         self.placement
             .place(weights, self.reference, &ws.rhs, &ws.logs, out);
         report.placement = start.elapsed() - report.setup - report.frame_solve - report.positions;
@@ -686,10 +704,12 @@ impl DihedralModel {
 }
 
 impl Placement {
+    /// `reference_frames`: the reference pose's frames as the frame system's rows (`3 #F`).
     fn new(
         mesh: &TriMesh,
         poses: &[Vec<DVec3>],
         reference: usize,
+        reference_frames: &[[f64; 3]],
         adjacency: &[Vec<u32>],
         anchors: &[u32],
     ) -> Self {
@@ -733,10 +753,6 @@ impl Placement {
                 .map(|t| world_frame(t.map(|v| p[v as usize])))
                 .collect()
         };
-        let reference_frames_t: Vec<DMat3> = frames(&poses[reference])
-            .into_iter()
-            .map(|f| f.transpose())
-            .collect();
         let areas = triangles
             .iter()
             .map(|t| {
@@ -752,7 +768,6 @@ impl Placement {
             areas,
             order,
             parent,
-            reference_frames_t,
             centroids: Vec::new(),
             anchor_logs: Vec::new(),
             mean_logs: Vec::new(),
@@ -773,11 +788,11 @@ impl Placement {
             let frames = frames(p);
             let absolute: Vec<DVec3> = frames
                 .iter()
-                .zip(&placement.reference_frames_t)
-                .map(|(f, r)| rotation_log(*f * *r))
+                .enumerate()
+                .map(|(t, f)| rotation_log(*f * frame_matrix(reference_frames, t).transpose()))
                 .collect();
             let absolute = super::unwrap_rotations(&absolute, adjacency);
-            placement.relative_logs(|t| frames[t], &mut relative);
+            placement.relative_logs(reference_frames, |t| frames[t], &mut relative);
             for c in 0..c_count {
                 let vs = &placement.vertices[placement.offsets[c]..placement.offsets[c + 1]];
                 let centroid = vs.iter().map(|&v| p[v as usize]).sum::<DVec3>() / vs.len() as f64;
@@ -795,13 +810,18 @@ impl Placement {
         placement
     }
 
-    /// Each triangle's rotation from the reference (`frame(t)` its current frame, a rotation)
-    /// relative to its anchor's, as a rotation vector unwrapped from the anchor outwards.
-    fn relative_logs(&self, frame: impl Fn(usize) -> DMat3, out: &mut [DVec3]) {
+    /// Each triangle's rotation from the reference (`frame(t)` its current frame, a rotation;
+    /// `reference_frames` the reference's, as the frame system's rows) relative to its anchor's, as a rotation vector unwrapped from the anchor outwards.
+    fn relative_logs(
+        &self,
+        reference_frames: &[[f64; 3]],
+        frame: impl Fn(usize) -> DMat3,
+        out: &mut [DVec3],
+    ) {
         let mut base = DMat3::IDENTITY;
         for &t in &self.order {
             let t = t as usize;
-            let rotation = frame(t) * self.reference_frames_t[t];
+            let rotation = frame(t) * frame_matrix(reference_frames, t).transpose();
             let p = self.parent[t];
             if p == u32::MAX {
                 base = rotation.transpose();
