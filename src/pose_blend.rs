@@ -243,6 +243,8 @@ impl PoseBlendState {
         let triangles = ready.welded.mesh().triangles();
         let map = ready.welded.to_welded();
         let mut ws = ready.interp.workspace();
+        // offline: the frame solve runs to convergence, not to a frame's budget
+        ws.set_dihedral_params(deform_core::interpolation::DihedralParams::converged());
         let mut out = vec![Vec3::ZERO; ready.interp.vertex_count()];
         let reference = ready.interp.reference();
         let mut base_weights = vec![0.0; ready.interp.pose_count()];

@@ -339,3 +339,39 @@ fn a_rigid_motion_blends_as_a_rigid_motion() {
         assert!(err < 1e-4, "orthonormalize {orthonormalize}: {err}");
     }
 }
+
+#[test]
+fn a_workspace_can_override_the_dihedral_budget_for_offline_blends() {
+    let mesh = deform_core::shapes::box_bar(4, 4);
+    let poses = vec![
+        mesh.positions().to_vec(),
+        twisted(&mesh, 2.0 * std::f32::consts::PI),
+    ];
+    let mut interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    // a per-frame budget far too small for a cold start at the far pose
+    interp.set_dihedral_params(DihedralParams {
+        max_iterations: 2,
+        ..Default::default()
+    });
+    let method = InterpolationMethod::Dihedral {
+        orthonormalize: true,
+    };
+    let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+    let mut frame = interp.workspace();
+    interp
+        .blend(method, &[0.0, 1.0], &mut out, &mut frame)
+        .unwrap();
+    assert!(!frame.dihedral_report().unwrap().converged);
+    let mut offline = interp.workspace();
+    offline.set_dihedral_params(DihedralParams::converged());
+    interp
+        .blend(method, &[0.0, 1.0], &mut out, &mut offline)
+        .unwrap();
+    assert!(offline.dihedral_report().unwrap().converged);
+    let err = out
+        .iter()
+        .zip(&poses[1])
+        .map(|(a, b)| a.distance(*b))
+        .fold(0.0, f32::max);
+    assert!(err < 1e-4, "{err}");
+}

@@ -156,9 +156,17 @@ pub struct InterpolationWorkspace {
     rhs: Vec<DVec3>,
     scratch: Vec<DVec3>,
     dihedral: DihedralWorkspace,
+    /// Overrides the interpolator's [`DihedralParams`] for blends with this workspace.
+    dihedral_params: Option<DihedralParams>,
 }
 
 impl InterpolationWorkspace {
+    /// Blends with this workspace use `params` instead of the interpolator's (for example
+    /// [`DihedralParams::converged`] when baking from an interpolator shared with per-frame use).
+    pub fn set_dihedral_params(&mut self, params: DihedralParams) {
+        self.dihedral_params = Some(params);
+    }
+
     /// What the last dihedral blend's frame solve did (`None` before the first).
     pub fn dihedral_report(&self) -> Option<DihedralReport> {
         self.dihedral.report
@@ -300,6 +308,7 @@ impl PoseInterpolator {
             rhs: vec![DVec3::ZERO; n],
             scratch: vec![DVec3::ZERO; n],
             dihedral: DihedralWorkspace::default(),
+            dihedral_params: None,
         }
     }
 
@@ -379,7 +388,7 @@ impl PoseInterpolator {
                     .blend(
                         weights,
                         orthonormalize,
-                        &self.dihedral_params,
+                        &ws.dihedral_params.unwrap_or(self.dihedral_params),
                         &mut ws.scratch,
                         &mut ws.dihedral,
                     )
