@@ -40,7 +40,8 @@ pub mod pose_blend;
 #[cfg(feature = "transfer_asset")]
 pub mod transfer_asset;
 
-pub use deform_core as core;
+/// The Bevy-free geometry core, re-exported so that apps need no second dependency.
+pub use deform_core;
 
 /// Everything a user needs.
 pub mod prelude {

@@ -52,9 +52,10 @@ pub enum TransferAssetError {
     /// The recipe, a file it names, or the transfer failed.
     #[error(transparent)]
     Recipe(#[from] RecipeError),
-    /// A `.poses` file is malformed.
-    #[error("pose set: {0}")]
-    Format(&'static str),
+    /// A `.poses` file is malformed, or a pose set cannot be saved in that format
+    /// ([`deform_core::io::poses`]).
+    #[error(transparent)]
+    Format(#[from] deform_core::io::IoError),
 }
 
 /// Loads `.transfer` recipes as [`PoseSet`]s, running the transfer.
@@ -106,57 +107,6 @@ impl AssetLoader for TransferRecipeLoader {
     }
 }
 
-/// The magic bytes of a `.poses` file.
-const MAGIC: &[u8; 8] = b"BDPOSES1";
-
-/// A pose set as bytes: magic, pose count and vertex count (`u32`, little-endian), then every
-/// pose's positions as `f32` triples.
-pub(crate) fn encode(set: &PoseSet) -> Vec<u8> {
-    let n = set.poses.first().map_or(0, Vec::len);
-    let mut out = Vec::with_capacity(16 + set.poses.len() * n * 12);
-    out.extend(MAGIC);
-    out.extend((set.poses.len() as u32).to_le_bytes());
-    out.extend((n as u32).to_le_bytes());
-    for pose in &set.poses {
-        for p in pose {
-            for c in p.to_array() {
-                out.extend(c.to_le_bytes());
-            }
-        }
-    }
-    out
-}
-
-/// The inverse of [`encode`].
-pub(crate) fn decode(bytes: &[u8]) -> Result<PoseSet, TransferAssetError> {
-    let rest = bytes
-        .strip_prefix(MAGIC)
-        .ok_or(TransferAssetError::Format("not a bevy_deform pose set"))?;
-    let word = |i: usize| -> Result<usize, TransferAssetError> {
-        rest.get(4 * i..4 * i + 4)
-            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
-            .ok_or(TransferAssetError::Format("truncated header"))
-    };
-    let (k, n) = (word(0)?, word(1)?);
-    let data = &rest[8..];
-    if k.checked_mul(n).and_then(|x| x.checked_mul(12)) != Some(data.len()) {
-        return Err(TransferAssetError::Format(
-            "the data does not match the pose and vertex counts",
-        ));
-    }
-    let floats: Vec<f32> = data
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
-        .collect();
-    Ok(PoseSet {
-        poses: floats
-            .chunks(3 * n.max(1))
-            .take(k)
-            .map(|pose| pose.chunks_exact(3).map(Vec3::from_slice).collect())
-            .collect(),
-    })
-}
-
 /// Loads `.poses` files (what [`PoseSetSaver`] writes).
 #[derive(Debug, Default, TypePath)]
 pub struct PoseSetLoader;
@@ -174,7 +124,9 @@ impl AssetLoader for PoseSetLoader {
     ) -> Result<PoseSet, TransferAssetError> {
         let mut bytes = Vec::new();
         reader.read_to_end(&mut bytes).await?;
-        decode(&bytes)
+        Ok(PoseSet {
+            poses: deform_core::io::poses::decode(&bytes)?,
+        })
     }
 
     fn extensions(&self) -> &[&str] {
@@ -199,7 +151,9 @@ impl AssetSaver for PoseSetSaver {
         _settings: &(),
         _asset_path: AssetPath<'_>,
     ) -> Result<(), TransferAssetError> {
-        writer.write_all(&encode(asset.get())).await?;
+        writer
+            .write_all(&deform_core::io::poses::encode(&asset.get().poses)?)
+            .await?;
         Ok(())
     }
 }
@@ -214,24 +168,4 @@ pub(crate) fn register(app: &mut App) {
         .register_asset_loader(PoseSetLoader)
         .register_asset_processor::<TransferProcessor>(PoseSetSaver.into())
         .set_default_asset_processor::<TransferProcessor>("transfer");
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn pose_sets_round_trip_and_bad_bytes_are_refused() {
-        let set = PoseSet {
-            poses: vec![vec![Vec3::X, Vec3::Y], vec![Vec3::Z, Vec3::NEG_ONE]],
-        };
-        assert_eq!(decode(&encode(&set)).unwrap().poses, set.poses);
-        let mut bytes = encode(&set);
-        bytes.pop();
-        assert!(matches!(decode(&bytes), Err(TransferAssetError::Format(_))));
-        assert!(matches!(
-            decode(b"nonsense"),
-            Err(TransferAssetError::Format(_))
-        ));
-    }
 }

@@ -1,5 +1,6 @@
 //! `.transfer` recipes as assets: loaded directly, and through the asset processor
-//! (`AssetMode::Processed`), both giving the camel at rest and the horse's poses transferred.
+//! (`AssetMode::Processed`), both giving the target at rest and the source's pose transferred:
+//! between bundled cylinders, and horse → camel behind `DEFORM_RESEARCH_DATA`.
 
 use std::time::{Duration, Instant};
 
@@ -8,27 +9,62 @@ use bevy::mesh::MeshPlugin;
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
 
-/// A fresh asset folder holding the horse, one pose, the camel, the markers and a recipe.
-fn assets(name: &str) -> std::path::PathBuf {
-    let data =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/poses/horse-camel");
+/// Which characters a recipe carries poses between.
+#[derive(Clone, Copy)]
+enum Characters {
+    /// Bundled: the skinned cylinder's pose 2 onto a broader, shorter cylinder (same
+    /// connectivity, no markers).
+    Cylinders,
+    /// Research data behind `DEFORM_RESEARCH_DATA`: the horse's pose 4 onto the camel through
+    /// Sumner's markers.
+    HorseCamel,
+}
+
+/// A fresh asset folder holding a source, one pose, the target, the markers and a recipe.
+fn assets(name: &str, characters: Characters) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("bevy-deform-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("characters")).unwrap();
-    for f in [
-        "horse-reference.obj",
-        "horse-04.obj",
-        "camel-reference.obj",
-        "horse_camel.cons",
-    ] {
-        std::fs::copy(data.join(f), dir.join("characters").join(f)).unwrap();
-    }
-    std::fs::write(
-        dir.join("characters/camel.transfer"),
-        "# the horse's pose 4 onto the camel\nsource: horse-reference.obj\npose: horse-04.obj\n\
-         target: camel-reference.obj\nmarkers: horse_camel.cons\n",
-    )
-    .unwrap();
+    let recipe = match characters {
+        Characters::Cylinders => {
+            let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("assets/poses/cylinder-skinning");
+            for f in ["cylinder.obj", "cylinder-2.obj"] {
+                std::fs::copy(data.join(f), dir.join("characters").join(f)).unwrap();
+            }
+            let rest = deform_core::io::read_mesh(data.join("cylinder.obj")).unwrap();
+            let broad: Vec<Vec3> = rest
+                .positions()
+                .iter()
+                .map(|p| Vec3::new(1.6 * p.x, 0.7 * p.y, 1.3 * p.z))
+                .collect();
+            std::fs::write(
+                dir.join("characters/target.obj"),
+                deform_core::io::obj::to_string(&broad, rest.triangles()),
+            )
+            .unwrap();
+            "# the cylinder's pose 2 onto a broader one\nsource: cylinder.obj\n\
+             pose: cylinder-2.obj\ntarget: target.obj\n"
+        }
+        Characters::HorseCamel => {
+            let data = std::path::PathBuf::from(
+                std::env::var_os("DEFORM_RESEARCH_DATA")
+                    .expect("this test reads research-only meshes: set DEFORM_RESEARCH_DATA"),
+            )
+            .join("poses/horse-camel");
+            for f in ["horse-reference.obj", "horse-04.obj", "horse_camel.cons"] {
+                std::fs::copy(data.join(f), dir.join("characters").join(f)).unwrap();
+            }
+            std::fs::copy(
+                data.join("camel-reference.obj"),
+                dir.join("characters/target.obj"),
+            )
+            .unwrap();
+            "# the horse's pose 4 onto the camel\nsource: horse-reference.obj\npose: horse-04.obj\n\
+             target: target.obj\nmarkers: horse_camel.cons\n"
+        }
+    };
+    std::fs::write(dir.join("characters/target.transfer"), recipe).unwrap();
     dir
 }
 
@@ -46,7 +82,7 @@ fn load(plugin: AssetPlugin) -> PoseSet {
     let handle: Handle<PoseSet> = app
         .world()
         .resource::<AssetServer>()
-        .load("characters/camel.transfer");
+        .load("characters/target.transfer");
     let start = Instant::now();
     loop {
         app.update();
@@ -66,35 +102,31 @@ fn load(plugin: AssetPlugin) -> PoseSet {
         .clone()
 }
 
-fn check(set: &PoseSet) {
-    let camel = deform_core::io::read_mesh(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/data/poses/horse-camel/camel-reference.obj"),
-    )
-    .unwrap();
-    assert_eq!(set.poses.len(), 2, "the camel at rest and one pose");
-    assert_eq!(set.poses[0], camel.positions());
-    assert_eq!(set.poses[1].len(), camel.vertex_count());
+/// The set holds the target at rest (as its file gives it) and one pose that moves it.
+fn check(set: &PoseSet, dir: &std::path::Path) {
+    let target = deform_core::io::read_mesh(dir.join("characters/target.obj")).unwrap();
+    assert_eq!(set.poses.len(), 2, "the target at rest and one pose");
+    assert_eq!(set.poses[0], target.positions());
+    assert_eq!(set.poses[1].len(), target.vertex_count());
     let moved = set.poses[1]
         .iter()
-        .zip(camel.positions())
+        .zip(target.positions())
         .map(|(a, b)| a.distance(*b))
         .fold(0.0, f32::max);
-    assert!(moved > 0.01 * camel.bounding_box_diagonal(), "{moved}");
+    assert!(moved > 0.01 * target.bounding_box_diagonal(), "{moved}");
 }
 
-#[test]
-fn a_recipe_loads_as_the_transferred_pose_set() {
-    let dir = assets("unprocessed");
-    check(&load(AssetPlugin {
+fn loads_directly(characters: Characters) {
+    let dir = assets("unprocessed", characters);
+    let set = load(AssetPlugin {
         file_path: dir.display().to_string(),
         ..default()
-    }));
+    });
+    check(&set, &dir);
 }
 
-#[test]
-fn the_asset_processor_transfers_once_and_saves_the_poses() {
-    let dir = assets("processed");
+fn the_processor_runs_once(characters: Characters) {
+    let dir = assets("processed", characters);
     let set = load(AssetPlugin {
         file_path: dir.display().to_string(),
         processed_file_path: dir.join("imported").display().to_string(),
@@ -102,8 +134,30 @@ fn the_asset_processor_transfers_once_and_saves_the_poses() {
         use_asset_processor_override: Some(true),
         ..default()
     });
-    check(&set);
+    check(&set, &dir);
     // what the game reads is the processor's output, in the pose-set format
-    let processed = std::fs::read(dir.join("imported/characters/camel.transfer")).unwrap();
+    let processed = std::fs::read(dir.join("imported/characters/target.transfer")).unwrap();
     assert!(processed.starts_with(b"BDPOSES1"));
+}
+
+#[test]
+fn a_recipe_loads_as_the_transferred_pose_set() {
+    loads_directly(Characters::Cylinders);
+}
+
+#[test]
+fn the_asset_processor_transfers_once_and_saves_the_poses() {
+    the_processor_runs_once(Characters::Cylinders);
+}
+
+#[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
+fn a_horse_to_camel_recipe_loads_as_the_transferred_pose_set() {
+    loads_directly(Characters::HorseCamel);
+}
+
+#[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
+fn the_asset_processor_transfers_the_horse_onto_the_camel() {
+    the_processor_runs_once(Characters::HorseCamel);
 }

@@ -8,12 +8,11 @@ use deform_core::arap::{
     InitialGuess, StopReason,
 };
 use deform_core::glam::Vec3;
-use deform_core::io;
 use deform_core::linalg::Parallelism;
 use deform_core::operators::CotangentPolicy;
 use serde::Serialize;
 
-use crate::{AcceleratorArg, ArapArgs, EnergyArg, InitArg, WeightsArg, constraints, input};
+use crate::{AcceleratorArg, ArapArgs, EnergyArg, InitArg, WeightsArg, constraints, input, output};
 
 #[derive(Serialize)]
 struct Report {
@@ -41,6 +40,8 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     if args.iterations == 0 {
         return Err("--iterations must be at least 1".into());
     }
+    output::check_count("--iterations", args.iterations, output::MAX_ARAP_ITERATIONS)?;
+    output::check_count("--history", args.history, output::MAX_HISTORY)?;
     if !args.tolerance.is_finite() || args.tolerance < 0.0 {
         return Err(format!(
             "--tolerance must be a non-negative number, got {}",
@@ -48,6 +49,10 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
         ));
     }
     input::check_output(&args.output)?;
+    let outputs: Vec<&std::path::Path> = std::iter::once(args.output.as_path())
+        .chain(args.report.as_deref())
+        .collect();
+    output::refuse_overwrites(&[&args.mesh, &args.constraints], &outputs)?;
     let par = input::parallelism(args.threads);
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let cons = constraints::read(&args.constraints, data.positions.len())?;
@@ -165,7 +170,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             rejected_steps: report.rejected_steps,
         };
         let json = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
-        io::write_atomically(path, json.as_bytes()).map_err(|e| e.to_string())?;
+        output::write_text(path, &json)?;
     }
     Ok(())
 }

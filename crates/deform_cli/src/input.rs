@@ -19,9 +19,27 @@ pub fn check_output(path: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// A reader's error as one line naming the file (an OS error names it already).
+pub fn file_error(path: &Path, e: io::IoError) -> String {
+    match e {
+        io::IoError::Io { .. } => e.to_string(),
+        e => format!("{}: {e}", path.display()),
+    }
+}
+
+/// Reads a mesh file's vertices and triangles, as the file has them.
+pub fn read_data(path: &Path) -> Result<MeshData, String> {
+    io::read_mesh_data(path).map_err(|e| file_error(path, e))
+}
+
+/// Reads and validates a mesh file.
+pub fn read_mesh(path: &Path) -> Result<deform_core::TriMesh, String> {
+    io::read_mesh(path).map_err(|e| file_error(path, e))
+}
+
 /// Reads a mesh file and welds coincident vertices (unless `no_weld`), so seams stay closed.
 pub fn read_welded(path: &PathBuf, no_weld: bool) -> Result<(MeshData, WeldedMesh), String> {
-    let data = io::read_mesh_data(path).map_err(|e| e.to_string())?;
+    let data = read_data(path)?;
     let welded = if no_weld {
         WeldedMesh::identity(&data.positions, &data.triangles)
     } else {
@@ -38,12 +56,9 @@ pub fn write_unwelded(
     welded: &WeldedMesh,
     positions: &[deform_core::glam::Vec3],
 ) -> Result<(), String> {
-    if positions.iter().any(|p| !p.is_finite()) {
-        return Err("the solve produced non-finite positions".into());
-    }
     let mut out = data.positions.clone();
     welded.scatter(positions, &mut out);
-    io::write_mesh(path, &out, &data.triangles).map_err(|e| e.to_string())
+    crate::output::write_mesh(path, &out, &data.triangles)
 }
 
 /// `--threads N`: 1 is single-threaded, 0 every core.

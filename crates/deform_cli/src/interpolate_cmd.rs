@@ -4,19 +4,30 @@ use deform_core::glam::Vec3;
 use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
 use deform_core::io;
 
-use crate::{InterpolateArgs, MethodArg, input};
+use crate::{InterpolateArgs, MethodArg, input, output};
 
 pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     input::check_output(&args.output)?;
     if args.poses.len() < 2 {
         return Err("give at least two --pose files".into());
     }
+    output::check_count("--refine", args.refine, output::MAX_REFINEMENTS)?;
+    let inputs: Vec<&std::path::Path> = args.poses.iter().map(|p| p.as_path()).collect();
+    output::refuse_overwrites(&inputs, &[&args.output])?;
     let parse = |flag: &str, list: &str| -> Result<Vec<f64>, String> {
         list.split(',')
             .map(|w| {
-                w.trim()
+                let x = w
+                    .trim()
                     .parse::<f64>()
-                    .map_err(|_| format!("{flag}: `{w}` is not a number"))
+                    .map_err(|_| format!("{flag}: `{w}` is not a number"))?;
+                if !(x.abs() <= output::MAX_WEIGHT) {
+                    return Err(format!(
+                        "{flag}: weight `{w}` is outside [-{m}, {m}]",
+                        m = output::MAX_WEIGHT
+                    ));
+                }
+                Ok(x)
             })
             .collect()
     };
@@ -32,14 +43,18 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             b.split(';')
                 .filter(|s| !s.trim().is_empty())
                 .map(|s| parse("--bake", s))
-                .collect::<Result<_, _>>()?
+                .collect::<Result<Vec<_>, _>>()
+                .and_then(|samples| {
+                    output::check_count("--bake samples", samples.len(), output::MAX_SAMPLES)?;
+                    Ok(samples)
+                })?
         }
         _ => return Err("give --weights or --bake".into()),
     };
     let mut poses: Vec<Vec<Vec3>> = Vec::with_capacity(args.poses.len());
     let mut triangles: Vec<[u32; 3]> = Vec::new();
     for (k, path) in args.poses.iter().enumerate() {
-        let data = io::read_mesh_data(path).map_err(|e| e.to_string())?;
+        let data = input::read_data(path)?;
         if k == 0 {
             triangles = data.triangles;
         } else if let Some(t) = (0..triangles.len().max(data.triangles.len()))
@@ -82,7 +97,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         blends.push(out);
     }
     if args.bake.is_none() {
-        return io::write_mesh(&args.output, &blends[0], &triangles).map_err(|e| e.to_string());
+        return output::write_mesh(&args.output, &blends[0], &triangles);
     }
     let targets: Vec<io::gltf::MorphTarget> = blends
         .into_iter()
@@ -99,6 +114,5 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             positions,
         })
         .collect();
-    io::gltf::write_with_targets(&args.output, &poses[args.reference], &triangles, &targets)
-        .map_err(|e| e.to_string())
+    output::write_with_targets(&args.output, &poses[args.reference], &triangles, &targets)
 }

@@ -17,6 +17,7 @@ mod arap_cmd;
 mod constraints;
 mod input;
 mod interpolate_cmd;
+mod output;
 mod poisson_cmd;
 mod transfer_cmd;
 
@@ -110,7 +111,7 @@ pub struct ArapArgs {
     /// list; `#` starts a comment). Vertices not listed are free.
     #[arg(long)]
     pub constraints: PathBuf,
-    /// Local/global iterations.
+    /// Local/global iterations (at most 1,000,000).
     #[arg(long, default_value_t = 10)]
     pub iterations: usize,
     /// Stop early when an iteration lowers the energy by less than this fraction (0: never).
@@ -129,7 +130,7 @@ pub struct ArapArgs {
     /// Accelerator: none, lbfgs (L-BFGS with line search) or anderson (safeguarded Anderson).
     #[arg(long, value_enum)]
     pub accelerator: Option<AcceleratorArg>,
-    /// History length of the accelerator.
+    /// History length of the accelerator (at most 64).
     #[arg(long, default_value_t = 8)]
     pub history: usize,
     /// Start: `moved` (the input with constrained vertices moved, libigl's convention) or
@@ -185,10 +186,10 @@ pub struct DenoiseArgs {
     /// Input mesh: OBJ, OFF, PLY, glTF or GLB.
     #[arg(long)]
     pub mesh: PathBuf,
-    /// Outer iterations (normal filtering, then a Poisson reconstruction).
+    /// Outer iterations (normal filtering, then a Poisson reconstruction; at most 10,000).
     #[arg(long, default_value_t = DenoiseParams::default().iterations)]
     pub iterations: usize,
-    /// Bilateral filter passes over the normals per iteration.
+    /// Bilateral filter passes over the normals per iteration (at most 10,000).
     #[arg(long, default_value_t = DenoiseParams::default().normal_iterations)]
     pub normal_iterations: usize,
     /// Range width on normal differences (smaller keeps sharper features).
@@ -242,7 +243,8 @@ pub struct InterpolateArgs {
     /// Dihedral method: use the solved frames as they are instead of their closest rotations.
     #[arg(long)]
     pub no_orthonormalize: bool,
-    /// Dihedral method: local/global refinements of the edge lengths after the linear solve.
+    /// Dihedral method: local/global refinements of the edge lengths after the linear solve (at
+    /// most 10,000).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
     /// Bake blends into morph targets instead: weight vectors separated by `;` (each as in
@@ -307,7 +309,7 @@ fn main() -> ExitCode {
 }
 
 fn info(path: &std::path::Path) -> Result<(), String> {
-    let mesh = deform_core::io::read_mesh(path).map_err(|e| e.to_string())?;
+    let mesh = input::read_mesh(path)?;
     let d = mesh.diagnose();
     println!("vertices: {}", mesh.vertex_count());
     println!("triangles: {}", mesh.triangle_count());

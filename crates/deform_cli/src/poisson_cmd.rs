@@ -8,13 +8,17 @@ use deform_core::io::survey::{self, Selection};
 use deform_core::linalg::Parallelism;
 use deform_core::poisson::{BoundaryDeformer, DenoiseParams, HandleTransform, denoise};
 
-use crate::{DenoiseArgs, PoissonDeformArgs, constraints, input};
+use crate::{DenoiseArgs, PoissonDeformArgs, constraints, input, output};
 
 pub fn run_deform(args: &PoissonDeformArgs) -> Result<(), String> {
     input::check_output(&args.output)?;
+    output::refuse_overwrites(
+        &[&args.mesh, &args.constraints, &args.handle_transform],
+        &[&args.output],
+    )?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
-    let matrix: DMat4 =
-        survey::read_transform(&args.handle_transform).map_err(|e| e.to_string())?;
+    let matrix: DMat4 = survey::read_transform(&args.handle_transform)
+        .map_err(|e| input::file_error(&args.handle_transform, e))?;
     let transform = HandleTransform::from_matrix(matrix).map_err(|reason| {
         format!(
             "{}: the handle transform is unusable: {reason}",
@@ -110,6 +114,17 @@ fn read_regions(path: &Path, rest: &[Vec3]) -> Result<(Vec<u32>, Vec<u32>), Stri
 
 pub fn run_denoise(args: &DenoiseArgs) -> Result<(), String> {
     input::check_output(&args.output)?;
+    output::check_count(
+        "--iterations",
+        args.iterations,
+        output::MAX_DENOISE_ITERATIONS,
+    )?;
+    output::check_count(
+        "--normal-iterations",
+        args.normal_iterations,
+        output::MAX_DENOISE_ITERATIONS,
+    )?;
+    output::refuse_overwrites(&[&args.mesh], &[&args.output])?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let params = DenoiseParams {
         iterations: args.iterations,

@@ -1,23 +1,52 @@
 //! `deform transfer`.
 
+use std::path::{Path, PathBuf};
+
 use deform_core::correspondence::{
-    Correspondence, CorrespondenceParams, CorrespondenceStep, parse_markers,
+    Correspondence, CorrespondenceParams, CorrespondenceStep, Provenance, parse_markers,
 };
 use deform_core::glam::Vec3;
 use deform_core::io::{self, gltf::MorphTarget};
 use deform_core::transfer::DeformationTransfer;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::{TransferArgs, input};
+use crate::{TransferArgs, input, output};
+
+/// The name of pose `k`'s output: its file's stem.
+fn pose_name(k: usize, path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| format!("pose{k}"))
+}
 
 pub fn run(args: &TransferArgs) -> Result<(), String> {
-    match (&args.out_dir, &args.output) {
+    // every output named and checked against the inputs and each other before any work
+    let mut outputs: Vec<PathBuf> = match (&args.out_dir, &args.output) {
         (None, None) => return Err("give --out-dir DIR or -o OUT.glb".into()),
         (Some(_), Some(_)) => return Err("give --out-dir or -o, not both".into()),
-        (None, Some(out)) => input::check_output(out)?,
-        (Some(_), None) => {}
+        (None, Some(out)) => {
+            input::check_output(out)?;
+            vec![out.clone()]
+        }
+        (Some(dir), None) => args
+            .source_poses
+            .iter()
+            .enumerate()
+            .map(|(k, p)| dir.join(format!("{}.obj", pose_name(k, p))))
+            .collect(),
+    };
+    let mut inputs: Vec<&Path> = vec![&args.source_ref, &args.target_ref];
+    inputs.extend(args.source_poses.iter().map(PathBuf::as_path));
+    inputs.extend(args.markers.as_deref());
+    if let Some(c) = &args.correspondence {
+        // read when it exists and is current, written otherwise: either way not an output target
+        outputs.push(c.clone());
     }
-    let read = |p: &std::path::PathBuf| io::read_mesh(p).map_err(|e| e.to_string());
+    output::refuse_overwrites(
+        &inputs,
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+    )?;
+    let read = |p: &PathBuf| input::read_mesh(p);
     let source_ref = read(&args.source_ref)?;
     let target_ref = read(&args.target_ref)?;
     let context = |e: String| {
@@ -27,9 +56,10 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
             args.target_ref.display()
         )
     };
-    let transfer = match correspondence(args, &source_ref, &target_ref)? {
+    let correspondence = correspondence(args, &source_ref, &target_ref)?;
+    let transfer = match &correspondence {
         None => DeformationTransfer::new(&source_ref, &target_ref),
-        Some(c) => DeformationTransfer::with_correspondence(&source_ref, &target_ref, &c),
+        Some((c, _)) => DeformationTransfer::with_correspondence(&source_ref, &target_ref, c),
     }
     .map_err(|e| context(e.to_string()))?;
     // every pose is read and transferred before anything is written
@@ -44,10 +74,7 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
         transfer
             .transfer(k, pose.positions(), &mut out, &mut ws)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        let name = path
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| format!("pose{k}"));
+        let name = pose_name(k, path);
         let turned = deform_core::mesh::triangle_normals(&out, transfer.triangles())
             .iter()
             .zip(&rest_normals)
@@ -69,14 +96,19 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
     let triangles = transfer.triangles();
     if let Some(dir) = &args.out_dir {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        for r in &results {
-            let path = dir.join(format!("{}.obj", r.name));
-            io::write_mesh(&path, &r.positions, triangles).map_err(|e| e.to_string())?;
+        for (r, path) in results.iter().zip(&outputs) {
+            output::write_mesh(path, &r.positions, triangles)?;
         }
     } else if let Some(out) = &args.output {
         // the target at rest, with one named morph target per transferred pose
-        io::gltf::write_with_targets(out, target_ref.positions(), triangles, &results)
-            .map_err(|e| e.to_string())?;
+        output::write_with_targets(out, target_ref.positions(), triangles, &results)?;
+    }
+    // a newly computed correspondence is saved last, once every pose is written
+    if let (Some(path), Some((c, true))) = (&args.correspondence, &correspondence) {
+        let mut text = Vec::new();
+        c.write(&mut text)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        io::write_atomically(path, &text).map_err(|e| e.to_string())?;
     }
     eprintln!(
         "{} poses transferred onto {} ({} vertices)",
@@ -87,20 +119,47 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// The correspondence `args` ask for: none (same connectivity), read from --correspondence, or
-/// computed from --markers (and saved to --correspondence when given).
+/// The correspondence `args` ask for: none (same connectivity), read from --correspondence when
+/// it was made from these meshes and markers, or computed from --markers. The flag says whether
+/// it was computed here (and so is to be saved to --correspondence).
 fn correspondence(
     args: &TransferArgs,
     source: &deform_core::TriMesh,
     target: &deform_core::TriMesh,
-) -> Result<Option<Correspondence>, String> {
+) -> Result<Option<(Correspondence, bool)>, String> {
+    let markers = match &args.markers {
+        Some(path) => {
+            let text =
+                std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            Some(parse_markers(&text).map_err(|e| format!("{}: {e}", path.display()))?)
+        }
+        None => None,
+    };
     if let Some(path) = args.correspondence.as_ref().filter(|p| p.exists()) {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let c = Correspondence::read(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-        eprintln!("{}: {} triangle pairs", path.display(), c.pairs.len());
-        return Ok(Some(c));
+        let now = Provenance::of(source, target, markers.as_deref().unwrap_or(&[]));
+        let stale = match (c.made_from, &markers) {
+            (Some(then), Some(_)) => then != now,
+            (Some(then), None) => then.meshes != now.meshes,
+            (None, _) => true,
+        };
+        if !stale {
+            eprintln!("{}: {} triangle pairs", path.display(), c.pairs.len());
+            return Ok(Some((c, false)));
+        }
+        if markers.is_none() {
+            return Err(format!(
+                "{}: made from other meshes (or of unknown origin): give --markers to compute it again",
+                path.display()
+            ));
+        }
+        eprintln!(
+            "{}: made from other meshes or markers: computing it again",
+            path.display()
+        );
     }
-    let Some(markers_path) = &args.markers else {
+    let Some(markers) = markers else {
         if let Some(path) = &args.correspondence {
             return Err(format!(
                 "{} does not exist: give --markers to compute it",
@@ -109,9 +168,7 @@ fn correspondence(
         }
         return Ok(None);
     };
-    let text = std::fs::read_to_string(markers_path)
-        .map_err(|e| format!("{}: {e}", markers_path.display()))?;
-    let markers = parse_markers(&text).map_err(|e| format!("{}: {e}", markers_path.display()))?;
+    let markers_path = args.markers.as_ref().expect("markers were read from it");
     let params = CorrespondenceParams::default();
     let solves = params.closest_point_weights.len() as u64 + 1;
     let bar = progress(solves + 1, "correspondence");
@@ -134,12 +191,7 @@ fn correspondence(
         markers.len(),
         start.elapsed().as_secs_f64()
     );
-    if let Some(path) = &args.correspondence {
-        let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        c.write(std::io::BufWriter::new(file))
-            .map_err(|e| format!("{}: {e}", path.display()))?;
-    }
-    Ok(Some(c))
+    Ok(Some((c, true)))
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).

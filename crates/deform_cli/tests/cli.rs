@@ -11,8 +11,23 @@ fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deform_core/tests/fixtures")
 }
 
-fn shared() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+/// The repository's bundled, redistributable assets (licences in `assets/LICENSES.md`).
+fn assets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets")
+}
+
+/// The research-only data named by `DEFORM_RESEARCH_DATA` (the tests that read it are ignored
+/// unless run with `-- --ignored`).
+fn research_data() -> PathBuf {
+    let p = std::env::var_os("DEFORM_RESEARCH_DATA")
+        .map(PathBuf::from)
+        .expect("this test reads research-only meshes: set DEFORM_RESEARCH_DATA to their folder");
+    assert!(
+        p.is_dir(),
+        "DEFORM_RESEARCH_DATA={} is not a folder",
+        p.display()
+    );
+    p
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -116,7 +131,7 @@ fn accelerated_and_other_energies_run() {
 
 #[test]
 fn gltf_input_with_seams_gives_a_closed_obj() {
-    let fox = shared().join("gltf/Fox.glb");
+    let fox = assets().join("models/Fox.glb");
     let cons = tmp("fox.txt");
     std::fs::write(&cons, "0 0 0 0\n1 0 10 0\n").unwrap();
     let out = tmp("fox.obj");
@@ -207,8 +222,9 @@ fn run_ok(args: &[&std::ffi::OsStr]) {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn poisson_deform_runs_on_the_survey_files_and_on_arap_constraints() {
-    let survey = shared().join("meshes/deformation-survey");
+    let survey = research_data().join("meshes/deformation-survey");
     let out = tmp("survey_poisson.obj");
     run_ok(&[
         "poisson-deform".as_ref(),
@@ -249,8 +265,9 @@ fn poisson_deform_runs_on_the_survey_files_and_on_arap_constraints() {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn poisson_deform_refuses_a_singular_transform_and_writes_nothing() {
-    let survey = shared().join("meshes/deformation-survey");
+    let survey = research_data().join("meshes/deformation-survey");
     let transform = tmp("flat.txt");
     std::fs::write(&transform, "1 0 0 0\n0 0 0 0\n0 0 1 0\n0 0 0 1\n").unwrap();
     let out = tmp("never.obj");
@@ -274,22 +291,22 @@ fn poisson_deform_refuses_a_singular_transform_and_writes_nothing() {
 
 #[test]
 fn denoise_writes_a_mesh_and_rejects_bad_parameters() {
-    let out = tmp("bunny_denoised.obj");
+    let out = tmp("spot_denoised.obj");
     run_ok(&[
         "denoise".as_ref(),
         "--mesh".as_ref(),
-        shared().join("meshes/bunny.off").as_os_str(),
+        assets().join("meshes/spot.obj").as_os_str(),
         "--iterations".as_ref(),
         "2".as_ref(),
         "-o".as_ref(),
         out.as_os_str(),
     ]);
-    assert_eq!(obj_lines(&out, "v ").len(), 3485);
+    assert_eq!(obj_lines(&out, "v ").len(), 829);
     let never = tmp("never_denoised.obj");
     let output = deform()
         .arg("denoise")
         .arg("--mesh")
-        .arg(shared().join("meshes/bunny.off"))
+        .arg(assets().join("meshes/spot.obj"))
         .args(["--sigma=-1", "-o"])
         .arg(&never)
         .output()
@@ -301,7 +318,7 @@ fn denoise_writes_a_mesh_and_rejects_bad_parameters() {
 
 #[test]
 fn interpolate_blends_the_cylinder_poses_and_names_bad_weights() {
-    let dir = shared().join("poses/cylinder-skinning");
+    let dir = assets().join("poses/cylinder-skinning");
     let out = tmp("cylinder_mid.obj");
     run_ok(&[
         "interpolate".as_ref(),
@@ -336,7 +353,7 @@ fn interpolate_blends_the_cylinder_poses_and_names_bad_weights() {
 
 #[test]
 fn interpolate_with_the_dihedral_method_reproduces_a_selected_pose() {
-    let dir = shared().join("poses/cylinder-skinning");
+    let dir = assets().join("poses/cylinder-skinning");
     let out = tmp("cylinder_dihedral.obj");
     run_ok(&[
         "interpolate".as_ref(),
@@ -382,8 +399,9 @@ fn interpolate_with_the_dihedral_method_reproduces_a_selected_pose() {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn transfer_writes_a_glb_with_one_morph_target_per_pose_or_objs() {
-    let dir = shared().join("poses/horse-camel");
+    let dir = research_data().join("poses/horse-camel");
     let glb = tmp("horse_poses.glb");
     run_ok(&[
         "transfer".as_ref(),
@@ -434,8 +452,9 @@ fn transfer_writes_a_glb_with_one_morph_target_per_pose_or_objs() {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn transfer_onto_a_different_mesh_through_markers_saves_and_reuses_the_correspondence() {
-    let dir = shared().join("poses/horse-camel");
+    let dir = research_data().join("poses/horse-camel");
     let corr = tmp("horse_camel.corr");
     let _ = std::fs::remove_file(&corr);
     let args = |out: &std::path::Path, markers: Option<&std::path::Path>| {
@@ -497,7 +516,7 @@ fn transfer_onto_a_different_mesh_through_markers_saves_and_reuses_the_correspon
 
 #[test]
 fn interpolate_bakes_blends_into_morph_targets() {
-    let dir = shared().join("poses/cylinder-skinning");
+    let dir = assets().join("poses/cylinder-skinning");
     let glb = tmp("cylinder_baked.glb");
     run_ok(&[
         "interpolate".as_ref(),

@@ -1,9 +1,9 @@
 //! ARAP precompute and per-iteration cost on generated bars (20k, 80k vertices) and the
-//! armadillo (`shared/data`), one thread and both cores. Per-iteration figures are the
+//! armadillo (with `DEFORM_RESEARCH_DATA`), one thread and both cores. Per-iteration figures are the
 //! `10 iterations` benchmark divided by 10 (it also pays one extra local step).
 //!
 //! `cargo bench -p deform_core --bench arap`; the side-by-side table against libigl comes from
-//! `benches/peers.sh`.
+//! `tools/peers.sh`.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -20,10 +20,13 @@ fn meshes() -> Vec<(&'static str, TriMesh)> {
         ("bar20k", deform_core::shapes::box_bar_with_vertices(20_000)),
         ("bar80k", deform_core::shapes::box_bar_with_vertices(80_000)),
     ];
-    let armadillo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/meshes/armadillo_remeshed.obj");
-    if let Ok(m) = deform_core::io::read_mesh(&armadillo) {
-        v.push(("armadillo", m));
+    // the armadillo scan is research data: measured when DEFORM_RESEARCH_DATA names its folder
+    if let Some(data) = std::env::var_os("DEFORM_RESEARCH_DATA") {
+        let path = std::path::Path::new(&data).join("meshes/armadillo_remeshed.obj");
+        match deform_core::io::read_mesh(&path) {
+            Ok(m) => v.push(("armadillo", m)),
+            Err(e) => eprintln!("skipping the armadillo: {}: {e}", path.display()),
+        }
     }
     v
 }

@@ -33,8 +33,11 @@ fn meshes() -> Vec<(&'static str, TriMesh, Vec<Vec3>)> {
     let bar = deform_core::shapes::box_bar_with_vertices(20_000);
     let pose = twisted(&bar, 1.5);
     let mut v = vec![("bar20k", bar, pose)];
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/poses/horse-camel");
+    // Sumner's horse is research data: measured when DEFORM_RESEARCH_DATA names its folder
+    let Some(data) = std::env::var_os("DEFORM_RESEARCH_DATA") else {
+        return v;
+    };
+    let dir = std::path::Path::new(&data).join("poses/horse-camel");
     if let (Ok(r), Ok(p)) = (
         deform_core::io::read_mesh(dir.join("horse-reference.obj")),
         deform_core::io::read_mesh(dir.join("horse-05.obj")),

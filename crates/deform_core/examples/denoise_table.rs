@@ -1,4 +1,4 @@
-//! Denoising table for the README: seeded Gaussian noise along the normals of shared meshes,
+//! Denoising table for the README: seeded Gaussian noise along the normals of meshes given on the command line,
 //! then `poisson::denoise` with its default parameters against uniform Laplacian smoothing at
 //! its best iteration count (best for each metric separately).
 //!

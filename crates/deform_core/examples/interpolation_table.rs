@@ -1,4 +1,4 @@
-//! Midpoint blends of shared pose pairs, for the README: the mean relative edge-length error and
+//! Midpoint blends of pose pairs, for the README: the mean relative edge-length error and
 //! the mean dihedral-angle error (degrees) of the blend at weights (½, ½) against the mean of the
 //! two poses' own edge lengths and dihedral angles, for each method.
 //!

@@ -197,6 +197,67 @@ pub struct Correspondence {
     pub target_triangles: usize,
     /// `[source triangle, target triangle]`, sorted, no duplicates.
     pub pairs: Vec<[u32; 2]>,
+    /// What it was computed from, when known (see [`Provenance`]): a saved correspondence whose
+    /// provenance differs from the current meshes' or markers' is stale.
+    pub made_from: Option<Provenance>,
+}
+
+/// Fingerprints of what a correspondence was computed from: 64-bit FNV-1a hashes of the two
+/// meshes (positions bit for bit, then triangles) and of the markers. They detect a changed
+/// input, not a forged file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Provenance {
+    /// The source and target meshes.
+    pub meshes: u64,
+    /// The marker pairs.
+    pub markers: u64,
+}
+
+impl Provenance {
+    /// The provenance of a correspondence of `source` and `target` through `markers`.
+    pub fn of(source: &TriMesh, target: &TriMesh, markers: &[[u32; 2]]) -> Self {
+        let mut meshes = Fnv::default();
+        for mesh in [source, target] {
+            meshes.write(&(mesh.vertex_count() as u64).to_le_bytes());
+            for p in mesh.positions() {
+                for c in p.to_array() {
+                    meshes.write(&c.to_bits().to_le_bytes());
+                }
+            }
+            for t in mesh.triangles() {
+                for i in t {
+                    meshes.write(&i.to_le_bytes());
+                }
+            }
+        }
+        let mut m = Fnv::default();
+        for pair in markers {
+            for i in pair {
+                m.write(&i.to_le_bytes());
+            }
+        }
+        Self {
+            meshes: meshes.0,
+            markers: m.0,
+        }
+    }
+}
+
+/// 64-bit FNV-1a.
+struct Fnv(u64);
+
+impl Default for Fnv {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
 }
 
 impl Correspondence {
@@ -206,6 +267,7 @@ impl Correspondence {
             source_triangles: triangles,
             target_triangles: triangles,
             pairs: (0..triangles as u32).map(|t| [t, t]).collect(),
+            made_from: None,
         }
     }
 
@@ -369,6 +431,7 @@ impl Correspondence {
                 source_triangles: f,
                 target_triangles: target.triangle_count(),
                 pairs,
+                made_from: Some(Provenance::of(source, target, markers)),
             },
             deformed,
         ))
@@ -410,11 +473,15 @@ impl Correspondence {
     /// Writes the text form: a header line `correspondence SOURCE_TRIANGLES TARGET_TRIANGLES`, then
     /// one `source target` pair per line.
     pub fn write(&self, mut out: impl Write) -> std::io::Result<()> {
-        writeln!(
+        write!(
             out,
             "correspondence {} {}",
             self.source_triangles, self.target_triangles
         )?;
+        match self.made_from {
+            Some(p) => writeln!(out, " meshes {:016x} markers {:016x}", p.meshes, p.markers)?,
+            None => writeln!(out)?,
+        }
         for [s, t] in &self.pairs {
             writeln!(out, "{s} {t}")?;
         }
@@ -430,13 +497,31 @@ impl Correspondence {
         };
         let (k, header) = lines.next().ok_or_else(|| bad(0, "empty file"))?;
         let h: Vec<&str> = header.split_whitespace().collect();
-        let (source_triangles, target_triangles) = match h.as_slice() {
-            ["correspondence", s, t] => (
-                s.parse().map_err(|_| bad(k, "bad source triangle count"))?,
-                t.parse().map_err(|_| bad(k, "bad target triangle count"))?,
+        let hex = |x: &str| u64::from_str_radix(x, 16).map_err(|_| bad(k, "bad fingerprint"));
+        let (counts, made_from) = match h.as_slice() {
+            ["correspondence", s, t] => ((s, t), None),
+            ["correspondence", s, t, "meshes", m, "markers", k] => (
+                (s, t),
+                Some(Provenance {
+                    meshes: hex(m)?,
+                    markers: hex(k)?,
+                }),
             ),
-            _ => return Err(bad(k, "expected `correspondence SOURCE TARGET`")),
+            _ => {
+                return Err(bad(
+                    k,
+                    "expected `correspondence SOURCE TARGET [meshes HEX markers HEX]`",
+                ));
+            }
         };
+        let source_triangles = counts
+            .0
+            .parse()
+            .map_err(|_| bad(k, "bad source triangle count"))?;
+        let target_triangles = counts
+            .1
+            .parse()
+            .map_err(|_| bad(k, "bad target triangle count"))?;
         let mut pairs = Vec::new();
         for (k, line) in lines {
             let f: Vec<&str> = line.split_whitespace().collect();
@@ -453,6 +538,7 @@ impl Correspondence {
             source_triangles,
             target_triangles,
             pairs,
+            made_from,
         })
     }
 }

@@ -1,4 +1,5 @@
-//! Agreement with libigl 2.6.3 (`arap_precomputation` + `arap_solve`, 10 iterations): the
+//! Agreement with libigl 2.6.3 on the generated bars (and, behind `DEFORM_RESEARCH_DATA`, the
+//! deformation-survey bar and cactus) (`arap_precomputation` + `arap_solve`, 10 iterations): the
 //! maximum vertex distance stays within 1e-4 of the bounding-box diagonal (libigl fits its
 //! rotations in float32, which alone accounts for a few 1e-5).
 
@@ -15,8 +16,8 @@ use deform_core::operators::CotangentPolicy;
 fn agree(mesh_name: &str, variant: &str, energy: ArapEnergy) -> f64 {
     let fx = fixtures();
     let mesh = match mesh_name {
-        "survey_bar" => shared_mesh("meshes/deformation-survey/bar.off"),
-        "survey_cactus" => shared_mesh("meshes/deformation-survey/cactus.off"),
+        "survey_bar" => research_mesh("meshes/deformation-survey/bar.off"),
+        "survey_cactus" => research_mesh("meshes/deformation-survey/cactus.off"),
         m => io::read_mesh(fx.join(format!("{m}.obj"))).unwrap(),
     };
     let (idx, targets) = read_constraints(&fx.join(format!("{mesh_name}.txt")));
@@ -46,20 +47,25 @@ fn agree(mesh_name: &str, variant: &str, energy: ArapEnergy) -> f64 {
     d
 }
 
-#[test]
-fn spokes_matches_libigl() {
-    for m in ["bar5000", "bar5000_jit", "survey_bar", "survey_cactus"] {
-        let d = agree(m, "spokes", ArapEnergy::Spokes);
-        assert!(d < 1e-4, "{m}: {d}");
+fn matches_libigl(data: Data) {
+    let meshes = match data {
+        Data::Bundled => ["bar5000", "bar5000_jit"],
+        Data::Research => ["survey_bar", "survey_cactus"],
+    };
+    for m in meshes {
+        for (variant, energy) in [
+            ("spokes", ArapEnergy::Spokes),
+            ("spokes_and_rims", ArapEnergy::SpokesAndRims),
+        ] {
+            let d = agree(m, variant, energy);
+            assert!(d < 1e-4, "{m} {variant}: {d}");
+        }
     }
 }
 
-#[test]
-fn spokes_and_rims_matches_libigl() {
-    for m in ["bar5000", "bar5000_jit", "survey_bar", "survey_cactus"] {
-        let d = agree(m, "spokes_and_rims", ArapEnergy::SpokesAndRims);
-        assert!(d < 1e-4, "{m}: {d}");
-    }
+on_bundled_and_research_data! {
+    fn spokes_and_spokes_and_rims_match_libigl_bundled
+        / spokes_and_spokes_and_rims_match_libigl_research = matches_libigl;
 }
 
 #[test]

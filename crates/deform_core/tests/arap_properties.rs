@@ -1,4 +1,5 @@
-//! Properties of the ARAP solver that users rely on, on real meshes from `shared/data`.
+//! Properties of the ARAP solver that users rely on, each on the bundled meshes and, behind
+//! `DEFORM_RESEARCH_DATA` (see `common`), on the deformation-survey meshes.
 
 mod common;
 
@@ -57,15 +58,12 @@ fn ends(mesh: &TriMesh, fraction: f32) -> (Vec<u32>, Vec<u32>) {
     (low, high)
 }
 
-fn survey(name: &str) -> (TriMesh, Vec<u32>, Vec<Vec3>) {
-    let mesh = shared_mesh(&format!("meshes/deformation-survey/{name}.off"));
-    let (idx, targets) = read_constraints(&fixtures().join(format!("survey_{name}.txt")));
-    (mesh, idx, targets)
-}
-
-/// The survey problem `name` as a spokes solver with one hard handle at its targets.
-fn survey_solver(name: &str) -> (TriMesh, ArapSolver, deform_core::arap::HandleTargets) {
-    let (mesh, idx, targets) = survey(name);
+/// The problem `name` as a spokes solver with one hard handle at its targets.
+fn problem_solver(
+    data: Data,
+    name: &str,
+) -> (TriMesh, ArapSolver, deform_core::arap::HandleTargets) {
+    let (mesh, idx, targets) = problem(data, name);
     let solver = ArapSolver::new(
         ops(&mesh, ArapEnergy::Spokes),
         &[Handle::hard(idx)],
@@ -77,14 +75,21 @@ fn survey_solver(name: &str) -> (TriMesh, ArapSolver, deform_core::arap::HandleT
     (mesh, solver, t)
 }
 
-#[test]
-fn handles_at_rest_give_the_rest_mesh() {
-    for path in [
-        "meshes/armadillo_remeshed.obj",
-        "meshes/bunny.off",
-        "meshes/bob_small.ply",
-    ] {
-        let mesh = shared_mesh(path);
+fn handles_at_rest_give_the_rest_mesh(data: Data) {
+    let meshes = match data {
+        Data::Bundled => vec![
+            io::read_mesh(fixtures().join("bar5000_jit.obj")).unwrap(),
+            io::read_mesh(assets().join("meshes/spot.obj")).unwrap(),
+        ],
+        Data::Research => [
+            "meshes/armadillo_remeshed.obj",
+            "meshes/bunny.off",
+            "meshes/bob_small.ply",
+        ]
+        .map(research_mesh)
+        .into(),
+    };
+    for (path, mesh) in meshes.iter().enumerate() {
         let (low, high) = ends(&mesh, 0.1);
         for energy in ENERGIES {
             let solver = ArapSolver::new(
@@ -114,14 +119,13 @@ fn handles_at_rest_give_the_rest_mesh() {
     }
 }
 
-#[test]
-fn a_rigid_motion_of_all_handles_moves_the_mesh_rigidly() {
+fn a_rigid_motion_of_all_handles_moves_the_mesh_rigidly(data: Data) {
     let motion = Affine3A::from_rotation_translation(
         Quat::from_euler(deform_core::glam::EulerRot::XYZ, 0.4, -0.7, 1.1),
         Vec3::new(0.3, -2.0, 1.0),
     );
     for name in ["cactus", "bar"] {
-        let (mesh, idx, _) = survey(name);
+        let (mesh, idx, _) = problem(data, name);
         for energy in [ArapEnergy::Spokes, ArapEnergy::SpokesAndRims] {
             let solver = ArapSolver::new(
                 ops(&mesh, energy),
@@ -155,9 +159,8 @@ fn a_rigid_motion_of_all_handles_moves_the_mesh_rigidly() {
     }
 }
 
-#[test]
-fn energy_never_increases() {
-    let cases = [survey("bar"), survey("cactus")];
+fn energy_never_increases(data: Data) {
+    let cases = [problem(data, "bar"), problem(data, "cactus")];
     for (mesh, idx, targets) in &cases {
         for energy in [ArapEnergy::Spokes, ArapEnergy::SpokesAndRims] {
             for acceleration in [
@@ -197,18 +200,13 @@ fn energy_never_increases() {
     }
 }
 
-#[test]
-fn acceleration_reaches_ten_plain_iterations_in_at_most_five() {
-    let bar = io::read_mesh(fixtures().join("bar5000.obj")).unwrap();
-    let (bar_idx, bar_targets) = read_constraints(&fixtures().join("bar5000.txt"));
-    for (name, mesh, idx, targets) in [
-        ("survey bar", survey("bar")),
-        ("survey cactus", survey("cactus")),
-        ("bar5000", (bar, bar_idx, bar_targets)),
-    ]
-    .into_iter()
-    .map(|(n, (m, i, t))| (n, m, i, t))
-    {
+fn acceleration_reaches_ten_plain_iterations_in_at_most_five(data: Data) {
+    // (on Spot the plain iterations converge so fast that acceleration has little to gain)
+    let names: &[&str] = match data {
+        Data::Bundled => &["bar"],
+        Data::Research => &["bar", "cactus"],
+    };
+    for (name, (mesh, idx, targets)) in names.iter().map(|&n| (n, problem(data, n))) {
         let solver = ArapSolver::new(
             ops(&mesh, ArapEnergy::Spokes),
             &[Handle::hard(idx)],
@@ -259,7 +257,7 @@ fn acceleration_reaches_ten_plain_iterations_in_at_most_five() {
 #[test]
 fn welded_seams_stay_closed() {
     // the Fox is split along its UV seams: 1728 glTF vertices, fewer distinct positions
-    let data = io::read_mesh_data(shared_data().join("gltf/Fox.glb")).unwrap();
+    let data = io::read_mesh_data(assets().join("models/Fox.glb")).unwrap();
     let welded = WeldedMesh::with_default_tolerance(&data.positions, &data.triangles).unwrap();
     assert!(
         welded.mesh().vertex_count() < data.positions.len(),
@@ -297,8 +295,9 @@ fn welded_seams_stay_closed() {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn every_awkward_mesh_is_solved_or_rejected_with_a_typed_error() {
-    let dir = shared_data().join("meshes/awkward");
+    let dir = research_data().join("meshes/awkward");
     let mut entries: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -363,7 +362,7 @@ fn every_awkward_mesh_is_solved_or_rejected_with_a_typed_error() {
 
 #[test]
 fn components_without_handles_keep_their_rest_shape() {
-    let mesh = io::read_mesh(shared_data().join("meshes/awkward/platonic_shelf.obj")).unwrap();
+    let mesh = io::read_mesh(assets().join("meshes/platonic_shelf.obj")).unwrap();
     let (labels, count) = mesh.connected_components();
     assert_eq!(count, 5);
     let first: Vec<u32> = (0..mesh.vertex_count() as u32)
@@ -397,9 +396,8 @@ fn components_without_handles_keep_their_rest_shape() {
     }
 }
 
-#[test]
-fn a_rotated_handle_rotates_its_region() {
-    let (mesh, _, _) = survey("bar");
+fn a_rotated_handle_rotates_its_region(data: Data) {
+    let (mesh, _, _) = problem(data, "bar");
     let (low, high) = ends(&mesh, 0.1);
     let solver = ArapSolver::new(
         ops(&mesh, ArapEnergy::Spokes),
@@ -435,9 +433,8 @@ fn a_rotated_handle_rotates_its_region() {
     );
 }
 
-#[test]
-fn stiff_soft_handles_approach_hard_ones() {
-    let (mesh, idx, targets) = survey("cactus");
+fn stiff_soft_handles_approach_hard_ones(data: Data) {
+    let (mesh, idx, targets) = problem(data, "cactus");
     let solve = |handle: Handle| {
         let solver = ArapSolver::new(
             ops(&mesh, ArapEnergy::Spokes),
@@ -464,9 +461,8 @@ fn stiff_soft_handles_approach_hard_ones() {
     assert!(d_weak > 10.0 * d_stiff, "{d_weak} vs {d_stiff}");
 }
 
-#[test]
-fn tolerance_stops_early_and_warm_start_converges_faster() {
-    let (mesh, solver, t) = survey_solver("cactus");
+fn tolerance_stops_early_and_warm_start_converges_faster(data: Data) {
+    let (mesh, solver, t) = problem_solver(data, "cactus");
     let params = ArapParams {
         max_iterations: 200,
         tolerance: 1e-2,
@@ -482,9 +478,8 @@ fn tolerance_stops_early_and_warm_start_converges_faster() {
     assert!(second.initial_energy <= first.energy * (1.0 + 1e-5));
 }
 
-#[test]
-fn a_time_budget_stops_after_at_least_one_iteration() {
-    let (mesh, solver, t) = survey_solver("cactus");
+fn a_time_budget_stops_after_at_least_one_iteration(data: Data) {
+    let (mesh, solver, t) = problem_solver(data, "cactus");
     let params = ArapParams {
         max_iterations: 1000,
         tolerance: 0.0,
@@ -497,9 +492,8 @@ fn a_time_budget_stops_after_at_least_one_iteration() {
     assert!(ws.energies()[1] < ws.energies()[0]);
 }
 
-#[test]
-fn bad_input_is_a_typed_error_and_changes_nothing() {
-    let (mesh, idx, _) = survey("cactus");
+fn bad_input_is_a_typed_error_and_changes_nothing(data: Data) {
+    let (mesh, idx, _) = problem(data, "cactus");
     let n = mesh.vertex_count();
     let o = ops(&mesh, ArapEnergy::Spokes);
     let err = |h: &[Handle]| ArapSolver::new(o.clone(), h, Parallelism::Sequential).unwrap_err();
@@ -569,4 +563,24 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
     assert!(matches!(e, ArapError::ForeignBuffer(_)));
     assert!(t.set_positions(0, &bad[..2]).is_err());
     assert!(t.set_positions(5, &bad).is_err());
+}
+
+on_bundled_and_research_data! {
+    fn handles_at_rest_give_the_rest_mesh_bundled / handles_at_rest_give_the_rest_mesh_research
+        = handles_at_rest_give_the_rest_mesh;
+    fn a_rigid_motion_moves_the_mesh_rigidly_bundled / a_rigid_motion_moves_the_mesh_rigidly_research
+        = a_rigid_motion_of_all_handles_moves_the_mesh_rigidly;
+    fn energy_never_increases_bundled / energy_never_increases_research = energy_never_increases;
+    fn acceleration_beats_plain_iterations_bundled / acceleration_beats_plain_iterations_research
+        = acceleration_reaches_ten_plain_iterations_in_at_most_five;
+    fn a_rotated_handle_rotates_its_region_bundled / a_rotated_handle_rotates_its_region_research
+        = a_rotated_handle_rotates_its_region;
+    fn stiff_soft_handles_approach_hard_ones_bundled / stiff_soft_handles_approach_hard_ones_research
+        = stiff_soft_handles_approach_hard_ones;
+    fn tolerance_and_warm_start_bundled / tolerance_and_warm_start_research
+        = tolerance_stops_early_and_warm_start_converges_faster;
+    fn a_time_budget_stops_after_one_iteration_bundled / a_time_budget_stops_after_one_iteration_research
+        = a_time_budget_stops_after_at_least_one_iteration;
+    fn bad_input_changes_nothing_bundled / bad_input_changes_nothing_research
+        = bad_input_is_a_typed_error_and_changes_nothing;
 }

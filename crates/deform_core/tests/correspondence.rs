@@ -1,4 +1,5 @@
-//! Marker-driven correspondence (Sumner & Popović 2004, §5) on horse → camel, and its errors.
+//! Marker-driven correspondence (Sumner & Popović 2004, §5) on horse → camel (behind
+//! `DEFORM_RESEARCH_DATA`), and its errors.
 
 use deform_core::correspondence::{
     Correspondence, CorrespondenceError, CorrespondenceParams, parse_markers,
@@ -6,11 +7,14 @@ use deform_core::correspondence::{
 use deform_core::glam::Vec3;
 use deform_core::transfer::{DeformationTransfer, TransferError};
 
+mod common;
+
 fn data() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/poses/horse-camel")
+    common::research_data().join("poses/horse-camel")
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn horse_to_camel_covers_both_meshes_and_transfers_every_pose() {
     let dir = data();
     let horse = deform_core::io::read_mesh(dir.join("horse-reference.obj")).unwrap();

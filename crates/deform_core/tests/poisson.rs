@@ -1,11 +1,12 @@
-//! Poisson editing on shared meshes: reconstruction, boundary-based deformation of the survey
-//! bar, and denoising against uniform Laplacian smoothing.
+//! Poisson editing: reconstruction (bundled Spot; the bunny behind `DEFORM_RESEARCH_DATA`), and,
+//! behind the switch, boundary-based deformation of the survey bar and denoising against uniform
+//! Laplacian smoothing.
 
 mod common;
 
 use std::sync::Arc;
 
-use common::{shared_data, shared_mesh};
+use common::{assets, research_data, research_mesh};
 use deform_core::TriMesh;
 use deform_core::glam::{DMat3, DVec3, Vec3};
 use deform_core::io::survey::{Selection, read_selection, read_transform};
@@ -16,9 +17,20 @@ use deform_core::poisson::{
 };
 
 #[test]
+fn integrating_spots_gradients_gives_spot_back() {
+    integrating_the_gradients_gives_the_mesh_back(
+        &deform_core::io::read_mesh(assets().join("meshes/spot.obj")).unwrap(),
+    );
+}
+
+#[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn integrating_the_bunnys_gradients_gives_the_bunny_back() {
-    let mesh = shared_mesh("meshes/bunny.off");
-    let ops = Arc::new(PoissonOperator::new(&mesh).unwrap());
+    integrating_the_gradients_gives_the_mesh_back(&research_mesh("meshes/bunny.off"));
+}
+
+fn integrating_the_gradients_gives_the_mesh_back(mesh: &TriMesh) {
+    let ops = Arc::new(PoissonOperator::new(mesh).unwrap());
     let anchors = ops.component_anchors();
     let system = PoissonSystem::new(ops.clone(), &anchors, Parallelism::Sequential).unwrap();
     let x = mesh.positions_f64();
@@ -44,7 +56,7 @@ fn integrating_the_bunnys_gradients_gives_the_bunny_back() {
 
 /// The survey bar with its selection: (mesh, fixed, handle, handle transform).
 fn survey_bar() -> (TriMesh, Vec<u32>, Vec<u32>, HandleTransform) {
-    let dir = shared_data().join("meshes/deformation-survey");
+    let dir = research_data().join("meshes/deformation-survey");
     let mesh = deform_core::io::read_mesh(dir.join("bar.off")).unwrap();
     let sel = read_selection(dir.join("bar.sel"), mesh.vertex_count()).unwrap();
     let pick = |s: Selection| -> Vec<u32> {
@@ -62,6 +74,7 @@ fn survey_bar() -> (TriMesh, Vec<u32>, Vec<u32>, HandleTransform) {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn the_survey_bar_bends_smoothly_under_its_handle_rotation() {
     let (mesh, fixed, handle, h) = survey_bar();
     let d = BoundaryDeformer::new(
@@ -129,7 +142,7 @@ fn errors(clean: &TriMesh, p: &[Vec3]) -> (f32, f32) {
 }
 
 fn denoising_beats_laplacian_smoothing(rel: &str) {
-    let clean = shared_mesh(rel);
+    let clean = research_mesh(rel);
     let edge = clean.mean_edge_length() as f32;
     let mut noisy = clean.clone();
     noisy
@@ -159,11 +172,13 @@ fn denoising_beats_laplacian_smoothing(rel: &str) {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn denoising_the_bunny_beats_laplacian_smoothing() {
     denoising_beats_laplacian_smoothing("meshes/bunny.off");
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn denoising_fertility_beats_laplacian_smoothing() {
     denoising_beats_laplacian_smoothing("meshes/fertility.off");
 }

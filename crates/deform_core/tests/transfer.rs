@@ -1,20 +1,22 @@
-//! Deformation transfer between meshes with the same connectivity.
+//! Deformation transfer between meshes with the same connectivity: on bundled Spot, and on
+//! Sumner's horse and camel behind `DEFORM_RESEARCH_DATA`.
 
 mod common;
 
-use common::shared_mesh;
+use common::{assets, research_data, research_mesh};
 use deform_core::glam::{Quat, Vec3};
 use deform_core::transfer::{DeformationTransfer, TransferError};
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn the_horses_poses_transferred_onto_the_horse_are_the_horses_poses() {
-    let reference = shared_mesh("poses/horse-camel/horse-reference.obj");
+    let reference = research_mesh("poses/horse-camel/horse-reference.obj");
     let t = DeformationTransfer::new(&reference, &reference).unwrap();
     let mut ws = t.workspace();
     let mut out = vec![Vec3::ZERO; reference.vertex_count()];
     let diag = reference.bounding_box_diagonal();
     for k in [1, 4, 7, 10] {
-        let pose = shared_mesh(&format!("poses/horse-camel/horse-{k:02}.obj"));
+        let pose = research_mesh(&format!("poses/horse-camel/horse-{k:02}.obj"));
         t.transfer(k, pose.positions(), &mut out, &mut ws).unwrap();
         let err = out
             .iter()
@@ -30,8 +32,21 @@ fn the_horses_poses_transferred_onto_the_horse_are_the_horses_poses() {
 }
 
 #[test]
-fn a_rigid_motion_of_the_source_moves_the_target_rigidly() {
-    let source = shared_mesh("poses/horse-camel/horse-reference.obj");
+fn a_rigid_motion_of_spot_moves_the_target_rigidly() {
+    a_rigid_motion_of_the_source_moves_the_target_rigidly(
+        deform_core::io::read_mesh(assets().join("meshes/spot.obj")).unwrap(),
+    );
+}
+
+#[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
+fn a_rigid_motion_of_the_horse_moves_the_target_rigidly() {
+    a_rigid_motion_of_the_source_moves_the_target_rigidly(research_mesh(
+        "poses/horse-camel/horse-reference.obj",
+    ));
+}
+
+fn a_rigid_motion_of_the_source_moves_the_target_rigidly(source: deform_core::TriMesh) {
     // a target with the same connectivity and another shape: the horse stretched and sheared
     let mut target = source.clone();
     let p: Vec<Vec3> = source
@@ -60,9 +75,10 @@ fn a_rigid_motion_of_the_source_moves_the_target_rigidly() {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn bad_pairs_and_poses_are_named() {
-    let horse = shared_mesh("poses/horse-camel/horse-reference.obj");
-    let camel = shared_mesh("poses/horse-camel/camel-reference.obj");
+    let horse = research_mesh("poses/horse-camel/horse-reference.obj");
+    let camel = research_mesh("poses/horse-camel/camel-reference.obj");
     assert!(matches!(
         DeformationTransfer::new(&horse, &camel),
         Err(TransferError::ConnectivityMismatch { .. })
@@ -82,10 +98,11 @@ fn bad_pairs_and_poses_are_named() {
 }
 
 #[test]
+#[ignore = "needs DEFORM_RESEARCH_DATA"]
 fn a_recipe_transfers_horse_poses_onto_the_camel_into_a_glb_or_writes_nothing() {
     use deform_core::transfer_recipe::{RecipeError, process_file};
-    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/poses/horse-camel")
+    let data = research_data()
+        .join("poses/horse-camel")
         .canonicalize()
         .unwrap();
     let dir = std::env::temp_dir().join(format!("deform-recipe-{}", std::process::id()));

@@ -176,7 +176,8 @@ impl Default for Acceleration {
 /// Per-solve parameters (they may change between frames without any refactorization).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArapParams {
-    /// Most local/global iterations per solve.
+    /// Most local/global iterations per solve, at most [`ArapParams::MAX_ITERATIONS`] (the
+    /// workspace records each iteration's energy and time, so it is sized from this).
     pub max_iterations: usize,
     /// Stop when an iteration lowers the energy by less than this fraction of it (0: never).
     pub tolerance: f64,
@@ -206,6 +207,12 @@ pub enum InitialGuess {
     PropagatedRotations,
 }
 
+impl ArapParams {
+    /// The largest `max_iterations` a solve accepts (a million: far past convergence on any
+    /// mesh, and 16 MiB of per-iteration records).
+    pub const MAX_ITERATIONS: usize = 1_000_000;
+}
+
 impl Default for ArapParams {
     fn default() -> Self {
         Self {
@@ -227,7 +234,7 @@ pub struct ArapOptions {
     /// Treatment of obtuse angles in the cotangent weights. The default clamps negative
     /// cotangents at zero: with negative weights a vertex's rest covariance can be indefinite,
     /// the rest shape is then not a minimum of the energy, and a mesh with handles at rest
-    /// drifts (the Stanford bunny of `shared/data` moves by 10 % of its size). Choose
+    /// drifts (the low-resolution Stanford bunny moves by 10 % of its size). Choose
     /// [`CotangentPolicy::Unclamped`] for results identical to libigl's.
     pub cotangent_policy: CotangentPolicy,
 }
@@ -284,6 +291,9 @@ pub enum ArapError {
     /// An energy parameter is out of range.
     #[error("smooth-rotation alpha must be finite and non-negative, got {0}")]
     InvalidAlpha(f64),
+    /// `max_iterations` is over [`ArapParams::MAX_ITERATIONS`].
+    #[error("{0} iterations requested; a solve runs at most {max}", max = ArapParams::MAX_ITERATIONS)]
+    TooManyIterations(usize),
     /// A target is NaN or infinite.
     #[error("target of vertex {vertex} (handle {handle}) is not finite: {target:?}")]
     NonFiniteTarget {

@@ -267,8 +267,8 @@ impl ArapSolver {
             rhs: vec![0.0; 3 * n],
             scratch,
             accel: AccelState::new(params.acceleration, n),
-            energies: Vec::with_capacity(params.max_iterations + 1),
-            seconds: Vec::with_capacity(params.max_iterations),
+            energies: Vec::with_capacity(recorded(params) + 1),
+            seconds: Vec::with_capacity(recorded(params)),
         }
     }
 
@@ -288,6 +288,9 @@ impl ArapSolver {
     ) -> Result<SolveReport, ArapError> {
         let start = Instant::now();
         let n = self.ops.vertex_count();
+        if params.max_iterations > ArapParams::MAX_ITERATIONS {
+            return Err(ArapError::TooManyIterations(params.max_iterations));
+        }
         if targets.solver_id != self.id {
             return Err(ArapError::ForeignBuffer("handle targets"));
         }
@@ -989,6 +992,11 @@ impl std::fmt::Debug for ArapWorkspace {
     }
 }
 
+/// Iterations a workspace keeps records for: `max_iterations`, bounded as a solve bounds it.
+fn recorded(params: &ArapParams) -> usize {
+    params.max_iterations.min(ArapParams::MAX_ITERATIONS)
+}
+
 impl ArapWorkspace {
     /// Re-sizes whatever does not fit `params` (allocates only when they grew or changed).
     fn ensure(&mut self, params: &ArapParams) {
@@ -998,8 +1006,8 @@ impl ArapWorkspace {
         // cleared first: `reserve` counts from the current length
         self.energies.clear();
         self.seconds.clear();
-        self.energies.reserve(params.max_iterations + 1);
-        self.seconds.reserve(params.max_iterations);
+        self.energies.reserve(recorded(params) + 1);
+        self.seconds.reserve(recorded(params));
     }
 
     /// Takes `other`'s rotations as this workspace's warm start (for example when a new handle

@@ -7,11 +7,13 @@
 //!
 //! Readers return the file's vertices in file order and do not weld (see [`crate::weld`]).
 
+pub mod constraints;
 #[cfg(feature = "gltf")]
 pub mod gltf;
 pub mod obj;
 pub mod off;
 pub mod ply;
+pub mod poses;
 pub mod survey;
 
 use std::path::{Path, PathBuf};
@@ -55,6 +57,9 @@ pub enum IoError {
     /// A glTF file is malformed or uses something unsupported.
     #[error("glTF: {0}")]
     Gltf(String),
+    /// A `.poses` file is malformed.
+    #[error("pose set: {0}")]
+    PoseSet(String),
     /// The file parsed, but the mesh is unusable.
     #[error("invalid mesh: {0}")]
     Mesh(#[from] MeshError),
@@ -181,8 +186,13 @@ pub fn write_mesh(
     write_atomically(path, &bytes)
 }
 
-/// Writes `bytes` to a temporary file beside `path`, then renames it into place.
+/// Writes `bytes` to `path` atomically: into a new temporary file beside it (a name no other
+/// writer uses), flushed and synced to disk, then renamed over `path`. On any failure the
+/// temporary file is removed and `path` is untouched.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    use std::io::Write as _;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
     let io = |source| IoError::Io {
         path: path.to_owned(),
         source,
@@ -192,10 +202,23 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
         .ok_or_else(|| io(std::io::Error::other("not a file path")))?;
     let mut tmp_name = std::ffi::OsString::from(".");
     tmp_name.push(file_name);
-    tmp_name.push(".tmp");
+    tmp_name.push(format!(
+        ".{}.{}.tmp",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
     let tmp = path.with_file_name(tmp_name);
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
+    // create_new: never follows or reuses an existing file under the temporary name
+    let written = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&tmp)
+        .and_then(|mut f| {
+            f.write_all(bytes)?;
+            f.sync_all()
+        })
+        .and_then(|()| std::fs::rename(&tmp, path));
+    written.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         io(e)
     })

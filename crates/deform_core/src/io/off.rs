@@ -46,9 +46,11 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
     if nv > 100_000_000 || nf > 100_000_000 {
         return Err(err(counts[0].0, "implausible vertex or face count"));
     }
+    // grown as records are read: the header's counts are only claims (a vertex line takes at
+    // least 6 bytes, a triangle line 8)
     let mut data = MeshData {
-        positions: Vec::with_capacity(nv),
-        triangles: Vec::with_capacity(nf),
+        positions: Vec::with_capacity(nv.min(text.len() / 6)),
+        triangles: Vec::with_capacity(nf.min(text.len() / 8)),
     };
     for v in 0..nv {
         let (line, l) = lines

@@ -215,7 +215,8 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
             if el.count > 100_000_000 {
                 return Err(herr(0, "implausible vertex count"));
             }
-            data.positions.reserve(el.count);
+            // the header's count is only a claim: a vertex record takes at least 3 bytes
+            data.positions.reserve(el.count.min(bytes.len() / 3));
             nv = Some(el.count);
         }
         for item in 0..el.count {

@@ -37,7 +37,7 @@ pub fn parse_selection(text: &str, vertex_count: usize) -> Result<Vec<Selection>
         line,
         message,
     };
-    let mut out = Vec::with_capacity(vertex_count);
+    let mut out = Vec::with_capacity(vertex_count.min(text.len() / 2));
     for (k, raw) in text.lines().enumerate() {
         let content = raw.split('#').next().unwrap_or("").trim();
         if content.is_empty() {

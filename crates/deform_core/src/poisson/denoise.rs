@@ -36,6 +36,12 @@ pub struct DenoiseParams {
     pub screening: f64,
 }
 
+impl DenoiseParams {
+    /// The most `iterations` and `normal_iterations` [`denoise`] accepts: far past the point
+    /// where more filtering changes anything.
+    pub const MAX_ITERATIONS: usize = 10_000;
+}
+
 impl Default for DenoiseParams {
     fn default() -> Self {
         Self {
@@ -69,6 +75,14 @@ pub fn denoise(
         return Err(PoissonError::InvalidParameter {
             name: "iterations",
             reason: "must be at least 1",
+        });
+    }
+    if params.iterations > DenoiseParams::MAX_ITERATIONS
+        || params.normal_iterations > DenoiseParams::MAX_ITERATIONS
+    {
+        return Err(PoissonError::InvalidParameter {
+            name: "iterations",
+            reason: "must be at most 10,000 (DenoiseParams::MAX_ITERATIONS)",
         });
     }
     if !(params.normal_sigma.is_finite() && params.normal_sigma > 0.0) {
@@ -237,8 +251,7 @@ pub fn uniform_laplacian_smoothing(
     iterations: usize,
 ) -> Vec<Vec<Vec3>> {
     let rings = mesh.one_rings();
-    let mut out = Vec::with_capacity(iterations + 1);
-    out.push(mesh.positions().to_vec());
+    let mut out = vec![mesh.positions().to_vec()];
     for _ in 0..iterations {
         let x = out.last().expect("holds the input");
         let next = (0..x.len())

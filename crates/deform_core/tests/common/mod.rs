@@ -1,4 +1,4 @@
-//! Shared helpers for the integration tests: fixture and shared-data paths, constraint files.
+//! Helpers for the integration tests: fixture, asset and research-data paths, constraint files.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -13,25 +13,87 @@ pub fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
 }
 
-/// The workplace's shared data folder (`../shared/data` beside the repository), or
-/// `$DEFORM_SHARED_DATA`. Panics with a clear message when it is missing.
-pub fn shared_data() -> PathBuf {
-    if let Ok(p) = std::env::var("DEFORM_SHARED_DATA") {
-        return PathBuf::from(p);
-    }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let p = root.join("../shared/data");
+/// The environment variable naming the folder of research-only test data (the Stanford scans,
+/// the Botsch–Sorkine deformation-survey meshes, Sumner's horse and camel poses). Those files
+/// cannot be redistributed, so the tests that read them are `#[ignore]`d; run them with
+/// `DEFORM_RESEARCH_DATA=/path/to/data cargo test --workspace -- --ignored`.
+pub const RESEARCH_DATA: &str = "DEFORM_RESEARCH_DATA";
+
+/// The research data folder named by [`RESEARCH_DATA`]. Panics with a clear message when the
+/// variable is unset or names no folder (only ignored tests call it).
+pub fn research_data() -> PathBuf {
+    let p = std::env::var_os(RESEARCH_DATA)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            panic!("this test reads research-only meshes: set {RESEARCH_DATA} to their folder")
+        });
     assert!(
         p.is_dir(),
-        "shared test data not found at {} (set DEFORM_SHARED_DATA to its location)",
+        "{RESEARCH_DATA}={} is not a folder",
         p.display()
     );
     p
 }
 
-/// Reads a mesh from the shared data folder, e.g. `meshes/bunny.off`.
-pub fn shared_mesh(rel: &str) -> TriMesh {
-    io::read_mesh(shared_data().join(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
+/// Reads a mesh from the research data folder, e.g. `meshes/bunny.off`.
+pub fn research_mesh(rel: &str) -> TriMesh {
+    io::read_mesh(research_data().join(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
+}
+
+/// The repository's bundled assets (`assets/` at the root): redistributable meshes with their
+/// licences in `assets/LICENSES.md`.
+pub fn assets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets")
+}
+
+/// Which meshes a property test runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Data {
+    /// In the repository: the generated 5,204-vertex bar (`fixtures/bar5000.obj`) and Spot.
+    Bundled,
+    /// Behind [`RESEARCH_DATA`]: the deformation-survey bar and cactus.
+    Research,
+}
+
+/// An ARAP problem with one handle: (mesh, handle vertices, their targets). `name` is `"bar"`
+/// (a long bar, its top twisted and bent) or `"cactus"` (a shape with limbs, one of them moved):
+/// the survey's bar and cactus, or the bundled bar and Spot with its head turned.
+pub fn problem(data: Data, name: &str) -> (TriMesh, Vec<u32>, Vec<Vec3>) {
+    let (mesh_path, constraints) = match (data, name) {
+        (Data::Bundled, "bar") => (
+            fixtures().join("bar5000.obj"),
+            fixtures().join("bar5000.txt"),
+        ),
+        (Data::Bundled, "cactus") => (
+            assets().join("meshes/spot.obj"),
+            assets().join("constraints/spot.txt"),
+        ),
+        (Data::Research, "bar" | "cactus") => (
+            research_data().join(format!("meshes/deformation-survey/{name}.off")),
+            fixtures().join(format!("survey_{name}.txt")),
+        ),
+        _ => panic!("no problem named {name}"),
+    };
+    let mesh = io::read_mesh(&mesh_path).unwrap_or_else(|e| panic!("{}: {e}", mesh_path.display()));
+    let (idx, targets) = read_constraints(&constraints);
+    (mesh, idx, targets)
+}
+
+/// A test run on the bundled meshes, and its twin on the research meshes, which is ignored
+/// unless asked for (`-- --ignored`, with [`RESEARCH_DATA`] set).
+#[macro_export]
+macro_rules! on_bundled_and_research_data {
+    ($(fn $bundled:ident / $research:ident = $body:ident;)+) => {$(
+        #[test]
+        fn $bundled() {
+            $body($crate::common::Data::Bundled)
+        }
+        #[test]
+        #[ignore = "needs DEFORM_RESEARCH_DATA"]
+        fn $research() {
+            $body($crate::common::Data::Research)
+        }
+    )+};
 }
 
 /// Reads a constraints file `index x y z` per line.

@@ -4,10 +4,12 @@
 //!
 //! `cargo run --release --example many_instances`
 
+mod common;
+
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform_examples::{DemoClock, ExampleHarness, spawn_camera_and_light};
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use common::{DemoClock, ExampleHarness, spawn_camera_and_light};
 
 const COLUMNS: usize = 8;
 const ROWS: usize = 6;

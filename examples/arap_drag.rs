@@ -6,15 +6,17 @@
 //! `cargo run --release --example arap_drag` (Spot and a bar from `assets/`; `--demo` plays a
 //! scripted drag, as CI does).
 
+mod common;
+
 use std::collections::VecDeque;
 
 use bevy::picking::mesh_picking::MeshPickingPlugin;
 use bevy::prelude::*;
-use bevy_deform::core::glam::DMat3;
-use bevy_deform::core::rotation::fit_rotation;
+use bevy_deform::deform_core::glam::DMat3;
+use bevy_deform::deform_core::rotation::fit_rotation;
 use bevy_deform::prelude::*;
-use bevy_deform_examples::{DemoClock, ExampleHarness, asset_path, load_mesh_file};
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use common::{DemoClock, ExampleHarness, asset_path, load_mesh_file};
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 enum Model {
@@ -195,7 +197,7 @@ fn respawn(
         // dragged by the scripted handle
         let (Ok(text), Ok(file)) = (
             std::fs::read_to_string(asset_path(constraints_file)),
-            bevy_deform::core::io::read_mesh(asset_path(mesh_file)),
+            bevy_deform::deform_core::io::read_mesh(asset_path(mesh_file)),
         ) else {
             return;
         };

@@ -8,12 +8,12 @@
 //!
 //! `cargo run --release --example deformation_transfer`
 
+mod common;
+
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform_examples::{
-    DemoClock, ExampleHarness, asset_path, load_mesh_file, spawn_camera_and_light,
-};
+use common::{DemoClock, ExampleHarness, asset_path, load_mesh_file, spawn_camera_and_light};
 use deform_core::transfer::DeformationTransfer;
 
 /// Seconds per pose.

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Markdown table from bench/peers.sh results (results.jsonl, agree.txt)."""
+"""Markdown table from tools/peers.sh results (results.jsonl, agree.txt)."""
 import json
 import sys
 

@@ -5,11 +5,13 @@
 //!
 //! `cargo run --release --example pose_blend`
 
+mod common;
+
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform_examples::{DemoClock, ExampleHarness, spawn_camera_and_light};
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use common::{DemoClock, ExampleHarness, spawn_camera_and_light};
 
 #[derive(Resource)]
 struct Weights {

@@ -1,146 +1,15 @@
-//! glTF 2.0 / GLB through the `gltf` crate.
-//!
-//! Reading gathers every triangle primitive (`TRIANGLES`, `TRIANGLE_STRIP`, `TRIANGLE_FAN`,
-//! indexed or not) of the default scene (or the first scene; or every mesh when there is no
-//! scene), with node transforms applied, into one vertex list in traversal order. Points and
-//! lines are skipped. Writing produces one mesh with positions, normals, 32-bit indices and
-//! optional named morph targets (position and normal deltas, names in `extras.targetNames` as
-//! Bevy and Blender read them).
+//! Writing one mesh as glTF 2.0 or GLB: positions, normals, 32-bit indices and optional named
+//! morph targets (position and normal deltas, names in `extras.targetNames` as Bevy and Blender
+//! read them).
 
 use std::fmt::Write as _;
 use std::path::Path;
 
-use glam::{Mat4, Vec3};
+use glam::Vec3;
 
-use super::{IoError, MeshData, read_bytes};
+use super::gerr;
+use crate::io::IoError;
 use crate::mesh::vertex_normals;
-
-fn gerr(message: impl Into<String>) -> IoError {
-    IoError::Gltf(message.into())
-}
-
-/// Reads the triangle primitives of a `.gltf` or `.glb` file.
-pub fn read(path: &Path) -> Result<MeshData, IoError> {
-    let bytes = read_bytes(path)?;
-    let base = path.parent();
-    read_slice(&bytes, base)
-}
-
-/// Reads the triangle primitives of glTF or GLB bytes; `base` resolves relative buffer URIs.
-pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError> {
-    let gltf::Gltf { document, blob } =
-        gltf::Gltf::from_slice(bytes).map_err(|e| gerr(e.to_string()))?;
-    let buffers =
-        gltf::import_buffers(&document, base, blob).map_err(|e| gerr(format!("buffers: {e}")))?;
-    let mut data = MeshData::default();
-    let scene = document
-        .default_scene()
-        .or_else(|| document.scenes().next());
-    match scene {
-        Some(scene) => {
-            let mut stack: Vec<(gltf::Node, Mat4)> =
-                scene.nodes().map(|n| (n, Mat4::IDENTITY)).collect();
-            let mut visited = 0usize;
-            while let Some((node, parent)) = stack.pop() {
-                visited += 1;
-                if visited > 1_000_000 {
-                    return Err(gerr("node hierarchy too deep or cyclic"));
-                }
-                let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
-                if let Some(mesh) = node.mesh() {
-                    append_mesh(&mesh, world, &buffers, &mut data)?;
-                }
-                stack.extend(node.children().map(|c| (c, world)));
-            }
-        }
-        None => {
-            for mesh in document.meshes() {
-                append_mesh(&mesh, Mat4::IDENTITY, &buffers, &mut data)?;
-            }
-        }
-    }
-    if data.triangles.is_empty() {
-        return Err(gerr("no triangle primitive in the file"));
-    }
-    Ok(data)
-}
-
-fn append_mesh(
-    mesh: &gltf::Mesh,
-    world: Mat4,
-    buffers: &[gltf::buffer::Data],
-    data: &mut MeshData,
-) -> Result<(), IoError> {
-    use gltf::mesh::Mode;
-    for prim in mesh.primitives() {
-        let mode = prim.mode();
-        if !matches!(
-            mode,
-            Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
-        ) {
-            continue;
-        }
-        let what = format!("mesh {} primitive {}", mesh.index(), prim.index());
-        // the gltf crate slices buffers by the accessor's declared ranges; a file whose ranges do
-        // not fit its buffers would panic there, so that is caught and reported
-        let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
-            let positions: Option<Vec<[f32; 3]>> = reader.read_positions().map(|it| it.collect());
-            let indices: Option<Vec<u32>> = reader.read_indices().map(|it| it.into_u32().collect());
-            (positions, indices)
-        }))
-        .map_err(|_| {
-            gerr(format!(
-                "{what}: an accessor's byte range does not fit its buffer"
-            ))
-        })?;
-        let (positions, indices) = read;
-        let positions =
-            positions.ok_or_else(|| gerr(format!("{what} has no POSITION attribute")))?;
-        let count = positions.len();
-        let indices: Vec<u32> = indices.unwrap_or_else(|| (0..count as u32).collect());
-        if let Some((k, &i)) = indices
-            .iter()
-            .enumerate()
-            .find(|&(_, &i)| i as usize >= count)
-        {
-            return Err(gerr(format!(
-                "{what}: index accessor entry {k} is {i}, but the POSITION accessor has {count} entries"
-            )));
-        }
-        let base = data.positions.len() as u32;
-        let flip = world.determinant() < 0.0;
-        data.positions.extend(
-            positions
-                .iter()
-                .map(|p| world.transform_point3(Vec3::from_array(*p))),
-        );
-        let mut push = |a: u32, b: u32, c: u32| {
-            let t = if flip { [a, c, b] } else { [a, b, c] };
-            data.triangles.push(t.map(|i| base + i));
-        };
-        match mode {
-            Mode::Triangles => indices.chunks_exact(3).for_each(|t| push(t[0], t[1], t[2])),
-            Mode::TriangleStrip => {
-                for k in 2..indices.len() {
-                    let (a, b, c) = (indices[k - 2], indices[k - 1], indices[k]);
-                    if k % 2 == 0 {
-                        push(a, b, c)
-                    } else {
-                        push(b, a, c)
-                    }
-                }
-            }
-            Mode::TriangleFan => {
-                for k in 2..indices.len() {
-                    push(indices[0], indices[k - 1], indices[k]);
-                }
-            }
-            _ => unreachable!("filtered above"),
-        }
-    }
-    Ok(())
-}
 
 /// A named morph target: per-vertex positions of the pose (not deltas), #V.
 #[derive(Debug, Clone, PartialEq)]
@@ -263,7 +132,7 @@ pub fn to_bytes(
         format!(
             "{{\"byteLength\":{},\"uri\":\"data:application/octet-stream;base64,{}\"}}",
             bin.len(),
-            base64(&bin)
+            super::base64::encode(&bin)
         )
     };
     let json = format!(
@@ -301,7 +170,7 @@ pub fn write_with_targets(
     targets: &[MorphTarget],
 ) -> Result<(), IoError> {
     let bytes = to_bytes(path, positions, triangles, targets)?;
-    super::write_atomically(path, &bytes)
+    crate::io::write_atomically(path, &bytes)
 }
 
 fn json_string(s: &str) -> String {
@@ -321,30 +190,10 @@ fn json_string(s: &str) -> String {
     out
 }
 
-fn base64(bytes: &[u8]) -> String {
-    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
-    for chunk in bytes.chunks(3) {
-        let b = [
-            chunk[0],
-            *chunk.get(1).unwrap_or(&0),
-            *chunk.get(2).unwrap_or(&0),
-        ];
-        let v = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        for k in 0..4 {
-            if k <= chunk.len() {
-                out.push(T[(v >> (18 - 6 * k) & 63) as usize] as char);
-            } else {
-                out.push('=');
-            }
-        }
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::gltf::read_slice;
 
     #[test]
     fn glb_and_gltf_round_trip_with_targets() {
@@ -363,14 +212,6 @@ mod tests {
             let prim = g.meshes().next().unwrap().primitives().next().unwrap();
             assert_eq!(prim.morph_targets().count(), 1);
         }
-    }
-
-    #[test]
-    fn base64_matches_rfc4648() {
-        assert_eq!(base64(b""), "");
-        assert_eq!(base64(b"f"), "Zg==");
-        assert_eq!(base64(b"fo"), "Zm8=");
-        assert_eq!(base64(b"foobar"), "Zm9vYmFy");
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Shared pieces of the `bevy_deform` examples: loading the bundled OBJ meshes into Bevy, a
+//! Shared pieces of the `bevy_deform` examples (each example includes this module with
+//! `mod common;`): loading the bundled OBJ meshes into Bevy, a
 //! clock for scripted motion, and the capture harness that CI uses to run every example under
 //! Xvfb, save screenshots and check them.
 //!
@@ -8,6 +9,8 @@
 //! `DEFORM_CAPTURE_FRAMES` frames later (default 60), checks that the second picture is not blank
 //! and differs from the first (the deformation is visible), and exits with success, or with an
 //! error naming the failed check.
+
+#![allow(dead_code)] // each example uses only some of these
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -46,7 +49,7 @@ pub fn load_mesh_file(path: &str, height: f32) -> Result<Mesh, String> {
 /// The path of a bundled asset (`assets/` at the repository root), wherever the example is run
 /// from inside the repository.
 pub fn asset_path(relative: &str) -> String {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets");
     root.join(relative).to_string_lossy().into_owned()
 }
 

@@ -2,16 +2,17 @@
 # Side-by-side ARAP benchmark: libigl (pip `libigl`) and `deform arap` on the same meshes and
 # constraints, in one run, with ratios. Usage:
 #
-#   bench/peers.sh                 # generated bars of 20k and 80k vertices + the armadillo
-#   bench/peers.sh bar5000 bar20000 armadillo
+#   tools/peers.sh                 # generated bars of 20k and 80k vertices + the armadillo
+#   tools/peers.sh bar5000 bar20000 armadillo
 #
-# Needs python3 with libigl and numpy (`pip install libigl`), the shared peers harness
-# (`../shared/peers`, or $PEERS) and /usr/bin/time. Writes the table to stdout and keeps its
+# Needs python3 with libigl and numpy (`pip install libigl`), the peers harness (the scripts that
+# run libigl, Open3D and CGAL on one problem) in $PEERS, the research meshes in
+# $DEFORM_RESEARCH_DATA (for the armadillo) and /usr/bin/time. Writes the table to stdout and keeps its
 # work files in $BENCH_OUT (default /tmp/deform-bench).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
-PEERS="${PEERS:-$root/../shared/peers}"
-DATA="${DATA:-$root/../shared/data}"
+PEERS="${PEERS:?set PEERS to the peers harness folder}"
+DATA="${DEFORM_RESEARCH_DATA:-}"
 W="${BENCH_OUT:-/tmp/deform-bench}"
 REPEAT="${REPEAT:-3}"
 mkdir -p "$W"
@@ -76,4 +77,4 @@ a, _ = read_obj(sys.argv[2]); b, _ = read_obj(sys.argv[3]); v, _ = read_obj(sys.
 print(sys.argv[4], np.linalg.norm(a - b, axis=1).max() / np.linalg.norm(v.max(0) - v.min(0)))
 PY
 done
-python3 "$root/bench/peers_report.py" "$W/results.jsonl" "$W/agree.txt"
+python3 "$root/tools/peers_report.py" "$W/results.jsonl" "$W/agree.txt"

@@ -4,12 +4,14 @@
 //!
 //! `cargo run --release --example gltf_deform`
 
+mod common;
+
 use bevy::asset::AssetPlugin;
 use bevy::gltf::GltfAssetLabel;
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform_examples::{DemoClock, ExampleHarness, asset_path, spawn_camera_and_light};
+use common::{DemoClock, ExampleHarness, asset_path, spawn_camera_and_light};
 
 const FOX: &str = "models/Fox.glb";
 
@@ -77,7 +79,7 @@ fn spawn_fox(
     };
     let p: Vec<Vec3> = p.iter().map(|v| Vec3::from_array(*v)).collect();
     fox.spawned = true;
-    let (lo, hi) = bevy_deform::core::mesh::bounding_box(&p);
+    let (lo, hi) = bevy_deform::deform_core::mesh::bounding_box(&p);
     let size = hi - lo;
     // the fox stands on y = lo.y along z; pin the feet, drag the head (the top of the front third)
     let feet: Vec<u32> = (0..p.len() as u32)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Renders OBJ meshes side by side to a PNG with matplotlib (flat-shaded, same camera).
 
-    bench/render.py out.png a.obj [b.obj ...] [--titles "rest,deformed"] [--elev 20 --azim -60]
+    tools/render.py out.png a.obj [b.obj ...] [--titles "rest,deformed"] [--elev 20 --azim -60]
 """
 import argparse
 
