@@ -52,12 +52,21 @@ pub(super) fn load(
     Ok(out)
 }
 
+/// `uri` as an error message shows it: at most 80 characters.
+fn shown(uri: &str) -> String {
+    match uri.char_indices().nth(80) {
+        Some((cut, _)) => format!("{}...", &uri[..cut]),
+        None => uri.to_owned(),
+    }
+}
+
 fn read_external(
     k: usize,
-    uri: &str,
+    full_uri: &str,
     base: Option<&Path>,
     declared: usize,
 ) -> Result<Vec<u8>, IoError> {
+    let uri = &shown(full_uri);
     let base = base.ok_or_else(|| {
         gerr(format!(
             "buffer {k} is in the external file `{uri}`; only self-contained glTF (GLB, or embedded buffers) can be read from memory"
@@ -66,7 +75,7 @@ fn read_external(
     let relative =
         percent_decode(uri).ok_or_else(|| gerr(format!("buffer {k}: malformed URI `{uri}`")))?;
     let rel = Path::new(&relative);
-    if uri.contains("://")
+    if full_uri.contains("://")
         || rel
             .components()
             .any(|c| !matches!(c, Component::Normal(_) | Component::CurDir))

@@ -13,11 +13,12 @@ use super::accessor::Source;
 use super::{buffers, gerr};
 use crate::io::{IoError, MeshData, read_bytes};
 
-/// The most vertices a read produces (2²⁴, 192 MiB of positions): a scene that instances its
-/// meshes into more is refused before they are read.
-pub const MAX_VERTICES: usize = 1 << 24;
-/// The most triangles a read produces (2²⁵, 384 MiB).
-pub const MAX_TRIANGLES: usize = 1 << 25;
+/// The most vertices a read produces (2²², 48 MiB of positions): a scene that instances its
+/// meshes into more is refused before they are read. (OBJ, OFF and PLY files need no such bound:
+/// every vertex they produce is in their bytes.)
+pub const MAX_VERTICES: usize = 1 << 22;
+/// The most triangles a read produces (2²³, 96 MiB).
+pub const MAX_TRIANGLES: usize = 1 << 23;
 /// The most node instances a scene expands to (2²⁰): a cyclic hierarchy, or one whose nodes share
 /// children so that it grows exponentially, is refused when it reaches this.
 pub const MAX_NODE_INSTANCES: usize = 1 << 20;
