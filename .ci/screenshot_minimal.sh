@@ -20,12 +20,13 @@ sleep 2
 import -window root "$dir/minimal.png"
 kill $app
 pixels=$(convert "$dir/minimal.png" -format '%[fx:w*h]' info:)
-# pixels that differ from the top-left (background) pixel, and pixels changed between the shots
+# pixels that differ from the top-left (background) pixel (at least 1 %: the bar is thin), and
+# pixels changed between the shots (at least 0.2 %)
 background=$(convert "$dir/minimal.png" -format '%[pixel:p{0,0}]' info:)
 filled=$(convert "$dir/minimal.png" -fill black +opaque "$background" -fill white -opaque "$background" \
   -format '%[fx:mean*w*h]' info: | cut -d. -f1)
 filled=$(( pixels - filled ))
 changed=$(compare -metric AE -fuzz 3% "$dir/minimal_rest.png" "$dir/minimal.png" null: 2>&1 | cut -d' ' -f1 | cut -d. -f1) || true
 echo "minimal: $(( 100 * filled / pixels )) % of the picture drawn, $changed pixels changed"
-[ $(( 50 * filled )) -ge "$pixels" ] || { echo "minimal: the picture is blank" >&2; exit 1; }
+[ $(( 100 * filled )) -ge "$pixels" ] || { echo "minimal: the picture is blank" >&2; exit 1; }
 [ $(( 500 * changed )) -ge "$pixels" ] || { echo "minimal: the bar did not move" >&2; exit 1; }

@@ -69,6 +69,14 @@ pub enum RecipeError {
     /// The output could not be written.
     #[error(transparent)]
     Io(#[from] IoError),
+    /// A transferred pose came out non-finite (nothing is written).
+    #[error("{file}: the transferred pose has a non-finite vertex {vertex}")]
+    NonFinite {
+        /// The pose as the recipe names it.
+        file: String,
+        /// The first non-finite vertex.
+        vertex: usize,
+    },
 }
 
 /// A parsed recipe; paths as written (relative to the recipe).
@@ -203,6 +211,12 @@ impl TransferRecipe {
                     file: file.clone(),
                     error,
                 })?;
+            if let Some(vertex) = out.iter().position(|p| !p.is_finite()) {
+                return Err(RecipeError::NonFinite {
+                    file: file.clone(),
+                    vertex,
+                });
+            }
             let name = Path::new(file)
                 .file_stem()
                 .map_or_else(|| format!("pose{k}"), |s| s.to_string_lossy().into_owned());

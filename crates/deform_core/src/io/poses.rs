@@ -15,8 +15,8 @@ fn err(message: impl Into<String>) -> IoError {
     IoError::PoseSet(message.into())
 }
 
-/// `poses` as bytes. Every pose must have the first pose's vertex count, and the counts must fit
-/// in `u32`.
+/// `poses` as bytes. Every pose must have the first pose's vertex count and finite positions,
+/// and the counts must fit in `u32`.
 pub fn encode(poses: &[Vec<Vec3>]) -> Result<Vec<u8>, IoError> {
     let n = poses.first().map_or(0, Vec::len);
     if let Some(k) = poses.iter().position(|p| p.len() != n) {
@@ -24,6 +24,11 @@ pub fn encode(poses: &[Vec<Vec3>]) -> Result<Vec<u8>, IoError> {
             "pose {k} has {} vertices, pose 0 has {n}",
             poses[k].len()
         )));
+    }
+    for (k, pose) in poses.iter().enumerate() {
+        if let Some(v) = pose.iter().position(|p| !p.is_finite()) {
+            return Err(err(format!("pose {k} vertex {v} is not finite")));
+        }
     }
     let (Ok(k32), Ok(n32)) = (u32::try_from(poses.len()), u32::try_from(n)) else {
         return Err(err("more than 2³² poses or vertices"));
@@ -99,5 +104,6 @@ mod tests {
         nan[16..20].copy_from_slice(&f32::NAN.to_le_bytes());
         assert!(decode(&nan).is_err());
         assert!(encode(&[vec![Vec3::X], vec![]]).is_err());
+        assert!(encode(&[vec![Vec3::splat(f32::INFINITY)]]).is_err());
     }
 }
