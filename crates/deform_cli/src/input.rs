@@ -1,6 +1,6 @@
 //! What every command does with its input and output files.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use deform_core::io::{self, MeshData};
 use deform_core::linalg::Parallelism;
@@ -38,7 +38,7 @@ pub fn read_mesh(path: &Path) -> Result<deform_core::TriMesh, String> {
 }
 
 /// Reads a mesh file and welds coincident vertices (unless `no_weld`), so seams stay closed.
-pub fn read_welded(path: &PathBuf, no_weld: bool) -> Result<(MeshData, WeldedMesh), String> {
+pub fn read_welded(path: &Path, no_weld: bool) -> Result<(MeshData, WeldedMesh), String> {
     let data = read_data(path)?;
     let welded = if no_weld {
         WeldedMesh::identity(&data.positions, &data.triangles)

@@ -21,7 +21,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
                     .trim()
                     .parse::<f64>()
                     .map_err(|_| format!("{flag}: `{w}` is not a number"))?;
-                if !(x.abs() <= output::MAX_WEIGHT) {
+                if x.is_nan() || x.abs() > output::MAX_WEIGHT {
                     return Err(format!(
                         "{flag}: weight `{w}` is outside [-{m}, {m}]",
                         m = output::MAX_WEIGHT

@@ -12,20 +12,32 @@ use deform_core::arap::{
 use deform_core::glam::{Quat, Vec3};
 use deform_core::linalg::Parallelism;
 
+/// The system allocator, counting the allocations of the threads that ask to be counted (the
+/// test's own thread: the test harness's threads allocate at times of their own).
 struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    static COUNTED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.with(|c| c.get()) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -35,6 +47,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn solve_allocates_nothing() {
+    COUNTED.with(|c| c.set(true));
     let mesh = deform_core::shapes::box_bar(6, 4);
     let n = mesh.vertex_count() as u32;
     let bottom: Vec<u32> = (0..n)

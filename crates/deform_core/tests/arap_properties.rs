@@ -89,7 +89,7 @@ fn handles_at_rest_give_the_rest_mesh(data: Data) {
         .map(research_mesh)
         .into(),
     };
-    for (path, mesh) in meshes.iter().enumerate() {
+    for (path, mesh) in meshes.into_iter().enumerate() {
         let (low, high) = ends(&mesh, 0.1);
         for energy in ENERGIES {
             let solver = ArapSolver::new(

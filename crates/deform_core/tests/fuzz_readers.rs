@@ -198,7 +198,7 @@ fn split_glb(glb: &[u8]) -> (Vec<u8>, Vec<u8>) {
 /// reach the JSON parser and the checks after it rather than the container's header check.
 fn pack_glb(json: &[u8], rest: &[u8]) -> Vec<u8> {
     let mut json = json.to_vec();
-    while json.len() % 4 != 0 {
+    while !json.len().is_multiple_of(4) {
         json.push(b' ');
     }
     let total = 12 + 8 + json.len() + rest.len();

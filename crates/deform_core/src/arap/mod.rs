@@ -73,11 +73,16 @@
 
 mod anderson;
 mod lbfgs;
+mod local_step;
 mod operators;
 mod solver;
+mod targets;
+mod workspace;
 
 pub use operators::ArapOperators;
-pub use solver::{ArapSolver, ArapWorkspace, HandleTargets, SolveReport, StopReason};
+pub use solver::{ArapSolver, SolveReport, StopReason};
+pub use targets::HandleTargets;
+pub use workspace::ArapWorkspace;
 
 use thiserror::Error;
 

@@ -266,7 +266,7 @@ impl ArapOperators {
         let x: Vec<DVec3> = positions.iter().map(|p| p.as_dvec3()).collect();
         let mut rot = vec![glam::DMat3::IDENTITY; x.len()];
         let prev = rot.clone();
-        Ok(super::solver::local_step(
+        Ok(super::local_step::local_step(
             self,
             &x,
             &prev,

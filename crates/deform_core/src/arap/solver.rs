@@ -1,18 +1,25 @@
-//! Per-handle-set and per-frame ARAP: [`ArapSolver`], [`HandleTargets`], [`ArapWorkspace`].
+//! Per-handle-set and per-frame ARAP: [`ArapSolver`], built once per handle set, and its solve.
+//!
+//! The steps of a solve, one file each beside this one: the handle targets (`targets`), the
+//! per-instance workspace (`workspace`), the local step (`local_step`: rotations fitted per
+//! vertex); the global step (the back-substitution of the constrained Laplacian) and the
+//! iteration loop with its accelerators are here.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
-use glam::{Affine3A, DMat3, DVec3, Quat, Vec3};
+use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
-use super::anderson::AndersonState;
-use super::lbfgs::{LbfgsState, dot};
+use super::lbfgs::dot;
+use super::local_step::local_step;
 use super::operators::ArapOperators;
-use super::{Acceleration, ArapError, ArapParams, Constraint, Handle, InitialGuess};
+use super::targets::HandleTargets;
+use super::workspace::{AccelState, ArapWorkspace, SolveScratch};
+use super::{ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::{CholeskyFactor, Parallelism, flat3, flat3_mut};
-use crate::rotation::{fit_rotation, fit_rotation_warm, trace_at_b};
+use crate::rotation::fit_rotation;
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
 
@@ -236,40 +243,12 @@ impl ArapSolver {
                     .map(|&v| self.ops.rest[v as usize].as_vec3())
             })
             .collect();
-        HandleTargets {
-            solver_id: self.id,
-            offsets: self.offsets.clone(),
-            targets: rest.clone(),
-            rest,
-        }
+        HandleTargets::new(self.id, self.offsets.clone(), rest)
     }
 
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
     pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
-        let n = self.ops.vertex_count();
-        let scratch = SolveScratch {
-            three: vec![[0.0; 3]; n],
-            one: vec![[0.0; 1]; n],
-            two: vec![[0.0; 2]; n],
-        };
-        ArapWorkspace {
-            solver_id: self.id,
-            x: vec![DVec3::ZERO; n],
-            g: vec![DVec3::ZERO; n],
-            cand: vec![DVec3::ZERO; n],
-            f: vec![DVec3::ZERO; n],
-            rot: vec![DMat3::IDENTITY; n],
-            rot_prev: vec![DMat3::IDENTITY; n],
-            rot_cand: vec![DMat3::IDENTITY; n],
-            trial: vec![DVec3::ZERO; n],
-            rot_trial: vec![DMat3::IDENTITY; n],
-            regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); self.region_count],
-            rhs: vec![0.0; 3 * n],
-            scratch,
-            accel: AccelState::new(params.acceleration, n),
-            energies: Vec::with_capacity(recorded(params) + 1),
-            seconds: Vec::with_capacity(recorded(params)),
-        }
+        ArapWorkspace::new(self.id, self.ops.vertex_count(), self.region_count, params)
     }
 
     /// Runs local/global iterations from the caller's `positions` (#V, in/out: the warm start on
@@ -771,61 +750,6 @@ impl ArapSolver {
     }
 }
 
-/// The local step: fits every vertex's rotation to `x` into `rot` and returns the ARAP energy of
-/// `x` with those rotations. `prev` holds the previous rotations (used by smooth rotations).
-pub(crate) fn local_step(
-    ops: &ArapOperators,
-    x: &[DVec3],
-    prev: &[DMat3],
-    rot: &mut [DMat3],
-    par: Parallelism,
-) -> f64 {
-    let sw = ops.smooth_weight;
-    let fit = |i: usize, r: &mut DMat3| -> f64 {
-        let mut c = DMat3::ZERO;
-        let mut deformed = 0.0;
-        for term in ops.cov.of(i) {
-            let d = x[term.a as usize] - x[term.b as usize];
-            let wd = d * term.w;
-            deformed += wd.dot(d);
-            c.x_axis += wd * term.e.x;
-            c.y_axis += wd * term.e.y;
-            c.z_axis += wd * term.e.z;
-        }
-        let data = c;
-        if sw > 0.0 {
-            for &(j, w) in ops.smooth.of(i) {
-                c += prev[j as usize] * (2.0 * sw * w);
-            }
-        }
-        let (fitted, _) = fit_rotation_warm(c, prev[i]);
-        *r = fitted;
-        deformed + ops.rest_energy[i] - 2.0 * trace_at_b(fitted, data)
-    };
-    let data_energy: f64 = if par.is_parallel() {
-        rot.par_iter_mut().enumerate().map(|(i, r)| fit(i, r)).sum()
-    } else {
-        rot.iter_mut().enumerate().map(|(i, r)| fit(i, r)).sum()
-    };
-    if sw == 0.0 {
-        return data_energy;
-    }
-    let rot: &[DMat3] = rot;
-    let smooth = |i: usize| -> f64 {
-        ops.smooth
-            .of(i)
-            .iter()
-            .map(|&(j, w)| w * (6.0 - 2.0 * trace_at_b(rot[i], rot[j as usize])))
-            .sum::<f64>()
-    };
-    let smooth_energy: f64 = if par.is_parallel() {
-        (0..rot.len()).into_par_iter().map(smooth).sum()
-    } else {
-        (0..rot.len()).map(smooth).sum()
-    };
-    data_energy + sw * smooth_energy
-}
-
 fn copy_from_columns(cols: &[f64], out: &mut [DVec3]) {
     let n = out.len();
     for (i, o) in out.iter_mut().enumerate() {
@@ -841,93 +765,6 @@ fn flat(v: &[DVec3]) -> &[f64] {
 fn flat_mut(v: &mut [DVec3]) -> &mut [f64] {
     // SAFETY: as in `flat`.
     unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<f64>(), v.len() * 3) }
-}
-
-/// Per-frame handle targets: one position per handle vertex, in handle order.
-#[derive(Debug, Clone, PartialEq)]
-pub struct HandleTargets {
-    solver_id: u64,
-    offsets: Vec<usize>,
-    rest: Vec<Vec3>,
-    targets: Vec<Vec3>,
-}
-
-impl HandleTargets {
-    /// Number of handles.
-    pub fn handle_count(&self) -> usize {
-        self.offsets.len() - 1
-    }
-
-    fn range(&self, handle: usize) -> Result<std::ops::Range<usize>, ArapError> {
-        if handle + 1 >= self.offsets.len() {
-            return Err(ArapError::LengthMismatch {
-                what: "handle index",
-                expected: self.handle_count(),
-                found: handle,
-            });
-        }
-        Ok(self.offsets[handle]..self.offsets[handle + 1])
-    }
-
-    /// The targets of `handle`, one per vertex in the handle's order.
-    pub fn get(&self, handle: usize) -> Result<&[Vec3], ArapError> {
-        Ok(&self.targets[self.range(handle)?])
-    }
-
-    /// The rest positions of `handle`'s vertices.
-    pub fn rest(&self, handle: usize) -> Result<&[Vec3], ArapError> {
-        Ok(&self.rest[self.range(handle)?])
-    }
-
-    /// Sets `handle`'s targets, one per vertex (`targets`: #handle vertices).
-    pub fn set_positions(&mut self, handle: usize, targets: &[Vec3]) -> Result<(), ArapError> {
-        let r = self.range(handle)?;
-        if targets.len() != r.len() {
-            return Err(ArapError::LengthMismatch {
-                what: "handle targets",
-                expected: r.len(),
-                found: targets.len(),
-            });
-        }
-        self.targets[r].copy_from_slice(targets);
-        Ok(())
-    }
-
-    /// Sets `handle`'s targets to `transform` applied to its vertices' rest positions: a handle
-    /// can rotate and scale its region, not only translate it.
-    pub fn set_transform(&mut self, handle: usize, transform: &Affine3A) -> Result<(), ArapError> {
-        let r = self.range(handle)?;
-        for (t, p) in self.targets[r.clone()].iter_mut().zip(&self.rest[r]) {
-            *t = transform.transform_point3(*p);
-        }
-        Ok(())
-    }
-
-    /// Moves `handle` rigidly: `rotation` about `pivot`, then `translation`.
-    pub fn set_rigid(
-        &mut self,
-        handle: usize,
-        rotation: Quat,
-        pivot: Vec3,
-        translation: Vec3,
-    ) -> Result<(), ArapError> {
-        let t = Affine3A::from_translation(pivot + translation)
-            * Affine3A::from_quat(rotation)
-            * Affine3A::from_translation(-pivot);
-        self.set_transform(handle, &t)
-    }
-
-    /// Applies `transform` to every handle's rest positions.
-    pub fn set_all_transforms(&mut self, transform: &Affine3A) {
-        for (t, p) in self.targets.iter_mut().zip(&self.rest) {
-            *t = transform.transform_point3(*p);
-        }
-    }
-
-    /// All targets, concatenated in handle order.
-    pub fn as_slice(&self) -> &[Vec3] {
-        &self.targets
-    }
 }
 
 /// Why a solve stopped.
@@ -958,166 +795,4 @@ pub struct SolveReport {
     pub accelerated_steps: usize,
     /// Iterations whose Anderson step would have raised the energy and was replaced.
     pub rejected_steps: usize,
-}
-
-/// Per-instance buffers for [`ArapSolver::solve`]: positions, rotations, right-hand sides, the
-/// solve's scratch, the acceleration history, and what the last solve reported per iteration.
-pub struct ArapWorkspace {
-    solver_id: u64,
-    x: Vec<DVec3>,
-    g: Vec<DVec3>,
-    cand: Vec<DVec3>,
-    f: Vec<DVec3>,
-    rot: Vec<DMat3>,
-    rot_prev: Vec<DMat3>,
-    rot_cand: Vec<DMat3>,
-    trial: Vec<DVec3>,
-    rot_trial: Vec<DMat3>,
-    /// Per held region: target centroid, rest centroid, count, covariance then rotation.
-    regions: Vec<(DVec3, DVec3, f64, DMat3)>,
-    rhs: Vec<f64>,
-    scratch: SolveScratch,
-    accel: AccelState,
-    energies: Vec<f64>,
-    seconds: Vec<f64>,
-}
-
-impl std::fmt::Debug for ArapWorkspace {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ArapWorkspace")
-            .field("vertices", &self.x.len())
-            .field("acceleration", &self.accel.kind())
-            .field("energies", &self.energies)
-            .finish_non_exhaustive()
-    }
-}
-
-/// Iterations a workspace keeps records for: `max_iterations`, bounded as a solve bounds it.
-fn recorded(params: &ArapParams) -> usize {
-    params.max_iterations.min(ArapParams::MAX_ITERATIONS)
-}
-
-impl ArapWorkspace {
-    /// Re-sizes whatever does not fit `params` (allocates only when they grew or changed).
-    fn ensure(&mut self, params: &ArapParams) {
-        if !self.accel.fits(params.acceleration, self.x.len()) {
-            self.accel = AccelState::new(params.acceleration, self.x.len());
-        }
-        // cleared first: `reserve` counts from the current length
-        self.energies.clear();
-        self.seconds.clear();
-        self.energies.reserve(recorded(params) + 1);
-        self.seconds.reserve(recorded(params));
-    }
-
-    /// Takes `other`'s rotations as this workspace's warm start (for example when a new handle
-    /// set replaces a solver on the same mesh). Returns false, changing nothing, when the vertex
-    /// counts differ.
-    pub fn warm_start_from(&mut self, other: &ArapWorkspace) -> bool {
-        if other.rot.len() != self.rot.len() {
-            return false;
-        }
-        self.rot.copy_from_slice(&other.rot);
-        self.rot_prev.copy_from_slice(&other.rot);
-        true
-    }
-
-    /// Energy before the first iteration and after each one, from the last solve.
-    pub fn energies(&self) -> &[f64] {
-        &self.energies
-    }
-
-    /// Wall-clock seconds of each iteration of the last solve.
-    pub fn iteration_seconds(&self) -> &[f64] {
-        &self.seconds
-    }
-
-    /// Per-vertex rotations fitted to the last solve's result (#V), in `f64`.
-    pub fn rotations(&self) -> &[DMat3] {
-        &self.rot
-    }
-
-    /// The rotation of vertex `i` after the last solve, as a quaternion.
-    pub fn rotation(&self, i: usize) -> Quat {
-        Quat::from_mat3(&self.rot[i].as_mat3()).normalize()
-    }
-
-    /// Heap bytes held by this workspace.
-    pub fn heap_bytes(&self) -> usize {
-        use std::mem::size_of;
-        let n = self.x.len();
-        // five position buffers, four rotation buffers, the right-hand side, the solve scratch
-        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 6 * 8)
-            + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
-            + self.accel.heap_bytes()
-    }
-}
-
-/// The accelerator's memory, matching `ArapParams::acceleration`.
-#[derive(Debug, Clone)]
-enum AccelState {
-    None,
-    Anderson(AndersonState),
-    Lbfgs(LbfgsState),
-}
-
-impl AccelState {
-    fn new(acceleration: Option<Acceleration>, n: usize) -> Self {
-        match acceleration {
-            None => Self::None,
-            Some(Acceleration::Anderson { history }) => {
-                Self::Anderson(AndersonState::new(history, 3 * n))
-            }
-            Some(Acceleration::Lbfgs { history }) => Self::Lbfgs(LbfgsState::new(history, 3 * n)),
-        }
-    }
-
-    fn fits(&self, acceleration: Option<Acceleration>, n: usize) -> bool {
-        match (self, acceleration) {
-            (Self::None, None) => true,
-            (Self::Anderson(a), Some(Acceleration::Anderson { history })) => {
-                a.history() == history.clamp(1, 32) && a.dim() == 3 * n
-            }
-            (Self::Lbfgs(a), Some(Acceleration::Lbfgs { history })) => {
-                a.history() == history.clamp(1, 64) && a.dim() == 3 * n
-            }
-            _ => false,
-        }
-    }
-
-    fn clear(&mut self) {
-        match self {
-            Self::None => {}
-            Self::Anderson(a) => a.clear(),
-            Self::Lbfgs(a) => a.clear(),
-        }
-    }
-
-    fn kind(&self) -> Option<Acceleration> {
-        match self {
-            Self::None => None,
-            Self::Anderson(a) => Some(Acceleration::Anderson {
-                history: a.history(),
-            }),
-            Self::Lbfgs(a) => Some(Acceleration::Lbfgs {
-                history: a.history(),
-            }),
-        }
-    }
-
-    fn heap_bytes(&self) -> usize {
-        match self {
-            Self::None => 0,
-            Self::Anderson(a) => (2 * a.history() + 2) * a.dim() * 8,
-            Self::Lbfgs(a) => 2 * a.history() * a.dim() * 8,
-        }
-    }
-}
-
-/// Back-substitution scratch: the permuted right-hand sides, interleaved, for three columns on
-/// one thread or one and two columns on two.
-struct SolveScratch {
-    three: Vec<[f64; 3]>,
-    one: Vec<[f64; 1]>,
-    two: Vec<[f64; 2]>,
 }

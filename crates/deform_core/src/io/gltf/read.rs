@@ -104,7 +104,7 @@ fn transform(node: &json::Node, n: usize) -> Result<Mat4, IoError> {
             let r = node
                 .rotation
                 .map_or(Quat::IDENTITY, |r| Quat::from_array(r.0));
-            if !(r.length_squared() > 1e-12) {
+            if r.length_squared().is_nan() || r.length_squared() <= 1e-12 {
                 return Err(gerr(format!("node {n} has a zero or non-finite rotation")));
             }
             Mat4::from_scale_rotation_translation(s, r.normalize(), t)

@@ -1,0 +1,103 @@
+//! Per-frame handle targets: one position per handle vertex, in handle order, set from positions
+//! or from a transform of the handle's rest positions.
+
+use glam::{Affine3A, Quat, Vec3};
+
+use super::ArapError;
+
+/// Per-frame handle targets: one position per handle vertex, in handle order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandleTargets {
+    pub(super) solver_id: u64,
+    pub(super) offsets: Vec<usize>,
+    pub(super) rest: Vec<Vec3>,
+    pub(super) targets: Vec<Vec3>,
+}
+
+impl HandleTargets {
+    /// Targets at `rest` for the solver `solver_id`, handle `k` at `rest[offsets[k]..offsets[k + 1]]`.
+    pub(super) fn new(solver_id: u64, offsets: Vec<usize>, rest: Vec<Vec3>) -> Self {
+        Self {
+            solver_id,
+            offsets,
+            targets: rest.clone(),
+            rest,
+        }
+    }
+
+    /// Number of handles.
+    pub fn handle_count(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    fn range(&self, handle: usize) -> Result<std::ops::Range<usize>, ArapError> {
+        if handle + 1 >= self.offsets.len() {
+            return Err(ArapError::LengthMismatch {
+                what: "handle index",
+                expected: self.handle_count(),
+                found: handle,
+            });
+        }
+        Ok(self.offsets[handle]..self.offsets[handle + 1])
+    }
+
+    /// The targets of `handle`, one per vertex in the handle's order.
+    pub fn get(&self, handle: usize) -> Result<&[Vec3], ArapError> {
+        Ok(&self.targets[self.range(handle)?])
+    }
+
+    /// The rest positions of `handle`'s vertices.
+    pub fn rest(&self, handle: usize) -> Result<&[Vec3], ArapError> {
+        Ok(&self.rest[self.range(handle)?])
+    }
+
+    /// Sets `handle`'s targets, one per vertex (`targets`: #handle vertices).
+    pub fn set_positions(&mut self, handle: usize, targets: &[Vec3]) -> Result<(), ArapError> {
+        let r = self.range(handle)?;
+        if targets.len() != r.len() {
+            return Err(ArapError::LengthMismatch {
+                what: "handle targets",
+                expected: r.len(),
+                found: targets.len(),
+            });
+        }
+        self.targets[r].copy_from_slice(targets);
+        Ok(())
+    }
+
+    /// Sets `handle`'s targets to `transform` applied to its vertices' rest positions: a handle
+    /// can rotate and scale its region, not only translate it.
+    pub fn set_transform(&mut self, handle: usize, transform: &Affine3A) -> Result<(), ArapError> {
+        let r = self.range(handle)?;
+        for (t, p) in self.targets[r.clone()].iter_mut().zip(&self.rest[r]) {
+            *t = transform.transform_point3(*p);
+        }
+        Ok(())
+    }
+
+    /// Moves `handle` rigidly: `rotation` about `pivot`, then `translation`.
+    pub fn set_rigid(
+        &mut self,
+        handle: usize,
+        rotation: Quat,
+        pivot: Vec3,
+        translation: Vec3,
+    ) -> Result<(), ArapError> {
+        let t = Affine3A::from_translation(pivot + translation)
+            * Affine3A::from_quat(rotation)
+            * Affine3A::from_translation(-pivot);
+        self.set_transform(handle, &t)
+    }
+
+    /// Applies `transform` to every handle's rest positions.
+    pub fn set_all_transforms(&mut self, transform: &Affine3A) {
+        for (t, p) in self.targets.iter_mut().zip(&self.rest) {
+            *t = transform.transform_point3(*p);
+        }
+    }
+
+    /// All targets, concatenated in handle order.
+    pub fn as_slice(&self) -> &[Vec3] {
+        &self.targets
+    }
+}

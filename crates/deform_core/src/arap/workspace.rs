@@ -1,0 +1,197 @@
+//! Per-instance buffers of a solve: positions, rotations, right-hand sides, the back-substitution
+//! scratch, the accelerator's memory and the per-iteration records, allocated once and reused
+//! every frame.
+
+use glam::{DMat3, DVec3, Quat};
+
+use super::anderson::AndersonState;
+use super::lbfgs::LbfgsState;
+use super::{Acceleration, ArapParams};
+
+/// Per-instance buffers for [`ArapSolver::solve`](super::ArapSolver::solve): positions, rotations, right-hand sides, the
+/// solve's scratch, the acceleration history, and what the last solve reported per iteration.
+pub struct ArapWorkspace {
+    pub(super) solver_id: u64,
+    pub(super) x: Vec<DVec3>,
+    pub(super) g: Vec<DVec3>,
+    pub(super) cand: Vec<DVec3>,
+    pub(super) f: Vec<DVec3>,
+    pub(super) rot: Vec<DMat3>,
+    pub(super) rot_prev: Vec<DMat3>,
+    pub(super) rot_cand: Vec<DMat3>,
+    pub(super) trial: Vec<DVec3>,
+    pub(super) rot_trial: Vec<DMat3>,
+    /// Per held region: target centroid, rest centroid, count, covariance then rotation.
+    pub(super) regions: Vec<(DVec3, DVec3, f64, DMat3)>,
+    pub(super) rhs: Vec<f64>,
+    pub(super) scratch: SolveScratch,
+    pub(super) accel: AccelState,
+    pub(super) energies: Vec<f64>,
+    pub(super) seconds: Vec<f64>,
+}
+
+impl std::fmt::Debug for ArapWorkspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ArapWorkspace")
+            .field("vertices", &self.x.len())
+            .field("acceleration", &self.accel.kind())
+            .field("energies", &self.energies)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Iterations a workspace keeps records for: `max_iterations`, bounded as a solve bounds it.
+fn recorded(params: &ArapParams) -> usize {
+    params.max_iterations.min(ArapParams::MAX_ITERATIONS)
+}
+
+impl ArapWorkspace {
+    /// Every buffer a solve of `n` vertices and `regions` held regions needs, for `params`.
+    pub(super) fn new(solver_id: u64, n: usize, regions: usize, params: &ArapParams) -> Self {
+        Self {
+            solver_id,
+            x: vec![DVec3::ZERO; n],
+            g: vec![DVec3::ZERO; n],
+            cand: vec![DVec3::ZERO; n],
+            f: vec![DVec3::ZERO; n],
+            rot: vec![DMat3::IDENTITY; n],
+            rot_prev: vec![DMat3::IDENTITY; n],
+            rot_cand: vec![DMat3::IDENTITY; n],
+            trial: vec![DVec3::ZERO; n],
+            rot_trial: vec![DMat3::IDENTITY; n],
+            regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); regions],
+            rhs: vec![0.0; 3 * n],
+            scratch: SolveScratch {
+                three: vec![[0.0; 3]; n],
+                one: vec![[0.0; 1]; n],
+                two: vec![[0.0; 2]; n],
+            },
+            accel: AccelState::new(params.acceleration, n),
+            energies: Vec::with_capacity(recorded(params) + 1),
+            seconds: Vec::with_capacity(recorded(params)),
+        }
+    }
+
+    /// Re-sizes whatever does not fit `params` (allocates only when they grew or changed).
+    pub(super) fn ensure(&mut self, params: &ArapParams) {
+        if !self.accel.fits(params.acceleration, self.x.len()) {
+            self.accel = AccelState::new(params.acceleration, self.x.len());
+        }
+        // cleared first: `reserve` counts from the current length
+        self.energies.clear();
+        self.seconds.clear();
+        self.energies.reserve(recorded(params) + 1);
+        self.seconds.reserve(recorded(params));
+    }
+
+    /// Takes `other`'s rotations as this workspace's warm start (for example when a new handle
+    /// set replaces a solver on the same mesh). Returns false, changing nothing, when the vertex
+    /// counts differ.
+    pub fn warm_start_from(&mut self, other: &ArapWorkspace) -> bool {
+        if other.rot.len() != self.rot.len() {
+            return false;
+        }
+        self.rot.copy_from_slice(&other.rot);
+        self.rot_prev.copy_from_slice(&other.rot);
+        true
+    }
+
+    /// Energy before the first iteration and after each one, from the last solve.
+    pub fn energies(&self) -> &[f64] {
+        &self.energies
+    }
+
+    /// Wall-clock seconds of each iteration of the last solve.
+    pub fn iteration_seconds(&self) -> &[f64] {
+        &self.seconds
+    }
+
+    /// Per-vertex rotations fitted to the last solve's result (#V), in `f64`.
+    pub fn rotations(&self) -> &[DMat3] {
+        &self.rot
+    }
+
+    /// The rotation of vertex `i` after the last solve, as a quaternion.
+    pub fn rotation(&self, i: usize) -> Quat {
+        Quat::from_mat3(&self.rot[i].as_mat3()).normalize()
+    }
+
+    /// Heap bytes held by this workspace.
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        let n = self.x.len();
+        // five position buffers, four rotation buffers, the right-hand side, the solve scratch
+        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 6 * 8)
+            + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
+            + self.accel.heap_bytes()
+    }
+}
+
+/// The accelerator's memory, matching `ArapParams::acceleration`.
+#[derive(Debug, Clone)]
+pub(super) enum AccelState {
+    None,
+    Anderson(AndersonState),
+    Lbfgs(LbfgsState),
+}
+
+impl AccelState {
+    pub(super) fn new(acceleration: Option<Acceleration>, n: usize) -> Self {
+        match acceleration {
+            None => Self::None,
+            Some(Acceleration::Anderson { history }) => {
+                Self::Anderson(AndersonState::new(history, 3 * n))
+            }
+            Some(Acceleration::Lbfgs { history }) => Self::Lbfgs(LbfgsState::new(history, 3 * n)),
+        }
+    }
+
+    pub(super) fn fits(&self, acceleration: Option<Acceleration>, n: usize) -> bool {
+        match (self, acceleration) {
+            (Self::None, None) => true,
+            (Self::Anderson(a), Some(Acceleration::Anderson { history })) => {
+                a.history() == history.clamp(1, 32) && a.dim() == 3 * n
+            }
+            (Self::Lbfgs(a), Some(Acceleration::Lbfgs { history })) => {
+                a.history() == history.clamp(1, 64) && a.dim() == 3 * n
+            }
+            _ => false,
+        }
+    }
+
+    pub(super) fn clear(&mut self) {
+        match self {
+            Self::None => {}
+            Self::Anderson(a) => a.clear(),
+            Self::Lbfgs(a) => a.clear(),
+        }
+    }
+
+    pub(super) fn kind(&self) -> Option<Acceleration> {
+        match self {
+            Self::None => None,
+            Self::Anderson(a) => Some(Acceleration::Anderson {
+                history: a.history(),
+            }),
+            Self::Lbfgs(a) => Some(Acceleration::Lbfgs {
+                history: a.history(),
+            }),
+        }
+    }
+
+    pub(super) fn heap_bytes(&self) -> usize {
+        match self {
+            Self::None => 0,
+            Self::Anderson(a) => (2 * a.history() + 2) * a.dim() * 8,
+            Self::Lbfgs(a) => 2 * a.history() * a.dim() * 8,
+        }
+    }
+}
+
+/// Back-substitution scratch: the permuted right-hand sides, interleaved, for three columns on
+/// one thread or one and two columns on two.
+pub(super) struct SolveScratch {
+    pub(super) three: Vec<[f64; 3]>,
+    pub(super) one: Vec<[f64; 1]>,
+    pub(super) two: Vec<[f64; 2]>,
+}
