@@ -21,25 +21,27 @@
 //!   on orientation, so full turns interpolate; each component is placed at the blend of the
 //!   poses' centroids and mean rotations.
 //!
+//! Each nonlinear method is a file of its own: `poisson` and [`dihedral`]; the linear blend, the
+//! checks and the rotation unwrapping both use are here.
+//!
 //! Per Poisson blend: `O(#F · K)` work for the gradients, the divergence and one
 //! back-substitution. A dihedral blend adds a few preconditioned conjugate-gradient iterations on
 //! a `3 #F` frame system (see [`DihedralReport`]).
 
-use std::sync::Arc;
-
-use glam::{DMat3, DQuat, DVec3, Vec3};
+use glam::{DVec3, Vec3};
 use thiserror::Error;
 
-use crate::deformation_gradient::{deformation_gradients, first_degenerate_triangle};
-use crate::linalg::{LinalgError, Parallelism};
+use crate::deformation_gradient::first_degenerate_triangle;
+use crate::linalg::LinalgError;
 use crate::mesh::TriMesh;
-use crate::poisson::{PoissonError, PoissonOperator, PoissonSystem};
-use crate::rotation::fit_rotation;
+use crate::poisson::PoissonError;
 
 pub mod dihedral;
+mod poisson;
 
 use dihedral::{DihedralModel, DihedralWorkspace};
 pub use dihedral::{DihedralParams, DihedralReport};
+use poisson::PoissonModel;
 
 /// How poses are blended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -137,15 +139,8 @@ pub enum InterpolationError {
 pub struct PoseInterpolator {
     triangles: Vec<[u32; 3]>,
     poses: Vec<Vec<DVec3>>,
-    centroids: Vec<DVec3>,
     reference: usize,
-    system: PoissonSystem,
-    /// The anchors' reference positions (the solve's fixed values; the result is re-centred).
-    anchors: Vec<DVec3>,
-    /// `#F × K` unwrapped rotation vectors (log R), row-major.
-    logs: Vec<DVec3>,
-    /// `#F × K` stretches.
-    stretches: Vec<DMat3>,
+    poisson: PoissonModel,
     dihedral: DihedralModel,
     dihedral_params: DihedralParams,
 }
@@ -220,54 +215,16 @@ impl PoseInterpolator {
                 });
             }
         }
-        let mut gradients = Vec::new();
-        let ops = Arc::new(PoissonOperator::new(&mesh)?);
-        let anchors = ops.component_anchors();
-        let system = PoissonSystem::new(ops, &anchors, Parallelism::Sequential)?;
-        let (f_count, k_count) = (triangles.len(), poses.len());
-        let mut logs = vec![DVec3::ZERO; f_count * k_count];
-        let mut stretches = vec![DMat3::IDENTITY; f_count * k_count];
-        let adjacency = triangle_adjacency(&mesh);
-        for (k, p) in poses64.iter().enumerate() {
-            deformation_gradients(&poses64[reference], p, triangles, &mut gradients).map_err(
-                |t| InterpolationError::DegenerateTriangle {
-                    pose: reference,
-                    triangle: t,
-                },
-            )?;
-            let mut raw = vec![DVec3::ZERO; f_count];
-            for (f, a) in gradients.iter().enumerate() {
-                let (r, _) = fit_rotation(*a);
-                let s = r.transpose() * *a;
-                stretches[f * k_count + k] = (s + s.transpose()) * 0.5;
-                raw[f] = DQuat::from_mat3(&r).normalize().to_scaled_axis();
-            }
-            for (f, w) in unwrap_rotations(&raw, &adjacency).into_iter().enumerate() {
-                logs[f * k_count + k] = w;
-            }
-        }
-        let centroids = poses64
-            .iter()
-            .map(|p| p.iter().sum::<DVec3>() / n as f64)
-            .collect();
-        let anchors = system
-            .fixed()
-            .iter()
-            .map(|&a| poses64[reference][a as usize])
-            .collect();
+        let poisson = PoissonModel::new(&mesh, &poses64, reference)?;
         let dihedral =
             DihedralModel::new(&mesh, &poses64, reference).map_err(InterpolationError::Linalg)?;
         Ok(Self {
             dihedral,
             dihedral_params: DihedralParams::default(),
-            anchors,
             triangles: triangles.to_vec(),
             poses: poses64,
-            centroids,
             reference,
-            system,
-            logs,
-            stretches,
+            poisson,
         })
     }
 
@@ -278,7 +235,7 @@ impl PoseInterpolator {
 
     /// Bytes held by the precomputed factorizations (Poisson, dihedral frames and positions).
     pub fn factor_bytes(&self) -> usize {
-        self.system.factor_bytes() + self.dihedral.factor_bytes()
+        self.poisson.factor_bytes() + self.dihedral.factor_bytes()
     }
 
     /// Number of poses.
@@ -352,35 +309,8 @@ impl PoseInterpolator {
                 }
             }
             InterpolationMethod::Poisson => {
-                ws.rhs.resize(n, DVec3::ZERO);
-                ws.scratch.resize(n, DVec3::ZERO);
-                ws.rhs.fill(DVec3::ZERO);
-                let grad = self.system.operator().gradient();
-                for f in 0..self.triangles.len() {
-                    let mut log = DVec3::ZERO;
-                    let mut stretch = DMat3::ZERO;
-                    for (p, w) in weights.iter().enumerate() {
-                        log += self.logs[f * k + p] * *w;
-                        stretch += self.stretches[f * k + p] * *w;
-                    }
-                    // what the weights leave is the reference's (log R = 0, S = I)
-                    stretch += DMat3::IDENTITY * remainder;
-                    let m = DMat3::from_quat(DQuat::from_scaled_axis(log)) * stretch;
-                    grad.add_divergence(f, &m, &mut ws.rhs);
-                }
-                self.system
-                    .solve_positions(&mut ws.rhs, &self.anchors, &mut ws.scratch)?;
-                let centroid: DVec3 = ws.rhs.iter().sum::<DVec3>() / n as f64;
-                let target: DVec3 = self
-                    .centroids
-                    .iter()
-                    .zip(weights)
-                    .map(|(c, w)| *c * *w)
-                    .sum::<DVec3>()
-                    + self.centroids[self.reference] * remainder;
-                for (o, x) in out.iter_mut().zip(&ws.rhs) {
-                    *o = (*x - centroid + target).as_vec3();
-                }
+                self.poisson
+                    .blend(weights, remainder, out, &mut ws.rhs, &mut ws.scratch)?;
             }
             InterpolationMethod::Dihedral { orthonormalize } => {
                 ws.scratch.resize(n, DVec3::ZERO);
@@ -400,23 +330,6 @@ impl PoseInterpolator {
         }
         Ok(())
     }
-}
-
-/// Triangles sharing an edge, per triangle.
-fn triangle_adjacency(mesh: &TriMesh) -> Vec<Vec<u32>> {
-    let et = mesh.edge_triangles();
-    let mut adj = vec![Vec::new(); mesh.triangle_count()];
-    for e in 0..mesh.edges().len() {
-        let ts = et.triangles_of(e);
-        for &a in ts {
-            for &b in ts {
-                if a != b {
-                    adj[a as usize].push(b);
-                }
-            }
-        }
-    }
-    adj
 }
 
 /// Makes per-triangle rotation vectors continuous over the mesh: breadth-first from the

@@ -34,19 +34,30 @@
 //!    of the poses' mean rotations, so that a pose the weights select comes back where it was and
 //!    no single triangle decides the placement.
 //!
+//! The steps live in this module's files: `hinges` (1, 2), `frames` (3, 4), `placement` (6); the
+//! model, the workspace and the blend that runs them (with step 5, the positions) here.
+//!
 //! Since nothing in steps 1–5 depends on the orientation of a triangle, parts turned by any angle,
 //! a full turn included, interpolate without flips.
 
-use std::f64::consts::TAU;
 use std::time::{Duration, Instant};
 
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DMat3, DVec3};
 
 use crate::linalg::{
     HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3_mut,
 };
 use crate::mesh::TriMesh;
 use crate::rotation::fit_rotation_from;
+
+mod frames;
+mod hinges;
+mod placement;
+
+use hinges::{
+    Hinge, central_triangles, hinge_adjacency, hinge_angle, local_triangle, transition, wrap_pi,
+};
+use placement::Placement;
 
 /// How the dihedral method solves its frames and refines its positions.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,10 +95,6 @@ impl DihedralParams {
     }
 }
 
-/// Conjugate-gradient iterations after which the frame solve, not converged, restarts with its
-/// preconditioner in the gauge of its current frames (then after twice as many, and so on).
-const REGAUGE_AFTER: usize = 10;
-
 /// What the last dihedral blend did and where its time went.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DihedralReport {
@@ -105,19 +112,6 @@ pub struct DihedralReport {
     pub positions: Duration,
     /// Time spent placing the components.
     pub placement: Duration,
-}
-
-/// One interior edge between two triangles.
-#[derive(Debug, Clone)]
-struct Hinge {
-    /// The two triangles `i`, `j`.
-    triangles: [u32; 2],
-    /// Per triangle: the corners holding the edge's endpoints `p`, `q` (`p < q`).
-    corners: [[u8; 2]; 2],
-    /// Per triangle: +1 when `p → q` follows its winding, −1 otherwise.
-    signs: [f64; 2],
-    /// The term's weight.
-    weight: f64,
 }
 
 /// What the dihedral method precomputes for K poses.
@@ -145,30 +139,6 @@ pub(crate) struct DihedralModel {
     positions: HeldSystem,
     position_held_values: Vec<[f64; 3]>,
     placement: Placement,
-}
-
-/// Where each vertex component goes: per pose, its centroid and mean rotation from the
-/// reference, so a blend is placed at the blend of those (see [`Placement::place`]).
-#[derive(Debug)]
-struct Placement {
-    /// Vertex components (CSR).
-    offsets: Vec<usize>,
-    vertices: Vec<u32>,
-    /// Their triangles (CSR).
-    triangle_offsets: Vec<usize>,
-    triangles: Vec<u32>,
-    /// Reference triangle areas.
-    areas: Vec<f64>,
-    /// Breadth-first order over the hinge graph from each anchor, and each triangle's parent
-    /// (`u32::MAX` for the anchors).
-    order: Vec<u32>,
-    parent: Vec<u32>,
-    /// `#C × K`: centroids, the rotation vector of the component's anchor (unwrapped over the
-    /// mesh from its least-rotating triangle), and the area-weighted mean of the other
-    /// triangles' rotation vectors relative to the anchor (unwrapped from it).
-    centroids: Vec<DVec3>,
-    anchor_logs: Vec<DVec3>,
-    mean_logs: Vec<DVec3>,
 }
 
 /// Per-blend buffers of the dihedral method (part of
@@ -566,320 +536,9 @@ impl DihedralModel {
         );
     }
 
-    /// Conjugate gradients on the frame system from `ws.frames`, preconditioned in the gauge
-    /// `ws.gauge`.
-    fn solve_frames(
-        &self,
-        params: &DihedralParams,
-        ws: &mut DihedralWorkspace,
-    ) -> Result<DihedralReport, LinalgError> {
-        let f_count = self.triangles.len();
-        let threshold = params.tolerance * params.tolerance * f_count as f64;
-        for (&r, v) in self.frame_held.iter().zip(&self.frame_held_values) {
-            ws.frames[r as usize] = *v;
-        }
-        let mut iterations = 0;
-        let mut cycle = REGAUGE_AFTER;
-        let mut rr;
-        loop {
-            // r = −M x on the free rows
-            self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
-            for r in ws.residual.iter_mut() {
-                *r = r.map(|v| -v);
-            }
-            self.clear_held(&mut ws.residual);
-            rr = dot(&ws.residual, &ws.residual);
-            if rr <= threshold || iterations >= params.max_iterations {
-                break;
-            }
-            if iterations > 0 {
-                // the frames have moved away from the gauge: restart in theirs
-                for (t, g) in ws.gauge.iter_mut().enumerate() {
-                    *g = fit_rotation_from(frame_matrix(&ws.frames, t), *g).0;
-                }
-            }
-            self.precondition(ws);
-            ws.direction.copy_from_slice(&ws.preconditioned);
-            let mut rz = dot(&ws.residual, &ws.preconditioned);
-            // cycles double, so that a long solve ends as plain conjugate gradients
-            let cycle_end = (iterations + cycle).min(params.max_iterations);
-            cycle *= 2;
-            while iterations < cycle_end && rr > threshold {
-                iterations += 1;
-                self.frame_product(&ws.direction, &ws.transitions, &mut ws.product);
-                self.clear_held(&mut ws.product);
-                let pq = dot(&ws.direction, &ws.product);
-                if pq <= 0.0 || !pq.is_finite() {
-                    break;
-                }
-                let alpha = rz / pq;
-                axpy(alpha, &ws.direction, &mut ws.frames);
-                axpy(-alpha, &ws.product, &mut ws.residual);
-                rr = dot(&ws.residual, &ws.residual);
-                self.precondition(ws);
-                let rz_next = dot(&ws.residual, &ws.preconditioned);
-                let beta = rz_next / rz;
-                rz = rz_next;
-                for (d, z) in ws.direction.iter_mut().zip(&ws.preconditioned) {
-                    for c in 0..3 {
-                        d[c] = z[c] + beta * d[c];
-                    }
-                }
-            }
-            if rr <= threshold {
-                break;
-            }
-        }
-        Ok(DihedralReport {
-            iterations,
-            converged: rr <= threshold,
-            residual: (rr / f_count.max(1) as f64).sqrt(),
-            setup: Duration::ZERO,
-            frame_solve: Duration::ZERO,
-            positions: Duration::ZERO,
-            placement: Duration::ZERO,
-        })
-    }
-
-    /// `ws.preconditioned = G L⁻¹ Gᵀ ws.residual`: each triangle's residual rotated into the
-    /// gauge, nine scalar Laplacian solves, rotated back.
-    fn precondition(&self, ws: &mut DihedralWorkspace) {
-        for (t, (y, g)) in ws.gauge_rhs.iter_mut().zip(&ws.gauge).enumerate() {
-            // y = F r: y[i][c] = Σ_a F[i][a] r[a][c], F's column a the gauge image of axis a
-            let cols = g.to_cols_array_2d();
-            for i in 0..3 {
-                for c in 0..3 {
-                    y[3 * i + c] = (0..3).map(|a| cols[a][i] * ws.residual[3 * t + a][c]).sum();
-                }
-            }
-        }
-        self.hinge_laplacian
-            .factor()
-            .solve_in_place(&mut ws.gauge_rhs, &mut ws.gauge_scratch);
-        for (t, (y, g)) in ws.gauge_rhs.iter().zip(&ws.gauge).enumerate() {
-            // z = Fᵀ y
-            let cols = g.to_cols_array_2d();
-            for a in 0..3 {
-                for c in 0..3 {
-                    ws.preconditioned[3 * t + a][c] =
-                        (0..3).map(|i| cols[a][i] * y[3 * i + c]).sum();
-                }
-            }
-        }
-        self.clear_held(&mut ws.preconditioned);
-    }
-
-    /// `y = M x` for the frame matrix with `transitions`.
-    fn frame_product(&self, x: &[[f64; 3]], transitions: &[DMat3], y: &mut [[f64; 3]]) {
-        for (t, d) in self.degree.iter().enumerate() {
-            for a in 0..3 {
-                y[3 * t + a] = x[3 * t + a].map(|v| v * d);
-            }
-        }
-        for (hinge, r) in self.hinges.iter().zip(transitions) {
-            let [i, j] = hinge.triangles.map(|t| 3 * t as usize);
-            let m = r.to_cols_array_2d(); // m[col][row]
-            for a in 0..3 {
-                for b in 0..3 {
-                    let v = m[b][a] * hinge.weight; // R[a][b]
-                    for c in 0..3 {
-                        y[i + a][c] -= v * x[j + b][c];
-                        y[j + b][c] -= v * x[i + a][c];
-                    }
-                }
-            }
-        }
-    }
-
-    fn clear_held(&self, y: &mut [[f64; 3]]) {
-        for &r in &self.frame_held {
-            y[r as usize] = [0.0; 3];
-        }
-    }
-
     /// Bytes held by the two reference factorizations.
     pub(crate) fn factor_bytes(&self) -> usize {
         self.hinge_laplacian.factor().value_bytes() + self.positions.factor().value_bytes()
-    }
-}
-
-impl Placement {
-    /// `reference_frames`: the reference pose's frames as the frame system's rows (`3 #F`).
-    fn new(
-        mesh: &TriMesh,
-        poses: &[Vec<DVec3>],
-        reference: usize,
-        reference_frames: &[[f64; 3]],
-        adjacency: &[Vec<u32>],
-        anchors: &[u32],
-    ) -> Self {
-        let (labels, c_count) = mesh.connected_components();
-        let triangles = mesh.triangles();
-        let csr = |count: usize, items: &mut dyn Iterator<Item = (usize, u32)>| {
-            let items: Vec<(usize, u32)> = items.collect();
-            let mut offsets = vec![0usize; count + 1];
-            for &(c, _) in &items {
-                offsets[c + 1] += 1;
-            }
-            for c in 0..count {
-                offsets[c + 1] += offsets[c];
-            }
-            let mut fill = offsets.clone();
-            let mut out = vec![0u32; items.len()];
-            for (c, x) in items {
-                out[fill[c]] = x;
-                fill[c] += 1;
-            }
-            (offsets, out)
-        };
-        let (offsets, vertices) = csr(
-            c_count,
-            &mut labels
-                .iter()
-                .enumerate()
-                .map(|(v, &c)| (c as usize, v as u32)),
-        );
-        let (triangle_offsets, component_triangles) = csr(
-            c_count,
-            &mut triangles
-                .iter()
-                .enumerate()
-                .map(|(t, tri)| (labels[tri[0] as usize] as usize, t as u32)),
-        );
-        let (order, parent) = breadth_first(adjacency, anchors);
-        let frames = |p: &[DVec3]| -> Vec<DMat3> {
-            triangles
-                .iter()
-                .map(|t| world_frame(t.map(|v| p[v as usize])))
-                .collect()
-        };
-        let areas = triangles
-            .iter()
-            .map(|t| {
-                let [a, b, c] = t.map(|v| poses[reference][v as usize]);
-                0.5 * (b - a).cross(c - a).length()
-            })
-            .collect();
-        let mut placement = Self {
-            offsets,
-            vertices,
-            triangle_offsets,
-            triangles: component_triangles,
-            areas,
-            order,
-            parent,
-            centroids: Vec::new(),
-            anchor_logs: Vec::new(),
-            mean_logs: Vec::new(),
-        };
-        let k_count = poses.len();
-        let mut relative = vec![DVec3::ZERO; triangles.len()];
-        let mut anchor_of = vec![u32::MAX; triangles.len()];
-        for &t in &placement.order {
-            let p = placement.parent[t as usize];
-            anchor_of[t as usize] = if p == u32::MAX {
-                t
-            } else {
-                anchor_of[p as usize]
-            };
-        }
-        let mut stats = vec![(DVec3::ZERO, DVec3::ZERO, DVec3::ZERO); c_count * k_count];
-        for (k, p) in poses.iter().enumerate() {
-            let frames = frames(p);
-            let absolute: Vec<DVec3> = frames
-                .iter()
-                .enumerate()
-                .map(|(t, f)| rotation_log(*f * frame_matrix(reference_frames, t).transpose()))
-                .collect();
-            let absolute = super::unwrap_rotations(&absolute, adjacency);
-            placement.relative_logs(reference_frames, |t| frames[t], &mut relative);
-            for c in 0..c_count {
-                let vs = &placement.vertices[placement.offsets[c]..placement.offsets[c + 1]];
-                let centroid = vs.iter().map(|&v| p[v as usize]).sum::<DVec3>() / vs.len() as f64;
-                let ts = &placement.triangles
-                    [placement.triangle_offsets[c]..placement.triangle_offsets[c + 1]];
-                let anchor = ts
-                    .first()
-                    .map_or(DVec3::ZERO, |&t| absolute[anchor_of[t as usize] as usize]);
-                stats[c * k_count + k] = (centroid, anchor, placement.mean_log(c, &relative));
-            }
-        }
-        placement.centroids = stats.iter().map(|s| s.0).collect();
-        placement.anchor_logs = stats.iter().map(|s| s.1).collect();
-        placement.mean_logs = stats.iter().map(|s| s.2).collect();
-        placement
-    }
-
-    /// Each triangle's rotation from the reference (`frame(t)` its current frame, a rotation;
-    /// `reference_frames` the reference's, as the frame system's rows) relative to its anchor's, as a rotation vector unwrapped from the anchor outwards.
-    fn relative_logs(
-        &self,
-        reference_frames: &[[f64; 3]],
-        frame: impl Fn(usize) -> DMat3,
-        out: &mut [DVec3],
-    ) {
-        let mut base = DMat3::IDENTITY;
-        for &t in &self.order {
-            let t = t as usize;
-            let rotation = frame(t) * frame_matrix(reference_frames, t).transpose();
-            let p = self.parent[t];
-            if p == u32::MAX {
-                base = rotation.transpose();
-                out[t] = DVec3::ZERO;
-            } else {
-                out[t] = super::closest_equivalent(rotation_log(base * rotation), out[p as usize]);
-            }
-        }
-    }
-
-    /// The area-weighted mean of `logs` over component `c`'s triangles.
-    fn mean_log(&self, c: usize, logs: &[DVec3]) -> DVec3 {
-        let ts = &self.triangles[self.triangle_offsets[c]..self.triangle_offsets[c + 1]];
-        let (sum, area) = ts.iter().fold((DVec3::ZERO, 0.0), |(s, a), &t| {
-            let w = self.areas[t as usize];
-            (s + logs[t as usize] * w, a + w)
-        });
-        if area > 0.0 { sum / area } else { DVec3::ZERO }
-    }
-
-    /// Moves each component of `shape` rigidly into `out`: its centroid to the blend of the
-    /// poses' centroids, and its mean rotation to the blend of theirs. `logs`: the shape's
-    /// [`Self::relative_logs`], whose anchors keep their reference frames.
-    ///
-    /// A component's mean rotation is `exp(a) exp(m)`, `a` its anchor's rotation and `m` the mean
-    /// of the others' relative to the anchor; blending `a` and `m` separately places a pose that
-    /// the weights select exactly where it was, while the anchor's own wobble cancels (to first
-    /// order) between `a` and `m`.
-    fn place(
-        &self,
-        weights: &[f64],
-        reference: usize,
-        shape: &[DVec3],
-        logs: &[DVec3],
-        out: &mut [DVec3],
-    ) {
-        let k_count = weights.len();
-        for c in 0..self.offsets.len() - 1 {
-            let vs = &self.vertices[self.offsets[c]..self.offsets[c + 1]];
-            let c_shape = vs.iter().map(|&v| shape[v as usize]).sum::<DVec3>() / vs.len() as f64;
-            let base = self.centroids[c * k_count + reference];
-            let mut centroid = base;
-            let (mut anchor, mut mean) = (DVec3::ZERO, DVec3::ZERO);
-            for (k, w) in weights.iter().enumerate() {
-                let i = c * k_count + k;
-                centroid += (self.centroids[i] - base) * *w;
-                anchor += self.anchor_logs[i] * *w;
-                mean += self.mean_logs[i] * *w;
-            }
-            let rotation = DMat3::from_quat(
-                DQuat::from_scaled_axis(anchor)
-                    * DQuat::from_scaled_axis(mean)
-                    * DQuat::from_scaled_axis(-self.mean_log(c, logs)),
-            );
-            for &v in vs {
-                out[v as usize] = rotation * (shape[v as usize] - c_shape) + centroid;
-            }
-        }
     }
 }
 
@@ -901,151 +560,10 @@ fn world_frame(v: [DVec3; 3]) -> DMat3 {
     DMat3::from_cols(a, n.cross(a), n)
 }
 
-/// A triangle's corners in its own frame from its side lengths (`l[k]`: corner k to k + 1):
-/// `(0, 0, 0)`, `(l₀, 0, 0)` and the third above the first side. Lengths that break the triangle
-/// inequality (possible far out in extrapolation) give a flat triangle.
-fn local_triangle(l: [f64; 3]) -> [DVec3; 3] {
-    let (l01, l12, l20) = (l[0], l[1], l[2]);
-    let x = (l01 * l01 + l20 * l20 - l12 * l12) / (2.0 * l01);
-    let y = (l20 * l20 - x * x).max(0.0).sqrt();
-    [
-        DVec3::ZERO,
-        DVec3::new(l01, 0.0, 0.0),
-        DVec3::new(x, y, 0.0),
-    ]
-}
-
-/// The angle between the half-planes of a hinge's two triangles about its edge `p → q`, from
-/// the first to the second, in `[0, 2π)` (π when flat).
-fn hinge_angle(hinge: &Hinge, triangles: &[[u32; 3]], x: &[DVec3]) -> f64 {
-    let tri = triangles[hinge.triangles[0] as usize];
-    let [cp, cq] = hinge.corners[0];
-    let d = (x[tri[cq as usize] as usize] - x[tri[cp as usize] as usize]).normalize();
-    let [ui, uj] = [0, 1].map(|s| {
-        let t = triangles[hinge.triangles[s] as usize].map(|v| x[v as usize]);
-        let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize();
-        n.cross(d) * hinge.signs[s]
-    });
-    ui.cross(uj).dot(d).atan2(ui.dot(uj)).rem_euclid(TAU)
-}
-
-/// `R_ij = F_iᵀ F_j` for a hinge whose triangles are `local_i`, `local_j` (in their own frames)
-/// and whose angle is `angle`.
-fn transition(hinge: &Hinge, local_i: &[DVec3; 3], local_j: &[DVec3; 3], angle: f64) -> DMat3 {
-    // each triangle's frame in the hinge's frame (e₁ along p → q, e₂ into triangle i):
-    // F = G Hᵀ, H its hinge frame in local coordinates, G the same in the hinge's frame
-    let hinge_frame = |local: &[DVec3; 3], [cp, cq]: [u8; 2], sign: f64| {
-        let d = (local[cq as usize] - local[cp as usize]).normalize();
-        DMat3::from_cols(d, DVec3::new(-d.y, d.x, 0.0) * sign, DVec3::Z)
-    };
-    let [si, sj] = hinge.signs;
-    let hi = hinge_frame(local_i, hinge.corners[0], si);
-    let hj = hinge_frame(local_j, hinge.corners[1], sj);
-    let (s, c) = angle.sin_cos();
-    let gi = DMat3::from_cols(DVec3::X, DVec3::Y, DVec3::Z * si);
-    let gj = DMat3::from_cols(DVec3::X, DVec3::new(0.0, c, s), DVec3::new(0.0, -s, c) * sj);
-    let fi = gi * hi.transpose();
-    let fj = gj * hj.transpose();
-    fi.transpose() * fj
-}
-
-/// The rotation vector of `r`, of length at most π.
-fn rotation_log(r: DMat3) -> DVec3 {
-    let q = DQuat::from_mat3(&r).normalize();
-    let q = if q.w < 0.0 { -q } else { q };
-    q.to_scaled_axis()
-}
-
-/// `a` moved by a multiple of 2π into `(−π, π]`.
-fn wrap_pi(a: f64) -> f64 {
-    let w = a.rem_euclid(TAU);
-    if w > std::f64::consts::PI { w - TAU } else { w }
-}
-
-/// Per triangle, the triangles it shares a hinge with.
-fn hinge_adjacency(f_count: usize, hinges: &[Hinge]) -> Vec<Vec<u32>> {
-    let mut adjacency = vec![Vec::new(); f_count];
-    for h in hinges {
-        let [i, j] = h.triangles;
-        adjacency[i as usize].push(j);
-        adjacency[j as usize].push(i);
-    }
-    adjacency
-}
-
-/// Breadth-first search from each root in turn over triangles not reached yet: the order in
-/// which triangles are reached (each root first in its component) and each one's parent
-/// (`u32::MAX` for roots).
-fn breadth_first(adjacency: &[Vec<u32>], roots: &[u32]) -> (Vec<u32>, Vec<u32>) {
-    let mut parent = vec![u32::MAX; adjacency.len()];
-    let mut seen = vec![false; adjacency.len()];
-    let mut order = Vec::with_capacity(adjacency.len());
-    for &root in roots {
-        if seen[root as usize] {
-            continue;
-        }
-        seen[root as usize] = true;
-        let start = order.len();
-        order.push(root);
-        let mut head = start;
-        while head < order.len() {
-            let t = order[head] as usize;
-            head += 1;
-            for &u in &adjacency[t] {
-                if !seen[u as usize] {
-                    seen[u as usize] = true;
-                    parent[u as usize] = t as u32;
-                    order.push(u);
-                }
-            }
-        }
-    }
-    (order, parent)
-}
-
-/// One triangle per component of the hinge graph, near its centre (the middle of a longest
-/// breadth-first path, found by two searches), so that frames drift least far from it.
-fn central_triangles(adjacency: &[Vec<u32>]) -> Vec<u32> {
-    let all: Vec<u32> = (0..adjacency.len() as u32).collect();
-    let (order, parent) = breadth_first(adjacency, &all);
-    let mut anchors = Vec::new();
-    let mut start = 0;
-    while start < order.len() {
-        // the component of order[start] runs to the next root
-        let end = (start + 1..order.len())
-            .find(|&i| parent[order[i] as usize] == u32::MAX)
-            .unwrap_or(order.len());
-        let far = order[end - 1];
-        let (path_order, path_parent) = breadth_first(adjacency, &[far]);
-        let mut t = *path_order.last().expect("the root is reached");
-        let mut path = vec![t];
-        while path_parent[t as usize] != u32::MAX {
-            t = path_parent[t as usize];
-            path.push(t);
-        }
-        anchors.push(path[path.len() / 2]);
-        start = end;
-    }
-    anchors
-}
-
-fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| x[0] * y[0] + x[1] * y[1] + x[2] * y[2])
-        .sum()
-}
-
-fn axpy(alpha: f64, x: &[[f64; 3]], y: &mut [[f64; 3]]) {
-    for (y, x) in y.iter_mut().zip(x) {
-        for c in 0..3 {
-            y[c] += alpha * x[c];
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
+    use glam::DQuat;
+
     use super::*;
 
     /// The transitions built from a pose's own lengths and angles are the pose's frame changes.
