@@ -652,10 +652,11 @@ fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
         max_iterations: d.iterations_per_frame as usize,
         tolerance: d.tolerance as f64,
         acceleration: d.accelerate.then_some(Acceleration::DEFAULT),
+        // a budget too long for a `Duration` (`Some(f32::MAX)`) is no budget at all
         time_budget: d
             .time_budget_ms
             .filter(|ms| ms.is_finite() && *ms >= 0.0)
-            .map(|ms| std::time::Duration::from_secs_f32(ms / 1e3)),
+            .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok()),
         parallelism: if parallel {
             Parallelism::Rayon(0)
         } else {
@@ -872,7 +873,9 @@ fn prepare_deformers(
             Phase::Ready(ready) => {
                 if ready.built.deformable.energy != deformable.energy
                     || ready.built.deformable.method != deformable.method
-                    || ready.built.deformable.weld_tolerance != deformable.weld_tolerance
+                    // by bits: a NaN tolerance is the same setting next frame, not a new one
+                    || ready.built.deformable.weld_tolerance.to_bits()
+                        != deformable.weld_tolerance.to_bits()
                 {
                     // the operators depend on these: rebuild them from the mesh as first seen
                     // (the mesh holds its current shape until they are ready); the handles keep

@@ -783,3 +783,53 @@ fn a_pose_blend_of_the_meshs_own_morph_targets_follows_its_morph_weights_and_bak
     );
     assert_eq!(app.world().get::<Mesh3d>(other).unwrap().0, plain);
 }
+
+#[test]
+fn a_time_budget_too_long_for_a_duration_is_no_budget() {
+    // `Duration::from_secs_f32(f32::MAX / 1e3)` panicked inside the solve system
+    let mut app = app();
+    let (e, _bottom, top, _) = spawn_bar(&mut app);
+    app.world_mut()
+        .get_mut::<Deformable>(e)
+        .unwrap()
+        .time_budget_ms = Some(f32::MAX);
+    settle(&mut app, 10);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation += Vec3::new(0.3, 0.0, 0.0);
+    let rest = positions(&app, e);
+    settle(&mut app, 1);
+    let stats = app.world().get::<DeformStats>(e).unwrap();
+    assert!(
+        stats.iterations > 0 && stats.energy.is_finite(),
+        "{stats:?}"
+    );
+    let moved = positions(&app, e);
+    let top_vertex = (0..rest.len()).find(|&i| rest[i].y > 0.99).unwrap();
+    assert!(
+        moved[top_vertex].x - rest[top_vertex].x > 0.29,
+        "the top followed its handle"
+    );
+}
+
+#[test]
+fn a_nan_weld_tolerance_builds_once_instead_of_every_frame() {
+    let mut app = app();
+    #[derive(Resource, Default)]
+    struct Readies(usize);
+    app.init_resource::<Readies>();
+    app.add_observer(|_: On<DeformerReady>, mut n: ResMut<Readies>| n.0 += 1);
+    let (e, _, _, _) = spawn_bar(&mut app);
+    app.world_mut()
+        .get_mut::<Deformable>(e)
+        .unwrap()
+        .weld_tolerance = f32::NAN;
+    settle(&mut app, 40);
+    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert_eq!(
+        app.world().resource::<Readies>().0,
+        1,
+        "rebuilt after it was ready"
+    );
+}
