@@ -53,7 +53,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
         .chain(args.report.as_deref())
         .collect();
     output::refuse_overwrites(&[&args.mesh, &args.constraints], &outputs)?;
-    let par = input::parallelism(args.threads);
+    let par = input::parallelism(args.threads)?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let cons = constraints::read(&args.constraints, data.positions.len())?;
 

@@ -61,9 +61,10 @@ pub fn write_unwelded(
     crate::output::write_mesh(path, &out, &data.triangles)
 }
 
-/// `--threads N`: 1 is single-threaded, 0 every core.
-pub fn parallelism(threads: usize) -> Parallelism {
-    match threads {
+/// `--threads N`: 1 is single-threaded, 0 every core, at most [`MAX_THREADS`].
+pub fn parallelism(threads: usize) -> Result<Parallelism, String> {
+    crate::output::check_count("--threads", threads, MAX_THREADS)?;
+    Ok(match threads {
         1 => Parallelism::Sequential,
         n => {
             if n > 1 {
@@ -74,5 +75,8 @@ pub fn parallelism(threads: usize) -> Parallelism {
             }
             Parallelism::Rayon(n)
         }
-    }
+    })
 }
+
+/// The most threads `--threads` asks for.
+pub const MAX_THREADS: usize = 1024;

@@ -134,7 +134,7 @@ pub fn run_denoise(args: &DenoiseArgs) -> Result<(), String> {
         screening: args.screening,
     };
     let clock = Instant::now();
-    let (positions, report) = denoise(welded.mesh(), &params, input::parallelism(args.threads))
+    let (positions, report) = denoise(welded.mesh(), &params, input::parallelism(args.threads)?)
         .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
     input::write_unwelded(&args.output, &data, &welded, &positions)?;
     eprintln!(
