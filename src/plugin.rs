@@ -757,7 +757,7 @@ fn prepare_deformers(
         .collect();
     for (entity, deformable, mut mesh3d, state, handle_list) in &mut deformables {
         let Some(mut state) = state else {
-            commands.entity(entity).insert(DeformerState::default());
+            commands.entity(entity).try_insert(DeformerState::default());
             continue;
         };
         match &mut state.phase {
@@ -836,7 +836,7 @@ fn prepare_deformers(
                         deformable: deformable.clone(),
                     };
                     let ready = Ready::new(built);
-                    commands.entity(entity).insert(ready.initial_stats());
+                    commands.entity(entity).try_insert(ready.initial_stats());
                     state.phase = Phase::Ready(Box::new(ready));
                     commands.trigger(DeformerReady { entity });
                     continue;
@@ -859,7 +859,7 @@ fn prepare_deformers(
                             .insert(key, (Arc::downgrade(&built.welded), built.ops.downgrade()));
                         let mut ready = Ready::new(built);
                         ready.rest_placements = std::mem::take(placements);
-                        commands.entity(entity).insert(ready.initial_stats());
+                        commands.entity(entity).try_insert(ready.initial_stats());
                         state.phase = Phase::Ready(Box::new(ready));
                         commands.trigger(DeformerReady { entity });
                     }

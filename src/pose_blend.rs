@@ -378,7 +378,9 @@ pub(crate) fn prepare_blends(
 ) {
     for (entity, blend, mut mesh3d, state, morph_weights) in &mut blends {
         let Some(mut state) = state else {
-            commands.entity(entity).insert(PoseBlendState::default());
+            commands
+                .entity(entity)
+                .try_insert(PoseBlendState::default());
             continue;
         };
         if let BlendPhase::Ready(ready) = &state.phase {
@@ -427,7 +429,7 @@ pub(crate) fn prepare_blends(
                 };
                 let morph_targets = poses_id.is_none();
                 let taken = if morph_targets {
-                    commands.entity(entity).remove::<MeshMorphWeights>();
+                    commands.entity(entity).try_remove::<MeshMorphWeights>();
                     morph_weights.cloned()
                 } else {
                     None
