@@ -735,10 +735,10 @@ fn prepare_deformers(
     mut cache: ResMut<DeformCache>,
     mut deformables: Query<(
         Entity,
-        &Deformable,
+        Ref<Deformable>,
         &mut Mesh3d,
         Option<&mut DeformerState>,
-        Option<&DeformHandles>,
+        Option<Ref<DeformHandles>>,
     )>,
     handles: Query<(&DeformHandle, &GlobalTransform)>,
     globals: Query<&GlobalTransform>,
@@ -756,6 +756,11 @@ fn prepare_deformers(
         .map(|(e, ..)| e)
         .collect();
     for (entity, deformable, mut mesh3d, state, handle_list) in &mut deformables {
+        // a change the user made since the last frame (a failed deformable starts over on one)
+        let changed = deformable.is_changed()
+            || mesh3d.is_changed()
+            || handle_list.as_ref().is_some_and(Ref::is_changed);
+        let (deformable, handle_list) = (deformable.into_inner(), handle_list.map(Ref::into_inner));
         let Some(mut state) = state else {
             commands.entity(entity).try_insert(DeformerState::default());
             continue;
@@ -1000,7 +1005,13 @@ fn prepare_deformers(
                     }));
                 }
             }
-            Phase::Failed(_) => {}
+            Phase::Failed(_) => {
+                // what failed may work with other settings, another mesh or other handles: any
+                // change the user makes starts it over (a failure is not retried on its own)
+                if changed {
+                    state.phase = Phase::Waiting;
+                }
+            }
         }
     }
 }

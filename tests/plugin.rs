@@ -833,3 +833,25 @@ fn a_nan_weld_tolerance_builds_once_instead_of_every_frame() {
         "rebuilt after it was ready"
     );
 }
+
+#[test]
+fn a_failed_deformable_tries_again_when_its_settings_change() {
+    let mut app = app();
+    #[derive(Resource, Default)]
+    struct Failures(usize);
+    app.init_resource::<Failures>();
+    app.add_observer(|_: On<DeformerFailed>, mut n: ResMut<Failures>| n.0 += 1);
+    let (e, _, _, _) = spawn_bar(&mut app);
+    app.world_mut().get_mut::<Deformable>(e).unwrap().energy =
+        DeformEnergy::SmoothRotations { alpha: -1.0 };
+    settle(&mut app, 20);
+    let state = app.world().get::<DeformerState>(e).unwrap();
+    assert!(state.error().is_some(), "a negative alpha must fail");
+    // left alone, a failure is not retried every frame
+    assert_eq!(app.world().resource::<Failures>().0, 1);
+    app.world_mut().get_mut::<Deformable>(e).unwrap().energy =
+        DeformEnergy::SmoothRotations { alpha: 0.01 };
+    settle(&mut app, 20);
+    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert_eq!(app.world().resource::<Failures>().0, 1);
+}
