@@ -192,7 +192,9 @@ pub enum PoseBlendError {
     },
 }
 
-/// Triggered on a [`PoseBlend`] entity whose poses cannot be used; its mesh is left as it was.
+/// Triggered on a [`PoseBlend`] entity whose poses cannot be used (its mesh is left as it was),
+/// or whose weights are refused (not finite, or a wrong count: the last blend stays shown, and
+/// the same weights are not tried again).
 #[derive(EntityEvent, Debug, Clone)]
 pub struct PoseBlendFailed {
     /// The entity.
@@ -538,6 +540,12 @@ fn fail(
     state.phase = BlendPhase::Failed;
 }
 
+/// Whether two weight vectors are the same setting, bit for bit (so refused NaN weights are the
+/// same weights next frame, not new ones to try again).
+fn same_weights(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
 /// Copies morph weights into the [`PoseBlend`]s that follow them.
 pub(crate) fn follow_morph_weights(
     mut blends: Query<(&mut PoseBlend, &PoseBlendState, Option<&MorphWeights>)>,
@@ -567,6 +575,7 @@ pub(crate) fn follow_morph_weights(
 
 /// Blends and writes every [`PoseBlend`] whose weights or method changed.
 pub(crate) fn apply_blends(
+    mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     mut blends: Query<(Entity, &PoseBlend, &mut PoseBlendState)>,
 ) {
@@ -574,7 +583,9 @@ pub(crate) fn apply_blends(
         let BlendPhase::Ready(ready) = &mut state.phase else {
             continue;
         };
-        if ready.shown_method == Some(blend.method) && ready.shown_weights == blend.weights {
+        if ready.shown_method == Some(blend.method)
+            && same_weights(&ready.shown_weights, &blend.weights)
+        {
             continue;
         }
         let mut weights = std::mem::take(&mut ready.weights);
@@ -594,9 +605,10 @@ pub(crate) fn apply_blends(
         ready.weights = weights;
         ready.shown_weights.clone_from(&blend.weights);
         ready.shown_method = Some(blend.method);
-        if let Err(e) = result {
+        if let Err(error) = result {
             // the previous blend stays in the mesh; the same weights are not retried
-            warn!("pose blend {entity}: {e}");
+            warn!("pose blend {entity}: {error}");
+            commands.trigger(PoseBlendFailed { entity, error });
             continue;
         }
         // a dihedral frame solve that ran out of iterations goes on from here next frame

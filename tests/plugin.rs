@@ -855,3 +855,36 @@ fn a_failed_deformable_tries_again_when_its_settings_change() {
     assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
     assert_eq!(app.world().resource::<Failures>().0, 1);
 }
+
+#[test]
+fn refused_pose_weights_fail_once_and_the_last_blend_stays() {
+    // NaN weights re-blended and warned every frame, with no event
+    let mut app = app();
+    #[derive(Resource, Default)]
+    struct Failed(usize);
+    app.init_resource::<Failed>();
+    app.add_observer(|_: On<PoseBlendFailed>, mut f: ResMut<Failed>| f.0 += 1);
+    let mesh = bar_mesh();
+    let (rest, twisted) = bar_poses(&mesh, 1.0);
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest, twisted],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(mesh), PoseBlend::new(set, vec![0.0, 0.5])))
+        .id();
+    settle(&mut app, 10);
+    assert!(app.world().get::<PoseBlendState>(e).unwrap().is_ready());
+    let shown = positions(&app, e);
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, f32::NAN];
+    settle(&mut app, 20);
+    assert_eq!(app.world().resource::<Failed>().0, 1, "refused once");
+    assert_eq!(positions(&app, e), shown, "the last good blend stays");
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, 1.0];
+    settle(&mut app, 2);
+    assert_ne!(positions(&app, e), shown, "good weights blend again");
+}
