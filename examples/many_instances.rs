@@ -7,6 +7,7 @@
 mod common;
 
 use bevy::prelude::*;
+use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use common::{DemoClock, ExampleHarness, spawn_camera_and_light};

@@ -50,10 +50,11 @@ pub mod prelude {
         HandleRegion, HandleStiffness,
     };
     pub use crate::plugin::{
-        DeformCache, DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformableDefaults,
+        DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformableDefaults,
         DeformerFailed, DeformerReady, DeformerState,
     };
     pub use crate::pose_blend::{
-        BlendMethod, PoseBlend, PoseBlendFailed, PoseBlendState, PoseSet, PoseSource,
+        BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendState, PoseSet,
+        PoseSource,
     };
 }

@@ -7,6 +7,7 @@ use bevy::asset::RenderAssetUsages;
 use bevy::mesh::{MeshPlugin, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
+use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 
 fn app() -> App {
