@@ -61,9 +61,9 @@ pub fn write_unwelded(
     crate::output::write_mesh(path, &out, &data.triangles)
 }
 
-/// `--threads N`: 1 is single-threaded, 0 every core, at most [`MAX_THREADS`].
+/// `--threads N`: 1 is single-threaded, 0 every core, at most [`MAX_THREADS`](crate::output::MAX_THREADS).
 pub fn parallelism(threads: usize) -> Result<Parallelism, String> {
-    crate::output::check_count("--threads", threads, MAX_THREADS)?;
+    crate::output::check_count("--threads", threads, crate::output::MAX_THREADS)?;
     Ok(match threads {
         1 => Parallelism::Sequential,
         n => {
@@ -77,6 +77,3 @@ pub fn parallelism(threads: usize) -> Result<Parallelism, String> {
         }
     })
 }
-
-/// The most threads `--threads` asks for.
-pub const MAX_THREADS: usize = 1024;

@@ -1,6 +1,7 @@
 //! What every command does with the files it writes: an output that would overwrite one of the
 //! command's inputs, or another of its outputs, is refused before any work is done; positions
-//! are checked finite before they are written; and every file is written atomically (a unique
+//! are checked finite before they are written (by the core's writers); and every file is written
+//! atomically (a unique
 //! temporary file beside it, flushed and synced, then renamed into place), so a failed write
 //! leaves nothing behind.
 
@@ -20,6 +21,8 @@ pub const MAX_REFINEMENTS: usize = 10_000;
 pub const MAX_HISTORY: usize = 64;
 /// The most blends `deform interpolate --bake` samples.
 pub const MAX_SAMPLES: usize = 1024;
+/// The most threads `--threads` asks for.
+pub const MAX_THREADS: usize = 1024;
 /// The largest weight magnitude `deform interpolate` accepts (extrapolation far past the poses
 /// gives nothing a user can want, and 1e39 is not a number in single precision).
 pub const MAX_WEIGHT: f64 = 1000.0;
@@ -32,87 +35,80 @@ pub fn check_count(option: &str, value: usize, max: usize) -> Result<(), String>
     Ok(())
 }
 
-/// The file `path` names, as far as it can be known: canonical when it exists, otherwise its
-/// canonical folder and its name.
-fn identity(path: &Path) -> PathBuf {
-    if let Ok(p) = path.canonicalize() {
-        return p;
-    }
-    let folder = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    match (folder.canonicalize(), path.file_name()) {
-        (Ok(f), Some(name)) => f.join(name),
-        _ => path.to_owned(),
-    }
+/// The file a path names, as far as it can be known: its canonical path (the path itself when it
+/// does not exist yet: its canonical folder and its name), and for an existing file its device and
+/// inode, so that hard links to one file are one file.
+#[derive(PartialEq, Eq)]
+struct FileId {
+    path: PathBuf,
+    inode: Option<(u64, u64)>,
 }
 
-/// Whether `a` and `b` name one file (the same path after resolving links, or hard links to one
-/// file).
-fn same_file(a: &Path, b: &Path) -> bool {
-    if identity(a) == identity(b) {
-        return true;
-    }
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::MetadataExt;
-        if let (Ok(x), Ok(y)) = (std::fs::metadata(a), std::fs::metadata(b)) {
-            return x.dev() == y.dev() && x.ino() == y.ino();
+impl FileId {
+    fn of(path: &Path) -> Self {
+        let canonical = path.canonicalize().unwrap_or_else(|_| {
+            let folder = path
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            match (folder.canonicalize(), path.file_name()) {
+                (Ok(f), Some(name)) => f.join(name),
+                _ => path.to_owned(),
+            }
+        });
+        #[cfg(unix)]
+        let inode = {
+            use std::os::unix::fs::MetadataExt;
+            std::fs::metadata(path).ok().map(|m| (m.dev(), m.ino()))
+        };
+        #[cfg(not(unix))]
+        let inode = None;
+        Self {
+            path: canonical,
+            inode,
         }
     }
-    false
+
+    fn same(&self, other: &Self) -> bool {
+        self.path == other.path || (self.inode.is_some() && self.inode == other.inode)
+    }
 }
 
 /// Refuses outputs that name an input or each other, before anything is computed or written.
 pub fn refuse_overwrites(inputs: &[&Path], outputs: &[&Path]) -> Result<(), String> {
-    for (k, out) in outputs.iter().enumerate() {
-        if let Some(input) = inputs.iter().find(|i| same_file(i, out)) {
+    let input_ids: Vec<FileId> = inputs.iter().map(|p| FileId::of(p)).collect();
+    let output_ids: Vec<FileId> = outputs.iter().map(|p| FileId::of(p)).collect();
+    for (k, (out, id)) in outputs.iter().zip(&output_ids).enumerate() {
+        if let Some(i) = input_ids.iter().position(|i| i.same(id)) {
             return Err(format!(
                 "{}: this output would overwrite the input {}",
                 out.display(),
-                input.display()
+                inputs[i].display()
             ));
         }
-        if let Some(other) = outputs[..k].iter().find(|o| same_file(o, out)) {
+        if let Some(o) = output_ids[..k].iter().position(|o| o.same(id)) {
             return Err(format!(
                 "{}: two outputs name the same file ({})",
                 out.display(),
-                other.display()
+                outputs[o].display()
             ));
         }
     }
     Ok(())
 }
 
-fn check_finite(path: &Path, what: &str, positions: &[Vec3]) -> Result<(), String> {
-    match positions.iter().position(|p| !p.is_finite()) {
-        Some(v) => Err(format!(
-            "{}: not written: {what} vertex {v} is not finite ({:?})",
-            path.display(),
-            positions[v]
-        )),
-        None => Ok(()),
-    }
-}
-
-/// Writes a mesh (OBJ, glTF or GLB by extension) after checking its positions are finite.
+/// Writes a mesh (OBJ, glTF or GLB by extension); the core refuses non-finite positions.
 pub fn write_mesh(path: &Path, positions: &[Vec3], triangles: &[[u32; 3]]) -> Result<(), String> {
-    check_finite(path, "the result's", positions)?;
     io::write_mesh(path, positions, triangles).map_err(|e| e.to_string())
 }
 
-/// Writes a mesh with named morph targets after checking every position is finite.
+/// Writes a mesh with named morph targets; the core refuses non-finite positions.
 pub fn write_with_targets(
     path: &Path,
     rest: &[Vec3],
     triangles: &[[u32; 3]],
     targets: &[MorphTarget],
 ) -> Result<(), String> {
-    check_finite(path, "the rest pose's", rest)?;
-    for t in targets {
-        check_finite(path, &format!("morph target `{}`'s", t.name), &t.positions)?;
-    }
     io::gltf::write_with_targets(path, rest, triangles, targets).map_err(|e| e.to_string())
 }
 

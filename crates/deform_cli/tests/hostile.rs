@@ -82,6 +82,28 @@ fn refused(
     eprintln!("refused: {}", err.trim_end());
 }
 
+/// `deform arap --mesh MESH --constraints CONS EXTRA -o OUT` refused as [`refused`] says, with
+/// the mesh and the constraints as inputs and `OUT` as the output.
+fn arap_refused(
+    dir: &Path,
+    mesh: &Path,
+    cons: &Path,
+    out: &Path,
+    extra: &[&std::ffi::OsStr],
+    expect: &[&str],
+) {
+    let mut args = vec![
+        os("arap"),
+        os("--mesh"),
+        mesh.as_os_str(),
+        os("--constraints"),
+        cons.as_os_str(),
+    ];
+    args.extend_from_slice(extra);
+    args.extend([os("-o"), out.as_os_str()]);
+    refused(dir, &args, &[mesh, cons], &[out], expect);
+}
+
 fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
     s.as_ref()
 }
@@ -135,21 +157,7 @@ fn crafted_meshes_are_one_line_errors_naming_the_file() {
     for (name, bytes, expect) in cases {
         let mesh = dir.join(name);
         std::fs::write(&mesh, bytes).unwrap();
-        refused(
-            &dir,
-            &[
-                os("arap"),
-                os("--mesh"),
-                mesh.as_os_str(),
-                os("--constraints"),
-                cons.as_os_str(),
-                os("-o"),
-                out.as_os_str(),
-            ],
-            &[&mesh, &cons],
-            &[&out],
-            &[name, expect],
-        );
+        arap_refused(&dir, &mesh, &cons, &out, &[], &[name, expect]);
     }
 }
 
@@ -160,21 +168,12 @@ fn counts_over_their_maximum_are_refused() {
     let cons = fixtures().join("bar5000.txt");
     let out = dir.join("out.obj");
     for n in ["4000000000", "18446744073709551615"] {
-        refused(
+        arap_refused(
             &dir,
-            &[
-                os("arap"),
-                os("--mesh"),
-                bar.as_os_str(),
-                os("--constraints"),
-                cons.as_os_str(),
-                os("--iterations"),
-                os(n),
-                os("-o"),
-                out.as_os_str(),
-            ],
-            &[&bar, &cons],
-            &[&out],
+            &bar,
+            &cons,
+            &out,
+            &[os("--iterations"), os(n)],
             &["--iterations", n, "maximum"],
         );
         refused(
@@ -193,22 +192,21 @@ fn counts_over_their_maximum_are_refused() {
             &["--iterations", "maximum"],
         );
     }
-    refused(
+    arap_refused(
         &dir,
-        &[
-            os("arap"),
-            os("--mesh"),
-            bar.as_os_str(),
-            os("--constraints"),
-            cons.as_os_str(),
-            os("--history"),
-            os("4000000000"),
-            os("-o"),
-            out.as_os_str(),
-        ],
-        &[&bar, &cons],
-        &[&out],
+        &bar,
+        &cons,
+        &out,
+        &[os("--history"), os("4000000000")],
         &["--history", "maximum"],
+    );
+    arap_refused(
+        &dir,
+        &bar,
+        &cons,
+        &out,
+        &[os("--threads"), os("4000000000")],
+        &["--threads", "maximum"],
     );
     let cyl = assets().join("poses/cylinder-skinning");
     let (a, b) = (cyl.join("cylinder.obj"), cyl.join("cylinder-2.obj"));
@@ -280,38 +278,20 @@ fn nothing_a_user_has_is_overwritten() {
     }
     // the report is the mesh output, or the constraints
     let out = dir.join("out.obj");
-    refused(
+    arap_refused(
         &dir,
-        &[
-            os("arap"),
-            os("--mesh"),
-            mesh.as_os_str(),
-            os("--constraints"),
-            cons.as_os_str(),
-            os("-o"),
-            out.as_os_str(),
-            os("--report"),
-            out.as_os_str(),
-        ],
-        &[&mesh, &cons],
-        &[&out],
+        &mesh,
+        &cons,
+        &out,
+        &[os("--report"), out.as_os_str()],
         &["two outputs name the same file"],
     );
-    refused(
+    arap_refused(
         &dir,
-        &[
-            os("arap"),
-            os("--mesh"),
-            mesh.as_os_str(),
-            os("--constraints"),
-            cons.as_os_str(),
-            os("-o"),
-            out.as_os_str(),
-            os("--report"),
-            cons.as_os_str(),
-        ],
-        &[&mesh, &cons],
-        &[&out],
+        &mesh,
+        &cons,
+        &out,
+        &[os("--report"), cons.as_os_str()],
         &["would overwrite the input", "spot.txt"],
     );
     // --out-dir: two poses with one stem, and a pose named like the target in the target's folder

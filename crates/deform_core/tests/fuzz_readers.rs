@@ -105,37 +105,30 @@ fn mutate(seed: &[u8], rng: &mut Rng, same_length: bool) -> Vec<u8> {
                 let junk: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
                 b.splice(i..i, junk);
             }
-            6 => {
-                // a JSON member's integer value (an index or a count) replaced
-                let starts: Vec<usize> = (1..b.len())
-                    .filter(|&i| b[i].is_ascii_digit() && b[i - 1] == b':')
-                    .collect();
-                if !starts.is_empty() {
-                    let i = starts[rng.below(starts.len())];
-                    let end = (i..b.len())
-                        .find(|&k| !b[k].is_ascii_digit())
-                        .unwrap_or(b.len());
-                    let with = NUMBERS[rng.below(NUMBERS.len())].as_bytes().to_vec();
-                    b.splice(i..end, with);
-                }
-            }
-            _ => {
-                // a whole number replaced
-                let starts: Vec<usize> = (0..b.len())
-                    .filter(|&i| b[i].is_ascii_digit() && (i == 0 || !b[i - 1].is_ascii_digit()))
-                    .collect();
-                if !starts.is_empty() {
-                    let i = starts[rng.below(starts.len())];
-                    let end = (i..b.len())
-                        .find(|&k| !b[k].is_ascii_digit())
-                        .unwrap_or(b.len());
-                    let with = NUMBERS[rng.below(NUMBERS.len())].as_bytes().to_vec();
-                    b.splice(i..end, with);
-                }
-            }
+            // a JSON member's integer value (an index or a count) replaced
+            6 => replace_number(&mut b, rng, |b, i| i > 0 && b[i - 1] == b':'),
+            // a whole number replaced
+            _ => replace_number(&mut b, rng, |b, i| i == 0 || !b[i - 1].is_ascii_digit()),
         }
     }
     b
+}
+
+/// Replaces one run of digits, among those whose first digit `i` passes `starts(b, i)`, by one of
+/// [`NUMBERS`].
+fn replace_number(b: &mut Vec<u8>, rng: &mut Rng, starts: impl Fn(&[u8], usize) -> bool) {
+    let candidates: Vec<usize> = (0..b.len())
+        .filter(|&i| b[i].is_ascii_digit() && starts(b, i))
+        .collect();
+    if candidates.is_empty() {
+        return;
+    }
+    let i = candidates[rng.below(candidates.len())];
+    let end = (i..b.len())
+        .find(|&k| !b[k].is_ascii_digit())
+        .unwrap_or(b.len());
+    let with = NUMBERS[rng.below(NUMBERS.len())].as_bytes().to_vec();
+    b.splice(i..end, with);
 }
 
 /// A bundled mesh small enough to fuzz quickly: a box bar.

@@ -60,6 +60,16 @@ pub enum IoError {
     /// A `.poses` file is malformed.
     #[error("pose set: {0}")]
     PoseSet(String),
+    /// Positions to be written are not finite (nothing is written).
+    #[error("{path}: not written: {what} vertex {vertex} is not finite")]
+    NonFinite {
+        /// The file that was to be written.
+        path: PathBuf,
+        /// Whose positions: the mesh's or a named morph target's.
+        what: String,
+        /// The first non-finite vertex.
+        vertex: usize,
+    },
     /// The file parsed, but the mesh is unusable.
     #[error("invalid mesh: {0}")]
     Mesh(#[from] MeshError),
@@ -165,14 +175,28 @@ pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh, IoError> {
     Ok(read_mesh_data(path)?.into_mesh()?)
 }
 
+/// Refuses positions that are not all finite, before `path` is written.
+pub(crate) fn check_finite(path: &Path, what: &str, positions: &[Vec3]) -> Result<(), IoError> {
+    match positions.iter().position(|p| !p.is_finite()) {
+        Some(vertex) => Err(IoError::NonFinite {
+            path: path.to_owned(),
+            what: what.to_owned(),
+            vertex,
+        }),
+        None => Ok(()),
+    }
+}
+
 /// Writes `positions` and `triangles` to `path` (OBJ, glTF or GLB, by extension). The file is
-/// written to a temporary sibling first and renamed, so a failed write leaves no partial file.
+/// written to a temporary sibling first and renamed, so a failed write leaves no partial file;
+/// positions that are not finite are refused and nothing is written.
 pub fn write_mesh(
     path: impl AsRef<Path>,
     positions: &[Vec3],
     triangles: &[[u32; 3]],
 ) -> Result<(), IoError> {
     let path = path.as_ref();
+    check_finite(path, "the mesh's", positions)?;
     let bytes = match MeshFormat::from_path(path) {
         Some(MeshFormat::Obj) => obj::to_string(positions, triangles).into_bytes(),
         #[cfg(feature = "gltf")]

@@ -21,14 +21,16 @@ pub struct MorphTarget {
 }
 
 /// Serialises one mesh, with optional morph targets, as GLB (`.glb` path) or glTF with an
-/// embedded buffer (any other path).
+/// embedded buffer (any other path). Positions that are not finite are refused.
 pub fn to_bytes(
     path: &Path,
     positions: &[Vec3],
     triangles: &[[u32; 3]],
     targets: &[MorphTarget],
 ) -> Result<Vec<u8>, IoError> {
+    crate::io::check_finite(path, "the mesh's", positions)?;
     for t in targets {
+        crate::io::check_finite(path, &format!("morph target `{}`'s", t.name), &t.positions)?;
         if t.positions.len() != positions.len() {
             return Err(gerr(format!(
                 "morph target `{}` has {} positions, the mesh {}",
