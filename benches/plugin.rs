@@ -20,7 +20,7 @@ fn headless_app() -> App {
         AssetPlugin::default(),
         MeshPlugin,
         TransformPlugin,
-        DeformPlugin::default(),
+        DeformPlugins,
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(
         1.0 / 60.0,
@@ -55,11 +55,11 @@ fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
         .world_mut()
         .spawn((
             Mesh3d(mesh),
-            Deformable {
+            Deformable::arap(ArapSettings {
                 iterations_per_frame: iterations,
                 tolerance: 0.0,
                 ..default()
-            },
+            }),
         ))
         .id();
     app.world_mut().spawn((

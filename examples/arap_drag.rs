@@ -37,6 +37,8 @@ impl Model {
 struct Editor {
     model: Model,
     deformable: Deformable,
+    /// The ARAP settings, kept while the Poisson method is chosen.
+    arap: ArapSettings,
     radius: f32,
     mesh: Option<Entity>,
     /// Rest positions of the shown mesh (mesh-local).
@@ -82,15 +84,16 @@ fn main() -> AppExit {
             }),
             MeshPickingPlugin,
             EguiPlugin::default(),
-            DeformPlugin::default(),
+            DeformPlugins,
             ExampleHarness::new("arap_drag"),
         ))
         .insert_resource(Editor {
             model: Model::Spot,
-            deformable: Deformable {
+            deformable: Deformable::arap(ArapSettings {
                 accelerate: true,
                 ..default()
-            },
+            }),
+            arap: ArapSettings::default(),
             radius: 0.12,
             mesh: None,
             rest: Vec::new(),
@@ -494,12 +497,24 @@ fn panel(
             editor.model = model;
             editor.respawn = true;
         }
-        let d = &mut editor.deformable;
+        let editor = &mut *editor;
+        let method = &mut editor.deformable.method;
+        // the ARAP settings are kept while Poisson is chosen, to come back to
+        if let DeformMethod::Arap(settings) = method {
+            editor.arap = *settings;
+        }
+        let mut arap = matches!(method, DeformMethod::Arap(_));
         ui.horizontal(|ui| {
-            changed |= ui.selectable_value(&mut d.method, DeformMethod::Arap, "ARAP").changed();
-            changed |= ui.selectable_value(&mut d.method, DeformMethod::Poisson, "Poisson").changed();
+            changed |= ui.selectable_value(&mut arap, true, "ARAP").changed();
+            changed |= ui.selectable_value(&mut arap, false, "Poisson").changed();
         });
-        ui.add_enabled_ui(d.method == DeformMethod::Arap, |ui| {
+        *method = if arap { DeformMethod::Arap(editor.arap) } else { DeformMethod::Poisson };
+        let mut off = ArapSettings::default();
+        let d = match method {
+            DeformMethod::Arap(settings) => settings,
+            DeformMethod::Poisson => &mut off,
+        };
+        ui.add_enabled_ui(arap, |ui| {
             egui::ComboBox::from_label("energy")
                 .selected_text(match d.energy {
                     DeformEnergy::Spokes => "spokes",

@@ -23,7 +23,7 @@ fn main() -> AppExit {
     App::new()
         .add_plugins((
             DefaultPlugins,
-            DeformPlugin::default(),
+            DeformPlugins,
             ExampleHarness::new("deformation_transfer"),
         ))
         .add_systems(Startup, setup)

@@ -32,7 +32,7 @@ fn main() -> AppExit {
                 file_path: asset_path(""),
                 ..default()
             }),
-            DeformPlugin::default(),
+            DeformPlugins,
             ExampleHarness::new("gltf_deform"),
         ))
         .add_systems(Startup, setup)

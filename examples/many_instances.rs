@@ -23,7 +23,7 @@ fn main() -> AppExit {
         .add_plugins((
             DefaultPlugins,
             EguiPlugin::default(),
-            DeformPlugin::default(),
+            DeformPlugins,
             ExampleHarness::new("many_instances"),
         ))
         .add_systems(Startup, setup)
@@ -58,10 +58,10 @@ fn setup(
                     Mesh3d(bar.clone()),
                     MeshMaterial3d(material.clone()),
                     Transform::from_translation(at),
-                    Deformable {
+                    Deformable::arap(ArapSettings {
                         iterations_per_frame: 3,
                         ..default()
-                    },
+                    }),
                 ))
                 .id();
             let bottom = Vec3::new(0.0, -0.8, 0.0);

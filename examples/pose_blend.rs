@@ -24,7 +24,7 @@ fn main() -> AppExit {
         .add_plugins((
             DefaultPlugins,
             EguiPlugin::default(),
-            DeformPlugin::default(),
+            DeformPlugins,
             ExampleHarness::new("pose_blend"),
         ))
         .insert_resource(Weights {

@@ -1,6 +1,11 @@
 //! The components a user puts on entities.
 
+use bevy::ecs::lifecycle::HookContext;
+use bevy::ecs::world::DeferredWorld;
 use bevy::prelude::*;
+
+use crate::plugin::{DeformCache, DeformError, DeformStage, DeformableFailed, DeformerState};
+use crate::pose_blend::PoseBlend;
 
 /// The deformation energy, as in [`deform_core::arap::ArapEnergy`].
 #[derive(Debug, Clone, Copy, PartialEq, Reflect, Default)]
@@ -18,19 +23,58 @@ pub enum DeformEnergy {
 }
 
 /// How a [`Deformable`] follows its handles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Reflect, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Reflect)]
 pub enum DeformMethod {
     /// As-Rigid-As-Possible local/global iterations every frame, warm-started (Sorkine & Alexa
-    /// 2007): [`Deformable::energy`], `iterations_per_frame`, `tolerance` and `accelerate` apply.
-    #[default]
-    Arap,
+    /// 2007), with its settings.
+    Arap(ArapSettings),
     /// Poisson (gradient-domain) deformation (Yu et al. 2004): each handle's transform relative
     /// to its rest placement (rotation, scale and translation) is propagated over the surface
     /// with weights from the geodesic distance to every handle, applied to the triangles'
     /// gradients, and the positions are reconstructed by one back-substitution. Not iterative:
     /// one solve per frame in which a handle moved, the same answer every time. Handles are held
-    /// exactly (soft stiffness is ignored), and a component with no handle stays at rest.
+    /// exactly ([`HandleConstraint::Soft`] is held as hard), and a component with no handle
+    /// stays at rest.
     Poisson,
+}
+
+impl Default for DeformMethod {
+    fn default() -> Self {
+        DeformMethod::Arap(ArapSettings::default())
+    }
+}
+
+/// The settings of [`DeformMethod::Arap`]: the energy and how much of the solve runs each frame.
+///
+/// Maps to the core's [`ArapOptions`](deform_core::arap::ArapOptions) (the energy, per mesh) and
+/// [`ArapParams`](deform_core::arap::ArapParams) (the rest, per frame).
+#[derive(Debug, Clone, Copy, PartialEq, Reflect)]
+pub struct ArapSettings {
+    /// The energy; changing it rebuilds the operators.
+    pub energy: DeformEnergy,
+    /// Local/global iterations per frame (warm-started from the previous frame), at most
+    /// [`ArapParams::MAX_ITERATIONS`](deform_core::arap::ArapParams::MAX_ITERATIONS).
+    pub iterations_per_frame: u32,
+    /// Stop a frame's iterations early when one lowers the energy by less than this fraction.
+    pub tolerance: f32,
+    /// Stop a frame's iterations once they have taken this many milliseconds (at least one
+    /// iteration runs); `None`, or a value that is not a finite non-negative number of
+    /// milliseconds, for no limit. The next frame continues from where this one stopped.
+    pub time_budget_ms: Option<f32>,
+    /// Accelerate the iterations (L-BFGS with the factorized Laplacian).
+    pub accelerate: bool,
+}
+
+impl Default for ArapSettings {
+    fn default() -> Self {
+        Self {
+            energy: DeformEnergy::Spokes,
+            iterations_per_frame: 4,
+            tolerance: 1e-4,
+            time_budget_ms: None,
+            accelerate: false,
+        }
+    }
 }
 
 /// Makes the entity's [`Mesh3d`] deformable by [`DeformHandle`]s: As-Rigid-As-Possible
@@ -40,39 +84,89 @@ pub enum DeformMethod {
 ///
 /// The mesh must keep its data in the main world (`RenderAssetUsages::MAIN_WORLD`, the default
 /// for meshes built in code and for glTF loaded with default settings).
+///
+/// The plugin manages [`DeformerState`] and [`DeformStats`] beside it (required components),
+/// and removes them with it. An entity is deformed by handles or blended between poses, not
+/// both: a `Deformable` added to an entity with a
+/// [`PoseBlend`] is refused (removed again, with a
+/// [`DeformableFailed`] event).
+///
+/// Once ready, the entity's `Mesh3d` holds its private copy of the mesh. Editing the mesh asset
+/// it started from in place, or putting another mesh in `Mesh3d`, rebuilds it from that mesh:
+/// the entity keeps showing and deforming the current shape until the new precomputation is
+/// ready.
 #[derive(Component, Debug, Clone, PartialEq, Reflect)]
 #[reflect(Component, Default)]
+#[require(DeformerState, DeformStats)]
+#[component(on_add = refuse_beside_pose_blend, on_remove = remove_managed_state)]
 pub struct Deformable {
-    /// The method; changing it rebuilds the operators.
+    /// The method and its settings; changing the method or the ARAP energy rebuilds the
+    /// operators.
     pub method: DeformMethod,
-    /// The ARAP energy; changing it rebuilds the operators.
-    pub energy: DeformEnergy,
-    /// Local/global iterations per frame (warm-started from the previous frame).
-    pub iterations_per_frame: u32,
-    /// Stop a frame's iterations early when one lowers the energy by less than this fraction.
-    pub tolerance: f32,
-    /// Stop a frame's iterations once they have taken this many milliseconds (at least one
-    /// iteration runs); `None` for no limit. The next frame continues from where this one
-    /// stopped.
-    pub time_budget_ms: Option<f32>,
-    /// Accelerate the iterations (L-BFGS with the factorized Laplacian).
-    pub accelerate: bool,
-    /// Vertices closer than this fraction of the bounding-box diagonal are welded (seams).
+    /// Vertices closer than this fraction of the bounding-box diagonal are welded (seams);
+    /// changing it rebuilds the operators.
     pub weld_tolerance: f32,
 }
 
 impl Default for Deformable {
     fn default() -> Self {
         Self {
-            method: DeformMethod::Arap,
-            energy: DeformEnergy::Spokes,
-            iterations_per_frame: 4,
-            tolerance: 1e-4,
-            time_budget_ms: None,
-            accelerate: false,
+            method: DeformMethod::default(),
             weld_tolerance: 1e-6,
         }
     }
+}
+
+impl Deformable {
+    /// ARAP with these settings.
+    pub fn arap(settings: ArapSettings) -> Self {
+        Self {
+            method: DeformMethod::Arap(settings),
+            ..default()
+        }
+    }
+
+    /// The Poisson method.
+    pub fn poisson() -> Self {
+        Self {
+            method: DeformMethod::Poisson,
+            ..default()
+        }
+    }
+
+    /// The ARAP settings, `None` for another method.
+    pub fn arap_settings(&self) -> Option<&ArapSettings> {
+        match &self.method {
+            DeformMethod::Arap(s) => Some(s),
+            DeformMethod::Poisson => None,
+        }
+    }
+}
+
+fn refuse_beside_pose_blend(mut world: DeferredWorld, context: HookContext) {
+    if world.get::<PoseBlend>(context.entity).is_some() {
+        let entity = context.entity;
+        warn!("{}", DeformError::BesidePoseBlend);
+        world
+            .commands()
+            .entity(entity)
+            .try_remove::<(Deformable, DeformerState, DeformStats)>();
+        world.commands().trigger(DeformableFailed {
+            entity,
+            stage: DeformStage::Refused,
+            error: DeformError::BesidePoseBlend,
+        });
+    }
+}
+
+fn remove_managed_state(mut world: DeferredWorld, context: HookContext) {
+    if let Some(mut cache) = world.get_resource_mut::<DeformCache>() {
+        cache.release(context.entity);
+    }
+    world
+        .commands()
+        .entity(context.entity)
+        .try_remove::<(DeformerState, DeformStats)>();
 }
 
 /// Which vertices a [`DeformHandle`] holds, as indices into the mesh's own vertex list.
@@ -99,14 +193,18 @@ pub enum HandleRegion {
     },
 }
 
-/// How a [`DeformHandle`] holds its vertices.
+/// How a [`DeformHandle`] holds its vertices, as the core's
+/// [`Constraint`](deform_core::arap::Constraint).
 #[derive(Debug, Clone, Copy, PartialEq, Reflect, Default)]
-pub enum HandleStiffness {
+pub enum HandleConstraint {
     /// Exactly at the handle's targets.
     #[default]
     Hard,
     /// Pulled towards them with this weight (1 is about as strong as the vertices' neighbours).
-    Soft(f32),
+    Soft {
+        /// The weight, positive and finite.
+        weight: f32,
+    },
 }
 
 /// A handle: an entity whose [`Transform`] drags a region of a [`Deformable`]'s vertices.
@@ -123,7 +221,7 @@ pub struct DeformHandle {
     /// The vertices it holds.
     pub region: HandleRegion,
     /// Hard or soft.
-    pub stiffness: HandleStiffness,
+    pub constraint: HandleConstraint,
 }
 
 impl DeformHandle {
@@ -131,7 +229,7 @@ impl DeformHandle {
     pub fn vertices(indices: impl IntoIterator<Item = u32>) -> Self {
         Self {
             region: HandleRegion::Vertices(indices.into_iter().collect()),
-            stiffness: HandleStiffness::Hard,
+            constraint: HandleConstraint::Hard,
         }
     }
 
@@ -139,7 +237,7 @@ impl DeformHandle {
     pub fn sphere(center: Vec3, radius: f32) -> Self {
         Self {
             region: HandleRegion::Sphere { center, radius },
-            stiffness: HandleStiffness::Hard,
+            constraint: HandleConstraint::Hard,
         }
     }
 
@@ -151,13 +249,13 @@ impl DeformHandle {
                 name: name.into(),
                 threshold: 0.5,
             },
-            stiffness: HandleStiffness::Hard,
+            constraint: HandleConstraint::Hard,
         }
     }
 
     /// The same region held softly with `weight`.
     pub fn soft(mut self, weight: f32) -> Self {
-        self.stiffness = HandleStiffness::Soft(weight);
+        self.constraint = HandleConstraint::Soft { weight };
         self
     }
 }
@@ -169,9 +267,12 @@ impl DeformHandle {
 pub struct HandleOf(pub Entity);
 
 /// The handles of a [`Deformable`], maintained by Bevy from their [`HandleOf`] components.
+///
+/// Handles despawn with their deformable (`linked_spawn`): a handle means nothing without the
+/// mesh it drags. To keep a handle entity, remove its [`HandleOf`] first.
 #[derive(Component, Debug, Default, Reflect)]
 #[reflect(Component)]
-#[relationship_target(relationship = HandleOf)]
+#[relationship_target(relationship = HandleOf, linked_spawn)]
 pub struct DeformHandles(Vec<Entity>);
 
 impl DeformHandles {
@@ -181,7 +282,8 @@ impl DeformHandles {
     }
 }
 
-/// What the last frame's solve did, for display and profiling. Inserted by the plugin.
+/// What the last frame's solve did, for display and profiling. Managed by the plugin (required
+/// by [`Deformable`]).
 #[derive(Component, Debug, Clone, Copy, PartialEq, Default, Reflect)]
 #[reflect(Component)]
 pub struct DeformStats {

@@ -46,15 +46,17 @@ pub use deform_core;
 /// Everything a user needs.
 pub mod prelude {
     pub use crate::components::{
-        DeformEnergy, DeformHandle, DeformHandles, DeformMethod, DeformStats, Deformable, HandleOf,
-        HandleRegion, HandleStiffness,
+        ArapSettings, DeformEnergy, DeformHandle, DeformHandles, DeformMethod, DeformStats,
+        Deformable, HandleConstraint, HandleOf, HandleRegion,
     };
     pub use crate::plugin::{
-        DeformError, DeformPlugin, DeformSettings, DeformSystems, DeformableDefaults,
-        DeformerFailed, DeformerReady, DeformerState,
+        DeformError, DeformPlugin, DeformPlugins, DeformSettings, DeformStage, DeformSystems,
+        DeformableDefaults, DeformableFailed, DeformableReady, DeformerState,
     };
     pub use crate::pose_blend::{
-        BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendState, PoseSet,
-        PoseSource,
+        BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendPlugin, PoseBlendReady,
+        PoseBlendState, PoseSet, PoseSource,
     };
+    #[cfg(feature = "transfer_asset")]
+    pub use crate::transfer_asset::TransferAssetPlugin;
 }

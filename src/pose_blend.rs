@@ -17,7 +17,49 @@ use deform_core::interpolation::{
 use deform_core::weld::WeldedMesh;
 use thiserror::Error;
 
+use bevy::ecs::lifecycle::HookContext;
+use bevy::ecs::world::DeferredWorld;
+
+use crate::components::Deformable;
 use crate::convert::{MeshConversionError, mesh_triangles};
+use crate::plugin::systems::prepare::prepare_deformers;
+use crate::plugin::systems::solve::report_solve_failures;
+use crate::plugin::{DeformSystems, deform_schedule};
+
+/// [`PoseBlend`]s and [`PoseSet`] assets. Needs [`DeformPlugin`](crate::plugin::DeformPlugin)
+/// added before it (its system sets and schedule); [`DeformPlugins`](crate::plugin::DeformPlugins)
+/// adds both.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PoseBlendPlugin;
+
+impl Plugin for PoseBlendPlugin {
+    fn build(&self, app: &mut App) {
+        let schedule = deform_schedule(app, "PoseBlendPlugin");
+        init_pose_sets(app);
+        app.register_type::<PoseBlend>()
+            .register_type::<PoseSource>()
+            .register_type::<BlendMethod>()
+            .add_systems(
+                schedule,
+                (
+                    prepare_blends
+                        .in_set(DeformSystems::Prepare)
+                        .after(prepare_deformers),
+                    (follow_morph_weights, apply_blends)
+                        .chain()
+                        .in_set(DeformSystems::Writeback)
+                        .after(report_solve_failures),
+                ),
+            );
+    }
+}
+
+/// Registers the [`PoseSet`] asset once (the pose-blend and transfer-asset plugins both need it).
+pub(crate) fn init_pose_sets(app: &mut App) {
+    if !app.world().contains_resource::<Assets<PoseSet>>() {
+        app.init_asset::<PoseSet>();
+    }
+}
 
 /// K poses of one mesh: absolute positions in the vertex order of the mesh they blend.
 #[derive(Asset, TypePath, Debug, Clone, Default)]
@@ -77,8 +119,10 @@ impl From<Handle<PoseSet>> for PoseSource {
 /// what they leave (`1 − Σ w`) goes to the reference pose, and values outside [0, 1]
 /// extrapolate. The blend is recomputed when the weights, the method or the poses change, and
 /// written into the entity's own copy of the mesh, with smooth normals; the precomputation runs
-/// on the async compute pool. Do not put it on a [`Deformable`](crate::components::Deformable)
-/// too.
+/// on the async compute pool. Do not put it on a [`Deformable`]
+/// too: one added beside a `Deformable` is refused (removed again, with a
+/// [`PoseBlendFailed`] event). The plugin manages [`PoseBlendState`] beside it (a required
+/// component) and removes it with it.
 ///
 /// ```no_run
 /// # use bevy::prelude::*;
@@ -95,6 +139,8 @@ impl From<Handle<PoseSet>> for PoseSource {
 /// ```
 #[derive(Component, Debug, Clone, PartialEq, Reflect)]
 #[reflect(Component)]
+#[require(PoseBlendState)]
+#[component(on_add = refuse_beside_deformable, on_remove = remove_managed_state)]
 pub struct PoseBlend {
     /// The poses.
     pub poses: PoseSource,
@@ -143,6 +189,26 @@ impl PoseBlend {
     }
 }
 
+fn refuse_beside_deformable(mut world: DeferredWorld, context: HookContext) {
+    if world.get::<Deformable>(context.entity).is_some() {
+        let entity = context.entity;
+        let error = PoseBlendError::BesideDeformable;
+        warn!("pose blend {entity} refused: {error}");
+        world
+            .commands()
+            .entity(entity)
+            .try_remove::<(PoseBlend, PoseBlendState)>();
+        world.commands().trigger(PoseBlendFailed { entity, error });
+    }
+}
+
+fn remove_managed_state(mut world: DeferredWorld, context: HookContext) {
+    world
+        .commands()
+        .entity(context.entity)
+        .try_remove::<PoseBlendState>();
+}
+
 /// Why a [`PoseBlend`] cannot blend.
 #[derive(Debug, Clone, Error)]
 pub enum PoseBlendError {
@@ -184,6 +250,11 @@ pub enum PoseBlendError {
     /// [`PoseBlendState::bake`] before the precomputation finished.
     #[error("the blend is not ready yet")]
     NotReady,
+    /// The entity also has a [`Deformable`].
+    #[error(
+        "the entity also has a Deformable: an entity is deformed by handles or blended between poses, not both"
+    )]
+    BesideDeformable,
     /// More samples than Bevy's morph targets can hold.
     #[error("{count} samples: Bevy plays at most {MAX_MORPH_WEIGHTS} morph targets")]
     TooManySamples {
@@ -192,9 +263,18 @@ pub enum PoseBlendError {
     },
 }
 
-/// Triggered on a [`PoseBlend`] entity whose poses cannot be used (its mesh is left as it was),
-/// or whose weights are refused (not finite, or a wrong count: the last blend stays shown, and
-/// the same weights are not tried again).
+/// Triggered on a [`PoseBlend`] entity when its precomputation finished and it blends (again
+/// after new poses, a new reference or a new mesh).
+#[derive(EntityEvent, Debug, Clone)]
+pub struct PoseBlendReady {
+    /// The entity.
+    pub entity: Entity,
+}
+
+/// Triggered on a [`PoseBlend`] entity whose poses cannot be used (the entity is left exactly
+/// as it was, its mesh and morph weights included, and is tried again when its `PoseBlend`, its
+/// mesh or its pose set change), or whose weights are refused (not finite, or a wrong count:
+/// the last blend stays shown, and the same weights are not tried again).
 #[derive(EntityEvent, Debug, Clone)]
 pub struct PoseBlendFailed {
     /// The entity.
@@ -207,12 +287,28 @@ pub struct PoseBlendFailed {
 #[derive(Component, Default)]
 pub struct PoseBlendState {
     phase: BlendPhase,
+    /// The mesh the blend was made from (the user's, not the entity's copy), to make it again
+    /// from when the poses change.
+    source: Option<Handle<Mesh>>,
+    /// The entity's morph weights, taken off it by a morph-target blend (so the GPU does not
+    /// morph the blend again).
+    morph_weights: Option<MeshMorphWeights>,
 }
 
 impl PoseBlendState {
     /// True once the precomputation finished.
     pub fn is_ready(&self) -> bool {
         matches!(self.phase, BlendPhase::Ready(_))
+    }
+
+    /// True while the blend waits for its mesh or poses, or precomputes.
+    pub fn is_preparing(&self) -> bool {
+        matches!(self.phase, BlendPhase::Waiting | BlendPhase::Building(_))
+    }
+
+    /// True when its poses could not be used (see [`PoseBlendFailed`]).
+    pub fn is_failed(&self) -> bool {
+        matches!(self.phase, BlendPhase::Failed)
     }
 
     /// What the last [`BlendMethod::Dihedral`] blend did (iterations, timings).
@@ -316,7 +412,8 @@ fn copy_without_morph_targets(mesh: &Mesh) -> Result<Mesh, bevy::mesh::MeshAcces
 enum BlendPhase {
     #[default]
     Waiting,
-    Building(Task<Result<Box<BlendReady>, PoseBlendError>>),
+    /// Precomputing, with the entity's copy of the mesh to show once it is done.
+    Building(Task<Result<(Box<BlendReady>, Mesh), PoseBlendError>>),
     Ready(Box<BlendReady>),
     Failed,
 }
@@ -325,10 +422,8 @@ struct BlendReady {
     interp: PoseInterpolator,
     /// Whether pose 0 is the mesh itself and the weights are the morph targets' (1..K).
     morph_targets: bool,
-    /// The entity's morph weights, taken off it (so the GPU does not morph the blend again).
-    morph_weights: Option<MeshMorphWeights>,
     welded: WeldedMesh,
-    /// The entity's private copy of the mesh.
+    /// The entity's private copy of the mesh (set when the precomputation is taken up).
     mesh: Handle<Mesh>,
     poses: Option<AssetId<PoseSet>>,
     reference: usize,
@@ -365,54 +460,78 @@ impl BlendReady {
 /// What [`prepare_blends`] reads and writes per entity.
 type BlendEntity<'a> = (
     Entity,
-    &'a PoseBlend,
+    Ref<'a, PoseBlend>,
     &'a mut Mesh3d,
-    Option<&'a mut PoseBlendState>,
+    &'a mut PoseBlendState,
     Option<&'a MeshMorphWeights>,
 );
 
-/// Starts and collects the precomputation of every [`PoseBlend`].
-pub(crate) fn prepare_blends(
+/// Starts and collects the precomputation of every [`PoseBlend`], and starts it again when its
+/// poses, its reference or its mesh change (or, after a failure, when anything of it changes).
+/// Nothing on the entity changes until a precomputation succeeds: then it shows its own copy of
+/// the mesh, and a morph-target blend takes the morph weights off it (so the GPU does not morph
+/// the blend again).
+fn prepare_blends(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     sets: Res<Assets<PoseSet>>,
+    mut set_events: MessageReader<AssetEvent<PoseSet>>,
     mut blends: Query<BlendEntity>,
 ) {
-    for (entity, blend, mut mesh3d, state, morph_weights) in &mut blends {
-        let Some(mut state) = state else {
-            commands
-                .entity(entity)
-                .try_insert(PoseBlendState::default());
-            continue;
+    let edited_sets = set_events
+        .read()
+        .filter_map(|e| match e {
+            AssetEvent::Modified { id } => Some(*id),
+            _ => None,
+        })
+        .collect::<Vec<_>>();
+    for (entity, blend, mut mesh3d, mut state, morph_weights) in &mut blends {
+        let set = match &blend.poses {
+            PoseSource::Set(h) => Some(h.id()),
+            PoseSource::MorphTargets => None,
         };
-        if let BlendPhase::Ready(ready) = &state.phase {
-            let set = match &blend.poses {
-                PoseSource::Set(h) => Some(h.id()),
-                PoseSource::MorphTargets => None,
-            };
-            if ready.poses != set || (set.is_some() && ready.reference != blend.reference) {
+        let set_edited = set.is_some_and(|id| edited_sets.contains(&id));
+        let state = &mut *state;
+        match &state.phase {
+            BlendPhase::Ready(ready) if mesh3d.0 != ready.mesh => {
+                // another mesh: blend it from now on
+                state.source = None;
                 state.phase = BlendPhase::Waiting;
             }
+            BlendPhase::Ready(ready)
+                if ready.poses != set
+                    || (set.is_some() && ready.reference != blend.reference)
+                    || set_edited =>
+            {
+                state.phase = BlendPhase::Waiting;
+            }
+            BlendPhase::Failed if blend.is_changed() || mesh3d.is_changed() || set_edited => {
+                if mesh3d.is_changed() {
+                    state.source = None;
+                }
+                state.phase = BlendPhase::Waiting;
+            }
+            _ => {}
         }
         match &mut state.phase {
             BlendPhase::Waiting => {
-                let Some(source) = meshes.get(&mesh3d.0) else {
+                let handle = state.source.clone().unwrap_or_else(|| mesh3d.0.clone());
+                let Some(source) = meshes.get(&handle) else {
                     continue;
                 };
                 let (positions, triangles) = match mesh_triangles(source) {
                     Ok(v) => v,
                     Err(e) => {
-                        fail(&mut commands, entity, &mut state, e.into());
+                        fail(&mut commands, entity, &mut state.phase, e.into());
                         continue;
                     }
                 };
-                let (poses, poses_id, reference, copy) = match &blend.poses {
+                let (poses, reference, copy) = match &blend.poses {
                     PoseSource::Set(handle) => {
                         let Some(set) = sets.get(handle) else {
                             continue;
                         };
-                        let copy = source.clone();
-                        (set.poses.clone(), Some(handle.id()), blend.reference, copy)
+                        (set.poses.clone(), blend.reference, source.clone())
                     }
                     PoseSource::MorphTargets => {
                         let made = morph_target_poses(source, &positions).and_then(|poses| {
@@ -421,30 +540,20 @@ pub(crate) fn prepare_blends(
                             Ok((poses, copy))
                         });
                         match made {
-                            Ok((poses, copy)) => (poses, None, 0, copy),
+                            Ok((poses, copy)) => (poses, 0, copy),
                             Err(e) => {
-                                fail(&mut commands, entity, &mut state, e);
+                                fail(&mut commands, entity, &mut state.phase, e);
                                 continue;
                             }
                         }
                     }
                 };
-                let morph_targets = poses_id.is_none();
-                let taken = if morph_targets {
-                    commands.entity(entity).try_remove::<MeshMorphWeights>();
-                    morph_weights.cloned()
-                } else {
-                    None
-                };
-                // the entity's own copy of the mesh, once
-                let copy = meshes.add(copy);
-                mesh3d.0 = copy.clone();
+                state.source = Some(handle);
                 state.phase = BlendPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
-                    build(positions, triangles, poses, reference, copy).map(|mut ready| {
-                        ready.poses = poses_id;
-                        ready.morph_targets = morph_targets;
-                        ready.morph_weights = taken;
-                        ready
+                    build(positions, triangles, poses, reference).map(|mut ready| {
+                        ready.poses = set;
+                        ready.morph_targets = set.is_none();
+                        (ready, copy)
                     })
                 }));
             }
@@ -453,8 +562,20 @@ pub(crate) fn prepare_blends(
                     continue;
                 };
                 match result {
-                    Ok(ready) => state.phase = BlendPhase::Ready(ready),
-                    Err(e) => fail(&mut commands, entity, &mut state, e),
+                    Ok((mut ready, copy)) => {
+                        // the entity's own copy of the mesh, shown from now on
+                        ready.mesh = meshes.add(copy);
+                        mesh3d.0 = ready.mesh.clone();
+                        if ready.morph_targets
+                            && let Some(weights) = morph_weights
+                        {
+                            state.morph_weights = Some(weights.clone());
+                            commands.entity(entity).try_remove::<MeshMorphWeights>();
+                        }
+                        state.phase = BlendPhase::Ready(ready);
+                        commands.trigger(PoseBlendReady { entity });
+                    }
+                    Err(e) => fail(&mut commands, entity, &mut state.phase, e),
                 }
             }
             BlendPhase::Ready(_) | BlendPhase::Failed => {}
@@ -492,7 +613,6 @@ fn build(
     triangles: Vec<[u32; 3]>,
     poses: Vec<Vec<Vec3>>,
     reference: usize,
-    mesh: Handle<Mesh>,
 ) -> Result<Box<BlendReady>, PoseBlendError> {
     let welded = WeldedMesh::with_default_tolerance(&positions, &triangles)
         .map_err(|e| PoseBlendError::Mesh(e.into()))?;
@@ -515,9 +635,8 @@ fn build(
     Ok(Box::new(BlendReady {
         interp,
         morph_targets: false,
-        morph_weights: None,
         welded,
-        mesh,
+        mesh: Handle::default(),
         poses: None,
         reference,
         shown_weights: Vec::new(),
@@ -529,15 +648,10 @@ fn build(
     }))
 }
 
-fn fail(
-    commands: &mut Commands,
-    entity: Entity,
-    state: &mut PoseBlendState,
-    error: PoseBlendError,
-) {
+fn fail(commands: &mut Commands, entity: Entity, phase: &mut BlendPhase, error: PoseBlendError) {
     warn!("pose blend {entity} cannot blend: {error}");
     commands.trigger(PoseBlendFailed { entity, error });
-    state.phase = BlendPhase::Failed;
+    *phase = BlendPhase::Failed;
 }
 
 /// Whether two weight vectors are the same setting, bit for bit (so refused NaN weights are the
@@ -547,7 +661,7 @@ fn same_weights(a: &[f32], b: &[f32]) -> bool {
 }
 
 /// Copies morph weights into the [`PoseBlend`]s that follow them.
-pub(crate) fn follow_morph_weights(
+fn follow_morph_weights(
     mut blends: Query<(&mut PoseBlend, &PoseBlendState, Option<&MorphWeights>)>,
     weights: Query<&MorphWeights>,
 ) {
@@ -555,13 +669,10 @@ pub(crate) fn follow_morph_weights(
         if !blend.follow_morph_weights {
             continue;
         }
-        let from_mesh = match &state.phase {
-            BlendPhase::Ready(ready) => match &ready.morph_weights {
-                Some(MeshMorphWeights::Reference(e)) => weights.get(*e).ok().map(|w| w.weights()),
-                Some(MeshMorphWeights::Value { weights }) => Some(weights.as_slice()),
-                None => None,
-            },
-            _ => None,
+        let from_mesh = match &state.morph_weights {
+            Some(MeshMorphWeights::Reference(e)) => weights.get(*e).ok().map(|w| w.weights()),
+            Some(MeshMorphWeights::Value { weights }) => Some(weights.as_slice()),
+            None => None,
         };
         if let Some(w) = from_mesh.or(own.map(MorphWeights::weights))
             && blend.weights != w
@@ -574,7 +685,7 @@ pub(crate) fn follow_morph_weights(
 }
 
 /// Blends and writes every [`PoseBlend`] whose weights or method changed.
-pub(crate) fn apply_blends(
+fn apply_blends(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     mut blends: Query<(Entity, &PoseBlend, &mut PoseBlendState)>,

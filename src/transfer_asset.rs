@@ -163,7 +163,20 @@ pub type TransferProcessor =
     LoadTransformAndSave<TransferRecipeLoader, IdentityAssetTransformer<PoseSet>, PoseSetSaver>;
 
 /// Registers the loaders and the processor.
-pub(crate) fn register(app: &mut App) {
+/// The `.transfer` recipe and `.poses` loaders, and the recipe's asset processor (which needs
+/// [`PoseBlendPlugin`](crate::pose_blend::PoseBlendPlugin) or another registration of the
+/// [`PoseSet`] asset). Part of [`DeformPlugins`](crate::plugin::DeformPlugins).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TransferAssetPlugin;
+
+impl Plugin for TransferAssetPlugin {
+    fn build(&self, app: &mut App) {
+        crate::pose_blend::init_pose_sets(app);
+        register(app);
+    }
+}
+
+fn register(app: &mut App) {
     app.register_asset_loader(TransferRecipeLoader)
         .register_asset_loader(PoseSetLoader)
         .register_asset_processor::<TransferProcessor>(PoseSetSaver.into())

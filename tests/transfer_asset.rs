@@ -75,7 +75,7 @@ fn load(plugin: AssetPlugin) -> PoseSet {
         plugin,
         MeshPlugin,
         TransformPlugin,
-        DeformPlugin::default(),
+        DeformPlugins,
     ));
     app.finish();
     app.cleanup();

@@ -1,0 +1,189 @@
+//! [`DeformCache`]: operators and factorizations shared between deformables.
+
+use std::collections::{HashMap, HashSet};
+use std::sync::{Arc, Weak};
+
+use bevy::prelude::*;
+use deform_core::arap::{ArapOperators, ArapSolver, Constraint, Handle as CoreHandle};
+use deform_core::poisson::{BoundaryDeformer, PoissonOperator};
+use deform_core::weld::WeldedMesh;
+
+use crate::components::{DeformEnergy, DeformMethod, Deformable};
+
+/// Operators and factorizations shared between deformables: entities that showed the same mesh
+/// asset with the same method and energy share one set of operators ([`ArapOperators`] or
+/// [`PoissonOperator`]), and those that also have the same handle layout share one solver
+/// ([`ArapSolver`] or [`BoundaryDeformer`], with its numeric factor), so each further instance
+/// costs memory in proportion to its vertex count only.
+///
+/// Entries are weak and go when their last user does (checked every frame), so a game that
+/// adds and removes handles keeps as many entries as it has live layouts. A mesh asset edited
+/// in place loses its entries at once: new instances are built from its new geometry.
+#[derive(Resource, Default)]
+pub struct DeformCache {
+    pub(super) operators: HashMap<OperatorsKey, (Weak<WeldedMesh>, WeakOperators)>,
+    pub(super) solvers: HashMap<SolverKey, WeakSolver>,
+    /// Computations in flight, with the entity computing them.
+    pub(super) pending_operators: HashMap<OperatorsKey, Entity>,
+    pub(super) pending_solvers: HashMap<SolverKey, Entity>,
+    /// The private mesh copies the plugin made (their edits are the plugin's own, not a user's
+    /// edit of a source mesh).
+    pub(crate) copies: HashSet<AssetId<Mesh>>,
+}
+
+impl std::fmt::Debug for DeformCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DeformCache")
+            .field("operators", &self.operators.len())
+            .field("solvers", &self.solvers.len())
+            .field("pending_operators", &self.pending_operators.len())
+            .field("pending_solvers", &self.pending_solvers.len())
+            .field("copies", &self.copies.len())
+            .finish()
+    }
+}
+
+/// Source asset, method and energy, alpha and weld tolerance bits.
+pub(super) type OperatorsKey = (AssetId<Mesh>, [u64; 3]);
+/// Operators identity and the handles' vertices and constraint bits.
+pub(super) type SolverKey = (usize, Vec<(Vec<u32>, u64)>);
+
+impl DeformCache {
+    /// Number of live shared factorizations.
+    pub fn solver_count(&self) -> usize {
+        self.solvers
+            .values()
+            .filter(|w| w.upgrade().is_some())
+            .count()
+    }
+
+    /// Number of entries of every kind (shared operators, shared solvers, computations in
+    /// flight): bounded by what live deformables use.
+    pub fn len(&self) -> usize {
+        self.operators.len()
+            + self.solvers.len()
+            + self.pending_operators.len()
+            + self.pending_solvers.len()
+    }
+
+    /// Whether the cache holds nothing.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Forgets the computations `entity` had in flight (it finished, gave up or went away), so
+    /// that others waiting on them compute for themselves.
+    pub(crate) fn release(&mut self, entity: Entity) {
+        self.pending_operators.retain(|_, owner| *owner != entity);
+        self.pending_solvers.retain(|_, owner| *owner != entity);
+    }
+
+    /// Whether an entity other than `entity` is computing these operators.
+    pub(super) fn operators_pending_elsewhere(&self, key: &OperatorsKey, entity: Entity) -> bool {
+        self.pending_operators
+            .get(key)
+            .is_some_and(|o| *o != entity)
+    }
+
+    /// Whether an entity other than `entity` is computing this solver.
+    pub(super) fn solver_pending_elsewhere(&self, key: &SolverKey, entity: Entity) -> bool {
+        self.pending_solvers.get(key).is_some_and(|o| *o != entity)
+    }
+
+    /// The shared operators for `key`, if some entity still uses them.
+    pub(super) fn shared_operators(
+        &self,
+        key: &OperatorsKey,
+    ) -> Option<(Arc<WeldedMesh>, Operators)> {
+        self.operators
+            .get(key)
+            .and_then(|(w, o)| Some((w.upgrade()?, o.upgrade()?)))
+    }
+
+    /// Drops the entries whose last user went.
+    pub(super) fn prune(&mut self) {
+        self.operators
+            .retain(|_, (w, o)| w.strong_count() > 0 && o.upgrade().is_some());
+        self.solvers.retain(|_, s| s.upgrade().is_some());
+    }
+
+    /// Forgets the operators of a mesh asset that was edited in place.
+    pub(super) fn forget_source(&mut self, source: AssetId<Mesh>) {
+        self.operators.retain(|(id, _), _| *id != source);
+        self.pending_operators.retain(|(id, _), _| *id != source);
+    }
+}
+
+/// One value per method: the per-topology operators and the per-layout solvers, shared as
+/// `Arc`s between instances and held weakly by [`DeformCache`].
+#[derive(Clone)]
+pub(super) enum PerMethod<A, P> {
+    Arap(A),
+    Poisson(P),
+}
+
+/// Per-topology operators of one method.
+pub(super) type Operators = PerMethod<Arc<ArapOperators>, Arc<PoissonOperator>>;
+pub(super) type WeakOperators = PerMethod<Weak<ArapOperators>, Weak<PoissonOperator>>;
+/// A factorized solver for one handle layout, shared between instances.
+pub(super) type SharedSolver = PerMethod<Arc<ArapSolver>, Arc<BoundaryDeformer>>;
+pub(super) type WeakSolver = PerMethod<Weak<ArapSolver>, Weak<BoundaryDeformer>>;
+
+impl<A, P> PerMethod<Arc<A>, Arc<P>> {
+    /// Identity of the shared value (for cache keys).
+    pub(super) fn id(&self) -> usize {
+        match self {
+            PerMethod::Arap(o) => Arc::as_ptr(o) as *const () as usize,
+            PerMethod::Poisson(o) => Arc::as_ptr(o) as *const () as usize,
+        }
+    }
+
+    pub(super) fn downgrade(&self) -> PerMethod<Weak<A>, Weak<P>> {
+        match self {
+            PerMethod::Arap(o) => PerMethod::Arap(Arc::downgrade(o)),
+            PerMethod::Poisson(o) => PerMethod::Poisson(Arc::downgrade(o)),
+        }
+    }
+}
+
+impl<A, P> PerMethod<Weak<A>, Weak<P>> {
+    pub(super) fn upgrade(&self) -> Option<PerMethod<Arc<A>, Arc<P>>> {
+        match self {
+            PerMethod::Arap(o) => o.upgrade().map(PerMethod::Arap),
+            PerMethod::Poisson(o) => o.upgrade().map(PerMethod::Poisson),
+        }
+    }
+}
+
+pub(super) fn operators_key(source: AssetId<Mesh>, d: &Deformable) -> OperatorsKey {
+    let (kind, alpha) = match d.method {
+        DeformMethod::Poisson => (3, 0.0),
+        DeformMethod::Arap(s) => match s.energy {
+            DeformEnergy::Spokes => (0, 0.0),
+            DeformEnergy::SpokesAndRims => (1, 0.0),
+            DeformEnergy::SmoothRotations { alpha } => (2, alpha),
+        },
+    };
+    (
+        source,
+        [
+            kind,
+            alpha.to_bits() as u64,
+            d.weld_tolerance.to_bits() as u64,
+        ],
+    )
+}
+
+pub(super) fn solver_key(ops: &Operators, handles: &[CoreHandle]) -> SolverKey {
+    let layout = handles
+        .iter()
+        .map(|h| {
+            let constraint = match h.constraint {
+                Constraint::Hard => u64::MAX,
+                Constraint::Soft { weight } => weight.to_bits(),
+            };
+            (h.vertices.clone(), constraint)
+        })
+        .collect();
+    (ops.id(), layout)
+}

@@ -1,0 +1,293 @@
+//! [`Engine`]: one deformable's use of a shared solver, per method, with its per-frame data.
+
+use std::sync::Arc;
+
+use bevy::math::Affine3A;
+use bevy::prelude::*;
+use deform_core::arap::{
+    Acceleration, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, ArapWorkspace,
+    Handle as CoreHandle, HandleTargets,
+};
+use deform_core::glam::DMat3;
+use deform_core::linalg::Parallelism;
+use deform_core::poisson::{BoundaryDeformer, BoundaryWorkspace, HandleTransform, PoissonOperator};
+use deform_core::weld::WeldedMesh;
+
+use super::cache::{Operators, SharedSolver};
+use super::events::DeformError;
+use crate::components::{DeformEnergy, DeformMethod, Deformable};
+
+/// One instance's use of a shared solver: its per-frame data.
+pub(super) enum Engine {
+    Arap {
+        solver: Arc<ArapSolver>,
+        targets: HandleTargets,
+        workspace: Box<ArapWorkspace>,
+        params: ArapParams,
+    },
+    Poisson {
+        deformer: Arc<BoundaryDeformer>,
+        workspace: BoundaryWorkspace,
+        /// One per region: the handles', then (when some component has no handle) the rest
+        /// region's identity.
+        transforms: Vec<HandleTransform>,
+        rotations: Vec<DMat3>,
+        /// Whether a transform changed since the last solve.
+        changed: bool,
+    },
+}
+
+/// What one frame's solve did.
+pub(super) struct FrameSolve {
+    pub(super) energy: f64,
+    pub(super) iterations: usize,
+}
+
+impl Engine {
+    pub(super) fn new(shared: SharedSolver, params: ArapParams) -> Self {
+        match shared {
+            SharedSolver::Arap(solver) => Engine::Arap {
+                targets: solver.targets(),
+                workspace: Box::new(solver.workspace(&params)),
+                solver,
+                params,
+            },
+            SharedSolver::Poisson(deformer) => Engine::Poisson {
+                workspace: deformer.workspace(),
+                transforms: vec![HandleTransform::IDENTITY; deformer.region_count()],
+                rotations: vec![DMat3::IDENTITY; deformer.vertex_count()],
+                changed: true,
+                deformer,
+            },
+        }
+    }
+
+    pub(super) fn shared(&self) -> SharedSolver {
+        match self {
+            Engine::Arap { solver, .. } => SharedSolver::Arap(solver.clone()),
+            Engine::Poisson { deformer, .. } => SharedSolver::Poisson(deformer.clone()),
+        }
+    }
+
+    /// Carries the previous engine's rotations over (ARAP warm start).
+    pub(super) fn warm_start_from(&mut self, old: &Engine) {
+        if let (
+            Engine::Arap { workspace, .. },
+            Engine::Arap {
+                workspace: prev, ..
+            },
+        ) = (self, old)
+        {
+            workspace.warm_start_from(prev);
+        }
+    }
+
+    pub(super) fn set_params(&mut self, new: ArapParams) {
+        if let Engine::Arap { params, .. } = self {
+            *params = new;
+        }
+    }
+
+    /// Sets handle `h`'s transform relative to its rest placement; a degenerate one is ignored
+    /// (the handle keeps its previous targets).
+    pub(super) fn set_transform(&mut self, h: usize, delta: &Affine3A) {
+        if !delta.is_finite() {
+            return;
+        }
+        match self {
+            Engine::Arap { targets, .. } => {
+                let _ = targets.set_transform(h, delta);
+            }
+            Engine::Poisson {
+                transforms,
+                changed,
+                ..
+            } => {
+                let linear = DMat3::from_cols(
+                    delta.matrix3.x_axis.as_dvec3(),
+                    delta.matrix3.y_axis.as_dvec3(),
+                    delta.matrix3.z_axis.as_dvec3(),
+                );
+                if let (Some(slot), Ok(t)) = (
+                    transforms.get_mut(h),
+                    HandleTransform::new(linear, delta.translation.as_dvec3()),
+                ) && *slot != t
+                {
+                    *slot = t;
+                    *changed = true;
+                }
+            }
+        }
+    }
+
+    pub(super) fn solve(&mut self, positions: &mut [Vec3]) -> Result<FrameSolve, DeformError> {
+        match self {
+            Engine::Arap {
+                solver,
+                targets,
+                workspace,
+                params,
+            } => {
+                let report = solver.solve(targets, positions, workspace, params)?;
+                finite(positions)?;
+                Ok(FrameSolve {
+                    energy: report.energy,
+                    iterations: report.iterations,
+                })
+            }
+            Engine::Poisson {
+                deformer,
+                workspace,
+                transforms,
+                rotations,
+                changed,
+            } => {
+                if !std::mem::take(changed) {
+                    return Ok(FrameSolve {
+                        energy: 0.0,
+                        iterations: 0,
+                    });
+                }
+                deformer.deform(transforms, positions, workspace)?;
+                finite(positions)?;
+                deformer.vertex_rotations(transforms, rotations)?;
+                Ok(FrameSolve {
+                    energy: 0.0,
+                    iterations: 1,
+                })
+            }
+        }
+    }
+
+    /// Solves again next frame even if no handle moves (the shape was reset to rest); ARAP
+    /// iterates every frame anyway.
+    pub(super) fn invalidate(&mut self) {
+        if let Engine::Poisson { changed, .. } = self {
+            *changed = true;
+        }
+    }
+
+    /// Per-vertex rotations of the last solve, for normals and tangents.
+    pub(super) fn rotations(&self) -> &[DMat3] {
+        match self {
+            Engine::Arap { workspace, .. } => workspace.rotations(),
+            Engine::Poisson { rotations, .. } => rotations,
+        }
+    }
+
+    pub(super) fn factor_bytes(&self) -> usize {
+        match self {
+            Engine::Arap { solver, .. } => solver.factor_bytes(),
+            Engine::Poisson { deformer, .. } => deformer.factor_bytes(),
+        }
+    }
+
+    /// Heap bytes of this instance's own per-frame data.
+    pub(super) fn heap_bytes(&self) -> usize {
+        match self {
+            Engine::Arap {
+                targets, workspace, ..
+            } => workspace.heap_bytes() + targets.as_slice().len() * 24,
+            Engine::Poisson {
+                transforms,
+                rotations,
+                workspace,
+                ..
+            } => {
+                transforms.len() * std::mem::size_of::<HandleTransform>()
+                    + rotations.len() * std::mem::size_of::<DMat3>()
+                    + workspace.heap_bytes()
+            }
+        }
+    }
+}
+
+/// The core's per-frame parameters for one deformable's settings: iteration counts above the
+/// core's maximum are clamped to it, and a budget that is not a finite, non-negative number of
+/// milliseconds (or too long for a `Duration`, such as `Some(f32::MAX)`) is no budget at all.
+/// `Ok` when every position is finite.
+fn finite(positions: &[Vec3]) -> Result<(), DeformError> {
+    match positions.iter().position(|p| !p.is_finite()) {
+        Some(vertex) => Err(DeformError::NonFiniteShape { vertex }),
+        None => Ok(()),
+    }
+}
+
+pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
+    let DeformMethod::Arap(s) = &d.method else {
+        return ArapParams::default();
+    };
+    ArapParams {
+        max_iterations: (s.iterations_per_frame as usize).min(ArapParams::MAX_ITERATIONS),
+        tolerance: s.tolerance as f64,
+        acceleration: s.accelerate.then_some(Acceleration::DEFAULT),
+        time_budget: s
+            .time_budget_ms
+            .filter(|ms| ms.is_finite() && *ms >= 0.0)
+            .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok()),
+        parallelism: if parallel {
+            Parallelism::Rayon(0)
+        } else {
+            Parallelism::Sequential
+        },
+        ..Default::default()
+    }
+}
+
+pub(super) fn energy_of(e: DeformEnergy) -> ArapEnergy {
+    match e {
+        DeformEnergy::Spokes => ArapEnergy::Spokes,
+        DeformEnergy::SpokesAndRims => ArapEnergy::SpokesAndRims,
+        DeformEnergy::SmoothRotations { alpha } => ArapEnergy::SmoothRotations {
+            alpha: alpha as f64,
+        },
+    }
+}
+
+/// Precomputes the operators of one method on the welded mesh (on the async pool).
+pub(super) fn build_operators(
+    welded: &WeldedMesh,
+    d: &Deformable,
+) -> Result<Operators, DeformError> {
+    Ok(match d.method {
+        DeformMethod::Arap(s) => {
+            let options = ArapOptions {
+                energy: energy_of(s.energy),
+                ..Default::default()
+            };
+            Operators::Arap(Arc::new(ArapOperators::new(welded.mesh(), options)?))
+        }
+        DeformMethod::Poisson => Operators::Poisson(Arc::new(PoissonOperator::new(welded.mesh())?)),
+    })
+}
+
+/// Factorizes the solver of one handle layout (on the async pool).
+pub(super) fn build_solver(
+    ops: &Operators,
+    welded: &WeldedMesh,
+    handles: &[CoreHandle],
+) -> Result<SharedSolver, DeformError> {
+    match ops {
+        Operators::Arap(ops) => Ok(SharedSolver::Arap(Arc::new(ArapSolver::new(
+            ops.clone(),
+            handles,
+            Parallelism::Sequential,
+        )?))),
+        Operators::Poisson(ops) => {
+            let mut regions: Vec<Vec<u32>> = handles.iter().map(|h| h.vertices.clone()).collect();
+            // components no handle reaches stay at rest, as with ARAP
+            let rest = ops.components_without(regions.iter().flatten().copied());
+            if !rest.is_empty() {
+                regions.push(rest);
+            }
+            Ok(SharedSolver::Poisson(Arc::new(
+                BoundaryDeformer::with_operator(
+                    ops.clone(),
+                    welded.mesh(),
+                    &regions,
+                    Parallelism::Sequential,
+                )?,
+            )))
+        }
+    }
+}

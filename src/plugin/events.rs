@@ -1,0 +1,72 @@
+//! The events a [`Deformable`](crate::components::Deformable) triggers, and its error type.
+
+use bevy::prelude::*;
+use deform_core::arap::ArapError;
+use deform_core::poisson::PoissonError;
+use thiserror::Error;
+
+use crate::convert::MeshConversionError;
+
+/// Triggered on a deformable when its precomputation finished and it can be deformed (again
+/// after a rebuild: new settings, an edited or swapped mesh).
+#[derive(EntityEvent, Debug, Clone)]
+pub struct DeformableReady {
+    /// The deformable.
+    pub entity: Entity,
+}
+
+/// Triggered on a deformable when something failed, once per failure (not every frame it goes
+/// on failing). What stays depends on [`DeformableFailed::stage`].
+#[derive(EntityEvent, Debug, Clone)]
+pub struct DeformableFailed {
+    /// The deformable.
+    pub entity: Entity,
+    /// What failed.
+    pub stage: DeformStage,
+    /// Why.
+    pub error: DeformError,
+}
+
+/// What failed, in [`DeformableFailed`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Reflect)]
+pub enum DeformStage {
+    /// Reading the mesh or precomputing its operators: the entity is left as it was
+    /// ([`DeformerState::error`](super::DeformerState::error) says why) and is tried again when
+    /// its `Deformable`, its mesh or its handles change. After a rebuild, the previous mesh goes on
+    /// being deformed.
+    Precompute,
+    /// The handle set was rejected by the solver: the previous handle set stays in force.
+    Handles,
+    /// A frame's solve failed or gave a non-finite shape: the last good shape stays in the mesh
+    /// and the next frame starts again from the rest shape.
+    Solve,
+    /// The `Deformable` was refused on this entity and removed again.
+    Refused,
+}
+
+/// Everything that can go wrong for one deformable.
+#[derive(Debug, Clone, Error)]
+pub enum DeformError {
+    /// The mesh cannot be read.
+    #[error("mesh: {0}")]
+    Mesh(#[from] MeshConversionError),
+    /// The ARAP solver rejected the mesh or the handles.
+    #[error("ARAP: {0}")]
+    Arap(#[from] ArapError),
+    /// The Poisson method rejected the mesh or the handles.
+    #[error("Poisson: {0}")]
+    Poisson(#[from] PoissonError),
+    /// A solve gave a position that is not finite (handles moved absurdly far, or scaled to
+    /// nearly nothing).
+    #[error("the solve gave a non-finite position at solver vertex {vertex}")]
+    NonFiniteShape {
+        /// The first non-finite vertex.
+        vertex: usize,
+    },
+    /// The entity also has a [`PoseBlend`](crate::pose_blend::PoseBlend): an entity is deformed
+    /// by handles or blended between poses, not both.
+    #[error(
+        "the entity also has a PoseBlend: an entity is deformed by handles or blended between poses, not both"
+    )]
+    BesidePoseBlend,
+}

@@ -1,0 +1,221 @@
+//! [`DeformPlugin`] and the [`DeformPlugins`] group: settings, system sets, events, the shared
+//! cache and the systems.
+//!
+//! The per-frame path of a deformable, one file per step:
+//! 1. `systems::prepare`: reads new meshes, starts and collects precomputations (operators,
+//!    then one factorized solver per handle layout) on the async compute pool, and reacts to
+//!    changes of settings, meshes and handle sets;
+//! 2. `systems::sync`: reads each handle's transform into its deformable's targets;
+//! 3. `systems::solve`: runs the solves, in parallel across deformables;
+//! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes.
+//!
+//! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
+//! per-method solver in `engine`.
+
+mod cache;
+mod engine;
+mod events;
+mod state;
+pub(crate) mod systems;
+
+use bevy::app::PluginGroupBuilder;
+use bevy::asset::AssetEventSystems;
+use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
+use bevy::prelude::*;
+
+pub use cache::DeformCache;
+pub use events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
+pub use state::DeformerState;
+
+use crate::components::*;
+
+/// Every plugin of the crate: [`DeformPlugin`] (handles), the
+/// [`PoseBlendPlugin`](crate::pose_blend::PoseBlendPlugin) and, with the `transfer_asset`
+/// feature, the [`TransferAssetPlugin`](crate::transfer_asset::TransferAssetPlugin).
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_deform::prelude::*;
+/// App::new().add_plugins((
+///     MinimalPlugins,
+///     DeformPlugins.set(DeformPlugin::default().with_parallel_local_step(false)),
+/// ));
+/// ```
+#[derive(Debug, Clone, Copy, Default)]
+pub struct DeformPlugins;
+
+impl PluginGroup for DeformPlugins {
+    fn build(self) -> PluginGroupBuilder {
+        let group = PluginGroupBuilder::start::<Self>()
+            .add(DeformPlugin::default())
+            .add(crate::pose_blend::PoseBlendPlugin);
+        #[cfg(feature = "transfer_asset")]
+        let group = group.add(crate::transfer_asset::TransferAssetPlugin);
+        group
+    }
+}
+
+/// Deformation of [`Deformable`] meshes by [`DeformHandle`]s, and the system sets and settings
+/// the crate's other plugins share (add it first; [`DeformPlugins`] does).
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_deform::prelude::*;
+/// App::new().add_plugins((MinimalPlugins, DeformPlugin::default()));
+/// ```
+#[derive(Debug, Clone)]
+pub struct DeformPlugin {
+    schedule: InternedScheduleLabel,
+    parallel: bool,
+    defaults: Deformable,
+}
+
+impl Default for DeformPlugin {
+    fn default() -> Self {
+        Self {
+            schedule: PostUpdate.intern(),
+            parallel: true,
+            defaults: Deformable::default(),
+        }
+    }
+}
+
+impl DeformPlugin {
+    /// Runs the systems in `schedule` instead of `PostUpdate` (they stay ordered after transform
+    /// propagation and before asset events when the schedule is `PostUpdate`).
+    pub fn in_schedule(mut self, schedule: impl ScheduleLabel) -> Self {
+        self.schedule = schedule.intern();
+        self
+    }
+
+    /// Whether each deformable's local step uses rayon (default true). Deformables are always
+    /// solved in parallel with each other.
+    pub fn with_parallel_local_step(mut self, parallel: bool) -> Self {
+        self.parallel = parallel;
+        self
+    }
+
+    /// The settings an entity spawned with [`DeformableDefaults`] gets (instead of
+    /// `Deformable::default()`), so an app sets its method, energy, iteration count and budget
+    /// once.
+    pub fn with_defaults(mut self, defaults: Deformable) -> Self {
+        self.defaults = defaults;
+        self
+    }
+}
+
+/// Settings shared by every deformable, from the plugin's builder.
+#[derive(Resource, Debug, Clone, Reflect)]
+#[reflect(Resource)]
+pub struct DeformSettings {
+    /// Whether a deformable's local step uses rayon.
+    pub parallel_local_step: bool,
+    /// What [`DeformableDefaults`] inserts ([`DeformPlugin::with_defaults`]).
+    pub defaults: Deformable,
+}
+
+/// The schedule the crate's systems run in, chosen by [`DeformPlugin::in_schedule`].
+#[derive(Resource, Debug, Clone, Copy)]
+pub(crate) struct DeformSchedule(pub(crate) InternedScheduleLabel);
+
+/// Put on a mesh entity instead of a [`Deformable`] to get the plugin's default settings
+/// ([`DeformPlugin::with_defaults`]); the plugin inserts the `Deformable` when the marker is
+/// added (an explicit `Deformable` on the same entity wins).
+#[derive(Component, Debug, Clone, Copy, Default, Reflect)]
+#[reflect(Component)]
+pub struct DeformableDefaults;
+
+fn insert_defaults(
+    add: On<Add, DeformableDefaults>,
+    mut commands: Commands,
+    settings: Res<DeformSettings>,
+    existing: Query<(), With<Deformable>>,
+) {
+    if !existing.contains(add.entity) {
+        commands
+            .entity(add.entity)
+            .try_insert(settings.defaults.clone());
+    }
+}
+
+/// The crate's systems, in the order they run (chained), by default in `PostUpdate` after
+/// [`TransformSystems::Propagate`] and before [`AssetEventSystems`], so that handle transforms are
+/// final and the mesh's bounds are recomputed in the same frame.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum DeformSystems {
+    /// Starts precomputation for new deformables and pose blends (on the async compute pool),
+    /// collects finished precomputations and refactorizations, and restarts them when a
+    /// setting, the mesh or the handle set changed. Run systems that add or remove handles
+    /// before this.
+    Prepare,
+    /// Reads every handle's transform into its deformable's targets. Move handles before this.
+    SyncHandles,
+    /// Runs the ARAP iterations (or the Poisson solve) of every ready deformable, in parallel
+    /// across deformables.
+    Solve,
+    /// Writes positions, normals and tangents into each deformable's mesh, in place, and blends
+    /// and writes every pose blend whose weights changed.
+    Writeback,
+}
+
+impl Plugin for DeformPlugin {
+    fn build(&self, app: &mut App) {
+        app.register_type::<Deformable>()
+            .register_type::<DeformMethod>()
+            .register_type::<ArapSettings>()
+            .register_type::<DeformHandle>()
+            .register_type::<HandleOf>()
+            .register_type::<DeformHandles>()
+            .register_type::<DeformStats>()
+            .register_type::<DeformSettings>()
+            .register_type::<DeformableDefaults>()
+            .init_resource::<DeformCache>()
+            .insert_resource(DeformSettings {
+                parallel_local_step: self.parallel,
+                defaults: self.defaults.clone(),
+            })
+            .insert_resource(DeformSchedule(self.schedule))
+            .add_observer(insert_defaults);
+        let sets = (
+            DeformSystems::Prepare,
+            DeformSystems::SyncHandles,
+            DeformSystems::Solve,
+            DeformSystems::Writeback,
+        )
+            .chain();
+        if self.schedule == PostUpdate.intern() {
+            app.configure_sets(
+                PostUpdate,
+                sets.after(TransformSystems::Propagate)
+                    .before(AssetEventSystems),
+            );
+        } else {
+            app.configure_sets(self.schedule, sets);
+        }
+        app.add_systems(
+            self.schedule,
+            (
+                systems::prepare::prepare_deformers.in_set(DeformSystems::Prepare),
+                systems::sync::sync_handles.in_set(DeformSystems::SyncHandles),
+                systems::solve::solve_deformers.in_set(DeformSystems::Solve),
+                (
+                    systems::write_back::write_back,
+                    systems::solve::report_solve_failures,
+                )
+                    .chain()
+                    .in_set(DeformSystems::Writeback),
+            ),
+        );
+    }
+}
+
+/// The schedule of [`DeformPlugin`], for the crate's other plugins.
+///
+/// # Panics
+/// When `DeformPlugin` was not added first (a mistake in the app's set-up, not in its data).
+pub(crate) fn deform_schedule(app: &App, plugin: &str) -> InternedScheduleLabel {
+    match app.world().get_resource::<DeformSchedule>() {
+        Some(s) => s.0,
+        None => panic!("{plugin} needs DeformPlugin added before it (or add DeformPlugins)"),
+    }
+}

@@ -1,0 +1,364 @@
+//! [`DeformerState`]: what the plugin keeps per deformable, in three lifetimes: per mesh
+//! ([`Built`]: the mesh as read and its operators), per handle layout ([`ActiveSolver`]) and per
+//! frame (the positions and the engine's workspace).
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use bevy::math::Affine3A;
+use bevy::mesh::{Mesh, VertexAttributeValues};
+use bevy::prelude::*;
+use bevy::tasks::futures::check_ready;
+use bevy::tasks::{AsyncComputeTaskPool, Task};
+use deform_core::weld::WeldedMesh;
+
+use super::cache::{DeformCache, Operators, OperatorsKey, SolverKey, operators_key};
+use super::engine::{Engine, build_operators};
+use super::events::DeformError;
+use crate::components::{DeformHandle, DeformStats, Deformable};
+use crate::convert::mesh_triangles;
+
+/// Per-deformable state, managed by the plugin (a required component of [`Deformable`]).
+#[derive(Component, Default)]
+pub struct DeformerState {
+    pub(super) phase: Phase,
+}
+
+impl DeformerState {
+    /// True once precomputation finished (and stays true while a rebuild runs).
+    pub fn is_ready(&self) -> bool {
+        matches!(self.phase, Phase::Ready(_))
+    }
+
+    /// Whether a rebuild (new settings, an edited or swapped mesh) or a refactorization (a new
+    /// handle set) is running on the async pool while the current shape goes on being deformed.
+    pub fn is_rebuilding(&self) -> bool {
+        match &self.phase {
+            Phase::Ready(r) => r.rebuild.is_some() || r.pending.is_some(),
+            _ => false,
+        }
+    }
+
+    /// Heap bytes this instance holds on its own (positions, handle targets, solver workspace,
+    /// its copy of the source data), excluding the operators and the factorization it may share
+    /// with other instances (see [`DeformCache`]).
+    pub fn instance_bytes(&self) -> usize {
+        let Phase::Ready(ready) = &self.phase else {
+            return 0;
+        };
+        let source = &ready.built.source;
+        let own = ready.positions.len() * 12
+            + source.positions.len() * 12
+            + source.triangles.len() * 12
+            + source.normals.as_ref().map_or(0, |n| n.len() * 12)
+            + source.tangents.as_ref().map_or(0, |t| t.len() * 16);
+        own + ready.active.as_ref().map_or(0, |a| a.engine.heap_bytes())
+    }
+
+    /// Bytes of the numeric factor this instance uses (shared with every instance of the same
+    /// mesh and handle layout).
+    pub fn shared_factor_bytes(&self) -> usize {
+        match &self.phase {
+            Phase::Ready(ready) => ready.active.as_ref().map_or(0, |a| a.engine.factor_bytes()),
+            _ => 0,
+        }
+    }
+
+    /// The failure, if the deformable failed before it was ever ready.
+    pub fn error(&self) -> Option<&DeformError> {
+        match &self.phase {
+            Phase::Failed(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+/// Each handle's placement relative to its deformable when first seen.
+pub(super) type RestPlacements = HashMap<Entity, Affine3A>;
+
+#[derive(Default)]
+pub(super) enum Phase {
+    /// Not looked at yet.
+    #[default]
+    New,
+    /// Reading the mesh and precomputing its operators for the first time.
+    Starting(Build),
+    Ready(Box<Ready>),
+    Failed(DeformError),
+}
+
+/// A precomputation of one mesh's operators, step by step.
+pub(super) struct Build {
+    /// The mesh asset it reads (the user's, not the entity's copy).
+    pub(super) source_id: AssetId<Mesh>,
+    /// The settings it builds for.
+    pub(super) deformable: Deformable,
+    pub(super) step: BuildStep,
+}
+
+pub(super) enum BuildStep {
+    /// Waiting for the mesh asset to load.
+    Loading(Handle<Mesh>),
+    /// Read, and waiting while another entity computes the same operators.
+    Queued(Arc<Source>),
+    /// Computing on the async pool.
+    Running(Task<Result<Built, DeformError>>),
+}
+
+impl Build {
+    /// A build from the mesh in `mesh`.
+    pub(super) fn load(mesh: Handle<Mesh>, deformable: &Deformable) -> Self {
+        Self {
+            source_id: mesh.id(),
+            deformable: deformable.clone(),
+            step: BuildStep::Loading(mesh),
+        }
+    }
+
+    /// A build from a mesh already read (new settings for the same mesh).
+    pub(super) fn from_source(source: Arc<Source>, deformable: &Deformable) -> Self {
+        Self {
+            source_id: source.source_id,
+            deformable: deformable.clone(),
+            step: BuildStep::Queued(source),
+        }
+    }
+
+    pub(super) fn key(&self) -> OperatorsKey {
+        operators_key(self.source_id, &self.deformable)
+    }
+
+    /// Takes the build one step further: the result once there is one. Operators another entity
+    /// already computed for the same mesh and settings are shared, and while another computes
+    /// them this one waits for it instead of computing them twice.
+    pub(super) fn advance(
+        &mut self,
+        entity: Entity,
+        meshes: &mut Assets<Mesh>,
+        cache: &mut DeformCache,
+    ) -> Option<Result<Built, DeformError>> {
+        let key = self.key();
+        if let BuildStep::Loading(mesh) = &self.step {
+            let source = meshes.get(mesh)?;
+            match Source::read(source, self.source_id) {
+                Ok(source) => {
+                    let copy = meshes.add(source.1);
+                    cache.copies.insert(copy.id());
+                    self.step = BuildStep::Queued(Arc::new(Source {
+                        mesh: copy,
+                        ..source.0
+                    }));
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        if let BuildStep::Queued(source) = &self.step {
+            if let Some((welded, ops)) = cache.shared_operators(&key) {
+                return Some(Ok(Built {
+                    source: source.clone(),
+                    welded,
+                    ops,
+                    deformable: self.deformable.clone(),
+                }));
+            }
+            if cache.operators_pending_elsewhere(&key, entity) {
+                return None;
+            }
+            cache.pending_operators.insert(key, entity);
+            let (source, d) = (source.clone(), self.deformable.clone());
+            self.step = BuildStep::Running(AsyncComputeTaskPool::get().spawn(async move {
+                let welded =
+                    WeldedMesh::new(&source.positions, &source.triangles, d.weld_tolerance)
+                        .map_err(|e| DeformError::Mesh(e.into()))?;
+                let ops = build_operators(&welded, &d)?;
+                Ok(Built {
+                    source,
+                    welded: Arc::new(welded),
+                    ops,
+                    deformable: d,
+                })
+            }));
+        }
+        let BuildStep::Running(task) = &mut self.step else {
+            return None;
+        };
+        let result = check_ready(task)?;
+        cache.pending_operators.remove(&key);
+        if let Ok(built) = &result {
+            cache
+                .operators
+                .insert(key, (Arc::downgrade(&built.welded), built.ops.downgrade()));
+        }
+        Some(result)
+    }
+}
+
+/// What precomputation starts from: the mesh as read.
+pub(super) struct Source {
+    pub(super) positions: Vec<Vec3>,
+    pub(super) triangles: Vec<[u32; 3]>,
+    pub(super) normals: Option<Vec<Vec3>>,
+    pub(super) tangents: Option<Vec<Vec4>>,
+    /// Scalar vertex attributes by name (for
+    /// [`HandleRegion::Attribute`](crate::components::HandleRegion::Attribute)).
+    pub(super) groups: HashMap<&'static str, Vec<f32>>,
+    /// The entity's private copy of the mesh asset.
+    pub(super) mesh: Handle<Mesh>,
+    /// The asset it was read from (entities sharing it share operators).
+    pub(super) source_id: AssetId<Mesh>,
+}
+
+impl Source {
+    /// Reads `mesh` (the asset `source_id`); with the copy to deform (not yet an asset: the
+    /// source's `mesh` is a placeholder).
+    fn read(mesh: &Mesh, source_id: AssetId<Mesh>) -> Result<(Source, Mesh), DeformError> {
+        let (positions, triangles) = mesh_triangles(mesh)?;
+        let normals = match mesh.attribute(Mesh::ATTRIBUTE_NORMAL) {
+            Some(VertexAttributeValues::Float32x3(n)) => {
+                Some(n.iter().map(|v| Vec3::from_array(*v)).collect())
+            }
+            _ => None,
+        };
+        let tangents = match mesh.attribute(Mesh::ATTRIBUTE_TANGENT) {
+            Some(VertexAttributeValues::Float32x4(t)) => {
+                Some(t.iter().map(|v| Vec4::from_array(*v)).collect())
+            }
+            _ => None,
+        };
+        let groups = mesh
+            .attributes()
+            .filter_map(|(attribute, values)| {
+                let v: Vec<f32> = match values {
+                    VertexAttributeValues::Float32(v) => v.clone(),
+                    VertexAttributeValues::Uint32(v) => v.iter().map(|&x| x as f32).collect(),
+                    VertexAttributeValues::Sint32(v) => v.iter().map(|&x| x as f32).collect(),
+                    _ => return None,
+                };
+                Some((attribute.name, v))
+            })
+            .collect();
+        let source = Source {
+            positions,
+            triangles,
+            normals,
+            tangents,
+            groups,
+            mesh: Handle::default(),
+            source_id,
+        };
+        Ok((source, mesh.clone()))
+    }
+}
+
+/// The result of precomputation.
+pub(super) struct Built {
+    pub(super) source: Arc<Source>,
+    pub(super) welded: Arc<WeldedMesh>,
+    pub(super) ops: Operators,
+    /// The settings it was built for.
+    pub(super) deformable: Deformable,
+}
+
+impl Built {
+    pub(super) fn key(&self) -> OperatorsKey {
+        operators_key(self.source.source_id, &self.deformable)
+    }
+}
+
+/// One handle as the solver sees it.
+#[derive(Clone, PartialEq)]
+pub(super) struct LayoutEntry {
+    pub(super) entity: Entity,
+    pub(super) handle: DeformHandle,
+}
+
+/// The factorized solver of one handle layout, in use.
+pub(super) struct ActiveSolver {
+    pub(super) engine: Engine,
+    /// The cache key of the shared solver.
+    pub(super) key: SolverKey,
+    /// Handle entities in solver handle order, with their rest placement relative to the
+    /// deformable.
+    pub(super) handles: Vec<(Entity, Affine3A)>,
+}
+
+pub(super) struct Ready {
+    pub(super) built: Built,
+    /// Current welded positions.
+    pub(super) positions: Vec<Vec3>,
+    pub(super) active: Option<ActiveSolver>,
+    pub(super) layout: Vec<LayoutEntry>,
+    /// Each handle's placement relative to the deformable when first seen.
+    pub(super) rest_placements: RestPlacements,
+    /// A refactorization for a new handle layout.
+    pub(super) pending: Option<Task<Result<ActiveSolver, DeformError>>>,
+    /// A rebuild of the operators (new settings, an edited or swapped mesh).
+    pub(super) rebuild: Option<Build>,
+    /// The operators a rebuild failed to make (not tried again until the settings change).
+    pub(super) refused: Option<OperatorsKey>,
+    /// Whether the layout must be read again (first frame, after a rebuild).
+    pub(super) layout_stale: bool,
+    /// Whether the layout changed since the active solver was made.
+    pub(super) dirty: bool,
+    /// Whether the positions changed since they were last written into the mesh.
+    pub(super) needs_write: bool,
+    /// The last solve's failure, until it is reported (once per run of failing frames).
+    pub(super) solve_failure: Option<DeformError>,
+    /// Whether the last solve failed.
+    pub(super) failing: bool,
+}
+
+impl Ready {
+    pub(super) fn new(built: Built) -> Self {
+        let positions = built.welded.mesh().positions().to_vec();
+        Self {
+            built,
+            positions,
+            active: None,
+            layout: Vec::new(),
+            rest_placements: Default::default(),
+            pending: None,
+            rebuild: None,
+            refused: None,
+            layout_stale: true,
+            dirty: true,
+            needs_write: false,
+            solve_failure: None,
+            failing: false,
+        }
+    }
+
+    /// Statistics before the first solve: the solver's vertex count, nothing solved yet.
+    pub(super) fn initial_stats(&self) -> DeformStats {
+        DeformStats {
+            solver_vertices: self.positions.len() as u32,
+            ..Default::default()
+        }
+    }
+
+    /// Takes up a rebuilt mesh: the handles keep their rest placements and are resolved again.
+    /// On the same welded topology the current shape and solver go on until the new solver is
+    /// factorized; otherwise the mesh starts from its new rest shape.
+    pub(super) fn adopt(&mut self, built: Built) {
+        let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
+        self.built = built;
+        self.pending = None;
+        self.layout_stale = true;
+        self.dirty = true;
+        self.failing = false;
+        if !same_topology {
+            self.positions = self.built.welded.mesh().positions().to_vec();
+            self.active = None;
+            self.needs_write = true;
+        }
+    }
+
+    /// After a failed frame: start again from the rest shape (the mesh keeps the last good one).
+    pub(super) fn reset_to_rest(&mut self) {
+        self.positions
+            .copy_from_slice(self.built.welded.mesh().positions());
+        if let Some(active) = &mut self.active {
+            active.engine.invalidate();
+        }
+    }
+}

@@ -1,0 +1,465 @@
+//! [`DeformSystems::Prepare`](crate::plugin::DeformSystems::Prepare): every deformable's
+//! precomputation, one small function per phase:
+//! 1. [`note_edits`]: which source meshes were edited in place since the last frame;
+//! 2. [`start`]: the first precomputation of a new deformable (the mesh read, its operators
+//!    computed or shared);
+//! 3. [`track_source`]: a rebuild when the settings, the mesh asset or the entity's `Mesh3d`
+//!    change, and [`collect_rebuild`] when it is done (the old solve runs until then);
+//! 4. [`track_layout`]: the handle layout, read again only when a handle changed;
+//! 5. [`collect_solver`] and [`start_solver`]: one factorized solver per handle layout, shared
+//!    between instances, refactorized on the async pool when the layout changes.
+
+use std::collections::HashSet;
+
+use bevy::math::Affine3A;
+use bevy::mesh::{Mesh, Mesh3d};
+use bevy::prelude::*;
+use bevy::tasks::AsyncComputeTaskPool;
+use bevy::tasks::futures::check_ready;
+use deform_core::arap::Handle as CoreHandle;
+use deform_core::weld::WeldedMesh;
+
+use crate::components::*;
+use crate::plugin::DeformSettings;
+use crate::plugin::cache::{DeformCache, operators_key, solver_key};
+use crate::plugin::engine::{Engine, build_solver, params_of};
+use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
+use crate::plugin::state::{ActiveSolver, Build, DeformerState, LayoutEntry, Phase, Ready, Source};
+
+/// What [`prepare_deformers`] reads and writes per deformable.
+type DeformableItem<'a> = (
+    Entity,
+    Ref<'a, Deformable>,
+    &'a mut Mesh3d,
+    &'a mut DeformerState,
+    &'a mut DeformStats,
+    Option<Ref<'a, DeformHandles>>,
+);
+
+/// The handles, with change detection on their regions.
+type HandleQuery<'w, 's> = Query<'w, 's, (Ref<'static, DeformHandle>, &'static GlobalTransform)>;
+
+/// Starts, collects and restarts the precomputations of every deformable.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn prepare_deformers(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut mesh_events: MessageReader<AssetEvent<Mesh>>,
+    mut edited: Local<HashSet<AssetId<Mesh>>>,
+    settings: Res<DeformSettings>,
+    mut cache: ResMut<DeformCache>,
+    mut deformables: Query<DeformableItem>,
+    handles: HandleQuery,
+    globals: Query<&GlobalTransform>,
+) {
+    note_edits(&mut mesh_events, &mut cache, &mut edited);
+    for (entity, deformable, mut mesh3d, mut state, mut stats, handle_list) in &mut deformables {
+        // a change the user made since the last frame (a failed deformable starts over on one)
+        let changed = deformable.is_changed()
+            || mesh3d.is_changed()
+            || handle_list.as_ref().is_some_and(Ref::is_changed)
+            || edited.contains(&mesh3d.0.id());
+        let state = &mut state.phase;
+        match state {
+            Phase::New => *state = Phase::Starting(Build::load(mesh3d.0.clone(), &deformable)),
+            Phase::Failed(_) if changed => {
+                *state = Phase::Starting(Build::load(mesh3d.0.clone(), &deformable));
+            }
+            _ => {}
+        }
+        match state {
+            Phase::Starting(build) => {
+                if let Some(next) = start(
+                    entity,
+                    build,
+                    &deformable,
+                    &mut mesh3d,
+                    &mut meshes,
+                    &mut cache,
+                    &edited,
+                ) {
+                    match &next {
+                        Phase::Ready(ready) => {
+                            *stats = ready.initial_stats();
+                            commands.trigger(DeformableReady { entity });
+                        }
+                        Phase::Failed(error) => fail(&mut commands, entity, error.clone()),
+                        _ => {}
+                    }
+                    *state = next;
+                }
+            }
+            Phase::Ready(ready) => {
+                track_source(
+                    entity,
+                    ready,
+                    &deformable,
+                    &mut mesh3d,
+                    &mut meshes,
+                    &mut cache,
+                    &edited,
+                );
+                collect_rebuild(
+                    &mut commands,
+                    entity,
+                    ready,
+                    &mut mesh3d,
+                    &mut meshes,
+                    &mut cache,
+                );
+                track_layout(entity, ready, handle_list.as_ref(), &handles, &globals);
+                collect_solver(&mut commands, entity, ready, &mut cache);
+                start_solver(entity, ready, &deformable, &settings, &mut cache);
+            }
+            Phase::New | Phase::Failed(_) => {}
+        }
+    }
+    cache.prune();
+}
+
+/// 1. The source meshes edited in place since the last frame (not the plugin's own copies),
+///    whose cached operators are forgotten.
+fn note_edits(
+    events: &mut MessageReader<AssetEvent<Mesh>>,
+    cache: &mut DeformCache,
+    edited: &mut HashSet<AssetId<Mesh>>,
+) {
+    edited.clear();
+    for event in events.read() {
+        match *event {
+            AssetEvent::Modified { id } if !cache.copies.contains(&id) => {
+                edited.insert(id);
+            }
+            AssetEvent::Removed { id } => {
+                cache.copies.remove(&id);
+            }
+            _ => {}
+        }
+    }
+    for id in edited.iter() {
+        cache.forget_source(*id);
+    }
+}
+
+/// 2. The first precomputation: the next phase once there is one. The entity shows its mesh as
+///    it is until then, and its private copy afterwards.
+fn start(
+    entity: Entity,
+    build: &mut Build,
+    deformable: &Deformable,
+    mesh3d: &mut Mesh3d,
+    meshes: &mut Assets<Mesh>,
+    cache: &mut DeformCache,
+    edited: &HashSet<AssetId<Mesh>>,
+) -> Option<Phase> {
+    if build.key() != operators_key(mesh3d.0.id(), deformable) || edited.contains(&build.source_id)
+    {
+        // another mesh, an edited mesh or other settings: start again from what is there now
+        cache.release(entity);
+        *build = Build::load(mesh3d.0.clone(), deformable);
+    }
+    match build.advance(entity, meshes, cache)? {
+        Ok(built) => {
+            mesh3d.0 = built.source.mesh.clone();
+            Some(Phase::Ready(Box::new(Ready::new(built))))
+        }
+        Err(error) => Some(Phase::Failed(error)),
+    }
+}
+
+/// 3. A rebuild when the operators no longer fit: a mesh put in `Mesh3d` (the entity goes on
+///    showing its copy until the rebuild is done), the source mesh edited in place, or settings
+///    the operators depend on (method, energy, weld tolerance).
+fn track_source(
+    entity: Entity,
+    ready: &mut Ready,
+    deformable: &Deformable,
+    mesh3d: &mut Mesh3d,
+    meshes: &mut Assets<Mesh>,
+    cache: &mut DeformCache,
+    edited: &HashSet<AssetId<Mesh>>,
+) {
+    let copy = ready.built.source.mesh.id();
+    let source_id = ready
+        .rebuild
+        .as_ref()
+        .map_or(ready.built.source.source_id, |b| b.source_id);
+    let next = if mesh3d.0.id() != copy {
+        let swapped = std::mem::replace(&mut mesh3d.0, ready.built.source.mesh.clone());
+        Some(Build::load(swapped, deformable))
+    } else if edited.contains(&source_id) {
+        meshes
+            .get_strong_handle(source_id)
+            .map(|mesh| Build::load(mesh, deformable))
+    } else if ready.rebuild.is_none()
+        && ready.built.key() != operators_key(source_id, deformable)
+        && ready.refused != Some(operators_key(source_id, deformable))
+    {
+        Some(Build::from_source(ready.built.source.clone(), deformable))
+    } else {
+        None
+    };
+    if let Some(next) = next {
+        if ready.rebuild.is_some() {
+            cache.release(entity);
+        }
+        ready.rebuild = Some(next);
+    }
+}
+
+/// 3. A finished rebuild replaces the operators (a failed one leaves the current ones).
+fn collect_rebuild(
+    commands: &mut Commands,
+    entity: Entity,
+    ready: &mut Ready,
+    mesh3d: &mut Mesh3d,
+    meshes: &mut Assets<Mesh>,
+    cache: &mut DeformCache,
+) {
+    let Some(build) = &mut ready.rebuild else {
+        return;
+    };
+    let key = build.key();
+    let Some(result) = build.advance(entity, meshes, cache) else {
+        return;
+    };
+    ready.rebuild = None;
+    ready.refused = result.is_err().then_some(key);
+    match result {
+        Ok(built) => {
+            if ready.pending.is_some() {
+                cache.release(entity);
+            }
+            ready.adopt(built);
+            if mesh3d.0 != ready.built.source.mesh {
+                mesh3d.0 = ready.built.source.mesh.clone();
+            }
+            commands.trigger(DeformableReady { entity });
+        }
+        Err(error) => {
+            warn!("deformable {entity}: rebuild failed, the previous mesh stays: {error}");
+            commands.trigger(DeformableFailed {
+                entity,
+                stage: DeformStage::Precompute,
+                error,
+            });
+        }
+    }
+}
+
+/// 4. The handle layout, in a stable order, read again only when the handle list or a handle's
+///    region changed; a handle's rest placement is where it is when first seen.
+fn track_layout(
+    entity: Entity,
+    ready: &mut Ready,
+    handle_list: Option<&Ref<DeformHandles>>,
+    handles: &HandleQuery,
+    globals: &Query<&GlobalTransform>,
+) {
+    let entities = handle_list.map_or(&[][..], |h| h.entities());
+    let stale = ready.layout_stale
+        || handle_list.is_some_and(|h| h.is_changed())
+        // the last handle went, and the list with it
+        || (handle_list.is_none() && !ready.layout.is_empty())
+        || entities
+            .iter()
+            .any(|&e| handles.get(e).is_ok_and(|(h, _)| h.is_changed()));
+    if !stale {
+        return;
+    }
+    ready.layout_stale = false;
+    let mut layout: Vec<LayoutEntry> = entities
+        .iter()
+        .filter_map(|&e| {
+            let (h, _) = handles.get(e).ok()?;
+            Some(LayoutEntry {
+                entity: e,
+                handle: (*h).clone(),
+            })
+        })
+        .collect();
+    layout.sort_by_key(|l| l.entity);
+    if layout != ready.layout {
+        ready.layout = layout;
+        ready.dirty = true;
+    }
+    if let Ok(deformable_global) = globals.get(entity) {
+        let to_local = deformable_global.affine().inverse();
+        for entry in &ready.layout {
+            ready
+                .rest_placements
+                .entry(entry.entity)
+                .or_insert_with(|| {
+                    to_local
+                        * handles
+                            .get(entry.entity)
+                            .map(|(_, g)| g.affine())
+                            .unwrap_or_default()
+                });
+        }
+        let layout = &ready.layout;
+        ready
+            .rest_placements
+            .retain(|e, _| layout.iter().any(|l| l.entity == *e));
+    }
+}
+
+/// 5. A finished refactorization becomes the active solver (warm-started from the old one); a
+///    rejected handle set leaves the old one.
+fn collect_solver(
+    commands: &mut Commands,
+    entity: Entity,
+    ready: &mut Ready,
+    cache: &mut DeformCache,
+) {
+    let Some(task) = &mut ready.pending else {
+        return;
+    };
+    let Some(result) = check_ready(task) else {
+        return;
+    };
+    ready.pending = None;
+    match result {
+        Ok(mut active) => {
+            cache.pending_solvers.remove(&active.key);
+            cache
+                .solvers
+                .insert(active.key.clone(), active.engine.shared().downgrade());
+            // keep the rotations: the first frames of the new solver are warm
+            if let Some(old) = &ready.active {
+                active.engine.warm_start_from(&old.engine);
+            }
+            ready.active = Some(active);
+        }
+        Err(error) => {
+            cache.release(entity);
+            warn!("deformable {entity}: handle set rejected, the previous one stays: {error}");
+            commands.trigger(DeformableFailed {
+                entity,
+                stage: DeformStage::Handles,
+                error,
+            });
+        }
+    }
+}
+
+/// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
+///    waited for while another instance factorizes it, or factorized on the async pool.
+fn start_solver(
+    entity: Entity,
+    ready: &mut Ready,
+    deformable: &Deformable,
+    settings: &DeformSettings,
+    cache: &mut DeformCache,
+) {
+    if !ready.dirty || ready.pending.is_some() || ready.rebuild.is_some() {
+        return;
+    }
+    ready.dirty = false;
+    let resolved = resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
+    if resolved.is_empty() {
+        ready.active = None;
+        return;
+    }
+    let placements: Vec<(Entity, Affine3A)> = resolved
+        .iter()
+        .map(|(e, _)| {
+            (
+                *e,
+                ready.rest_placements.get(e).copied().unwrap_or_default(),
+            )
+        })
+        .collect();
+    let core_handles: Vec<CoreHandle> = resolved.into_iter().map(|(_, h)| h).collect();
+    let ops = ready.built.ops.clone();
+    let params = params_of(deformable, settings.parallel_local_step);
+    let key = solver_key(&ops, &core_handles);
+    if let Some(shared) = cache.solvers.get(&key).and_then(|w| w.upgrade()) {
+        // another instance with this mesh and handle layout: share its factor
+        let mut engine = Engine::new(shared, params);
+        if let Some(old) = &ready.active {
+            engine.warm_start_from(&old.engine);
+        }
+        ready.active = Some(ActiveSolver {
+            engine,
+            key,
+            handles: placements,
+        });
+        return;
+    }
+    if cache.solver_pending_elsewhere(&key, entity) {
+        // the same factorization is being computed for another instance
+        ready.dirty = true;
+        return;
+    }
+    cache.pending_solvers.insert(key.clone(), entity);
+    let welded = ready.built.welded.clone();
+    ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move {
+        let shared = build_solver(&ops, &welded, &core_handles)?;
+        Ok(ActiveSolver {
+            engine: Engine::new(shared, params),
+            key,
+            handles: placements,
+        })
+    }));
+}
+
+fn fail(commands: &mut Commands, entity: Entity, error: DeformError) {
+    warn!("deformable {entity} cannot be deformed: {error}");
+    commands.trigger(DeformableFailed {
+        entity,
+        stage: DeformStage::Precompute,
+        error,
+    });
+}
+
+/// Resolves handle regions to welded vertex indices; a vertex claimed by two handles stays with
+/// the first. Handles that hold no vertex are skipped.
+fn resolve_layout(
+    layout: &[LayoutEntry],
+    welded: &WeldedMesh,
+    source: &Source,
+) -> Vec<(Entity, CoreHandle)> {
+    let input_positions = &source.positions;
+    let mut taken = vec![false; welded.mesh().vertex_count()];
+    let mut out = Vec::new();
+    for entry in layout {
+        let mut vertices = Vec::new();
+        let mut take = |input: usize| {
+            if let Some(&w) = welded.to_welded().get(input)
+                && !taken[w as usize]
+            {
+                taken[w as usize] = true;
+                vertices.push(w);
+            }
+        };
+        match &entry.handle.region {
+            HandleRegion::Vertices(v) => v.iter().for_each(|&i| take(i as usize)),
+            HandleRegion::Sphere { center, radius } => input_positions
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| p.distance(*center) <= *radius)
+                .for_each(|(i, _)| take(i)),
+            HandleRegion::Attribute { name, threshold } => match source.groups.get(name.as_str()) {
+                Some(values) => values
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| **v >= *threshold)
+                    .for_each(|(i, _)| take(i)),
+                None => warn!(
+                    "handle {}: the mesh has no scalar vertex attribute named `{name}`",
+                    entry.entity
+                ),
+            },
+        }
+        if vertices.is_empty() {
+            continue;
+        }
+        let handle = match entry.handle.constraint {
+            HandleConstraint::Hard => CoreHandle::hard(vertices),
+            HandleConstraint::Soft { weight } => CoreHandle::soft(vertices, weight as f64),
+        };
+        out.push((entry.entity, handle));
+    }
+    out
+}

@@ -1,0 +1,60 @@
+//! [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback): positions, normals
+//! and tangents written into each deformable's copy of its mesh, in place (only when the solve
+//! changed them; the index buffer is never touched).
+
+use bevy::mesh::{Mesh, VertexAttributeValues};
+use bevy::prelude::*;
+
+use crate::plugin::state::{DeformerState, Phase};
+
+/// Writes every changed deformable's shape into its mesh.
+pub(crate) fn write_back(
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut deformables: Query<&mut DeformerState>,
+) {
+    for mut state in &mut deformables {
+        let Phase::Ready(ready) = &mut state.phase else {
+            continue;
+        };
+        if !std::mem::take(&mut ready.needs_write) {
+            continue;
+        }
+        let ready = &**ready;
+        let Some(active) = &ready.active else {
+            continue;
+        };
+        let Some(mut mesh) = meshes.get_mut(&ready.built.source.mesh) else {
+            continue;
+        };
+        let welded = &ready.built.welded;
+        let map = welded.to_welded();
+        if let Ok(VertexAttributeValues::Float32x3(p)) =
+            mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
+        {
+            for (dst, &w) in p.iter_mut().zip(map) {
+                *dst = ready.positions[w as usize].to_array();
+            }
+        }
+        let rotations = active.engine.rotations();
+        if let Some(rest) = &ready.built.source.normals
+            && let Ok(VertexAttributeValues::Float32x3(n)) =
+                mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
+        {
+            for ((dst, &w), r) in n.iter_mut().zip(map).zip(rest) {
+                let rotated = (rotations[w as usize] * r.as_dvec3()).as_vec3();
+                *dst = rotated.normalize_or(*r).to_array();
+            }
+        }
+        if let Some(rest) = &ready.built.source.tangents
+            && let Ok(VertexAttributeValues::Float32x4(tangents)) =
+                mesh.try_attribute_mut(Mesh::ATTRIBUTE_TANGENT)
+        {
+            for ((dst, &w), t) in tangents.iter_mut().zip(map).zip(rest) {
+                let xyz = (rotations[w as usize] * t.truncate().as_dvec3())
+                    .as_vec3()
+                    .normalize_or(t.truncate());
+                *dst = xyz.extend(t.w).to_array();
+            }
+        }
+    }
+}

@@ -1,0 +1,186 @@
+//! One app and one set of helpers for every plugin test: frames run until a condition holds
+//! (the async pool finishes when it finishes), never for a wall-clock time.
+
+use std::time::Duration;
+
+use bevy::app::Plugins;
+use bevy::mesh::{MeshPlugin, VertexAttributeValues};
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use bevy_deform::prelude::*;
+
+/// A headless app with every plugin of the crate.
+pub fn app() -> App {
+    app_with(DeformPlugins)
+}
+
+/// A headless app with `plugins` (the crate's, set up as a test needs).
+pub fn app_with<M>(plugins: impl Plugins<M>) -> App {
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        MeshPlugin,
+        TransformPlugin,
+    ))
+    .add_plugins(plugins)
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(
+        1.0 / 60.0,
+    )));
+    app.finish();
+    app.cleanup();
+    app
+}
+
+/// The most frames [`until`] runs before it gives up: far more than any precomputation here
+/// needs, so that a test fails on a condition that never comes instead of hanging.
+const MAX_FRAMES: usize = 200_000;
+
+/// Runs frames until `done` holds (checked after each frame).
+pub fn until(app: &mut App, what: &str, mut done: impl FnMut(&mut World) -> bool) {
+    for _ in 0..MAX_FRAMES {
+        app.update();
+        if done(app.world_mut()) {
+            return;
+        }
+        std::thread::yield_now();
+    }
+    panic!("gave up waiting for {what} after {MAX_FRAMES} frames");
+}
+
+/// Runs frames until every deformable and pose blend is ready (or failed) and no
+/// precomputation, rebuild or refactorization is in flight.
+pub fn until_idle(app: &mut App) {
+    until(app, "the plugin to be idle", |world| {
+        let deformers = world
+            .query::<&DeformerState>()
+            .iter(world)
+            .all(|s| (s.is_ready() || s.error().is_some()) && !s.is_rebuilding());
+        let blends = world
+            .query::<&PoseBlendState>()
+            .iter(world)
+            .all(|s| !s.is_preparing());
+        deformers && blends
+    });
+}
+
+/// Waits until the plugin is idle, then runs `n` frames (for the solves to converge).
+pub fn settle(app: &mut App, n: usize) {
+    until_idle(app);
+    frames(app, n);
+}
+
+/// Runs `n` frames.
+pub fn frames(app: &mut App, n: usize) {
+    for _ in 0..n {
+        app.update();
+    }
+}
+
+/// Every event `E` triggered since [`record`] was called.
+#[derive(Resource)]
+pub struct Seen<E>(pub Vec<E>);
+
+/// Starts recording the events `E`.
+pub fn record<E: EntityEvent + Clone>(app: &mut App) {
+    app.insert_resource(Seen::<E>(Vec::new()));
+    app.add_observer(|event: On<E>, mut seen: ResMut<Seen<E>>| {
+        seen.0.push((*event).clone());
+    });
+}
+
+/// How many events `E` were seen.
+pub fn seen<E: Send + Sync + 'static>(app: &App) -> usize {
+    app.world().resource::<Seen<E>>().0.len()
+}
+
+pub fn bar_mesh() -> Mesh {
+    // a cylinder along y with rings, so that it can bend (its caps are seams: welded)
+    Cylinder::new(0.2, 2.0)
+        .mesh()
+        .resolution(12)
+        .segments(16)
+        .build()
+}
+
+pub fn mesh_positions(mesh: &Mesh) -> Vec<Vec3> {
+    match mesh.attribute(Mesh::ATTRIBUTE_POSITION).unwrap() {
+        VertexAttributeValues::Float32x3(p) => p.iter().map(|v| Vec3::from_array(*v)).collect(),
+        _ => unreachable!(),
+    }
+}
+
+/// The positions the entity shows (its `Mesh3d`).
+pub fn positions(app: &App, entity: Entity) -> Vec<Vec3> {
+    let handle = &app.world().get::<Mesh3d>(entity).unwrap().0;
+    mesh_positions(app.world().resource::<Assets<Mesh>>().get(handle).unwrap())
+}
+
+/// A hard sphere handle of radius 0.35 on `owner`'s vertices around `center` (mesh-local), placed
+/// at `placement`.
+pub fn spawn_handle(app: &mut App, owner: Entity, center: Vec3, placement: Vec3) -> Entity {
+    app.world_mut()
+        .spawn((
+            DeformHandle::sphere(center, 0.35),
+            Transform::from_translation(placement),
+            HandleOf(owner),
+        ))
+        .id()
+}
+
+/// A deformable bar (8 ARAP iterations a frame) with a handle at each end: (bar, bottom, top,
+/// the mesh asset).
+pub fn spawn_bar(app: &mut App) -> (Entity, Entity, Entity, Handle<Mesh>) {
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh.clone()),
+            Deformable::arap(ArapSettings {
+                iterations_per_frame: 8,
+                ..default()
+            }),
+        ))
+        .id();
+    let bottom = spawn_handle(app, e, Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, -1.0, 0.0));
+    let top = spawn_handle(app, e, Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 0.0));
+    (e, bottom, top, mesh)
+}
+
+/// The bar's rest positions and the bar twisted by `angle` about its axis (y), growing with
+/// height.
+pub fn bar_poses(mesh: &Mesh, angle: f32) -> (Vec<Vec3>, Vec<Vec3>) {
+    let rest = mesh_positions(mesh);
+    let twisted = rest
+        .iter()
+        .map(|p| Quat::from_rotation_y(angle * (p.y + 1.0) / 2.0) * *p)
+        .collect();
+    (rest, twisted)
+}
+
+/// Moves `entity`'s transform by `by`.
+pub fn nudge(app: &mut App, entity: Entity, by: Vec3) {
+    app.world_mut()
+        .get_mut::<Transform>(entity)
+        .unwrap()
+        .translation += by;
+}
+
+/// The ARAP settings of deformable `e`, to change.
+pub fn arap_settings(app: &mut App, e: Entity) -> Mut<'_, ArapSettings> {
+    app.world_mut()
+        .get_mut::<Deformable>(e)
+        .unwrap()
+        .map_unchanged(|d| match &mut d.method {
+            DeformMethod::Arap(s) => s,
+            DeformMethod::Poisson => panic!("not an ARAP deformable"),
+        })
+}
+
+/// Sets deformable `e`'s ARAP energy.
+pub fn set_energy(app: &mut App, e: Entity, energy: DeformEnergy) {
+    arap_settings(app, e).energy = energy;
+}

@@ -1,0 +1,202 @@
+use bevy::mesh::VertexAttributeValues;
+use bevy::prelude::*;
+use bevy_deform::prelude::*;
+
+use crate::common::*;
+
+#[test]
+fn moving_a_handle_moves_its_vertices_and_leaves_the_shared_asset_alone() {
+    let mut app = app();
+    let (e, _bottom, top, original) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    let rest = positions(&app, e);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation += Vec3::new(0.3, 0.0, 0.0);
+    settle(&mut app, 10);
+    let moved = positions(&app, e);
+    let top_vertices: Vec<usize> = (0..rest.len()).filter(|&i| rest[i].y > 0.9).collect();
+    let bottom_vertices: Vec<usize> = (0..rest.len()).filter(|&i| rest[i].y < -0.9).collect();
+    assert!(!top_vertices.is_empty());
+    for &i in &top_vertices {
+        assert!(
+            (moved[i] - rest[i] - Vec3::new(0.3, 0.0, 0.0)).length() < 1e-4,
+            "top vertex {i}"
+        );
+    }
+    for &i in &bottom_vertices {
+        assert!((moved[i] - rest[i]).length() < 1e-4, "bottom vertex {i}");
+    }
+    // the original asset is untouched
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let VertexAttributeValues::Float32x3(p) = meshes
+        .get(&original)
+        .unwrap()
+        .attribute(Mesh::ATTRIBUTE_POSITION)
+        .unwrap()
+    else {
+        unreachable!()
+    };
+    let VertexAttributeValues::Float32x3(built) = bar_mesh()
+        .attribute(Mesh::ATTRIBUTE_POSITION)
+        .unwrap()
+        .clone()
+    else {
+        unreachable!()
+    };
+    assert_eq!(p, &built);
+    let stats = app.world().get::<DeformStats>(e).unwrap();
+    assert!(stats.iterations > 0 && stats.energy.is_finite());
+}
+
+#[test]
+fn rotating_a_handle_rotates_its_region() {
+    let mut app = app();
+    let (e, _, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    let rest = positions(&app, e);
+    let q = Quat::from_rotation_y(0.8);
+    app.world_mut().get_mut::<Transform>(top).unwrap().rotation = q;
+    settle(&mut app, 10);
+    let moved = positions(&app, e);
+    let pivot = Vec3::new(0.0, 1.0, 0.0);
+    for i in (0..rest.len()).filter(|&i| rest[i].y > 0.9) {
+        let expected = pivot + q * (rest[i] - pivot);
+        assert!(
+            (moved[i] - expected).length() < 1e-4,
+            "vertex {i}: {} vs {}",
+            moved[i],
+            expected
+        );
+    }
+}
+
+#[test]
+fn removing_and_re_adding_handles() {
+    let mut app = app();
+    let (e, _bottom, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    let rest = positions(&app, e);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.4;
+    settle(&mut app, 10);
+    let bent = positions(&app, e);
+    assert_ne!(bent, rest);
+    // without the top handle the bar relaxes: nothing pulls it any more, and it does not move
+    app.world_mut().entity_mut(top).despawn();
+    settle(&mut app, 10);
+    let relaxed = positions(&app, e);
+    let max_top_x = |p: &[Vec3]| {
+        p.iter()
+            .zip(&rest)
+            .filter(|(_, r)| r.y > 0.9)
+            .map(|(v, _)| v.x)
+            .fold(f32::MIN, f32::max)
+    };
+    assert!(max_top_x(&relaxed) < max_top_x(&bent));
+    // a new handle at the top, moved the other way
+    let again = spawn_handle(
+        &mut app,
+        e,
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    );
+    settle(&mut app, 5);
+    app.world_mut()
+        .get_mut::<Transform>(again)
+        .unwrap()
+        .translation
+        .x -= 0.3;
+    settle(&mut app, 15);
+    let other_way = positions(&app, e);
+    assert!(
+        other_way
+            .iter()
+            .zip(&rest)
+            .filter(|(_, r)| r.y > 0.9)
+            .all(|(v, r)| v.x < r.x - 0.1)
+    );
+}
+
+#[test]
+fn a_handle_on_a_named_vertex_group_holds_those_vertices() {
+    use bevy::mesh::{MeshVertexAttribute, VertexFormat};
+    const TOP: MeshVertexAttribute =
+        MeshVertexAttribute::new("handle_top", 0x5eed_0001, VertexFormat::Float32);
+    let mut app = app();
+    let mut mesh = bar_mesh();
+    let VertexAttributeValues::Float32x3(p) = mesh.attribute(Mesh::ATTRIBUTE_POSITION).unwrap()
+    else {
+        unreachable!()
+    };
+    let group: Vec<f32> = p
+        .iter()
+        .map(|v| if v[1] > 0.9 { 1.0 } else { 0.0 })
+        .collect();
+    mesh.insert_attribute(TOP, group);
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(mesh), Deformable::default()))
+        .id();
+    spawn_handle(
+        &mut app,
+        e,
+        Vec3::new(0.0, -1.0, 0.0),
+        Vec3::new(0.0, -1.0, 0.0),
+    );
+    let top = app
+        .world_mut()
+        .spawn((
+            DeformHandle::attribute("handle_top"),
+            Transform::default(),
+            HandleOf(e),
+        ))
+        .id();
+    settle(&mut app, 10);
+    let rest = positions(&app, e);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation = Vec3::new(0.0, 0.0, 0.4);
+    settle(&mut app, 10);
+    let moved = positions(&app, e);
+    for i in 0..rest.len() {
+        if rest[i].y > 0.9 {
+            assert!(
+                (moved[i] - rest[i] - Vec3::new(0.0, 0.0, 0.4)).length() < 1e-4,
+                "{i}"
+            );
+        }
+    }
+}
+
+#[test]
+fn bounds_are_right_in_the_same_frame() {
+    use bevy::camera::primitives::Aabb;
+    use bevy::camera::visibility::VisibilityPlugin;
+    let mut app = app_with((VisibilityPlugin, DeformPlugins));
+    let (e, _, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.6;
+    // a single frame: the handle moves, the mesh is written, the Aabb follows
+    app.update();
+    let p = positions(&app, e);
+    let max_x = p.iter().map(|v| v.x).fold(f32::MIN, f32::max);
+    let aabb = app.world().get::<Aabb>(e).expect("an Aabb");
+    let aabb_max_x = aabb.center.x + aabb.half_extents.x;
+    assert!(max_x > 0.5, "the top moved ({max_x})");
+    assert!(
+        (aabb_max_x - max_x).abs() < 1e-4,
+        "aabb {aabb_max_x} vs mesh {max_x}"
+    );
+}

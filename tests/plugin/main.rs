@@ -1,0 +1,11 @@
+//! Headless integration tests of the plugins: an app with `MinimalPlugins`, assets, meshes and
+//! transforms, one file per concept.
+
+mod common;
+mod handles;
+mod lifecycle;
+mod pose_blend;
+mod rebuild;
+mod settings;
+mod sharing;
+mod soak;

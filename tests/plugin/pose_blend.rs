@@ -1,0 +1,242 @@
+use bevy::mesh::VertexAttributeValues;
+use bevy::prelude::*;
+use bevy_deform::prelude::*;
+
+use crate::common::*;
+
+#[test]
+fn a_pose_blend_selecting_a_pose_shows_it_and_bad_poses_fail() {
+    let mut app = app();
+    let mesh = bar_mesh();
+    let VertexAttributeValues::Float32x3(p) = mesh.attribute(Mesh::ATTRIBUTE_POSITION).unwrap()
+    else {
+        unreachable!()
+    };
+    let rest: Vec<Vec3> = p.iter().map(|v| Vec3::from_array(*v)).collect();
+    // a quarter-turn twist about the bar's axis, growing with height
+    let twisted: Vec<Vec3> = rest
+        .iter()
+        .map(|p| Quat::from_rotation_y(0.8 * (p.y + 1.0)) * *p)
+        .collect();
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest.clone(), twisted.clone()],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh.clone()),
+            PoseBlend::new(set.clone(), vec![0.0, 1.0]),
+        ))
+        .id();
+    settle(&mut app, 10);
+    assert!(app.world().get::<PoseBlendState>(e).unwrap().is_ready());
+    let shown = positions(&app, e);
+    for (i, (a, b)) in shown.iter().zip(&twisted).enumerate() {
+        assert!(a.distance(*b) < 1e-3, "vertex {i}: {a} vs {b}");
+    }
+    // a wrong weight count keeps the previous blend
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.5];
+    settle(&mut app, 2);
+    assert_eq!(positions(&app, e), shown);
+
+    // a pose that does not fit the mesh: PoseBlendFailed, the mesh left alone
+    #[derive(Resource, Default)]
+    struct Failed(usize);
+    app.init_resource::<Failed>();
+    app.add_observer(|_: On<PoseBlendFailed>, mut f: ResMut<Failed>| f.0 += 1);
+    let bad = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest.clone(), rest[..10].to_vec()],
+        });
+    let other = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend::new(bad, vec![0.0, 1.0]).with_method(BlendMethod::Linear),
+        ))
+        .id();
+    settle(&mut app, 10);
+    assert_eq!(app.world().resource::<Failed>().0, 1);
+    assert_eq!(positions(&app, other), rest);
+}
+
+#[test]
+fn a_dihedral_pose_blend_goes_through_a_full_turn() {
+    let mut app = app();
+    let mesh = bar_mesh();
+    let (rest, full_turn) = bar_poses(&mesh, std::f32::consts::TAU);
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest.clone(), full_turn.clone()],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend::new(set, vec![0.0, 1.0]).with_method(BlendMethod::Dihedral),
+        ))
+        .id();
+    settle(&mut app, 10);
+    let state = app.world().get::<PoseBlendState>(e).unwrap();
+    assert!(state.is_ready());
+    assert!(state.dihedral_report().is_some_and(|r| r.converged));
+    for (i, (a, b)) in positions(&app, e).iter().zip(&full_turn).enumerate() {
+        assert!(a.distance(*b) < 1e-3, "vertex {i}: {a} vs {b}");
+    }
+    // half-way, the middle ring (turned by half a turn in the pose) keeps its size; linear
+    // blending collapses it onto the axis
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, 0.5];
+    settle(&mut app, 30);
+    let shown = positions(&app, e);
+    let top: Vec<usize> = (0..rest.len())
+        .filter(|&i| rest[i].y.abs() < 1e-3)
+        .collect();
+    let width = |p: &[Vec3]| {
+        let c = top.iter().map(|&i| p[i]).sum::<Vec3>() / top.len() as f32;
+        top.iter().map(|&i| p[i].distance(c)).fold(0.0, f32::max)
+    };
+    let (rest_width, mid_width) = (width(&rest), width(&shown));
+
+    assert!(
+        (mid_width / rest_width - 1.0).abs() < 0.05,
+        "middle ring {mid_width} against {rest_width} at rest"
+    );
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().method = BlendMethod::Linear;
+    settle(&mut app, 2);
+    let linear_width = width(&positions(&app, e));
+    assert!(linear_width < 0.1 * rest_width, "linear: {linear_width}");
+}
+
+#[test]
+fn a_pose_blend_of_the_meshs_own_morph_targets_follows_its_morph_weights_and_bakes() {
+    use bevy::mesh::morph::{MorphAttributes, MorphWeights};
+    let mut app = app();
+    let mesh = bar_mesh();
+    let (rest, twisted) = bar_poses(&mesh, 1.6);
+    let targets: Vec<MorphAttributes> = rest
+        .iter()
+        .zip(&twisted)
+        .map(|(r, t)| MorphAttributes {
+            position: *t - *r,
+            ..Default::default()
+        })
+        .collect();
+    let handle = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(mesh.clone().with_morph_targets(targets));
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(handle.clone()),
+            MorphWeights::new(vec![1.0], None).unwrap(),
+            PoseBlend::from_morph_targets(),
+        ))
+        .id();
+    settle(&mut app, 10);
+    assert_eq!(app.world().get::<PoseBlend>(e).unwrap().weights, vec![1.0]);
+    for (i, (a, b)) in positions(&app, e).iter().zip(&twisted).enumerate() {
+        assert!(a.distance(*b) < 1e-3, "vertex {i}: {a} vs {b}");
+    }
+    // the entity's copy has no morph targets (the GPU must not add them again); the asset
+    // keeps its own
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let copy = app.world().get::<Mesh3d>(e).unwrap().0.clone();
+    assert_ne!(copy, handle);
+    assert!(!meshes.get(&copy).unwrap().has_morph_targets());
+    assert!(meshes.get(&handle).unwrap().has_morph_targets());
+    // the weights follow MorphWeights
+    app.world_mut()
+        .get_mut::<MorphWeights>(e)
+        .unwrap()
+        .weights_mut()[0] = 0.0;
+    settle(&mut app, 2);
+    for (i, (a, b)) in positions(&app, e).iter().zip(&rest).enumerate() {
+        assert!(a.distance(*b) < 1e-3, "vertex {i}: {a} vs {b}");
+    }
+
+    // baking: one morph target per sample, played back as position deltas from the rest
+    let world = app.world();
+    let state = world.get::<PoseBlendState>(e).unwrap();
+    let copy = world.resource::<Assets<Mesh>>().get(&copy).unwrap();
+    let baked = state
+        .bake(copy, BlendMethod::Poisson, &[vec![1.0], vec![0.5]])
+        .unwrap();
+    let deltas = baked.morph_targets().unwrap();
+    assert_eq!(deltas.len(), 2 * rest.len());
+    assert_eq!(baked.morph_target_names().unwrap().len(), 2);
+    let VertexAttributeValues::Float32x3(base) = baked.attribute(Mesh::ATTRIBUTE_POSITION).unwrap()
+    else {
+        unreachable!()
+    };
+    for (v, (b, t)) in base.iter().zip(&twisted).enumerate() {
+        let shown = Vec3::from_array(*b) + deltas[v].position;
+        assert!(shown.distance(*t) < 1e-3, "vertex {v}: {shown} vs {t}");
+    }
+    assert!(matches!(
+        state.bake(copy, BlendMethod::Poisson, &[vec![0.5, 0.5]]),
+        Err(bevy_deform::pose_blend::PoseBlendError::WeightCount {
+            expected: 1,
+            found: 2
+        })
+    ));
+
+    // a mesh without morph targets fails with an event and is left alone
+    #[derive(Resource, Default)]
+    struct Failed(Vec<String>);
+    app.init_resource::<Failed>();
+    app.add_observer(|f: On<PoseBlendFailed>, mut r: ResMut<Failed>| r.0.push(f.error.to_string()));
+    let plain = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let other = app
+        .world_mut()
+        .spawn((Mesh3d(plain.clone()), PoseBlend::from_morph_targets()))
+        .id();
+    settle(&mut app, 5);
+    assert_eq!(
+        app.world().resource::<Failed>().0,
+        vec!["the mesh has no morph targets".to_string()]
+    );
+    assert_eq!(app.world().get::<Mesh3d>(other).unwrap().0, plain);
+}
+
+#[test]
+fn refused_pose_weights_fail_once_and_the_last_blend_stays() {
+    // NaN weights re-blended and warned every frame, with no event
+    let mut app = app();
+    #[derive(Resource, Default)]
+    struct Failed(usize);
+    app.init_resource::<Failed>();
+    app.add_observer(|_: On<PoseBlendFailed>, mut f: ResMut<Failed>| f.0 += 1);
+    let mesh = bar_mesh();
+    let (rest, twisted) = bar_poses(&mesh, 1.0);
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest, twisted],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(mesh), PoseBlend::new(set, vec![0.0, 0.5])))
+        .id();
+    settle(&mut app, 10);
+    assert!(app.world().get::<PoseBlendState>(e).unwrap().is_ready());
+    let shown = positions(&app, e);
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, f32::NAN];
+    settle(&mut app, 20);
+    assert_eq!(app.world().resource::<Failed>().0, 1, "refused once");
+    assert_eq!(positions(&app, e), shown, "the last good blend stays");
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, 1.0];
+    settle(&mut app, 2);
+    assert_ne!(positions(&app, e), shown, "good weights blend again");
+}

@@ -1,0 +1,103 @@
+use bevy::prelude::*;
+use bevy_deform::plugin::DeformCache;
+use bevy_deform::prelude::*;
+
+use crate::common::*;
+
+#[test]
+fn two_entities_sharing_a_mesh_deform_independently() {
+    let mut app = app();
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let a = app
+        .world_mut()
+        .spawn((Mesh3d(mesh.clone()), Deformable::default()))
+        .id();
+    let b = app
+        .world_mut()
+        .spawn((Mesh3d(mesh.clone()), Deformable::default()))
+        .id();
+    let top = spawn_handle(
+        &mut app,
+        a,
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    );
+    spawn_handle(
+        &mut app,
+        a,
+        Vec3::new(0.0, -1.0, 0.0),
+        Vec3::new(0.0, -1.0, 0.0),
+    );
+    settle(&mut app, 10);
+    let rest = positions(&app, b);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.5;
+    settle(&mut app, 10);
+    assert_ne!(positions(&app, a), rest);
+    assert_eq!(positions(&app, b), rest);
+}
+
+#[test]
+fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
+    let mut app = app();
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let mut tops = Vec::new();
+    let mut deformables = Vec::new();
+    for k in 0..4 {
+        let e = app
+            .world_mut()
+            .spawn((
+                Mesh3d(mesh.clone()),
+                Deformable::default(),
+                Transform::from_xyz(k as f32, 0.0, 0.0),
+            ))
+            .id();
+        spawn_handle(
+            &mut app,
+            e,
+            Vec3::new(0.0, -1.0, 0.0),
+            Vec3::new(k as f32, -1.0, 0.0),
+        );
+        tops.push(spawn_handle(
+            &mut app,
+            e,
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(k as f32, 1.0, 0.0),
+        ));
+        deformables.push(e);
+    }
+    settle(&mut app, 20);
+    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    let factor = app
+        .world()
+        .get::<DeformerState>(deformables[0])
+        .unwrap()
+        .shared_factor_bytes();
+    assert!(factor > 0);
+    for &e in &deformables {
+        let state = app.world().get::<DeformerState>(e).unwrap();
+        assert_eq!(state.shared_factor_bytes(), factor);
+        assert!(state.instance_bytes() > 0);
+    }
+    // each instance still deforms on its own
+    let rest: Vec<Vec<Vec3>> = deformables.iter().map(|&e| positions(&app, e)).collect();
+    app.world_mut()
+        .get_mut::<Transform>(tops[2])
+        .unwrap()
+        .translation
+        .x += 0.3;
+    settle(&mut app, 5);
+    for (k, &e) in deformables.iter().enumerate() {
+        let moved = positions(&app, e) != rest[k];
+        assert_eq!(moved, k == 2, "instance {k}");
+    }
+}
