@@ -6,7 +6,7 @@ use bevy::math::Affine3A;
 use bevy::prelude::*;
 use deform_core::arap::{
     Acceleration, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, ArapWorkspace,
-    Handle as CoreHandle, HandleTargets,
+    Handle as CoreHandle, HandleTargets, StopReason,
 };
 use deform_core::glam::DMat3;
 use deform_core::linalg::Parallelism;
@@ -24,6 +24,13 @@ pub(super) enum Engine {
         targets: HandleTargets,
         workspace: Box<ArapWorkspace>,
         params: ArapParams,
+        /// Each handle's transform relative to its rest placement, as last set.
+        transforms: Vec<Affine3A>,
+        /// Whether the last solve converged and no handle moved since: the shape is final and
+        /// the next frames need no solve (and no write-back) until a handle moves.
+        settled: bool,
+        /// The energy of the last solve.
+        energy: f64,
     },
     Poisson {
         deformer: Arc<BoundaryDeformer>,
@@ -49,6 +56,9 @@ impl Engine {
             SharedSolver::Arap(solver) => Engine::Arap {
                 targets: solver.targets(),
                 workspace: Box::new(solver.workspace(&params)),
+                transforms: vec![Affine3A::IDENTITY; solver.handles().len()],
+                settled: false,
+                energy: 0.0,
                 solver,
                 params,
             },
@@ -95,8 +105,19 @@ impl Engine {
             return;
         }
         match self {
-            Engine::Arap { targets, .. } => {
-                let _ = targets.set_transform(h, delta);
+            Engine::Arap {
+                targets,
+                transforms,
+                settled,
+                ..
+            } => {
+                if let Some(slot) = transforms.get_mut(h)
+                    && *slot != *delta
+                    && targets.set_transform(h, delta).is_ok()
+                {
+                    *slot = *delta;
+                    *settled = false;
+                }
             }
             Engine::Poisson {
                 transforms,
@@ -127,9 +148,20 @@ impl Engine {
                 targets,
                 workspace,
                 params,
+                settled,
+                energy,
+                ..
             } => {
+                if *settled {
+                    return Ok(FrameSolve {
+                        energy: *energy,
+                        iterations: 0,
+                    });
+                }
                 let report = solver.solve(targets, positions, workspace, params)?;
                 finite(positions)?;
+                *settled = matches!(report.stop, StopReason::Converged | StopReason::AtMinimum);
+                *energy = report.energy;
                 Ok(FrameSolve {
                     energy: report.energy,
                     iterations: report.iterations,
@@ -159,11 +191,11 @@ impl Engine {
         }
     }
 
-    /// Solves again next frame even if no handle moves (the shape was reset to rest); ARAP
-    /// iterates every frame anyway.
+    /// Solves again next frame even if no handle moves (the shape was reset to rest).
     pub(super) fn invalidate(&mut self) {
-        if let Engine::Poisson { changed, .. } = self {
-            *changed = true;
+        match self {
+            Engine::Arap { settled, .. } => *settled = false,
+            Engine::Poisson { changed, .. } => *changed = true,
         }
     }
 

@@ -47,8 +47,12 @@ fn moving_a_handle_moves_its_vertices_and_leaves_the_shared_asset_alone() {
         unreachable!()
     };
     assert_eq!(p, &built);
+    // once converged, with no handle moving, the solve stops (and the mesh is not rewritten)
     let stats = app.world().get::<DeformStats>(e).unwrap();
-    assert!(stats.iterations > 0 && stats.energy.is_finite());
+    assert!(
+        stats.iterations == 0 && stats.energy.is_finite(),
+        "{stats:?}"
+    );
 }
 
 #[test]
@@ -199,4 +203,41 @@ fn bounds_are_right_in_the_same_frame() {
         (aabb_max_x - max_x).abs() < 1e-4,
         "aabb {aabb_max_x} vs mesh {max_x}"
     );
+}
+
+#[test]
+fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
+    #[derive(Resource, Default)]
+    struct Modified(Vec<AssetId<Mesh>>);
+    let mut app = app();
+    app.init_resource::<Modified>().add_systems(
+        Last,
+        |mut events: MessageReader<AssetEvent<Mesh>>, mut seen: ResMut<Modified>| {
+            for event in events.read() {
+                if let AssetEvent::Modified { id } = event {
+                    seen.0.push(*id);
+                }
+            }
+        },
+    );
+    let (e, _bottom, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 2);
+    nudge(&mut app, top, Vec3::X * 0.3);
+    until(&mut app, "convergence", |w| {
+        w.get::<DeformStats>(e).unwrap().iterations == 0
+    });
+    let copy = app.world().get::<Mesh3d>(e).unwrap().0.id();
+    app.world_mut().resource_mut::<Modified>().0.clear();
+    frames(&mut app, 20);
+    assert!(
+        !app.world().resource::<Modified>().0.contains(&copy),
+        "the mesh was rewritten with nothing moving"
+    );
+    assert_eq!(app.world().get::<DeformStats>(e).unwrap().iterations, 0);
+    // a handle that moves again is followed at once
+    nudge(&mut app, top, Vec3::X * 0.1);
+    app.update();
+    assert!(app.world().get::<DeformStats>(e).unwrap().iterations > 0);
+    frames(&mut app, 1);
+    assert!(app.world().resource::<Modified>().0.contains(&copy));
 }

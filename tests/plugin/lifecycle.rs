@@ -260,8 +260,11 @@ fn managed_state_comes_and_goes_with_its_component_and_handles_with_their_mesh()
     app.update();
     assert!(app.world().get_entity(bottom).is_err());
     assert!(app.world().get_entity(top).is_err());
-    let cache = app.world().resource::<DeformCache>();
-    assert!(cache.is_empty(), "{cache:?}");
+    // the cache forgets them once the last user is gone (a computation that was still running on
+    // the async pool when its entity went lets go of them when it ends)
+    until(&mut app, "an empty cache", |w| {
+        w.resource::<DeformCache>().is_empty()
+    });
 }
 
 #[test]
