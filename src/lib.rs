@@ -37,6 +37,8 @@ pub mod components;
 pub mod convert;
 pub mod plugin;
 pub mod pose_blend;
+pub mod pose_driver;
+pub mod skinning;
 #[cfg(feature = "transfer_asset")]
 pub mod transfer_asset;
 
@@ -57,6 +59,7 @@ pub mod prelude {
         BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendPlugin, PoseBlendReady,
         PoseBlendState, PoseSet, PoseSource,
     };
+    pub use crate::pose_driver::{PoseDriver, PoseTarget};
     #[cfg(feature = "transfer_asset")]
     pub use crate::transfer_asset::TransferAssetPlugin;
 }

@@ -39,13 +39,18 @@ impl Plugin for PoseBlendPlugin {
         app.register_type::<PoseBlend>()
             .register_type::<PoseSource>()
             .register_type::<BlendMethod>()
+            .register_type::<crate::pose_driver::PoseDriver>()
             .add_systems(
                 schedule,
                 (
                     prepare_blends
                         .in_set(DeformSystems::Prepare)
                         .after(prepare_deformers),
-                    (follow_morph_weights, apply_blends)
+                    (
+                        crate::pose_driver::drive_poses,
+                        follow_morph_weights,
+                        apply_blends,
+                    )
                         .chain()
                         .in_set(DeformSystems::Writeback)
                         .after(report_solve_failures),
@@ -754,5 +759,6 @@ fn apply_blends(
                 *dst = ready.normals[w as usize].to_array();
             }
         }
+        crate::skinning::refresh_skinned_bounds(&mut mesh);
     }
 }

@@ -24,8 +24,6 @@ pub(super) enum Engine {
         targets: HandleTargets,
         workspace: Box<ArapWorkspace>,
         params: ArapParams,
-        /// Each handle's transform relative to its rest placement, as last set.
-        transforms: Vec<Affine3A>,
         /// Whether the last solve converged and no handle moved since: the shape is final and
         /// the next frames need no solve (and no write-back) until a handle moves.
         settled: bool,
@@ -56,7 +54,6 @@ impl Engine {
             SharedSolver::Arap(solver) => Engine::Arap {
                 targets: solver.targets(),
                 workspace: Box::new(solver.workspace(&params)),
-                transforms: vec![Affine3A::IDENTITY; solver.handles().len()],
                 settled: false,
                 energy: 0.0,
                 solver,
@@ -106,16 +103,9 @@ impl Engine {
         }
         match self {
             Engine::Arap {
-                targets,
-                transforms,
-                settled,
-                ..
+                targets, settled, ..
             } => {
-                if let Some(slot) = transforms.get_mut(h)
-                    && *slot != *delta
-                    && targets.set_transform(h, delta).is_ok()
-                {
-                    *slot = *delta;
+                if targets.set_transform(h, delta).is_ok() {
                     *settled = false;
                 }
             }
@@ -237,6 +227,16 @@ impl Engine {
 /// The core's per-frame parameters for one deformable's settings: iteration counts above the
 /// core's maximum are clamped to it, and a budget that is not a finite, non-negative number of
 /// milliseconds (or too long for a `Duration`, such as `Some(f32::MAX)`) is no budget at all.
+/// Whether two handle transforms are the same placement, up to the rounding of the transform
+/// chain that computes them (a handle under a joint of a skeleton in motion comes out a few ulps
+/// different every frame while it holds still relative to the joint).
+pub(super) fn same_placement(a: &Affine3A, b: &Affine3A) -> bool {
+    const EPSILON: f32 = 1e-6;
+    let scale = 1.0 + a.translation.abs().max_element();
+    a.matrix3.abs_diff_eq(b.matrix3, EPSILON)
+        && a.translation.abs_diff_eq(b.translation, EPSILON * scale)
+}
+
 /// `Ok` when every position is finite.
 fn finite(positions: &[Vec3]) -> Result<(), DeformError> {
     match positions.iter().position(|p| !p.is_finite()) {

@@ -277,9 +277,9 @@ pub(super) struct ActiveSolver {
     pub(super) engine: Engine,
     /// The cache key of the shared solver.
     pub(super) key: SolverKey,
-    /// Handle entities in solver handle order, with their rest placement relative to the
-    /// deformable.
-    pub(super) handles: Vec<(Entity, Affine3A)>,
+    /// Handle entities in solver handle order, with their rest placement in bind space and the
+    /// transform relative to it last given to the engine.
+    pub(super) handles: Vec<(Entity, Affine3A, Affine3A)>,
 }
 
 pub(super) struct Ready {

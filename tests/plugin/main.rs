@@ -8,4 +8,5 @@ mod pose_blend;
 mod rebuild;
 mod settings;
 mod sharing;
+mod skinned;
 mod soak;

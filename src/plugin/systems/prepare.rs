@@ -12,6 +12,7 @@
 use std::collections::HashSet;
 
 use bevy::math::Affine3A;
+use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
 use bevy::tasks::AsyncComputeTaskPool;
@@ -25,6 +26,7 @@ use crate::plugin::cache::{DeformCache, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{ActiveSolver, Build, DeformerState, LayoutEntry, Phase, Ready, Source};
+use crate::skinning::BindSpace;
 
 /// What [`prepare_deformers`] reads and writes per deformable.
 type DeformableItem<'a> = (
@@ -34,10 +36,19 @@ type DeformableItem<'a> = (
     &'a mut DeformerState,
     &'a mut DeformStats,
     Option<Ref<'a, DeformHandles>>,
+    (&'a GlobalTransform, Option<&'a SkinnedMesh>),
 );
 
 /// The handles, with change detection on their regions.
-type HandleQuery<'w, 's> = Query<'w, 's, (Ref<'static, DeformHandle>, &'static GlobalTransform)>;
+type HandleQuery<'w, 's> = Query<
+    'w,
+    's,
+    (
+        Ref<'static, DeformHandle>,
+        &'static GlobalTransform,
+        Option<&'static ChildOf>,
+    ),
+>;
 
 /// Starts, collects and restarts the precomputations of every deformable.
 #[allow(clippy::too_many_arguments)]
@@ -51,9 +62,12 @@ pub(crate) fn prepare_deformers(
     mut deformables: Query<DeformableItem>,
     handles: HandleQuery,
     globals: Query<&GlobalTransform>,
+    bindposes: Res<Assets<SkinnedMeshInverseBindposes>>,
 ) {
     note_edits(&mut mesh_events, &mut cache, &mut edited);
-    for (entity, deformable, mut mesh3d, mut state, mut stats, handle_list) in &mut deformables {
+    for (entity, deformable, mut mesh3d, mut state, mut stats, handle_list, (global, skin)) in
+        &mut deformables
+    {
         // a change the user made since the last frame (a failed deformable starts over on one)
         let changed = deformable.is_changed()
             || mesh3d.is_changed()
@@ -107,7 +121,8 @@ pub(crate) fn prepare_deformers(
                     &mut meshes,
                     &mut cache,
                 );
-                track_layout(entity, ready, handle_list.as_ref(), &handles, &globals);
+                let space = BindSpace::new(global, skin, &bindposes);
+                track_layout(ready, handle_list.as_ref(), &handles, &space, &globals);
                 collect_solver(&mut commands, entity, ready, &mut cache);
                 start_solver(entity, ready, &deformable, &settings, &mut cache);
             }
@@ -250,10 +265,10 @@ fn collect_rebuild(
 /// 4. The handle layout, in a stable order, read again only when the handle list or a handle's
 ///    region changed; a handle's rest placement is where it is when first seen.
 fn track_layout(
-    entity: Entity,
     ready: &mut Ready,
     handle_list: Option<&Ref<DeformHandles>>,
     handles: &HandleQuery,
+    space: &BindSpace,
     globals: &Query<&GlobalTransform>,
 ) {
     let entities = handle_list.map_or(&[][..], |h| h.entities());
@@ -263,7 +278,7 @@ fn track_layout(
         || (handle_list.is_none() && !ready.layout.is_empty())
         || entities
             .iter()
-            .any(|&e| handles.get(e).is_ok_and(|(h, _)| h.is_changed()));
+            .any(|&e| handles.get(e).is_ok_and(|(h, ..)| h.is_changed()));
     if !stale {
         return;
     }
@@ -271,7 +286,7 @@ fn track_layout(
     let mut layout: Vec<LayoutEntry> = entities
         .iter()
         .filter_map(|&e| {
-            let (h, _) = handles.get(e).ok()?;
+            let (h, ..) = handles.get(e).ok()?;
             Some(LayoutEntry {
                 entity: e,
                 handle: (*h).clone(),
@@ -283,25 +298,22 @@ fn track_layout(
         ready.layout = layout;
         ready.dirty = true;
     }
-    if let Ok(deformable_global) = globals.get(entity) {
-        let to_local = deformable_global.affine().inverse();
-        for entry in &ready.layout {
-            ready
-                .rest_placements
-                .entry(entry.entity)
-                .or_insert_with(|| {
-                    to_local
-                        * handles
-                            .get(entry.entity)
-                            .map(|(_, g)| g.affine())
-                            .unwrap_or_default()
-                });
-        }
-        let layout = &ready.layout;
+    for entry in &ready.layout {
         ready
             .rest_placements
-            .retain(|e, _| layout.iter().any(|l| l.entity == *e));
+            .entry(entry.entity)
+            .or_insert_with(|| {
+                handles
+                    .get(entry.entity)
+                    .map_or(Affine3A::IDENTITY, |(_, g, parent)| {
+                        space.placement(g, parent, globals)
+                    })
+            });
     }
+    let layout = &ready.layout;
+    ready
+        .rest_placements
+        .retain(|e, _| layout.iter().any(|l| l.entity == *e));
 }
 
 /// 5. A finished refactorization becomes the active solver (warm-started from the old one); a
@@ -361,13 +373,12 @@ fn start_solver(
         ready.active = None;
         return;
     }
-    let placements: Vec<(Entity, Affine3A)> = resolved
+    // the last transforms start unset (NAN), so that the first frame sets every handle's
+    let placements: Vec<(Entity, Affine3A, Affine3A)> = resolved
         .iter()
         .map(|(e, _)| {
-            (
-                *e,
-                ready.rest_placements.get(e).copied().unwrap_or_default(),
-            )
+            let rest = ready.rest_placements.get(e).copied().unwrap_or_default();
+            (*e, rest, Affine3A::NAN)
         })
         .collect();
     let core_handles: Vec<CoreHandle> = resolved.into_iter().map(|(_, h)| h).collect();

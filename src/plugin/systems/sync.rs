@@ -1,20 +1,30 @@
 //! [`DeformSystems::SyncHandles`](crate::plugin::DeformSystems::SyncHandles): each handle's
 //! transform relative to its rest placement, read into its deformable's targets.
 
+use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 
 use crate::components::{DeformHandle, Deformable};
 use crate::plugin::DeformSettings;
-use crate::plugin::engine::params_of;
+use crate::plugin::engine::{params_of, same_placement};
 use crate::plugin::state::{DeformerState, Phase};
+use crate::skinning::BindSpace;
 
-/// Reads every handle's transform into its deformable's targets.
+/// Reads every handle's transform into its deformable's targets, in bind space (see
+/// [`crate::skinning`]).
 pub(crate) fn sync_handles(
-    mut deformables: Query<(&GlobalTransform, &mut DeformerState, &Deformable)>,
-    handles: Query<&GlobalTransform, With<DeformHandle>>,
+    mut deformables: Query<(
+        &GlobalTransform,
+        &mut DeformerState,
+        &Deformable,
+        Option<&SkinnedMesh>,
+    )>,
+    handles: Query<(&GlobalTransform, Option<&ChildOf>), With<DeformHandle>>,
+    globals: Query<&GlobalTransform>,
+    bindposes: Res<Assets<SkinnedMeshInverseBindposes>>,
     settings: Res<DeformSettings>,
 ) {
-    for (global, mut state, deformable) in &mut deformables {
+    for (global, mut state, deformable, skin) in &mut deformables {
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
@@ -25,14 +35,17 @@ pub(crate) fn sync_handles(
         // that the two do not fight over the cores (measured: frames 2.2x the median otherwise)
         let parallel = settings.parallel_local_step && ready.pending.is_none();
         active.engine.set_params(params_of(deformable, parallel));
-        let to_local = global.affine().inverse();
-        for (h, (entity, rest)) in active.handles.iter().enumerate() {
-            let Ok(g) = handles.get(*entity) else {
+        let space = BindSpace::new(global, skin, &bindposes);
+        for (h, (entity, rest, last)) in active.handles.iter_mut().enumerate() {
+            let Ok((g, parent)) = handles.get(*entity) else {
                 continue;
             };
-            active
-                .engine
-                .set_transform(h, &(to_local * g.affine() * rest.inverse()));
+            let delta = space.placement(g, parent, &globals) * rest.inverse();
+            // a handle that holds still is not set again (so a converged shape stays settled)
+            if !same_placement(last, &delta) {
+                *last = delta;
+                active.engine.set_transform(h, &delta);
+            }
         }
     }
 }

@@ -6,6 +6,7 @@ use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 
 use crate::plugin::state::{DeformerState, Phase};
+use crate::skinning::refresh_skinned_bounds;
 
 /// Writes every changed deformable's shape into its mesh.
 pub(crate) fn write_back(
@@ -56,5 +57,6 @@ pub(crate) fn write_back(
                 *dst = xyz.extend(t.w).to_array();
             }
         }
+        refresh_skinned_bounds(&mut mesh);
     }
 }

@@ -1,0 +1,155 @@
+//! Skinned meshes: deformation in bind space under Bevy's GPU skinning.
+//!
+//! A [`Deformable`](crate::components::Deformable) or a [`PoseBlend`](crate::pose_blend::PoseBlend)
+//! on an entity with a [`SkinnedMesh`] works in the mesh's bind space: its copy of the mesh keeps
+//! `ATTRIBUTE_JOINT_INDEX` and `ATTRIBUTE_JOINT_WEIGHT`, so Bevy's skinning and the animation play
+//! on top of the deformed shape, and its `SkinnedMeshBounds` are recomputed from the deformed
+//! positions whenever they are written, so culling stays right.
+//!
+//! A [`DeformHandle`](crate::components::DeformHandle) whose parent (`ChildOf`) is one of the
+//! skin's joints follows that joint: its placement in bind space is
+//!
+//! ```text
+//! placement = (G_j · B_j⁻¹)⁻¹ · H
+//! ```
+//!
+//! where `G_j` is the joint's global transform, `B_j⁻¹` its inverse bind pose (so `G_j · B_j⁻¹`
+//! is the joint's skinning matrix) and `H` the handle's global transform. A handle glued to the
+//! head in the animated pose therefore moves the head region in bind space, and while the
+//! animation plays with no handle moving relative to its joint the bind-space targets do not
+//! change: once converged there is no solve and no write-back, and the GPU does all the work.
+//! Handles not under a joint keep their meaning: mesh-local, relative to the entity's transform.
+
+use bevy::math::{Affine3A, Mat4};
+use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
+use bevy::mesh::{Mesh, VertexAttributeValues};
+use bevy::prelude::*;
+use thiserror::Error;
+
+/// Why a mesh cannot be skinned on the CPU.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum SkinningError {
+    /// The mesh lacks positions, joint indices or joint weights in Bevy's formats.
+    #[error("the mesh has no {0} attribute in Bevy's format")]
+    MissingAttribute(&'static str),
+    /// A vertex names a joint the skin does not have.
+    #[error("vertex {vertex} names joint {joint}, but the skin has {joints} joints")]
+    JointOutOfRange {
+        /// The vertex.
+        vertex: usize,
+        /// Its joint index.
+        joint: u16,
+        /// How many joint matrices were given.
+        joints: usize,
+    },
+}
+
+/// The skinning matrix of each joint of `skin` (its global transform times its inverse bind
+/// pose, as Bevy's GPU skinning uses), into `out`; `false` when the inverse bind poses are not
+/// loaded or a joint has no global transform.
+pub fn joint_matrices(
+    skin: &SkinnedMesh,
+    bindposes: &Assets<SkinnedMeshInverseBindposes>,
+    globals: &Query<&GlobalTransform>,
+    out: &mut Vec<Affine3A>,
+) -> bool {
+    out.clear();
+    let Some(inverse) = bindposes.get(&skin.inverse_bindposes) else {
+        return false;
+    };
+    for (&joint, ib) in skin.joints.iter().zip(inverse.iter()) {
+        let Ok(global) = globals.get(joint) else {
+            return false;
+        };
+        out.push(global.affine() * Affine3A::from_mat4(*ib));
+    }
+    out.len() == skin.joints.len()
+}
+
+/// Skins `positions` (in the vertex order of `mesh`, bind space) with `mesh`'s joint indices and
+/// weights and the joints' skinning matrices, into `out` (world space), as Bevy's GPU skinning
+/// does (linear blend skinning).
+pub fn skin_positions(
+    mesh: &Mesh,
+    positions: &[Vec3],
+    matrices: &[Affine3A],
+    out: &mut Vec<Vec3>,
+) -> Result<(), SkinningError> {
+    let Some(VertexAttributeValues::Uint16x4(joints)) = mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX)
+    else {
+        return Err(SkinningError::MissingAttribute("joint index"));
+    };
+    let Some(VertexAttributeValues::Float32x4(weights)) =
+        mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT)
+    else {
+        return Err(SkinningError::MissingAttribute("joint weight"));
+    };
+    out.clear();
+    for (vertex, ((p, j), w)) in positions.iter().zip(joints).zip(weights).enumerate() {
+        let mut skinned = Vec3::ZERO;
+        for k in 0..4 {
+            if w[k] == 0.0 {
+                continue;
+            }
+            let m = matrices
+                .get(j[k] as usize)
+                .ok_or(SkinningError::JointOutOfRange {
+                    vertex,
+                    joint: j[k],
+                    joints: matrices.len(),
+                })?;
+            skinned += w[k] * m.transform_point3(*p);
+        }
+        out.push(skinned);
+    }
+    Ok(())
+}
+
+/// Recomputes the `SkinnedMeshBounds` of a skinned mesh from its positions (when it has them).
+pub(crate) fn refresh_skinned_bounds(mesh: &mut Mesh) {
+    if mesh.skinned_mesh_bounds().is_some() && mesh.generate_skinned_mesh_bounds().is_err() {
+        mesh.set_skinned_mesh_bounds(None);
+    }
+}
+
+/// The bind space of one deformable: where its handles are, as the solver sees them.
+pub(crate) struct BindSpace<'a> {
+    /// The inverse of the deformable's global transform (for handles not under a joint).
+    to_local: Affine3A,
+    /// The skin's joints and inverse bind poses.
+    skin: Option<(&'a [Entity], &'a [Mat4])>,
+}
+
+impl<'a> BindSpace<'a> {
+    pub(crate) fn new(
+        deformable: &GlobalTransform,
+        skin: Option<&'a SkinnedMesh>,
+        bindposes: &'a Assets<SkinnedMeshInverseBindposes>,
+    ) -> Self {
+        Self {
+            to_local: deformable.affine().inverse(),
+            skin: skin.and_then(|s| {
+                let inverse = bindposes.get(&s.inverse_bindposes)?;
+                Some((s.joints.as_slice(), &**inverse))
+            }),
+        }
+    }
+
+    /// A handle's placement in bind space: through its parent joint's skinning matrix when its
+    /// parent is a joint of the skin, else relative to the deformable.
+    pub(crate) fn placement(
+        &self,
+        handle: &GlobalTransform,
+        parent: Option<&ChildOf>,
+        globals: &Query<&GlobalTransform>,
+    ) -> Affine3A {
+        if let (Some((joints, inverse)), Some(parent)) = (self.skin, parent)
+            && let Some(j) = joints.iter().position(|&e| e == parent.parent())
+            && let (Some(ib), Ok(joint)) = (inverse.get(j), globals.get(parent.parent()))
+        {
+            let skinning = joint.affine() * Affine3A::from_mat4(*ib);
+            return skinning.inverse() * handle.affine();
+        }
+        self.to_local * handle.affine()
+    }
+}

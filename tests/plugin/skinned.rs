@@ -1,0 +1,355 @@
+//! Skinned meshes: deformation in bind space, handles that follow joints, pose drivers.
+
+use bevy::ecs::system::SystemState;
+use bevy::math::Affine3A;
+use bevy::mesh::VertexAttributeValues;
+use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshBounds, SkinnedMeshInverseBindposes};
+use bevy::prelude::*;
+use bevy_deform::prelude::*;
+use bevy_deform::skinning::{joint_matrices, skin_positions};
+
+use crate::common::*;
+
+/// The bar with a two-joint skin: joint 0 at the bottom end, joint 1 (its child) at the top
+/// end, weights blending with height.
+fn skinned_bar_mesh() -> Mesh {
+    let mut mesh = bar_mesh();
+    let rest = mesh_positions(&mesh);
+    let joints: Vec<[u16; 4]> = rest.iter().map(|_| [0, 1, 0, 0]).collect();
+    let weights: Vec<[f32; 4]> = rest
+        .iter()
+        .map(|p| {
+            let t = ((p.y + 1.0) / 2.0).clamp(0.0, 1.0);
+            [1.0 - t, t, 0.0, 0.0]
+        })
+        .collect();
+    mesh.insert_attribute(
+        Mesh::ATTRIBUTE_JOINT_INDEX,
+        VertexAttributeValues::Uint16x4(joints),
+    );
+    mesh.insert_attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT, weights);
+    mesh.generate_skinned_mesh_bounds().unwrap();
+    mesh
+}
+
+struct SkinnedBar {
+    entity: Entity,
+    /// The joints, bottom (the root) and top (its child).
+    root: Entity,
+    tip: Entity,
+    /// The handles, children of the joints.
+    bottom: Entity,
+    top: Entity,
+    source: Handle<Mesh>,
+}
+
+/// A skinned, deformable bar whose two handles are glued to its two joints.
+fn spawn_skinned_bar(app: &mut App) -> SkinnedBar {
+    let source = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(skinned_bar_mesh());
+    // inverse bind poses: the joints' global transforms at bind time, inverted
+    let bindposes = app
+        .world_mut()
+        .resource_mut::<Assets<SkinnedMeshInverseBindposes>>()
+        .add(SkinnedMeshInverseBindposes::from(vec![
+            Mat4::from_translation(Vec3::Y),
+            Mat4::from_translation(-Vec3::Y),
+        ]));
+    let world = app.world_mut();
+    let root = world.spawn(Transform::from_translation(-Vec3::Y)).id();
+    let tip = world
+        .spawn((Transform::from_xyz(0.0, 2.0, 0.0), ChildOf(root)))
+        .id();
+    let entity = world
+        .spawn((
+            Mesh3d(source.clone()),
+            SkinnedMesh {
+                inverse_bindposes: bindposes,
+                joints: vec![root, tip],
+            },
+            Deformable::arap(ArapSettings {
+                iterations_per_frame: 8,
+                ..default()
+            }),
+        ))
+        .id();
+    let bottom = world
+        .spawn((
+            DeformHandle::sphere(-Vec3::Y, 0.35),
+            Transform::default(),
+            HandleOf(entity),
+            ChildOf(root),
+        ))
+        .id();
+    let top = world
+        .spawn((
+            DeformHandle::sphere(Vec3::Y, 0.35),
+            Transform::default(),
+            HandleOf(entity),
+            ChildOf(tip),
+        ))
+        .id();
+    SkinnedBar {
+        entity,
+        root,
+        tip,
+        bottom,
+        top,
+        source,
+    }
+}
+
+/// Plays a frame of "animation": the whole skeleton moved and the tip joint bent.
+fn animate(app: &mut App, bar: &SkinnedBar, t: f32) {
+    let world = app.world_mut();
+    let mut root = world.get_mut::<Transform>(bar.root).unwrap();
+    root.translation = Vec3::new(2.0 * t, -1.0, 0.5 * t);
+    root.rotation = Quat::from_rotation_z(0.7 * t) * Quat::from_rotation_y(1.3 * t);
+    world.get_mut::<Transform>(bar.tip).unwrap().rotation = Quat::from_rotation_x(0.4 * t);
+}
+
+/// What [`skinned`] reads: the skins, their inverse bind poses and the joints' transforms.
+type SkinParams = (
+    Query<'static, 'static, &'static SkinnedMesh>,
+    Res<'static, Assets<SkinnedMeshInverseBindposes>>,
+    Query<'static, 'static, &'static GlobalTransform>,
+);
+
+/// `positions` of `mesh` skinned with the bar's joints as they are now.
+fn skinned(app: &mut App, bar: &SkinnedBar, mesh: &Mesh, positions: &[Vec3]) -> Vec<Vec3> {
+    let mut state: SystemState<SkinParams> = SystemState::new(app.world_mut());
+    let (skins, bindposes, globals) = state.get(app.world()).unwrap();
+    let mut matrices: Vec<Affine3A> = Vec::new();
+    assert!(joint_matrices(
+        skins.get(bar.entity).unwrap(),
+        &bindposes,
+        &globals,
+        &mut matrices
+    ));
+    let mut out = Vec::new();
+    skin_positions(mesh, positions, &matrices, &mut out).unwrap();
+    out
+}
+
+fn max_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.distance(*y))
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_skinned_deformable_keeps_its_skin_and_deforms_in_bind_space_under_the_animation() {
+    let mut app = app();
+    let bar = spawn_skinned_bar(&mut app);
+    // the same bar without a skin, its handles where the skinned bar's are in bind space
+    let (twin, _, twin_top, _) = spawn_bar(&mut app);
+    settle(&mut app, 2);
+    animate(&mut app, &bar, 0.8);
+    // the top handle pulled 0.3 along its joint's x axis; the twin's along the mesh's x axis
+    nudge(&mut app, bar.top, Vec3::X * 0.3);
+    nudge(&mut app, twin_top, Vec3::X * 0.3);
+    settle(&mut app, 40);
+    let bind = positions(&app, bar.entity);
+    let unskinned = positions(&app, twin);
+    assert!(
+        max_distance(&bind, &unskinned) < 1e-3,
+        "the bind-space shape is the unskinned one"
+    );
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let copy = meshes
+        .get(&app.world().get::<Mesh3d>(bar.entity).unwrap().0)
+        .unwrap()
+        .clone();
+    let source = meshes.get(&bar.source).unwrap().clone();
+    for attribute in [Mesh::ATTRIBUTE_JOINT_INDEX, Mesh::ATTRIBUTE_JOINT_WEIGHT] {
+        assert_eq!(
+            copy.attribute(attribute).map(|a| a.get_bytes().to_vec()),
+            source.attribute(attribute).map(|a| a.get_bytes().to_vec()),
+            "{attribute:?} kept"
+        );
+    }
+    // what the GPU shows: the deformed bind shape skinned; the top region is where the tip
+    // joint takes its rest shape moved along the joint's x axis
+    let rest = mesh_positions(&source);
+    let shown = skinned(&mut app, &bar, &copy, &bind);
+    let tip = app
+        .world()
+        .get::<GlobalTransform>(bar.tip)
+        .unwrap()
+        .affine()
+        * Affine3A::from_translation(-Vec3::Y);
+    for (i, r) in rest.iter().enumerate().filter(|(_, r)| r.y > 0.99) {
+        let expected = tip.transform_point3(*r + Vec3::X * 0.3);
+        assert!(shown[i].distance(expected) < 1e-3, "top vertex {i}");
+    }
+    // the skin's bounds follow the deformed positions
+    assert_eq!(
+        copy.skinned_mesh_bounds(),
+        Some(&SkinnedMeshBounds::from_mesh(&copy).unwrap())
+    );
+    assert_ne!(copy.skinned_mesh_bounds(), source.skinned_mesh_bounds());
+}
+
+#[test]
+fn a_rigid_motion_of_the_whole_skeleton_leaves_the_bind_shape_at_rest() {
+    let mut app = app();
+    let bar = spawn_skinned_bar(&mut app);
+    settle(&mut app, 2);
+    let rest = positions(&app, bar.entity);
+    for frame in 0..30 {
+        let t = frame as f32 / 10.0;
+        let mut root = app.world_mut().get_mut::<Transform>(bar.root).unwrap();
+        root.translation = Vec3::new(t, -1.0 + 0.5 * t, -t);
+        root.rotation = Quat::from_rotation_y(t) * Quat::from_rotation_x(0.3 * t);
+        app.update();
+    }
+    assert!(max_distance(&positions(&app, bar.entity), &rest) < 1e-5);
+    assert_eq!(
+        app.world()
+            .get::<DeformStats>(bar.entity)
+            .unwrap()
+            .iterations,
+        0
+    );
+}
+
+#[test]
+fn an_animation_frame_with_no_handle_moved_relative_to_its_joint_runs_no_solve_and_writes_nothing()
+{
+    #[derive(Resource, Default)]
+    struct Modified(Vec<AssetId<Mesh>>);
+    let mut app = app();
+    app.init_resource::<Modified>().add_systems(
+        Last,
+        |mut events: MessageReader<AssetEvent<Mesh>>, mut seen: ResMut<Modified>| {
+            for event in events.read() {
+                if let AssetEvent::Modified { id } = event {
+                    seen.0.push(*id);
+                }
+            }
+        },
+    );
+    let bar = spawn_skinned_bar(&mut app);
+    settle(&mut app, 2);
+    // a deformation, held by the handles, then converged
+    nudge(&mut app, bar.top, Vec3::Z * 0.25);
+    until(&mut app, "convergence", |w| {
+        w.get::<DeformStats>(bar.entity).unwrap().iterations == 0
+    });
+    let deformed = positions(&app, bar.entity);
+    let copy = app.world().get::<Mesh3d>(bar.entity).unwrap().0.id();
+    app.world_mut().resource_mut::<Modified>().0.clear();
+    // the animation plays: every joint moves, no handle moves relative to its joint
+    for frame in 0..60 {
+        animate(&mut app, &bar, (frame as f32 * 0.1).sin());
+        app.update();
+        assert_eq!(
+            app.world()
+                .get::<DeformStats>(bar.entity)
+                .unwrap()
+                .iterations,
+            0,
+            "frame {frame}: a solve"
+        );
+    }
+    assert!(
+        !app.world().resource::<Modified>().0.contains(&copy),
+        "the mesh asset was touched"
+    );
+    assert_eq!(positions(&app, bar.entity), deformed);
+    // the bottom handle is glued to its joint too
+    assert!(app.world().get::<ChildOf>(bar.bottom).is_some());
+}
+
+#[test]
+fn a_pose_driver_weight_is_one_at_its_pose_and_falls_off_smoothly() {
+    let mut app = app();
+    let mesh = bar_mesh();
+    let (rest, twisted) = bar_poses(&mesh, 1.0);
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest, twisted.clone()],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let elbow = app.world_mut().spawn(Transform::default()).id();
+    let bent = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend::new(set, vec![0.0, 0.0]),
+            PoseDriver::new(0.5).with(1, elbow, bent),
+        ))
+        .id();
+    settle(&mut app, 1);
+    let weight_at = |app: &mut App, angle: f32| {
+        app.world_mut()
+            .get_mut::<Transform>(elbow)
+            .unwrap()
+            .rotation = Quat::from_rotation_x(angle);
+        app.update();
+        app.world().get::<PoseBlend>(e).unwrap().weights[1]
+    };
+    let at_pose = weight_at(&mut app, std::f32::consts::FRAC_PI_2);
+    assert!((at_pose - 1.0).abs() < 1e-5, "{at_pose}");
+    // the corrective plays fully at the pose
+    settle(&mut app, 1);
+    assert!(
+        positions(&app, e)
+            .iter()
+            .zip(&twisted)
+            .all(|(a, b)| a.distance(*b) < 1e-3)
+    );
+    // smooth, monotonic fall-off away from the pose, on both sides
+    let mut previous = at_pose;
+    for k in 1..=20 {
+        let off = k as f32 * 0.05;
+        let w = weight_at(&mut app, std::f32::consts::FRAC_PI_2 + off);
+        let w_other_side = weight_at(&mut app, std::f32::consts::FRAC_PI_2 - off);
+        assert!((w - w_other_side).abs() < 1e-4, "symmetric at {off}");
+        assert!(w < previous, "decreasing at {off}: {w} after {previous}");
+        assert!(previous - w < 0.1, "no jump at {off}: {previous} to {w}");
+        let expected = (-(off / 0.5).powi(2)).exp();
+        assert!((w - expected).abs() < 1e-3, "{w} against {expected}");
+        previous = w;
+    }
+}
+
+#[test]
+fn a_handle_under_an_entity_that_is_not_a_joint_keeps_the_mesh_local_meaning() {
+    let mut app = app();
+    let bar = spawn_skinned_bar(&mut app);
+    // a third handle, on the middle ring, under a plain pivot entity (not a joint)
+    let pivot = app.world_mut().spawn(Transform::default()).id();
+    let middle = app
+        .world_mut()
+        .spawn((
+            DeformHandle::sphere(Vec3::ZERO, 0.25),
+            Transform::default(),
+            HandleOf(bar.entity),
+            ChildOf(pivot),
+        ))
+        .id();
+    settle(&mut app, 2);
+    let rest = positions(&app, bar.entity);
+    // the pivot moves: its handle's region moves by as much, in the mesh's own frame
+    app.world_mut()
+        .get_mut::<Transform>(pivot)
+        .unwrap()
+        .translation = Vec3::X * 0.2;
+    settle(&mut app, 30);
+    let moved = positions(&app, bar.entity);
+    for (i, r) in rest.iter().enumerate().filter(|(_, r)| r.length() <= 0.25) {
+        assert!(
+            (moved[i] - *r - Vec3::X * 0.2).length() < 1e-3,
+            "vertex {i}"
+        );
+    }
+    assert!(app.world().get::<DeformHandle>(middle).is_some());
+}
