@@ -22,7 +22,7 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 out="${DEFORM_CAPTURE:-$CARGO_TARGET_DIR/screenshots}"
 mkdir -p "$out"
-examples="${*:-minimal arap_drag gltf_deform many_instances pose_blend deformation_transfer}"
+examples="${*:-minimal arap_drag gltf_deform many_instances pose_blend deformation_transfer skinned_fox}"
 for ex in $examples; do
   echo "== example $ex"
   cargo build --locked -q --example "$ex"

@@ -4,11 +4,16 @@
 //!    the core solver's time for those iterations (`DeformStats::solve_ms`); the difference is
 //!    the plugin's own cost (reading targets, writing positions and normals back);
 //! 2. adding a handle to a 50k-vertex mesh: the longest frame after the addition against the
-//!    median frame (the refactorization runs on the async compute pool).
+//!    median frame (the refactorization runs on the async compute pool);
+//! 3. a skinned 20k-vertex mesh (two joints, handles glued to them): the plugin's per-frame time
+//!    (its system sets, timed from inside the schedule) with moving handles against the same
+//!    mesh without a skin, and with the skeleton animated but no handle moving relative to its
+//!    joint.
 
 use std::time::{Duration, Instant};
 
-use bevy::mesh::MeshPlugin;
+use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
+use bevy::mesh::{MeshPlugin, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_deform::prelude::*;
@@ -95,6 +100,135 @@ fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
     (e, top)
 }
 
+/// The time the plugin's system sets take in a frame, timed from inside the schedule.
+#[derive(Resource, Default)]
+struct PluginClock {
+    start: Option<Instant>,
+    ms: f64,
+}
+
+fn timed_app() -> App {
+    let mut app = headless_app();
+    app.init_resource::<PluginClock>().add_systems(
+        PostUpdate,
+        (
+            (|mut c: ResMut<PluginClock>| c.start = Some(Instant::now()))
+                .after(TransformSystems::Propagate)
+                .before(DeformSystems::Prepare),
+            (|mut c: ResMut<PluginClock>| {
+                c.ms = c.start.map_or(0.0, |s| s.elapsed().as_secs_f64() * 1e3);
+            })
+            .after(DeformSystems::Writeback),
+        ),
+    );
+    app
+}
+
+/// A 20k-vertex cylinder, skinned to two joints (bottom end and top end, weights blending with
+/// height) or not, with a hard handle at each end (glued to the joints when skinned); returns
+/// (deformable, top handle, root joint).
+fn spawn_skinned(app: &mut App, skinned: bool) -> (Entity, Entity, Entity) {
+    let mut mesh = cylinder(20_000);
+    let Some(VertexAttributeValues::Float32x3(p)) = mesh.attribute(Mesh::ATTRIBUTE_POSITION) else {
+        unreachable!()
+    };
+    let weights: Vec<[f32; 4]> = p
+        .iter()
+        .map(|v| {
+            let t = ((v[1] + 1.0) / 2.0).clamp(0.0, 1.0);
+            [1.0 - t, t, 0.0, 0.0]
+        })
+        .collect();
+    let joints = vec![[0u16, 1, 0, 0]; weights.len()];
+    let world = app.world_mut();
+    let root = world.spawn(Transform::from_translation(-Vec3::Y)).id();
+    let tip = world
+        .spawn((Transform::from_xyz(0.0, 2.0, 0.0), ChildOf(root)))
+        .id();
+    let deformable = world.spawn((
+        Deformable::arap(ArapSettings {
+            iterations_per_frame: 4,
+            tolerance: 0.0,
+            ..default()
+        }),
+        Transform::default(),
+    ));
+    if skinned {
+        mesh.insert_attribute(
+            Mesh::ATTRIBUTE_JOINT_INDEX,
+            VertexAttributeValues::Uint16x4(joints),
+        );
+        mesh.insert_attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT, weights);
+        let _ = mesh.generate_skinned_mesh_bounds();
+    }
+    let e = deformable.id();
+    let mesh = world.resource_mut::<Assets<Mesh>>().add(mesh);
+    world.entity_mut(e).insert(Mesh3d(mesh));
+    if skinned {
+        let bindposes = world
+            .resource_mut::<Assets<SkinnedMeshInverseBindposes>>()
+            .add(SkinnedMeshInverseBindposes::from(vec![
+                Mat4::from_translation(Vec3::Y),
+                Mat4::from_translation(-Vec3::Y),
+            ]));
+        world.entity_mut(e).insert(SkinnedMesh {
+            inverse_bindposes: bindposes,
+            joints: vec![root, tip],
+        });
+    }
+    let (bottom_at, top_at) = if skinned {
+        (Transform::default(), Transform::default())
+    } else {
+        (
+            Transform::from_translation(-Vec3::Y),
+            Transform::from_translation(Vec3::Y),
+        )
+    };
+    let bottom = world
+        .spawn((DeformHandle::sphere(-Vec3::Y, 0.3), bottom_at, HandleOf(e)))
+        .id();
+    let top = world
+        .spawn((DeformHandle::sphere(Vec3::Y, 0.3), top_at, HandleOf(e)))
+        .id();
+    if skinned {
+        world.entity_mut(bottom).insert(ChildOf(root));
+        world.entity_mut(top).insert(ChildOf(tip));
+    }
+    for _ in 0..5000 {
+        app.update();
+        let ready = app
+            .world()
+            .get::<DeformerState>(e)
+            .is_some_and(|s| s.is_ready() && !s.is_rebuilding());
+        if ready
+            && app
+                .world()
+                .get::<DeformStats>(e)
+                .is_some_and(|s| s.iterations > 0)
+        {
+            break;
+        }
+        app.world_mut()
+            .get_mut::<Transform>(top)
+            .unwrap()
+            .translation
+            .x = 0.01;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    (e, top, root)
+}
+
+/// Median plugin time over `frames` frames, after `step(app, frame)` each.
+fn plugin_ms(app: &mut App, frames: usize, mut step: impl FnMut(&mut App, usize)) -> f64 {
+    let mut times = Vec::new();
+    for k in 0..frames {
+        step(app, k);
+        app.update();
+        times.push(app.world().resource::<PluginClock>().ms);
+    }
+    median(&mut times[frames / 4..].to_vec())
+}
+
 fn main() {
     // 1. overhead at 20k vertices, 4 iterations a frame
     let mut app = headless_app();
@@ -167,5 +301,51 @@ fn main() {
     println!(
         "50k mesh, adding a handle: median frame {base:.2} ms, longest frame after the addition {worst:.2} ms, ratio {:.2}",
         worst / base
+    );
+
+    // 3. skinned against unskinned, moving handles; then the skeleton animated, handles at rest
+    let moving = |top: Entity| {
+        move |app: &mut App, k: usize| {
+            let t = k as f32 / 60.0;
+            let mut tr = app.world_mut().get_mut::<Transform>(top).unwrap();
+            tr.translation.x = 0.01 + 0.3 * t.sin();
+        }
+    };
+    let mut plain = timed_app();
+    let (_, top, _) = spawn_skinned(&mut plain, false);
+    let mut skinned = timed_app();
+    let (e, skinned_top, root) = spawn_skinned(&mut skinned, true);
+    let (mut ratios, mut plain_ms, mut skinned_ms) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..3 {
+        let p = plugin_ms(&mut plain, 120, moving(top));
+        let s = plugin_ms(&mut skinned, 120, moving(skinned_top));
+        plain_ms.push(p);
+        skinned_ms.push(s);
+        ratios.push(s / p);
+    }
+    println!(
+        "skinned 20k mesh, moving handles: plugin {skinned_ms:.2?} ms against {plain_ms:.2?} ms without a skin, ratios {ratios:.3?}"
+    );
+    // hold the handles still relative to their joints, let the solve converge, then animate
+    let at = skinned
+        .world()
+        .get::<Transform>(skinned_top)
+        .unwrap()
+        .translation;
+    for _ in 0..600 {
+        skinned.update();
+        if skinned.world().get::<DeformStats>(e).unwrap().iterations == 0 {
+            break;
+        }
+    }
+    let still = plugin_ms(&mut skinned, 240, |app, k| {
+        let t = k as f32 / 60.0;
+        let mut r = app.world_mut().get_mut::<Transform>(root).unwrap();
+        r.rotation = Quat::from_rotation_y(t) * Quat::from_rotation_z(0.3 * t.sin());
+        r.translation = Vec3::new(t.sin(), -1.0, 0.0);
+    });
+    let iterations = skinned.world().get::<DeformStats>(e).unwrap().iterations;
+    println!(
+        "skinned 20k mesh, skeleton animated, handles still relative to their joints (top at {at:?}): plugin {still:.4} ms a frame, {iterations} iterations in the last frame"
     );
 }

@@ -231,7 +231,8 @@ impl Engine {
 /// chain that computes them (a handle under a joint of a skeleton in motion comes out a few ulps
 /// different every frame while it holds still relative to the joint).
 pub(super) fn same_placement(a: &Affine3A, b: &Affine3A) -> bool {
-    const EPSILON: f32 = 1e-6;
+    // a hundred-thousandth: far below what shows, far above the rounding of a joint chain
+    const EPSILON: f32 = 1e-5;
     let scale = 1.0 + a.translation.abs().max_element();
     a.matrix3.abs_diff_eq(b.matrix3, EPSILON)
         && a.translation.abs_diff_eq(b.translation, EPSILON * scale)
@@ -258,7 +259,7 @@ pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
             .filter(|ms| ms.is_finite() && *ms >= 0.0)
             .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok()),
         parallelism: if parallel {
-            Parallelism::Rayon(0)
+            Parallelism::available()
         } else {
             Parallelism::Sequential
         },

@@ -31,10 +31,13 @@ impl DeformerState {
     }
 
     /// Whether a rebuild (new settings, an edited or swapped mesh) or a refactorization (a new
-    /// handle set) is running on the async pool while the current shape goes on being deformed.
+    /// handle set) is running on the async pool, or a changed handle set is yet to be taken up,
+    /// while the current shape goes on being deformed.
     pub fn is_rebuilding(&self) -> bool {
         match &self.phase {
-            Phase::Ready(r) => r.rebuild.is_some() || r.pending.is_some(),
+            Phase::Ready(r) => {
+                r.rebuild.is_some() || r.pending.is_some() || r.layout_stale || r.dirty
+            }
             _ => false,
         }
     }

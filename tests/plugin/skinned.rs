@@ -6,7 +6,7 @@ use bevy::mesh::VertexAttributeValues;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshBounds, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform::skinning::{joint_matrices, skin_positions};
+use bevy_deform::skinning::{joint_matrices, pick_skinned, skin_positions};
 
 use crate::common::*;
 
@@ -352,4 +352,46 @@ fn a_handle_under_an_entity_that_is_not_a_joint_keeps_the_mesh_local_meaning() {
         );
     }
     assert!(app.world().get::<DeformHandle>(middle).is_some());
+}
+
+#[test]
+fn picking_finds_the_animated_surface_not_the_bind_pose() {
+    let mut app = app();
+    let bar = spawn_skinned_bar(&mut app);
+    settle(&mut app, 2);
+    // the whole skeleton carried 3 units along x: the bind pose is no longer where the bar is
+    app.world_mut()
+        .get_mut::<Transform>(bar.root)
+        .unwrap()
+        .translation
+        .x += 3.0;
+    settle(&mut app, 1);
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let mesh = meshes
+        .get(&app.world().get::<Mesh3d>(bar.entity).unwrap().0)
+        .unwrap()
+        .clone();
+    let bind = mesh_positions(&mesh);
+    let triangles: Vec<[u32; 3]> = match mesh.indices().unwrap() {
+        bevy::mesh::Indices::U16(i) => i
+            .chunks(3)
+            .map(|t| [t[0] as u32, t[1] as u32, t[2] as u32])
+            .collect(),
+        bevy::mesh::Indices::U32(i) => i.chunks(3).map(|t| [t[0], t[1], t[2]]).collect(),
+    };
+    let shown = skinned(&mut app, &bar, &mesh, &bind);
+    // a ray from the front at height 0.5, through where the bar is drawn
+    let origin = Vec3::new(3.0, 0.5, 5.0);
+    let hit = pick_skinned(origin, -Vec3::Z, &triangles, &shown, &bind).expect("a hit");
+    assert!(
+        (hit.world - Vec3::new(3.0, 0.5, 0.2)).length() < 0.02,
+        "{hit:?}"
+    );
+    assert!(
+        (hit.bind - Vec3::new(0.0, 0.5, 0.2)).length() < 0.02,
+        "{hit:?}"
+    );
+    // the same ray misses the bind pose
+    let bind_hit = pick_skinned(origin - Vec3::X * 3.0, -Vec3::Z, &triangles, &shown, &bind);
+    assert!(bind_hit.is_none(), "{bind_hit:?}");
 }

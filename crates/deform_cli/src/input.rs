@@ -61,18 +61,19 @@ pub fn write_unwelded(
     crate::output::write_mesh(path, &out, &data.triangles)
 }
 
-/// `--threads N`: 1 is single-threaded, 0 every core, at most [`MAX_THREADS`](crate::output::MAX_THREADS).
+/// `--threads N`: 1 is single-threaded, 0 every core the process may use (its CPU affinity and
+/// quota respected), at most [`MAX_THREADS`](crate::output::MAX_THREADS).
 pub fn parallelism(threads: usize) -> Result<Parallelism, String> {
     crate::output::check_count("--threads", threads, crate::output::MAX_THREADS)?;
     Ok(match threads {
         1 => Parallelism::Sequential,
+        // every core this process may use: one under a one-core affinity or quota
+        0 => Parallelism::available(),
         n => {
-            if n > 1 {
-                // the global pool can be built once; a second build is harmless to skip
-                let _ = rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .build_global();
-            }
+            // the global pool can be built once; a second build is harmless to skip
+            let _ = rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build_global();
             Parallelism::Rayon(n)
         }
     })

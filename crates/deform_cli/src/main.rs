@@ -137,7 +137,8 @@ pub struct ArapArgs {
     /// `propagate` (the first iteration interpolates the handles' rotations over the mesh).
     #[arg(long, value_enum)]
     pub init: Option<InitArg>,
-    /// Threads: 1 runs single-threaded, 0 uses every core (at most 1,024).
+    /// Threads: 1 runs single-threaded, 0 every core the process may use (its CPU affinity and
+    /// quota respected: one core runs single-threaded), at most 1,024.
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Cotangent weights: `cotangent` keeps negative ones (libigl's convention, so results
@@ -201,7 +202,8 @@ pub struct DenoiseArgs {
     /// Screening weight that holds the low frequencies in place (0: pin one vertex instead).
     #[arg(long, default_value_t = DenoiseParams::default().screening)]
     pub screening: f64,
-    /// Threads: 1 runs single-threaded, 0 uses every core (at most 1,024).
+    /// Threads: 1 runs single-threaded, 0 every core the process may use (its CPU affinity and
+    /// quota respected: one core runs single-threaded), at most 1,024.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// Do not merge coincident vertices.

@@ -64,6 +64,17 @@ impl Parallelism {
         }
     }
 
+    /// Every core this process may run on: the global rayon pool, or one thread when the
+    /// process may use only one core (its CPU affinity, or its cgroup quota, as
+    /// `std::thread::available_parallelism` reads them), so that a split solve does not
+    /// oversubscribe a single core.
+    pub fn available() -> Self {
+        match std::thread::available_parallelism() {
+            Ok(n) if n.get() > 1 => Parallelism::Rayon(0),
+            _ => Parallelism::Sequential,
+        }
+    }
+
     /// Whether loops over vertices should use rayon.
     pub fn is_parallel(self) -> bool {
         !matches!(self, Parallelism::Sequential)
