@@ -392,25 +392,30 @@ fn pick(
 /// picked region in bind space.
 fn drag(
     buttons: Res<ButtonInput<MouseButton>>,
-    mut motion: MessageReader<bevy::input::mouse::MouseMotion>,
+    window: Single<&Window>,
+    mut last: Local<Option<Vec2>>,
     camera: Single<&GlobalTransform, With<Camera3d>>,
     globals: Query<&GlobalTransform>,
     mut transforms: Query<&mut Transform>,
     mut customisation: ResMut<Customisation>,
 ) {
-    let delta: Vec2 = motion.read().map(|m| m.delta).sum();
     let Some((handle, joint)) = customisation.dragging else {
+        *last = None;
         return;
     };
     if !buttons.pressed(MouseButton::Left) {
         customisation.dragging = None;
         return;
     }
+    let Some(cursor) = window.cursor_position() else {
+        return;
+    };
+    let delta = cursor - last.replace(cursor).unwrap_or(cursor);
     let (Ok(joint), Ok(mut t)) = (globals.get(joint), transforms.get_mut(handle)) else {
         return;
     };
     // pixels to world units at about the Fox's distance, then into the joint's frame
-    let world = (camera.right() * delta.x - camera.up() * delta.y) * 0.004;
+    let world = (camera.right() * delta.x - camera.up() * delta.y) * 0.005;
     let to_joint: Affine3A = joint.affine().inverse();
     t.translation += to_joint.transform_vector3(world);
 }
