@@ -326,7 +326,13 @@ fn main() {
     println!(
         "skinned 20k mesh, moving handles: plugin {skinned_ms:.2?} ms against {plain_ms:.2?} ms without a skin, ratios {ratios:.3?}"
     );
-    // hold the handles still relative to their joints, let the solve converge, then animate
+    // hold the handles still relative to their joints, let the solve converge (with the default
+    // tolerance: at 0 it never stops), then animate
+    skinned.world_mut().get_mut::<Deformable>(e).unwrap().method =
+        DeformMethod::Arap(ArapSettings {
+            iterations_per_frame: 4,
+            ..default()
+        });
     let at = skinned
         .world()
         .get::<Transform>(skinned_top)
