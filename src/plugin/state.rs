@@ -142,18 +142,16 @@ impl Build {
     ) -> Option<Result<Built, DeformError>> {
         let key = self.key();
         if let BuildStep::Loading(mesh) = &self.step {
-            let source = meshes.get(mesh)?;
-            match Source::read(source, self.source_id) {
-                Ok(source) => {
-                    let copy = meshes.add(source.1);
-                    cache.copies.insert(copy.id());
-                    self.step = BuildStep::Queued(Arc::new(Source {
-                        mesh: copy,
-                        ..source.0
-                    }));
-                }
+            // the entity's private copy, made an asset only once the mesh reads
+            let data = meshes.get(mesh)?.clone();
+            let copy = meshes.reserve_handle();
+            let source = match Source::read(&data, self.source_id, copy.clone()) {
+                Ok(source) => source,
                 Err(e) => return Some(Err(e)),
-            }
+            };
+            meshes.insert(copy.id(), data).ok()?;
+            cache.copies.insert(copy.id());
+            self.step = BuildStep::Queued(Arc::new(source));
         }
         if let BuildStep::Queued(source) = &self.step {
             if let Some((welded, ops)) = cache.shared_operators(&key) {
@@ -212,9 +210,12 @@ pub(super) struct Source {
 }
 
 impl Source {
-    /// Reads `mesh` (the asset `source_id`); with the copy to deform (not yet an asset: the
-    /// source's `mesh` is a placeholder).
-    fn read(mesh: &Mesh, source_id: AssetId<Mesh>) -> Result<(Source, Mesh), DeformError> {
+    /// Reads `mesh` (the asset `source_id`), to be deformed into `copy`.
+    fn read(
+        mesh: &Mesh,
+        source_id: AssetId<Mesh>,
+        copy: Handle<Mesh>,
+    ) -> Result<Source, DeformError> {
         let (positions, triangles) = mesh_triangles(mesh)?;
         let normals = match mesh.attribute(Mesh::ATTRIBUTE_NORMAL) {
             Some(VertexAttributeValues::Float32x3(n)) => {
@@ -246,10 +247,10 @@ impl Source {
             normals,
             tangents,
             groups,
-            mesh: Handle::default(),
+            mesh: copy,
             source_id,
         };
-        Ok((source, mesh.clone()))
+        Ok(source)
     }
 }
 

@@ -184,3 +184,30 @@ pub fn arap_settings(app: &mut App, e: Entity) -> Mut<'_, ArapSettings> {
 pub fn set_energy(app: &mut App, e: Entity, energy: DeformEnergy) {
     arap_settings(app, e).energy = energy;
 }
+
+/// The largest distance between corresponding points of `a` and `b`.
+pub fn max_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.distance(*y))
+        .fold(0.0, f32::max)
+}
+
+/// The mesh assets modified since [`record_modified`] was called (or the list last cleared).
+#[derive(Resource, Default)]
+pub struct Modified(pub Vec<AssetId<Mesh>>);
+
+/// Starts recording `AssetEvent::Modified` of meshes into [`Modified`].
+pub fn record_modified(app: &mut App) {
+    app.init_resource::<Modified>().add_systems(
+        Last,
+        |mut events: MessageReader<AssetEvent<Mesh>>, mut seen: ResMut<Modified>| {
+            for event in events.read() {
+                if let AssetEvent::Modified { id } = event {
+                    seen.0.push(*id);
+                }
+            }
+        },
+    );
+}

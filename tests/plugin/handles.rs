@@ -207,19 +207,8 @@ fn bounds_are_right_in_the_same_frame() {
 
 #[test]
 fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
-    #[derive(Resource, Default)]
-    struct Modified(Vec<AssetId<Mesh>>);
     let mut app = app();
-    app.init_resource::<Modified>().add_systems(
-        Last,
-        |mut events: MessageReader<AssetEvent<Mesh>>, mut seen: ResMut<Modified>| {
-            for event in events.read() {
-                if let AssetEvent::Modified { id } = event {
-                    seen.0.push(*id);
-                }
-            }
-        },
-    );
+    record_modified(&mut app);
     let (e, _bottom, top, _) = spawn_bar(&mut app);
     settle(&mut app, 2);
     nudge(&mut app, top, Vec3::X * 0.3);

@@ -20,14 +20,6 @@ fn scale_in_place(app: &mut App, mesh: &Handle<Mesh>, factor: f32) {
     }
 }
 
-fn max_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| x.distance(*y))
-        .fold(0.0, f32::max)
-}
-
 #[test]
 fn a_mesh_edited_in_place_is_deformed_from_its_new_geometry() {
     // operators were cached by asset id: the edit was ignored, by old and new instances alike

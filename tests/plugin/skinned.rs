@@ -133,14 +133,6 @@ fn skinned(app: &mut App, bar: &SkinnedBar, mesh: &Mesh, positions: &[Vec3]) -> 
     out
 }
 
-fn max_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| x.distance(*y))
-        .fold(0.0, f32::max)
-}
-
 #[test]
 fn a_skinned_deformable_keeps_its_skin_and_deforms_in_bind_space_under_the_animation() {
     let mut app = app();
@@ -220,19 +212,8 @@ fn a_rigid_motion_of_the_whole_skeleton_leaves_the_bind_shape_at_rest() {
 #[test]
 fn an_animation_frame_with_no_handle_moved_relative_to_its_joint_runs_no_solve_and_writes_nothing()
 {
-    #[derive(Resource, Default)]
-    struct Modified(Vec<AssetId<Mesh>>);
     let mut app = app();
-    app.init_resource::<Modified>().add_systems(
-        Last,
-        |mut events: MessageReader<AssetEvent<Mesh>>, mut seen: ResMut<Modified>| {
-            for event in events.read() {
-                if let AssetEvent::Modified { id } = event {
-                    seen.0.push(*id);
-                }
-            }
-        },
-    );
+    record_modified(&mut app);
     let bar = spawn_skinned_bar(&mut app);
     settle(&mut app, 2);
     // a deformation, held by the handles, then converged
