@@ -42,6 +42,29 @@ pub enum SkinningError {
         /// How many joint matrices were given.
         joints: usize,
     },
+    /// A joint of the skin is not an entity with a transform (despawned, or never spawned).
+    #[error("joint {joint} of the skin ({entity}) is not an entity with a transform")]
+    JointMissing {
+        /// The joint's index in the skin.
+        joint: usize,
+        /// The entity the skin names for it.
+        entity: Entity,
+    },
+    /// The skin has fewer inverse bind poses than joints.
+    #[error("the skin has {joints} joints but {bindposes} inverse bind poses")]
+    BindposeCount {
+        /// How many joints the skin names.
+        joints: usize,
+        /// How many inverse bind poses its asset holds.
+        bindposes: usize,
+    },
+    /// An inverse bind pose is not finite or not invertible, so a handle under its joint has no
+    /// place in bind space.
+    #[error("the inverse bind pose of joint {joint} is singular or not finite")]
+    SingularBindpose {
+        /// The joint's index in the skin.
+        joint: usize,
+    },
 }
 
 /// The skinning matrix of each joint of `skin` (its global transform times its inverse bind
@@ -64,6 +87,72 @@ pub fn joint_matrices(
         out.push(global.affine() * Affine3A::from_mat4(*ib));
     }
     out.len() == skin.joints.len()
+}
+
+/// Whether `skin` can drive `mesh`: every joint is an entity with a transform, the inverse bind
+/// poses are loaded (`Ok(false)` until they are), one per joint, finite and invertible, and every
+/// weighted vertex of `mesh` names a joint of the skin.
+pub fn check_skin(
+    skin: &SkinnedMesh,
+    mesh: &Mesh,
+    bindposes: &Assets<SkinnedMeshInverseBindposes>,
+    globals: &Query<&GlobalTransform>,
+) -> Result<bool, SkinningError> {
+    if let Some((joint, &entity)) = skin
+        .joints
+        .iter()
+        .enumerate()
+        .find(|(_, e)| globals.get(**e).is_err())
+    {
+        return Err(SkinningError::JointMissing { joint, entity });
+    }
+    let Some(inverse) = bindposes.get(&skin.inverse_bindposes) else {
+        return Ok(false);
+    };
+    if inverse.len() < skin.joints.len() {
+        return Err(SkinningError::BindposeCount {
+            joints: skin.joints.len(),
+            bindposes: inverse.len(),
+        });
+    }
+    if let Some(joint) = inverse
+        .iter()
+        .take(skin.joints.len())
+        .position(|m| !invertible(m))
+    {
+        return Err(SkinningError::SingularBindpose { joint });
+    }
+    let Some(VertexAttributeValues::Uint16x4(joints)) = mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX)
+    else {
+        return Err(SkinningError::MissingAttribute("joint index"));
+    };
+    let Some(VertexAttributeValues::Float32x4(weights)) =
+        mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT)
+    else {
+        return Err(SkinningError::MissingAttribute("joint weight"));
+    };
+    for (vertex, (j, w)) in joints.iter().zip(weights).enumerate() {
+        if let Some(k) = (0..4).find(|&k| w[k] != 0.0 && j[k] as usize >= skin.joints.len()) {
+            return Err(SkinningError::JointOutOfRange {
+                vertex,
+                joint: j[k],
+                joints: skin.joints.len(),
+            });
+        }
+    }
+    Ok(true)
+}
+
+/// Whether an affine matrix is finite and its linear part invertible (its determinant not
+/// negligible against the lengths of its columns).
+fn invertible(m: &Mat4) -> bool {
+    let columns = [
+        m.x_axis.truncate(),
+        m.y_axis.truncate(),
+        m.z_axis.truncate(),
+    ];
+    let scale: f32 = columns.iter().map(|c| c.length()).product();
+    m.is_finite() && m.determinant().abs() > 1e-6 * scale
 }
 
 /// Skins `positions` (in the vertex order of `mesh`, bind space) with `mesh`'s joint indices and
@@ -197,20 +286,27 @@ impl<'a> BindSpace<'a> {
     }
 
     /// A handle's placement in bind space: through its parent joint's skinning matrix when its
-    /// parent is a joint of the skin, else relative to the deformable.
+    /// parent is a joint of the skin, else relative to the deformable. `None` when the parent is
+    /// a joint that has lost its transform or inverse bind pose: the handle is inert.
     pub(crate) fn placement(
         &self,
         handle: &GlobalTransform,
         parent: Option<&ChildOf>,
         globals: &Query<&GlobalTransform>,
-    ) -> Affine3A {
+    ) -> Option<Affine3A> {
         if let (Some((joints, inverse)), Some(parent)) = (self.skin, parent)
             && let Some(j) = joints.iter().position(|&e| e == parent.parent())
-            && let (Some(ib), Ok(joint)) = (inverse.get(j), globals.get(parent.parent()))
         {
-            let skinning = joint.affine() * Affine3A::from_mat4(*ib);
-            return skinning.inverse() * handle.affine();
+            let joint = globals.get(parent.parent()).ok()?;
+            let skinning = joint.affine() * Affine3A::from_mat4(*inverse.get(j)?);
+            return Some(skinning.inverse() * handle.affine());
         }
-        self.to_local * handle.affine()
+        Some(self.to_local * handle.affine())
+    }
+
+    /// The first joint of the skin that is no longer an entity with a transform.
+    pub(crate) fn missing_joint(&self, globals: &Query<&GlobalTransform>) -> Option<Entity> {
+        let (joints, _) = self.skin?;
+        joints.iter().copied().find(|&j| globals.get(j).is_err())
     }
 }

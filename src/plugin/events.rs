@@ -6,6 +6,7 @@ use deform_core::poisson::PoissonError;
 use thiserror::Error;
 
 use crate::convert::MeshConversionError;
+use crate::skinning::SkinningError;
 
 /// Triggered on a deformable when its precomputation finished and it can be deformed (again
 /// after a rebuild: new settings, an edited or swapped mesh).
@@ -56,6 +57,10 @@ pub enum DeformError {
     /// The Poisson method rejected the mesh or the handles.
     #[error("Poisson: {0}")]
     Poisson(#[from] PoissonError),
+    /// The entity's `SkinnedMesh` cannot drive its mesh (a joint missing, an inverse bind pose
+    /// singular, a vertex naming a joint the skin lacks).
+    #[error("skin: {0}")]
+    Skin(#[from] SkinningError),
     /// A solve gave a position that is not finite (handles moved absurdly far, or scaled to
     /// nearly nothing).
     #[error("the solve gave a non-finite position at solver vertex {vertex}")]

@@ -6,7 +6,7 @@ use bevy::mesh::VertexAttributeValues;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshBounds, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform::skinning::{joint_matrices, pick_skinned, skin_positions};
+use bevy_deform::skinning::{SkinningError, joint_matrices, pick_skinned, skin_positions};
 
 use crate::common::*;
 
@@ -375,4 +375,159 @@ fn picking_finds_the_animated_surface_not_the_bind_pose() {
     // the same ray misses the bind pose
     let bind_hit = pick_skinned(origin - Vec3::X * 3.0, -Vec3::Z, &triangles, &shown, &bind);
     assert!(bind_hit.is_none(), "{bind_hit:?}");
+}
+
+/// A skinned bar deformable with `joints` and inverse bind poses `bindposes` (no handles).
+fn spawn_with_skin(app: &mut App, joints: Vec<Entity>, bindposes: Vec<Mat4>) -> Entity {
+    let world = app.world_mut();
+    let source = world.resource_mut::<Assets<Mesh>>().add(skinned_bar_mesh());
+    let inverse_bindposes = world
+        .resource_mut::<Assets<SkinnedMeshInverseBindposes>>()
+        .add(SkinnedMeshInverseBindposes::from(bindposes));
+    world
+        .spawn((
+            Mesh3d(source),
+            SkinnedMesh {
+                inverse_bindposes,
+                joints,
+            },
+            Deformable::arap(default()),
+        ))
+        .id()
+}
+
+#[test]
+fn a_skin_that_cannot_drive_its_mesh_fails_with_the_reason_and_leaves_the_mesh_as_it_was() {
+    let good = [
+        Mat4::from_translation(Vec3::Y),
+        Mat4::from_translation(-Vec3::Y),
+    ];
+    let singular = [good[0], Mat4::ZERO];
+    let not_finite = [good[0], Mat4::from_translation(Vec3::NAN)];
+    // (what, the skin's joints out of [root, tip, a despawned entity], its inverse bind poses,
+    // the error expected)
+    type Case<'a> = (
+        &'static str,
+        fn([Entity; 3]) -> Vec<Entity>,
+        &'a [Mat4],
+        fn(&SkinningError) -> bool,
+    );
+    let cases: [Case; 5] = [
+        (
+            "a despawned joint",
+            |[r, _, g]| vec![r, g],
+            &good,
+            |e| matches!(e, SkinningError::JointMissing { joint: 1, .. }),
+        ),
+        (
+            "a singular inverse bind pose",
+            |[r, t, _]| vec![r, t],
+            &singular,
+            |e| matches!(e, SkinningError::SingularBindpose { joint: 1 }),
+        ),
+        (
+            "a non-finite inverse bind pose",
+            |[r, t, _]| vec![r, t],
+            &not_finite,
+            |e| matches!(e, SkinningError::SingularBindpose { joint: 1 }),
+        ),
+        (
+            "too few inverse bind poses",
+            |[r, t, _]| vec![r, t],
+            &good[..1],
+            |e| {
+                *e == SkinningError::BindposeCount {
+                    joints: 2,
+                    bindposes: 1,
+                }
+            },
+        ),
+        (
+            "vertices naming a joint the skin lacks",
+            |[r, _, _]| vec![r],
+            &good,
+            |e| {
+                matches!(
+                    e,
+                    SkinningError::JointOutOfRange {
+                        joint: 1,
+                        joints: 1,
+                        ..
+                    }
+                )
+            },
+        ),
+    ];
+    for (what, joints, bindposes, expected) in cases {
+        let mut app = app();
+        record::<DeformableFailed>(&mut app);
+        let root = app.world_mut().spawn(Transform::default()).id();
+        let tip = app.world_mut().spawn(Transform::default()).id();
+        let gone = app.world_mut().spawn(Transform::default()).id();
+        app.world_mut().despawn(gone);
+        let entity = spawn_with_skin(&mut app, joints([root, tip, gone]), bindposes.to_vec());
+        let source = app.world().get::<Mesh3d>(entity).unwrap().0.clone();
+        let rest = mesh_positions(app.world().resource::<Assets<Mesh>>().get(&source).unwrap());
+        until(&mut app, what, |w| {
+            w.get::<DeformerState>(entity).unwrap().error().is_some()
+        });
+        frames(&mut app, 5);
+        let state = app.world().get::<DeformerState>(entity).unwrap();
+        match state.error() {
+            Some(DeformError::Skin(e)) if expected(e) => {}
+            other => panic!("{what}: {other:?}"),
+        }
+        assert_eq!(seen::<DeformableFailed>(&app), 1, "{what}: reported once");
+        // the entity shows the user's mesh, untouched
+        assert_eq!(
+            app.world().get::<Mesh3d>(entity).unwrap().0,
+            source,
+            "{what}"
+        );
+        assert_eq!(positions(&app, entity), rest, "{what}");
+        // a mended skin is taken up
+        app.world_mut()
+            .get_mut::<SkinnedMesh>(entity)
+            .unwrap()
+            .joints = vec![root, tip];
+        let mended = app
+            .world_mut()
+            .resource_mut::<Assets<SkinnedMeshInverseBindposes>>()
+            .add(SkinnedMeshInverseBindposes::from(good.to_vec()));
+        app.world_mut()
+            .get_mut::<SkinnedMesh>(entity)
+            .unwrap()
+            .inverse_bindposes = mended;
+        until(&mut app, "the mended skin", |w| {
+            w.get::<DeformerState>(entity).unwrap().is_ready()
+        });
+    }
+}
+
+#[test]
+fn a_joint_despawned_at_run_time_leaves_the_deformable_running() {
+    let mut app = app();
+    record::<DeformableFailed>(&mut app);
+    let bar = spawn_skinned_bar(&mut app);
+    settle(&mut app, 2);
+    nudge(&mut app, bar.top, Vec3::Z * 0.25);
+    settle(&mut app, 10);
+    // the tip joint goes, and the handle under it with it
+    app.world_mut().despawn(bar.tip);
+    until_idle(&mut app);
+    frames(&mut app, 30);
+    assert!(app.world().get_entity(bar.top).is_err());
+    let state = app.world().get::<DeformerState>(bar.entity).unwrap();
+    assert!(state.is_ready() && state.error().is_none());
+    assert_eq!(seen::<DeformableFailed>(&app), 0);
+    // the handle left still drives the bar
+    let before = positions(&app, bar.entity);
+    assert!(before.iter().all(|p| p.is_finite()));
+    nudge(&mut app, bar.bottom, Vec3::X * 0.1);
+    settle(&mut app, 30);
+    let after = positions(&app, bar.entity);
+    let bottom = (0..before.len())
+        .min_by(|&a, &b| before[a].y.total_cmp(&before[b].y))
+        .unwrap();
+    assert!((after[bottom] - before[bottom] - Vec3::X * 0.1).length() < 1e-2);
 }

@@ -25,8 +25,10 @@ use crate::plugin::DeformSettings;
 use crate::plugin::cache::{DeformCache, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
-use crate::plugin::state::{ActiveSolver, Build, DeformerState, LayoutEntry, Phase, Ready, Source};
-use crate::skinning::BindSpace;
+use crate::plugin::state::{
+    ActiveSolver, Build, BuildStep, DeformerState, LayoutEntry, Phase, Ready, Source,
+};
+use crate::skinning::{BindSpace, check_skin};
 
 /// What [`prepare_deformers`] reads and writes per deformable.
 type DeformableItem<'a> = (
@@ -36,7 +38,7 @@ type DeformableItem<'a> = (
     &'a mut DeformerState,
     &'a mut DeformStats,
     Option<Ref<'a, DeformHandles>>,
-    (&'a GlobalTransform, Option<&'a SkinnedMesh>),
+    (&'a GlobalTransform, Option<Ref<'a, SkinnedMesh>>),
 );
 
 /// The handles, with change detection on their regions.
@@ -72,6 +74,7 @@ pub(crate) fn prepare_deformers(
         let changed = deformable.is_changed()
             || mesh3d.is_changed()
             || handle_list.as_ref().is_some_and(Ref::is_changed)
+            || skin.as_ref().is_some_and(Ref::is_changed)
             || edited.contains(&mesh3d.0.id());
         let state = &mut state.phase;
         match state {
@@ -83,6 +86,22 @@ pub(crate) fn prepare_deformers(
         }
         match state {
             Phase::Starting(build) => {
+                // a skin is checked before the mesh is touched: a broken one leaves it as it was
+                if let (Some(skin), BuildStep::Loading(_)) = (&skin, &build.step) {
+                    let Some(mesh) = meshes.get(&mesh3d.0) else {
+                        continue;
+                    };
+                    match check_skin(skin, mesh, &bindposes, &globals) {
+                        Ok(true) => {}
+                        Ok(false) => continue,
+                        Err(error) => {
+                            let error = DeformError::Skin(error);
+                            fail(&mut commands, entity, error.clone());
+                            *state = Phase::Failed(error);
+                            continue;
+                        }
+                    }
+                }
                 if let Some(next) = start(
                     entity,
                     build,
@@ -121,7 +140,7 @@ pub(crate) fn prepare_deformers(
                     &mut meshes,
                     &mut cache,
                 );
-                let space = BindSpace::new(global, skin, &bindposes);
+                let space = BindSpace::new(global, skin.as_deref(), &bindposes);
                 track_layout(ready, handle_list.as_ref(), &handles, &space, &globals);
                 collect_solver(&mut commands, entity, ready, &mut cache);
                 start_solver(entity, ready, &deformable, &settings, &mut cache);
@@ -299,16 +318,17 @@ fn track_layout(
         ready.dirty = true;
     }
     for entry in &ready.layout {
-        ready
-            .rest_placements
-            .entry(entry.entity)
-            .or_insert_with(|| {
-                handles
-                    .get(entry.entity)
-                    .map_or(Affine3A::IDENTITY, |(_, g, parent)| {
-                        space.placement(g, parent, globals)
-                    })
-            });
+        if ready.rest_placements.contains_key(&entry.entity) {
+            continue;
+        }
+        // a handle under a joint that is gone has no placement yet (it stays inert)
+        let placement = match handles.get(entry.entity) {
+            Ok((_, g, parent)) => space.placement(g, parent, globals),
+            Err(_) => Some(Affine3A::IDENTITY),
+        };
+        if let Some(placement) = placement {
+            ready.rest_placements.insert(entry.entity, placement);
+        }
     }
     let layout = &ready.layout;
     ready

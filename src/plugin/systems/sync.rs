@@ -1,6 +1,8 @@
 //! [`DeformSystems::SyncHandles`](crate::plugin::DeformSystems::SyncHandles): each handle's
 //! transform relative to its rest placement, read into its deformable's targets.
 
+use std::collections::HashSet;
+
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 
@@ -14,6 +16,7 @@ use crate::skinning::BindSpace;
 /// [`crate::skinning`]).
 pub(crate) fn sync_handles(
     mut deformables: Query<(
+        Entity,
         &GlobalTransform,
         &mut DeformerState,
         &Deformable,
@@ -23,8 +26,9 @@ pub(crate) fn sync_handles(
     globals: Query<&GlobalTransform>,
     bindposes: Res<Assets<SkinnedMeshInverseBindposes>>,
     settings: Res<DeformSettings>,
+    mut lost_joints: Local<HashSet<Entity>>,
 ) {
-    for (global, mut state, deformable, skin) in &mut deformables {
+    for (entity, global, mut state, deformable, skin) in &mut deformables {
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
@@ -36,11 +40,23 @@ pub(crate) fn sync_handles(
         let parallel = settings.parallel_local_step && ready.pending.is_none();
         active.engine.set_params(params_of(deformable, parallel));
         let space = BindSpace::new(global, skin, &bindposes);
-        for (h, (entity, rest, last)) in active.handles.iter_mut().enumerate() {
-            let Ok((g, parent)) = handles.get(*entity) else {
+        if let Some(joint) = space.missing_joint(&globals)
+            && lost_joints.insert(joint)
+        {
+            warn!(
+                "joint {joint} of deformable {entity}'s skin is gone: the handles under it hold \
+                 their last targets"
+            );
+        }
+        for (h, (handle, rest, last)) in active.handles.iter_mut().enumerate() {
+            // a despawned handle, or one under a joint that is gone, holds its last target
+            let Ok((g, parent)) = handles.get(*handle) else {
                 continue;
             };
-            let delta = space.placement(g, parent, &globals) * rest.inverse();
+            let Some(placement) = space.placement(g, parent, &globals) else {
+                continue;
+            };
+            let delta = placement * rest.inverse();
             // a handle that holds still is not set again (so a converged shape stays settled)
             if !same_placement(last, &delta) {
                 *last = delta;
