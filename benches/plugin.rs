@@ -12,6 +12,7 @@
 
 use std::time::{Duration, Instant};
 
+use bevy::ecs::schedule::SingleThreadedExecutor;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{MeshPlugin, VertexAttributeValues};
 use bevy::prelude::*;
@@ -317,8 +318,14 @@ fn main() {
     let (e, skinned_top, root) = spawn_skinned(&mut skinned, true);
     let (mut ratios, mut plain_ms, mut skinned_ms) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..3 {
-        let p = plugin_ms(&mut plain, 120, moving(top));
-        let s = plugin_ms(&mut skinned, 120, moving(skinned_top));
+        // frame by frame in turn, so that the machine's load falls on both alike
+        let (mut p, mut s) = (Vec::new(), Vec::new());
+        let (move_plain, move_skinned) = (moving(top), moving(skinned_top));
+        for k in 0..160 {
+            p.push(plugin_ms(&mut plain, 1, |app, _| move_plain(app, k)));
+            s.push(plugin_ms(&mut skinned, 1, |app, _| move_skinned(app, k)));
+        }
+        let (p, s) = (median(&mut p[40..]), median(&mut s[40..]));
         plain_ms.push(p);
         skinned_ms.push(s);
         ratios.push(s / p);
@@ -344,14 +351,24 @@ fn main() {
             break;
         }
     }
-    let still = plugin_ms(&mut skinned, 240, |app, k| {
+    let animate = |app: &mut App, k: usize| {
         let t = k as f32 / 60.0;
         let mut r = app.world_mut().get_mut::<Transform>(root).unwrap();
         r.rotation = Quat::from_rotation_y(t) * Quat::from_rotation_z(0.3 * t.sin());
         r.translation = Vec3::new(t.sin(), -1.0, 0.0);
-    });
+    };
+    let still = plugin_ms(&mut skinned, 240, animate);
     let iterations = skinned.world().get::<DeformStats>(e).unwrap().iterations;
+    // the same frames with the systems run one after another on this thread: the plugin's own
+    // CPU time, without the multi-threaded executor's cost of handing each system to a thread
+    skinned.edit_schedule(PostUpdate, |s| {
+        s.set_executor(SingleThreadedExecutor::new());
+    });
+    let own = plugin_ms(&mut skinned, 240, |app, k| animate(app, 240 + k));
+    // an app with the plugins and no deformable: what dispatching their systems costs alone
+    let mut empty = timed_app();
+    let dispatch = plugin_ms(&mut empty, 240, |_, _| {});
     println!(
-        "skinned 20k mesh, skeleton animated, handles still relative to their joints (top at {at:?}): plugin {still:.4} ms a frame, {iterations} iterations in the last frame"
+        "skinned 20k mesh, skeleton animated, handles still relative to their joints (top at {at:?}), {iterations} iterations in the last frame: plugin {own:.4} ms a frame of its systems' own time (single-threaded executor); {still:.4} ms between the schedule points under the multi-threaded executor, against {dispatch:.4} ms with no deformable"
     );
 }

@@ -23,7 +23,7 @@ use bevy::ecs::world::DeferredWorld;
 use crate::components::Deformable;
 use crate::convert::{MeshConversionError, mesh_triangles};
 use crate::plugin::systems::prepare::prepare_deformers;
-use crate::plugin::systems::solve::report_solve_failures;
+use crate::plugin::systems::write_back::write_back;
 use crate::plugin::{DeformSystems, deform_schedule};
 
 /// [`PoseBlend`]s and [`PoseSet`] assets. Needs [`DeformPlugin`](crate::plugin::DeformPlugin)
@@ -47,14 +47,17 @@ impl Plugin for PoseBlendPlugin {
                         .in_set(DeformSystems::Prepare)
                         .after(prepare_deformers),
                     (
-                        crate::pose_driver::drive_poses,
+                        crate::pose_driver::drive_poses
+                            .run_if(any_with_component::<crate::pose_driver::PoseDriver>),
                         follow_morph_weights,
                         apply_blends,
                     )
                         .chain()
                         .in_set(DeformSystems::Writeback)
-                        .after(report_solve_failures),
-                ),
+                        .after(write_back),
+                )
+                    // an app with no pose blend pays for none of their systems
+                    .run_if(any_with_component::<PoseBlend>),
             );
     }
 }

@@ -181,6 +181,15 @@ impl Engine {
         }
     }
 
+    /// Whether the next solve has nothing to do: the shape converged (ARAP) or was solved
+    /// (Poisson) and no handle moved since.
+    pub(super) fn is_idle(&self) -> bool {
+        match self {
+            Engine::Arap { settled, .. } => *settled,
+            Engine::Poisson { changed, .. } => !*changed,
+        }
+    }
+
     /// Solves again next frame even if no handle moves (the shape was reset to rest).
     pub(super) fn invalidate(&mut self) {
         match self {

@@ -140,7 +140,9 @@ fn insert_defaults(
 
 /// The crate's systems, in the order they run (chained), by default in `PostUpdate` after
 /// [`TransformSystems::Propagate`] and before [`AssetEventSystems`], so that handle transforms are
-/// final and the mesh's bounds are recomputed in the same frame.
+/// final and the mesh's bounds are recomputed in the same frame. A frame pays only for the
+/// systems that have work: with no deformable only `Prepare` runs, with every shape settled no
+/// `Solve` runs, with no new shape no write-back, and with no pose blend none of its systems.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DeformSystems {
     /// Starts precomputation for new deformables and pose blends (on the async compute pool),
@@ -150,8 +152,9 @@ pub enum DeformSystems {
     Prepare,
     /// Reads every handle's transform into its deformable's targets. Move handles before this.
     SyncHandles,
-    /// Runs the ARAP iterations (or the Poisson solve) of every ready deformable, in parallel
-    /// across deformables.
+    /// Runs the ARAP iterations (or the Poisson solve) of every ready deformable whose shape is
+    /// not final, in parallel across deformables, and triggers `DeformableFailed` for a failed
+    /// solve.
     Solve,
     /// Writes positions, normals and tangents into each deformable's mesh, in place, and blends
     /// and writes every pose blend whose weights changed.
@@ -195,15 +198,19 @@ impl Plugin for DeformPlugin {
         app.add_systems(
             self.schedule,
             (
+                // always: it also lets go of what despawned deformables held
                 systems::prepare::prepare_deformers.in_set(DeformSystems::Prepare),
-                systems::sync::sync_handles.in_set(DeformSystems::SyncHandles),
-                systems::solve::solve_deformers.in_set(DeformSystems::Solve),
                 (
-                    systems::write_back::write_back,
-                    systems::solve::report_solve_failures,
+                    systems::sync::sync_handles.in_set(DeformSystems::SyncHandles),
+                    systems::solve::solve_deformers
+                        .run_if(systems::solve::any_solve_due)
+                        .in_set(DeformSystems::Solve),
+                    systems::write_back::write_back
+                        .run_if(systems::write_back::any_write_due)
+                        .in_set(DeformSystems::Writeback),
                 )
-                    .chain()
-                    .in_set(DeformSystems::Writeback),
+                    // an app with no deformable pays for none of the frame's systems
+                    .run_if(any_with_component::<Deformable>),
             ),
         );
     }

@@ -25,6 +25,19 @@ pub struct DeformerState {
 }
 
 impl DeformerState {
+    /// Whether this frame's solve has work: a solver whose shape is not final.
+    pub(crate) fn solve_due(&self) -> bool {
+        match &self.phase {
+            Phase::Ready(ready) => ready.active.as_ref().is_some_and(|a| !a.engine.is_idle()),
+            _ => false,
+        }
+    }
+
+    /// Whether the mesh has a new shape to be written.
+    pub(crate) fn write_due(&self) -> bool {
+        matches!(&self.phase, Phase::Ready(ready) if ready.needs_write)
+    }
+
     /// True once precomputation finished (and stays true while a rebuild runs).
     pub fn is_ready(&self) -> bool {
         matches!(self.phase, Phase::Ready(_))

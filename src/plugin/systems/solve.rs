@@ -9,12 +9,16 @@ use crate::components::DeformStats;
 use crate::plugin::events::{DeformStage, DeformableFailed};
 use crate::plugin::state::{DeformerState, Phase};
 
-/// Runs the ARAP iterations (or the Poisson solve) of every ready deformable. A failed or
-/// non-finite solve leaves the mesh as it was and starts the next frame from the rest shape.
-pub(crate) fn solve_deformers(mut deformables: Query<(&mut DeformerState, &mut DeformStats)>) {
+/// Runs the ARAP iterations (or the Poisson solve) of every ready deformable, and triggers
+/// [`DeformableFailed`] once for each whose solves started failing. A failed or non-finite solve
+/// leaves the mesh as it was and starts the next frame from the rest shape.
+pub(crate) fn solve_deformers(
+    mut commands: Commands,
+    mut deformables: Query<(Entity, &mut DeformerState, &mut DeformStats)>,
+) {
     deformables
         .par_iter_mut()
-        .for_each(|(mut state, mut stats)| {
+        .for_each(|(_, mut state, mut stats)| {
             let Phase::Ready(ready) = &mut state.phase else {
                 return;
             };
@@ -43,15 +47,8 @@ pub(crate) fn solve_deformers(mut deformables: Query<(&mut DeformerState, &mut D
                 }
             }
         });
-}
-
-/// Triggers [`DeformableFailed`] once for each deformable whose solves started failing.
-pub(crate) fn report_solve_failures(
-    mut commands: Commands,
-    mut deformables: Query<(Entity, &mut DeformerState)>,
-) {
-    for (entity, mut state) in &mut deformables {
-        let Phase::Ready(ready) = &mut state.phase else {
+    for (entity, mut state, _) in &mut deformables {
+        let Phase::Ready(ready) = &mut state.bypass_change_detection().phase else {
             continue;
         };
         if let Some(error) = ready.solve_failure.take() {
@@ -63,4 +60,10 @@ pub(crate) fn report_solve_failures(
             });
         }
     }
+}
+
+/// The run condition of [`solve_deformers`]: some deformable's shape is not final (a frame where
+/// every shape is settled costs no system at all).
+pub(crate) fn any_solve_due(deformables: Query<&DeformerState>) -> bool {
+    deformables.iter().any(DeformerState::solve_due)
 }

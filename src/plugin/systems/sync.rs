@@ -6,29 +6,38 @@ use std::collections::HashSet;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 
-use crate::components::{DeformHandle, Deformable};
+use crate::components::{DeformHandle, DeformStats, Deformable};
 use crate::plugin::DeformSettings;
 use crate::plugin::engine::{params_of, same_placement};
 use crate::plugin::state::{DeformerState, Phase};
 use crate::skinning::BindSpace;
 
+/// What [`sync_handles`] reads and writes per deformable.
+type DeformableItem<'a> = (
+    Entity,
+    &'a GlobalTransform,
+    &'a mut DeformerState,
+    &'a mut DeformStats,
+    &'a Deformable,
+    Option<&'a SkinnedMesh>,
+);
+
 /// Reads every handle's transform into its deformable's targets, in bind space (see
 /// [`crate::skinning`]).
 pub(crate) fn sync_handles(
-    mut deformables: Query<(
-        Entity,
-        &GlobalTransform,
-        &mut DeformerState,
-        &Deformable,
-        Option<&SkinnedMesh>,
-    )>,
+    mut deformables: Query<DeformableItem>,
     handles: Query<(&GlobalTransform, Option<&ChildOf>), With<DeformHandle>>,
     globals: Query<&GlobalTransform>,
     bindposes: Res<Assets<SkinnedMeshInverseBindposes>>,
     settings: Res<DeformSettings>,
     mut lost_joints: Local<HashSet<Entity>>,
 ) {
-    for (entity, global, mut state, deformable, skin) in &mut deformables {
+    for (entity, global, mut state, mut stats, deformable, skin) in &mut deformables {
+        // the stats are this frame's: a frame with no solve (every shape settled) has none
+        if stats.iterations != 0 {
+            stats.iterations = 0;
+            stats.solve_ms = 0.0;
+        }
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };

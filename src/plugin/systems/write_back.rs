@@ -60,3 +60,8 @@ pub(crate) fn write_back(
         refresh_skinned_bounds(&mut mesh);
     }
 }
+
+/// The run condition of [`write_back`]: some deformable has a new shape.
+pub(crate) fn any_write_due(deformables: Query<&DeformerState>) -> bool {
+    deformables.iter().any(DeformerState::write_due)
+}
