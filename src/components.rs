@@ -295,4 +295,7 @@ pub struct DeformStats {
     pub solve_ms: f32,
     /// Solver vertices (after welding).
     pub solver_vertices: u32,
+    /// Frames this deformable has waited for an iteration under the plugin's frame budget
+    /// ([`DeformSettings::frame_budget_ms`](crate::plugin::DeformSettings::frame_budget_ms)).
+    pub waiting_frames: u32,
 }

@@ -181,6 +181,35 @@ impl Engine {
         }
     }
 
+    /// Caps this frame's iterations at `n` (the frame budget's share; ARAP only).
+    pub(super) fn limit_iterations(&mut self, n: u32) {
+        if let Engine::Arap { params, .. } = self {
+            params.max_iterations = params.max_iterations.min(n as usize);
+        }
+    }
+
+    /// The most iterations a solve takes this frame (1 for a Poisson solve).
+    pub(super) fn most_iterations(&self) -> u32 {
+        match self {
+            Engine::Arap { params, .. } => params.max_iterations as u32,
+            Engine::Poisson { .. } => 1,
+        }
+    }
+
+    /// Whether the solve is iterative (ARAP) rather than one linear solve (Poisson).
+    pub(super) fn is_iterative(&self) -> bool {
+        matches!(self, Engine::Arap { .. })
+    }
+
+    /// The energy before the last solve's first iteration and after each one (empty for
+    /// Poisson).
+    pub(super) fn energies(&self) -> &[f64] {
+        match self {
+            Engine::Arap { workspace, .. } => workspace.energies(),
+            Engine::Poisson { .. } => &[],
+        }
+    }
+
     /// Whether the next solve has nothing to do: the shape converged (ARAP) or was solved
     /// (Poisson) and no handle moved since.
     pub(super) fn is_idle(&self) -> bool {

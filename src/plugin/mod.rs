@@ -12,6 +12,7 @@
 //! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
 //! per-method solver in `engine`.
 
+mod budget;
 mod cache;
 mod engine;
 mod events;
@@ -67,6 +68,7 @@ impl PluginGroup for DeformPlugins {
 pub struct DeformPlugin {
     schedule: InternedScheduleLabel,
     parallel: bool,
+    frame_budget_ms: Option<f32>,
     defaults: Deformable,
 }
 
@@ -75,6 +77,7 @@ impl Default for DeformPlugin {
         Self {
             schedule: PostUpdate.intern(),
             parallel: true,
+            frame_budget_ms: None,
             defaults: Deformable::default(),
         }
     }
@@ -95,6 +98,12 @@ impl DeformPlugin {
         self
     }
 
+    /// A frame budget all deformables share ([`DeformSettings::frame_budget_ms`]).
+    pub fn with_frame_budget_ms(mut self, ms: f32) -> Self {
+        self.frame_budget_ms = Some(ms);
+        self
+    }
+
     /// The settings an entity spawned with [`DeformableDefaults`] gets (instead of
     /// `Deformable::default()`), so an app sets its method, energy, iteration count and budget
     /// once.
@@ -110,6 +119,16 @@ impl DeformPlugin {
 pub struct DeformSettings {
     /// Whether a deformable's local step uses rayon.
     pub parallel_local_step: bool,
+    /// Milliseconds of the frame all deformables share for their solves (`None`: each runs its
+    /// own `iterations_per_frame`, within its own `time_budget_ms`). Each frame the ARAP
+    /// iterations it affords are dealt out: deformables that have waited 4 frames without one
+    /// first, then one iteration at a time to the largest expected energy decrease per
+    /// millisecond (from each one's last solve; one never solved yet first), up to each one's
+    /// `iterations_per_frame`. The budget is wall time on the compute pool: the expected costs
+    /// add up to at most this times the threads the deformables are spread over. One iteration
+    /// is dealt every frame something is due; a Poisson solve is dealt whole.
+    /// [`DeformStats::waiting_frames`] shows who waits.
+    pub frame_budget_ms: Option<f32>,
     /// What [`DeformableDefaults`] inserts ([`DeformPlugin::with_defaults`]).
     pub defaults: Deformable,
 }
@@ -175,6 +194,7 @@ impl Plugin for DeformPlugin {
             .init_resource::<DeformCache>()
             .insert_resource(DeformSettings {
                 parallel_local_step: self.parallel,
+                frame_budget_ms: self.frame_budget_ms,
                 defaults: self.defaults.clone(),
             })
             .insert_resource(DeformSchedule(self.schedule))

@@ -12,6 +12,7 @@ use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task};
 use deform_core::weld::WeldedMesh;
 
+use super::budget::SolveEstimate;
 use super::cache::{DeformCache, Operators, OperatorsKey, SolverKey, operators_key};
 use super::engine::{Engine, build_operators};
 use super::events::DeformError;
@@ -31,6 +32,12 @@ impl DeformerState {
             Phase::Ready(ready) => ready.active.as_ref().is_some_and(|a| !a.engine.is_idle()),
             _ => false,
         }
+    }
+
+    /// Whether the shape is final: the last solve converged (or, for Poisson, was solved) and
+    /// no handle moved since, so no solve runs until one does.
+    pub fn is_settled(&self) -> bool {
+        matches!(&self.phase, Phase::Ready(ready) if ready.active.as_ref().is_some_and(|a| a.engine.is_idle()))
     }
 
     /// Whether the mesh has a new shape to be written.
@@ -323,6 +330,10 @@ pub(super) struct Ready {
     pub(super) solve_failure: Option<DeformError>,
     /// Whether the last solve failed.
     pub(super) failing: bool,
+    /// What the frame budget knows of this deformable's solves.
+    pub(super) estimate: SolveEstimate,
+    /// This frame's iterations under the frame budget (`None` without one).
+    pub(super) allotment: Option<u32>,
 }
 
 impl Ready {
@@ -342,6 +353,8 @@ impl Ready {
             needs_write: false,
             solve_failure: None,
             failing: false,
+            estimate: SolveEstimate::default(),
+            allotment: None,
         }
     }
 

@@ -1,6 +1,7 @@
 //! Headless integration tests of the plugins: an app with `MinimalPlugins`, assets, meshes and
 //! transforms, one file per concept.
 
+mod budget;
 mod common;
 mod handles;
 mod lifecycle;

@@ -5,17 +5,28 @@ use std::time::Instant;
 
 use bevy::prelude::*;
 
+use bevy::tasks::ComputeTaskPool;
+
 use crate::components::DeformStats;
+use crate::plugin::DeformSettings;
+use crate::plugin::budget::{Candidate, Dealer};
 use crate::plugin::events::{DeformStage, DeformableFailed};
 use crate::plugin::state::{DeformerState, Phase};
 
-/// Runs the ARAP iterations (or the Poisson solve) of every ready deformable, and triggers
-/// [`DeformableFailed`] once for each whose solves started failing. A failed or non-finite solve
-/// leaves the mesh as it was and starts the next frame from the rest shape.
+/// Runs the ARAP iterations (or the Poisson solve) of every ready deformable whose shape is not
+/// final, within the frame budget when there is one, and triggers [`DeformableFailed`] once for
+/// each whose solves started failing. A failed or non-finite solve leaves the mesh as it was and
+/// starts the next frame from the rest shape.
 pub(crate) fn solve_deformers(
     mut commands: Commands,
     mut deformables: Query<(Entity, &mut DeformerState, &mut DeformStats)>,
+    settings: Res<DeformSettings>,
+    mut dealer: Local<Dealer>,
+    mut due: Local<Vec<Entity>>,
 ) {
+    if let Some(budget) = settings.frame_budget_ms {
+        deal(&mut deformables, budget, &mut dealer, &mut due);
+    }
     deformables
         .par_iter_mut()
         .for_each(|(_, mut state, mut stats)| {
@@ -25,6 +36,15 @@ pub(crate) fn solve_deformers(
             let Some(active) = &mut ready.active else {
                 return;
             };
+            match ready.allotment.take() {
+                Some(0) => {
+                    ready.estimate.skipped();
+                    stats.waiting_frames = ready.estimate.waited;
+                    return;
+                }
+                Some(n) => active.engine.limit_iterations(n),
+                None => {}
+            }
             let clock = Instant::now();
             match active.engine.solve(&mut ready.positions) {
                 Ok(report) => {
@@ -32,11 +52,16 @@ pub(crate) fn solve_deformers(
                     // a solve that found the shape at its minimum changed nothing: the mesh is
                     // not rewritten (and not re-uploaded)
                     ready.needs_write |= report.iterations > 0;
+                    let solve_ms = clock.elapsed().as_secs_f32() * 1e3;
+                    ready
+                        .estimate
+                        .record(active.engine.energies(), solve_ms, report.iterations);
                     *stats = DeformStats {
                         energy: report.energy,
                         iterations: report.iterations as u32,
-                        solve_ms: clock.elapsed().as_secs_f32() * 1e3,
+                        solve_ms,
                         solver_vertices: ready.positions.len() as u32,
+                        waiting_frames: 0,
                     };
                 }
                 Err(error) => {
@@ -58,6 +83,43 @@ pub(crate) fn solve_deformers(
                 stage: DeformStage::Solve,
                 error,
             });
+        }
+    }
+}
+
+/// Deals the frame budget among the deformables due (see [`crate::plugin::budget`]): each gets
+/// its share in `allotment`.
+fn deal(
+    deformables: &mut Query<(Entity, &mut DeformerState, &mut DeformStats)>,
+    budget_ms: f32,
+    dealer: &mut Dealer,
+    due: &mut Vec<Entity>,
+) {
+    dealer.clear();
+    due.clear();
+    for (entity, state, _) in deformables.iter() {
+        let Phase::Ready(ready) = &state.phase else {
+            continue;
+        };
+        let Some(active) = ready.active.as_ref().filter(|a| !a.engine.is_idle()) else {
+            continue;
+        };
+        dealer.learn(&ready.estimate, ready.positions.len());
+        dealer.candidates.push(Candidate {
+            estimate: ready.estimate,
+            vertices: ready.positions.len(),
+            most: active.engine.most_iterations(),
+            iterative: active.engine.is_iterative(),
+        });
+        due.push(entity);
+    }
+    let threads = ComputeTaskPool::try_get().map_or(1, |pool| pool.thread_num());
+    let allotted = dealer.deal(budget_ms, threads);
+    for (&entity, &n) in due.iter().zip(allotted) {
+        if let Ok((_, mut state, _)) = deformables.get_mut(entity)
+            && let Phase::Ready(ready) = &mut state.bypass_change_detection().phase
+        {
+            ready.allotment = Some(n);
         }
     }
 }
