@@ -20,13 +20,17 @@ use bevy::time::TimeUpdateStrategy;
 use bevy_deform::prelude::*;
 
 fn headless_app() -> App {
+    headless_app_with(DeformPlugin::default())
+}
+
+fn headless_app_with(deform: DeformPlugin) -> App {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
         AssetPlugin::default(),
         MeshPlugin,
         TransformPlugin,
-        DeformPlugins,
+        DeformPlugins.set(deform),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(
         1.0 / 60.0,
@@ -109,7 +113,11 @@ struct PluginClock {
 }
 
 fn timed_app() -> App {
-    let mut app = headless_app();
+    timed_app_with(DeformPlugin::default())
+}
+
+fn timed_app_with(deform: DeformPlugin) -> App {
+    let mut app = headless_app_with(deform);
     app.init_resource::<PluginClock>().add_systems(
         PostUpdate,
         (
@@ -217,6 +225,59 @@ fn spawn_skinned(app: &mut App, skinned: bool) -> (Entity, Entity, Entity) {
         std::thread::sleep(Duration::from_millis(1));
     }
     (e, top, root)
+}
+
+/// `n` deformables of 5k vertices on one mesh asset (so that they share operators and
+/// factorization), 4 iterations a frame each, a handle at each end; returns (deformables, top
+/// handles) once all are ready.
+fn spawn_crowd(app: &mut App, n: usize) -> (Vec<Entity>, Vec<Entity>) {
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(cylinder(5_000));
+    let (mut bodies, mut tops) = (Vec::new(), Vec::new());
+    for i in 0..n {
+        let world = app.world_mut();
+        let e = world
+            .spawn((
+                Mesh3d(mesh.clone()),
+                Deformable::arap(ArapSettings {
+                    iterations_per_frame: 4,
+                    ..default()
+                }),
+                Transform::from_xyz((i % 10) as f32, 0.0, (i / 10) as f32),
+            ))
+            .id();
+        world.spawn((
+            DeformHandle::sphere(-Vec3::Y, 0.3),
+            Transform::from_translation(-Vec3::Y),
+            HandleOf(e),
+            ChildOf(e),
+        ));
+        let top = world
+            .spawn((
+                DeformHandle::sphere(Vec3::Y, 0.3),
+                Transform::from_translation(Vec3::Y),
+                HandleOf(e),
+                ChildOf(e),
+            ))
+            .id();
+        bodies.push(e);
+        tops.push(top);
+    }
+    for _ in 0..20_000 {
+        app.update();
+        let world = app.world();
+        if bodies.iter().all(|&e| {
+            world
+                .get::<DeformerState>(e)
+                .is_some_and(|s| s.is_ready() && !s.is_rebuilding())
+        }) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    (bodies, tops)
 }
 
 /// Median plugin time over `frames` frames, after `step(app, frame)` each.
@@ -370,5 +431,63 @@ fn main() {
     let dispatch = plugin_ms(&mut empty, 240, |_, _| {});
     println!(
         "skinned 20k mesh, skeleton animated, handles still relative to their joints (top at {at:?}), {iterations} iterations in the last frame: plugin {own:.4} ms a frame of its systems' own time (single-threaded executor); {still:.4} ms between the schedule points under the multi-threaded executor, against {dispatch:.4} ms with no deformable"
+    );
+
+    // 4. many characters: 100 deformables of 5k vertices swaying, with a shared frame budget and
+    // without one (each its own 4 iterations), frame by frame in turn
+    let budget = 8.0;
+    let crowd = DeformPlugin::default().with_parallel_local_step(false);
+    let mut budgeted = timed_app_with(crowd.clone().with_frame_budget_ms(budget));
+    let (bodies, tops) = spawn_crowd(&mut budgeted, 100);
+    let mut free = timed_app_with(crowd);
+    let (free_bodies, free_tops) = spawn_crowd(&mut free, 100);
+    let sway = |app: &mut App, tops: &[Entity], k: usize| {
+        for (i, &top) in tops.iter().enumerate() {
+            let t = k as f32 / 60.0 + i as f32 * 0.37;
+            app.world_mut()
+                .get_mut::<Transform>(top)
+                .unwrap()
+                .translation
+                .x = 0.3 * t.sin();
+        }
+    };
+    let totals = |app: &App, bodies: &[Entity]| {
+        bodies
+            .iter()
+            .fold((0u32, 0u32, 0.0f64), |(it, wait, energy), &e| {
+                let s = app.world().get::<DeformStats>(e).unwrap();
+                (
+                    it + s.iterations,
+                    wait.max(s.waiting_frames),
+                    energy + s.energy,
+                )
+            })
+    };
+    let (mut spans, mut free_spans, mut dealt, mut ratios) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut longest_wait = 0;
+    for k in 0..200 {
+        spans.push(plugin_ms(&mut budgeted, 1, |app, _| sway(app, &tops, k)));
+        free_spans.push(plugin_ms(&mut free, 1, |app, _| sway(app, &free_tops, k)));
+        let (iterations, wait, energy) = totals(&budgeted, &bodies);
+        let (_, _, free_energy) = totals(&free, &free_bodies);
+        if k >= 50 {
+            dealt.push(iterations as f64);
+            ratios.push(energy / free_energy);
+            longest_wait = longest_wait.max(wait);
+        }
+    }
+    let spans = &mut spans[50..];
+    spans.sort_by(f64::total_cmp);
+    let (median_span, p95, worst) = (
+        spans[spans.len() / 2],
+        spans[spans.len() * 95 / 100],
+        spans[spans.len() - 1],
+    );
+    println!(
+        "100 deformables of 5k vertices, swaying: frame_budget_ms {budget}: plugin median {median_span:.2} ms, 95th percentile {p95:.2} ms, longest {worst:.2} ms; {:.0} iterations a frame (median), longest wait {longest_wait} frames, energy {:.2}x that of 4 iterations each; without a budget (4 iterations each) {:.2} ms",
+        median(&mut dealt),
+        median(&mut ratios),
+        median(&mut free_spans[50..])
     );
 }
