@@ -1,74 +1,37 @@
-//! `deform interpolate`.
+//! `deform interpolate`: one blend, blends baked into morph targets, or an animation played
+//! frame after frame as a game would (`--animate`).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use deform_core::glam::Vec3;
 use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
 use deform_core::io;
+use serde::Serialize;
 
 use crate::{InterpolateArgs, MethodArg, input, output};
 
 pub fn run(args: &InterpolateArgs) -> Result<(), String> {
-    input::check_output(&args.output)?;
+    if let Some(out) = &args.output {
+        input::check_output(out)?;
+    }
     if args.poses.len() < 2 {
         return Err("give at least two --pose files".into());
     }
     output::check_count("--refine", args.refine, output::MAX_REFINEMENTS)?;
-    let inputs: Vec<&std::path::Path> = args.poses.iter().map(|p| p.as_path()).collect();
-    output::refuse_overwrites(&inputs, &[&args.output])?;
-    let parse = |flag: &str, list: &str| -> Result<Vec<f64>, String> {
-        list.split(',')
-            .map(|w| {
-                let x = w
-                    .trim()
-                    .parse::<f64>()
-                    .map_err(|_| format!("{flag}: `{w}` is not a number"))?;
-                if x.is_nan() || x.abs() > output::MAX_WEIGHT {
-                    return Err(format!(
-                        "{flag}: weight `{w}` is outside [-{m}, {m}]",
-                        m = output::MAX_WEIGHT
-                    ));
-                }
-                Ok(x)
-            })
-            .collect()
-    };
-    let samples: Vec<Vec<f64>> = match (&args.weights, &args.bake) {
-        (Some(w), None) => vec![parse("--weights", w)?],
-        (None, Some(b)) => {
-            if io::MeshFormat::from_path(&args.output) != Some(io::MeshFormat::Gltf) {
-                return Err(format!(
-                    "{}: --bake writes morph targets: the output must be .glb or .gltf",
-                    args.output.display()
-                ));
-            }
-            b.split(';')
-                .filter(|s| !s.trim().is_empty())
-                .map(|s| parse("--bake", s))
-                .collect::<Result<Vec<_>, _>>()
-                .and_then(|samples| {
-                    output::check_count("--bake samples", samples.len(), output::MAX_SAMPLES)?;
-                    Ok(samples)
-                })?
-        }
-        _ => return Err("give --weights or --bake".into()),
-    };
-    let mut poses: Vec<Vec<Vec3>> = Vec::with_capacity(args.poses.len());
-    let mut triangles: Vec<[u32; 3]> = Vec::new();
-    for (k, path) in args.poses.iter().enumerate() {
-        let data = input::read_data(path)?;
-        if k == 0 {
-            triangles = data.triangles;
-        } else if let Some(t) = (0..triangles.len().max(data.triangles.len()))
-            .find(|&t| triangles.get(t) != data.triangles.get(t))
-        {
-            return Err(format!(
-                "{}: pose {k}'s triangle {t} differs from pose 0's (the poses must share connectivity)",
-                path.display()
-            ));
-        }
-        poses.push(data.positions);
+    if args.animate.is_none() && (args.report.is_some() || args.out_dir.is_some()) {
+        return Err("--report and --out-dir go with --animate".into());
     }
-    let mut interp =
-        PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
+    if let Some(steps) = args.animate {
+        output::check_count("--animate", steps, output::MAX_ANIMATE_STEPS)?;
+        if steps == 0 {
+            return Err("--animate 0: give at least one step".into());
+        }
+    }
+    let inputs: Vec<&Path> = args.poses.iter().map(|p| p.as_path()).collect();
+    let mut outputs: Vec<&Path> = args.output.iter().map(|p| p.as_path()).collect();
+    outputs.extend(args.report.as_deref());
+    output::refuse_overwrites(&inputs, &outputs)?;
     let method = match args.method {
         MethodArg::Linear => InterpolationMethod::Linear,
         MethodArg::Poisson => InterpolationMethod::Poisson,
@@ -76,6 +39,35 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             orthonormalize: !args.no_orthonormalize,
         },
     };
+    if let Some(steps) = args.animate {
+        return animate(args, method, steps);
+    }
+    let Some(out) = &args.output else {
+        return Err("give -o OUT".into());
+    };
+    let samples: Vec<Vec<f64>> = match (&args.weights, &args.bake) {
+        (Some(w), None) => vec![parse_weights("--weights", w)?],
+        (None, Some(b)) => {
+            if io::MeshFormat::from_path(out) != Some(io::MeshFormat::Gltf) {
+                return Err(format!(
+                    "{}: --bake writes morph targets: the output must be .glb or .gltf",
+                    out.display()
+                ));
+            }
+            b.split(';')
+                .filter(|s| !s.trim().is_empty())
+                .map(|s| parse_weights("--bake", s))
+                .collect::<Result<Vec<_>, _>>()
+                .and_then(|samples| {
+                    output::check_count("--bake samples", samples.len(), output::MAX_SAMPLES)?;
+                    Ok(samples)
+                })?
+        }
+        _ => return Err("give --weights, --bake or --animate".into()),
+    };
+    let (poses, triangles) = read_poses(&args.poses)?;
+    let mut interp =
+        PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
     // one-off blends: solve the frames to convergence rather than to a frame's budget
     interp.set_dihedral_params(DihedralParams {
         refinement_iterations: args.refine,
@@ -97,7 +89,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         blends.push(out);
     }
     if args.bake.is_none() {
-        return output::write_mesh(&args.output, &blends[0], &triangles);
+        return output::write_mesh(out, &blends[0], &triangles);
     }
     let targets: Vec<io::gltf::MorphTarget> = blends
         .into_iter()
@@ -114,5 +106,171 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             positions,
         })
         .collect();
-    output::write_with_targets(&args.output, &poses[args.reference], &triangles, &targets)
+    output::write_with_targets(out, &poses[args.reference], &triangles, &targets)
+}
+
+/// A weight list, each weight finite and within [`output::MAX_WEIGHT`].
+fn parse_weights(flag: &str, list: &str) -> Result<Vec<f64>, String> {
+    list.split(',')
+        .map(|w| {
+            let x = w
+                .trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{flag}: `{w}` is not a number"))?;
+            if x.is_nan() || x.abs() > output::MAX_WEIGHT {
+                return Err(format!(
+                    "{flag}: weight `{w}` is outside [-{m}, {m}]",
+                    m = output::MAX_WEIGHT
+                ));
+            }
+            Ok(x)
+        })
+        .collect()
+}
+
+/// The poses' positions and their shared triangles.
+fn read_poses(paths: &[PathBuf]) -> Result<(Vec<Vec<Vec3>>, Vec<[u32; 3]>), String> {
+    let mut poses: Vec<Vec<Vec3>> = Vec::with_capacity(paths.len());
+    let mut triangles: Vec<[u32; 3]> = Vec::new();
+    for (k, path) in paths.iter().enumerate() {
+        let data = input::read_data(path)?;
+        if k == 0 {
+            triangles = data.triangles;
+        } else if let Some(t) = (0..triangles.len().max(data.triangles.len()))
+            .find(|&t| triangles.get(t) != data.triangles.get(t))
+        {
+            return Err(format!(
+                "{}: pose {k}'s triangle {t} differs from pose 0's (the poses must share connectivity)",
+                path.display()
+            ));
+        }
+        poses.push(data.positions);
+    }
+    Ok((poses, triangles))
+}
+
+/// What `--report` writes for `--animate`.
+#[derive(Serialize)]
+struct AnimationReport {
+    method: &'static str,
+    vertex_count: usize,
+    triangle_count: usize,
+    steps: usize,
+    precompute_seconds: f64,
+    /// The per-frame solve budget: the frame solve's tolerance and most iterations.
+    frame_tolerance: f64,
+    frame_max_iterations: usize,
+    frames: Vec<FrameReport>,
+    median_milliseconds: f64,
+    max_milliseconds: f64,
+    mean_edge_length_error: f64,
+}
+
+#[derive(Serialize)]
+struct FrameReport {
+    frame: usize,
+    /// The second pose's weight (the first has the rest).
+    t: f64,
+    milliseconds: f64,
+    /// Frame-solve iterations (dihedral only).
+    iterations: Option<usize>,
+    /// Whether the frame solve reached its tolerance (dihedral only).
+    converged: Option<bool>,
+    edge_length_error: f64,
+}
+
+/// `--animate N`: the weights from the first pose to the second in N steps, frame after frame.
+fn animate(
+    args: &InterpolateArgs,
+    method: InterpolationMethod,
+    steps: usize,
+) -> Result<(), String> {
+    let dir = args.out_dir.as_deref();
+    let frame_path = |f: usize| dir.map(|d| d.join(format!("frame_{f:04}.obj")));
+    if let Some(d) = dir {
+        // every frame file, checked against the inputs before anything is computed
+        let inputs: Vec<&Path> = args.poses.iter().map(|p| p.as_path()).collect();
+        let paths: Vec<PathBuf> = (0..=steps).filter_map(frame_path).collect();
+        let mut outputs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
+        outputs.extend(args.output.as_deref());
+        outputs.extend(args.report.as_deref());
+        output::refuse_overwrites(&inputs, &outputs)?;
+        std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
+    }
+    let (poses, triangles) = read_poses(&args.poses)?;
+    let clock = Instant::now();
+    let mut interp =
+        PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
+    let precompute_seconds = clock.elapsed().as_secs_f64();
+    // the plugin's per-frame budget
+    let params = DihedralParams {
+        refinement_iterations: args.refine,
+        ..DihedralParams::default()
+    };
+    interp.set_dihedral_params(params);
+    let mut ws = interp.workspace();
+    let mut out = vec![Vec3::ZERO; interp.vertex_count()];
+    let mut weights = vec![0.0; interp.pose_count()];
+    let mut frames = Vec::with_capacity(steps + 1);
+    for f in 0..=steps {
+        let t = f as f64 / steps as f64;
+        weights[0] = 1.0 - t;
+        weights[1] = t;
+        let clock = Instant::now();
+        interp
+            .blend(method, &weights, &mut out, &mut ws)
+            .map_err(|e| format!("frame {f}: {e}"))?;
+        let milliseconds = clock.elapsed().as_secs_f64() * 1e3;
+        let report = matches!(method, InterpolationMethod::Dihedral { .. })
+            .then(|| ws.dihedral_report())
+            .flatten();
+        frames.push(FrameReport {
+            frame: f,
+            t,
+            milliseconds,
+            iterations: report.map(|r| r.iterations),
+            converged: report.map(|r| r.converged),
+            edge_length_error: interp
+                .edge_length_error(&weights, &out)
+                .map_err(|e| e.to_string())?,
+        });
+        if let Some(path) = frame_path(f) {
+            output::write_mesh(&path, &out, &triangles)?;
+        }
+    }
+    if let Some(path) = &args.output {
+        output::write_mesh(path, &out, &triangles)?;
+    }
+    let mut ms: Vec<f64> = frames.iter().map(|f| f.milliseconds).collect();
+    ms.sort_by(f64::total_cmp);
+    let report = AnimationReport {
+        method: match args.method {
+            MethodArg::Linear => "linear",
+            MethodArg::Poisson => "poisson",
+            MethodArg::Dihedral => "dihedral",
+        },
+        vertex_count: interp.vertex_count(),
+        triangle_count: triangles.len(),
+        steps,
+        precompute_seconds,
+        frame_tolerance: params.tolerance,
+        frame_max_iterations: params.max_iterations,
+        median_milliseconds: ms[ms.len() / 2],
+        max_milliseconds: ms[ms.len() - 1],
+        mean_edge_length_error: frames.iter().map(|f| f.edge_length_error).sum::<f64>()
+            / frames.len() as f64,
+        frames,
+    };
+    eprintln!(
+        "{} frames: median {:.2} ms, longest {:.2} ms, mean edge-length error {:.3} %",
+        steps + 1,
+        report.median_milliseconds,
+        report.max_milliseconds,
+        report.mean_edge_length_error * 100.0
+    );
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        output::write_text(path, &json)?;
+    }
+    Ok(())
 }

@@ -7,7 +7,9 @@
 //! deform poisson-deform --mesh IN --constraints C.txt|C.sel --handle-transform H.txt -o OUT.obj
 //! deform denoise --mesh IN [--iterations N] [--sigma S] -o OUT.obj
 //! deform interpolate --pose P0 --pose P1 [--pose ...] (--weights w0,w1,... | --bake "w;w;...")
-//!                    [--method linear|poisson] [--reference INDEX] -o OUT
+//!                    [--method linear|poisson|dihedral] [--reference INDEX] -o OUT
+//! deform interpolate --pose A --pose B --animate N [--method M] [--report R.json]
+//!                    (-o LAST.obj | --out-dir DIR)
 //! deform transfer --source-ref S0 --source-pose S1 [--source-pose ...] --target-ref T0
 //!                 (--out-dir DIR | -o OUT.glb)
 //! deform info --mesh IN
@@ -234,7 +236,11 @@ pub struct InterpolateArgs {
     #[arg(long = "pose", required = true)]
     pub poses: Vec<PathBuf>,
     /// One weight per pose, comma-separated; what they leave (1 − Σw) goes to the reference pose.
-    #[arg(long, allow_hyphen_values = true, required_unless_present = "bake")]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        required_unless_present_any = ["bake", "animate"]
+    )]
     pub weights: Option<String>,
     /// Blending method.
     #[arg(long, value_enum, default_value_t = MethodArg::Poisson)]
@@ -255,9 +261,21 @@ pub struct InterpolateArgs {
     /// back at no CPU cost.
     #[arg(long, allow_hyphen_values = true, conflicts_with = "weights")]
     pub bake: Option<String>,
-    /// Output mesh (OBJ, glTF or GLB).
-    #[arg(short = 'o', long = "output")]
-    pub output: PathBuf,
+    /// Play the weights from the first pose to the second in N steps (N + 1 frames, the first
+    /// at the first pose), as a game would: frame after frame, warm-started from the frame
+    /// before, with the per-frame solve budget the plugin's `PoseBlend` uses (at most 1,000,000).
+    #[arg(long, value_name = "N", conflicts_with_all = ["weights", "bake"])]
+    pub animate: Option<usize>,
+    /// With --animate: write every frame into this folder (frame_0000.obj, ...).
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// With --animate: write per-frame milliseconds, frame-solve iterations and the mean
+    /// edge-length error against the blended lengths as JSON.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Output mesh (OBJ, glTF or GLB); with --animate, the last frame.
+    #[arg(short = 'o', long = "output", required_unless_present = "out_dir")]
+    pub output: Option<PathBuf>,
 }
 
 /// Arguments of `deform transfer`.

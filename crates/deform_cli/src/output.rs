@@ -21,6 +21,8 @@ pub const MAX_REFINEMENTS: usize = 10_000;
 pub const MAX_HISTORY: usize = 64;
 /// The most blends `deform interpolate --bake` samples.
 pub const MAX_SAMPLES: usize = 1024;
+/// The most steps `deform interpolate --animate` plays.
+pub const MAX_ANIMATE_STEPS: usize = 1_000_000;
 /// The most threads `--threads` asks for.
 pub const MAX_THREADS: usize = 1024;
 /// The largest weight magnitude `deform interpolate` accepts (extrapolation far past the poses

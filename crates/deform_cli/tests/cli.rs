@@ -546,3 +546,77 @@ fn interpolate_bakes_blends_into_morph_targets() {
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains(".glb"));
 }
+
+#[test]
+fn interpolate_animate_plays_the_frames_and_reports_each() {
+    let dir = assets().join("poses/cylinder-skinning");
+    let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-2.obj"));
+    let frames = tmp("animate_frames");
+    let report = tmp("animate_report.json");
+    run_ok(&[
+        "interpolate".as_ref(),
+        "--pose".as_ref(),
+        a.as_os_str(),
+        "--pose".as_ref(),
+        b.as_os_str(),
+        "--method".as_ref(),
+        "dihedral".as_ref(),
+        "--animate".as_ref(),
+        "4".as_ref(),
+        "--out-dir".as_ref(),
+        frames.as_os_str(),
+        "--report".as_ref(),
+        report.as_os_str(),
+    ]);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let per_frame = r["frames"].as_array().unwrap();
+    assert_eq!(per_frame.len(), 5);
+    for (f, frame) in per_frame.iter().enumerate() {
+        assert_eq!(frame["t"].as_f64().unwrap(), f as f64 / 4.0);
+        assert!(frame["milliseconds"].as_f64().unwrap() > 0.0);
+        assert!(frame["iterations"].as_u64().is_some());
+        assert!(
+            frames.join(format!("frame_{f:04}.obj")).exists(),
+            "frame {f}"
+        );
+    }
+    // the ends are the poses themselves: no edge-length error; between them, some
+    let error = |f: usize| per_frame[f]["edge_length_error"].as_f64().unwrap();
+    assert!(
+        error(0) < 1e-6 && error(4) < 1e-6,
+        "{} {}",
+        error(0),
+        error(4)
+    );
+    assert!(error(2) > 1e-4, "{}", error(2));
+    let last = deform_core::io::read_mesh_data(&frames.join("frame_0004.obj")).unwrap();
+    let pose = deform_core::io::read_mesh_data(&b).unwrap();
+    let d = last
+        .positions
+        .iter()
+        .zip(&pose.positions)
+        .map(|(x, y)| x.distance(*y))
+        .fold(0.0, f32::max);
+    assert!(d < 1e-3, "the last frame is {d} from the second pose");
+    // no step, or a report without an animation, is refused before anything is written
+    let never = tmp("never_animated.obj");
+    for extra in [
+        &["--animate", "0"][..],
+        &["--weights", "0,1", "--report", "r.json"],
+    ] {
+        let output = deform()
+            .arg("interpolate")
+            .arg("--pose")
+            .arg(&a)
+            .arg("--pose")
+            .arg(&b)
+            .args(extra)
+            .arg("-o")
+            .arg(&never)
+            .output()
+            .unwrap();
+        assert!(!output.status.success(), "{extra:?}");
+        assert!(!never.exists());
+    }
+}

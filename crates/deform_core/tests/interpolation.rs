@@ -375,3 +375,46 @@ fn a_workspace_can_override_the_dihedral_budget_for_offline_blends() {
         .fold(0.0, f32::max);
     assert!(err < 1e-4, "{err}");
 }
+
+#[test]
+fn the_edge_length_error_is_zero_on_a_pose_and_measures_a_shrinking_blend() {
+    let mesh = deform_core::shapes::box_bar(4, 4);
+    let edges = mesh.edges();
+    let poses = vec![mesh.positions().to_vec(), twisted(&mesh, 2.5)];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    for (k, pose) in poses.iter().enumerate() {
+        let mut w = vec![0.0; 2];
+        w[k] = 1.0;
+        let e = interp.edge_length_error(&w, pose).unwrap();
+        assert!(e < 1e-6, "pose {k}: {e}");
+    }
+    // the linear midpoint of a twist shortens the edges that turn; the error is what a direct
+    // count gives, against the mean of the two poses' lengths
+    let mut ws = interp.workspace();
+    let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+    let w = [0.5, 0.5];
+    interp
+        .blend(InterpolationMethod::Linear, &w, &mut out, &mut ws)
+        .unwrap();
+    let (la, lb, lo) = (
+        edge_lengths(&poses[0], &edges),
+        edge_lengths(&poses[1], &edges),
+        edge_lengths(&out, &edges),
+    );
+    let direct = la
+        .iter()
+        .zip(&lb)
+        .zip(&lo)
+        .map(|((a, b), o)| {
+            let target = (a + b) / 2.0;
+            ((o - target).abs() / target) as f64
+        })
+        .sum::<f64>()
+        / edges.len() as f64;
+    let e = interp.edge_length_error(&w, &out).unwrap();
+    assert!(e > 0.01, "{e}");
+    assert!((e - direct).abs() < 1e-5, "{e} against {direct}");
+    // bad input is named
+    assert!(interp.edge_length_error(&[1.0], &out).is_err());
+    assert!(interp.edge_length_error(&w, &out[1..]).is_err());
+}

@@ -138,6 +138,8 @@ pub enum InterpolationError {
 #[derive(Debug)]
 pub struct PoseInterpolator {
     triangles: Vec<[u32; 3]>,
+    /// The mesh's edges, for [`PoseInterpolator::edge_length_error`].
+    edges: Vec<[u32; 2]>,
     poses: Vec<Vec<DVec3>>,
     reference: usize,
     poisson: PoissonModel,
@@ -219,6 +221,7 @@ impl PoseInterpolator {
         let dihedral =
             DihedralModel::new(&mesh, &poses64, reference).map_err(InterpolationError::Linalg)?;
         Ok(Self {
+            edges: mesh.edges(),
             dihedral,
             dihedral_params: DihedralParams::default(),
             triangles: triangles.to_vec(),
@@ -329,6 +332,45 @@ impl PoseInterpolator {
             }
         }
         Ok(())
+    }
+
+    /// How far `positions` (#V, a blend with `weights`) are from the edge lengths the weights
+    /// blend to: the mean over edges of `|l − l*| / l*`, with `l*` each edge's length in the
+    /// reference pose plus the weighted differences to its length in the others (the lengths the
+    /// dihedral method aims for). Allocates nothing; for reports, per frame if need be.
+    pub fn edge_length_error(
+        &self,
+        weights: &[f64],
+        positions: &[Vec3],
+    ) -> Result<f64, InterpolationError> {
+        let (n, k) = (self.vertex_count(), self.pose_count());
+        if weights.len() != k {
+            return Err(InterpolationError::WeightCount {
+                expected: k,
+                found: weights.len(),
+            });
+        }
+        if positions.len() != n {
+            return Err(InterpolationError::OutputLength {
+                expected: n,
+                found: positions.len(),
+            });
+        }
+        let reference = &self.poses[self.reference];
+        let mut sum = 0.0;
+        for &[a, b] in &self.edges {
+            let (a, b) = (a as usize, b as usize);
+            let r = reference[a].distance(reference[b]);
+            let target = r
+                + (0..k)
+                    .map(|p| weights[p] * (self.poses[p][a].distance(self.poses[p][b]) - r))
+                    .sum::<f64>();
+            // as the dihedral method clamps a length extrapolated to nothing
+            let target = target.max(1e-6 * r);
+            let length = positions[a].as_dvec3().distance(positions[b].as_dvec3());
+            sum += (length - target).abs() / target;
+        }
+        Ok(sum / self.edges.len().max(1) as f64)
     }
 }
 
