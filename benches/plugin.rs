@@ -8,7 +8,11 @@
 //! 3. a skinned 20k-vertex mesh (two joints, handles glued to them): the plugin's per-frame time
 //!    (its system sets, timed from inside the schedule) with moving handles against the same
 //!    mesh without a skin, and with the skeleton animated but no handle moving relative to its
-//!    joint.
+//!    joint;
+//! 4. 100 deformables of 5k vertices swaying under a shared frame budget of 8 ms, against each
+//!    running its own 4 iterations.
+//!
+//! `cargo bench --bench plugin -- 2 3` runs only the cases named.
 
 use std::time::{Duration, Instant};
 
@@ -291,7 +295,22 @@ fn plugin_ms(app: &mut App, frames: usize, mut step: impl FnMut(&mut App, usize)
     median(&mut times[frames / 4..].to_vec())
 }
 
+/// `cargo bench --bench plugin [-- CASE ...]`: every case, or the numbered ones.
 fn main() {
+    let chosen: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let cases: [fn(); 4] = [overhead, handle_added, skinned, crowd];
+    for (k, case) in cases.iter().enumerate() {
+        if chosen.is_empty() || chosen.iter().any(|c| *c == (k + 1).to_string()) {
+            case();
+        }
+    }
+}
+
+/// 1. A 20k-vertex mesh, two moving handles, 4 iterations a frame.
+fn overhead() {
     // 1. overhead at 20k vertices, 4 iterations a frame
     let mut app = headless_app();
     let (e, top) = spawn(&mut app, 20_000, 4);
@@ -320,7 +339,10 @@ fn main() {
         "20k mesh ({vertices} solver vertices), 4 iterations/frame: median frame {f:.2} ms, core solve {s:.2} ms, ratio {:.2}",
         f / s
     );
+}
 
+/// 2. A handle added to a 50k-vertex mesh while it deforms.
+fn handle_added() {
     // 2. adding a handle to a 50k-vertex mesh
     let mut app = headless_app();
     let (e, top) = spawn(&mut app, 50_000, 2);
@@ -342,6 +364,7 @@ fn main() {
         HandleOf(e),
     ));
     let mut after = Vec::new();
+    let mut taken_up = None;
     for k in 0..120 {
         app.world_mut()
             .get_mut::<Transform>(top)
@@ -351,6 +374,9 @@ fn main() {
         let clock = Instant::now();
         app.update();
         after.push(clock.elapsed().as_secs_f64() * 1e3);
+        if taken_up.is_none() && !app.world().get::<DeformerState>(e).unwrap().is_rebuilding() {
+            taken_up = Some(k);
+        }
     }
     let worst = after.iter().copied().fold(0.0, f64::max);
     let slow: Vec<String> = after
@@ -359,12 +385,17 @@ fn main() {
         .filter(|(_, t)| **t > 1.5 * base)
         .map(|(k, t)| format!("frame {k}: {t:.1} ms"))
         .collect();
-    println!("frames over 1.5x the median after the addition: {slow:?}");
+    println!(
+        "frames over 1.5x the median after the addition: {slow:?}; the new factorization was taken up in frame {taken_up:?}"
+    );
     println!(
         "50k mesh, adding a handle: median frame {base:.2} ms, longest frame after the addition {worst:.2} ms, ratio {:.2}",
         worst / base
     );
+}
 
+/// 3. A skinned mesh against the same mesh without a skin; then animated with its handles at rest.
+fn skinned() {
     // 3. skinned against unskinned, moving handles; then the skeleton animated, handles at rest
     let moving = |top: Entity| {
         move |app: &mut App, k: usize| {
@@ -432,7 +463,10 @@ fn main() {
     println!(
         "skinned 20k mesh, skeleton animated, handles still relative to their joints (top at {at:?}), {iterations} iterations in the last frame: plugin {own:.4} ms a frame of its systems' own time (single-threaded executor); {still:.4} ms between the schedule points under the multi-threaded executor, against {dispatch:.4} ms with no deformable"
     );
+}
 
+/// 4. Many characters under a shared frame budget.
+fn crowd() {
     // 4. many characters: 100 deformables of 5k vertices swaying, with a shared frame budget and
     // without one (each its own 4 iterations), frame by frame in turn
     let budget = 8.0;
