@@ -7,8 +7,9 @@
 //! 2. the rest of the budget goes one iteration at a time to the largest expected energy decrease
 //!    per millisecond: a deformable's next iteration is expected to lower its energy by its last
 //!    solve's first decrease times the ratio between its successive decreases, once per iteration
-//!    already dealt, and to cost its measured milliseconds per iteration. A deformable never
-//!    solved yet comes first.
+//!    already dealt, and to cost its measured milliseconds per iteration (the first one dealt
+//!    also what a solve costs before its iterations: the start's energy and rotations). A
+//!    deformable never solved yet comes first.
 //!
 //! The budget is wall time on the compute pool: the dealt costs add up to at most
 //! `frame_budget_ms` times the threads the deformables are spread over (one when a single
@@ -32,6 +33,8 @@ const FIRST_MS_PER_VERTEX: f32 = 1e-4;
 pub(crate) struct SolveEstimate {
     /// Milliseconds per iteration (a moving average); `None` before the first solve.
     ms_per_iteration: Option<f32>,
+    /// Milliseconds a solve takes besides its iterations (a moving average).
+    fixed_ms: f32,
     /// The energy decrease of the last solve's first iteration; `None` before the first solve.
     first_decrease: Option<f64>,
     /// How each iteration's decrease compared with the one before, in the last solve.
@@ -41,17 +44,27 @@ pub(crate) struct SolveEstimate {
 }
 
 impl SolveEstimate {
-    /// Learns from a solve: `energies` before the first iteration and after each, `ms` its time.
-    pub(crate) fn record(&mut self, energies: &[f64], ms: f32, iterations: usize) {
+    /// Learns from a solve: `energies` before the first iteration and after each, `seconds`
+    /// each iteration's time, `ms` the whole solve's.
+    pub(crate) fn record(&mut self, energies: &[f64], seconds: &[f64], ms: f32, iterations: usize) {
         self.waited = 0;
         if iterations == 0 {
             return;
         }
-        let per_iteration = ms / iterations as f32;
-        self.ms_per_iteration = Some(match self.ms_per_iteration {
-            Some(old) => 0.7 * old + 0.3 * per_iteration,
-            None => per_iteration,
-        });
+        let in_iterations = if seconds.len() == iterations {
+            (seconds.iter().sum::<f64>() * 1e3) as f32
+        } else {
+            ms
+        };
+        let per_iteration = in_iterations / iterations as f32;
+        let fixed = (ms - in_iterations).max(0.0);
+        (self.ms_per_iteration, self.fixed_ms) = match self.ms_per_iteration {
+            Some(old) => (
+                Some(0.7 * old + 0.3 * per_iteration),
+                0.7 * self.fixed_ms + 0.3 * fixed,
+            ),
+            None => (Some(per_iteration), fixed),
+        };
         let decrease = |k: usize| match (energies.get(k), energies.get(k + 1)) {
             (Some(a), Some(b)) => Some((a - b).max(0.0)),
             _ => None,
@@ -140,17 +153,19 @@ impl Dealer {
         }
     }
 
-    fn cost(&self, c: &Candidate) -> f32 {
-        c.estimate.ms_per_iteration.unwrap_or_else(|| {
+    /// What the next iteration of `c` costs when `dealt` are dealt already.
+    fn cost(&self, c: &Candidate, dealt: u32) -> f32 {
+        let per_iteration = c.estimate.ms_per_iteration.unwrap_or_else(|| {
             self.ms_per_vertex.unwrap_or(FIRST_MS_PER_VERTEX) * c.vertices.max(1) as f32
-        })
+        });
+        per_iteration + if dealt == 0 { c.estimate.fixed_ms } else { 0.0 }
     }
 
     fn value(&self, c: &Candidate, dealt: u32) -> f64 {
         match (c.iterative, c.estimate.first_decrease) {
             (false, _) | (true, None) => f64::INFINITY,
             (true, Some(first)) => {
-                first * c.estimate.ratio.powi(dealt as i32) / self.cost(c).max(1e-6) as f64
+                first * c.estimate.ratio.powi(dealt as i32) / self.cost(c, dealt).max(1e-6) as f64
             }
         }
     }
@@ -178,7 +193,7 @@ impl Dealer {
         starving.sort_by_key(|&i| std::cmp::Reverse(self.candidates[i].estimate.waited));
         for &i in &starving {
             let c = &self.candidates[i];
-            let cost = self.cost(c);
+            let cost = self.cost(c, 0);
             if any_dealt && used + cost > capacity {
                 break;
             }
@@ -201,7 +216,7 @@ impl Dealer {
         while let Some(offer) = self.offers.pop() {
             let i = offer.index;
             let c = self.candidates[i];
-            let cost = self.cost(&c);
+            let cost = self.cost(&c, self.allotted[i]);
             if any_dealt && used + cost > capacity {
                 // it does not fit; a cheaper one still may
                 continue;
@@ -234,6 +249,7 @@ mod tests {
         Candidate {
             estimate: SolveEstimate {
                 ms_per_iteration: Some(ms),
+                fixed_ms: 0.0,
                 first_decrease: Some(first),
                 ratio,
                 waited,
@@ -297,6 +313,24 @@ mod tests {
     }
 
     #[test]
+    fn what_a_solve_costs_before_its_iterations_counts_once() {
+        // 1 ms per iteration: a budget of 6 ms is three iterations each; with 1 ms more to start
+        // a solve, two each (1 + 2 + 1 for each deformable)
+        let (mut a, mut b) = (measured(1.0, 10.0, 0.6, 0), measured(1.0, 9.0, 0.6, 0));
+        assert_eq!(deal(&[a, b], 6.0, 1), [3, 3]);
+        a.estimate.fixed_ms = 1.0;
+        b.estimate.fixed_ms = 1.0;
+        assert_eq!(deal(&[a, b], 6.0, 1), [2, 2]);
+        // and it is learnt: 3 iterations of 1 ms in a 4 ms solve
+        let mut e = SolveEstimate::default();
+        e.record(&[4.0, 2.0, 1.0, 0.5], &[1e-3; 3], 4.0, 3);
+        assert_eq!(e.ms_per_iteration, Some(1.0));
+        assert!((e.fixed_ms - 1.0).abs() < 1e-5);
+        assert_eq!(e.first_decrease, Some(2.0));
+        assert!((e.ratio - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
     fn one_iteration_is_dealt_even_when_none_fits_and_the_unmeasured_come_first() {
         let unmeasured = Candidate {
             estimate: SolveEstimate::default(),
@@ -329,7 +363,7 @@ mod tests {
             for (e, k) in estimates.iter_mut().zip(dealt) {
                 if k > 0 {
                     let first = e.first_decrease.unwrap();
-                    e.record(&[first * 2.0, first, first * 0.5], 1.0, 1);
+                    e.record(&[first * 2.0, first, first * 0.5], &[1e-3], 1.0, 1);
                 } else {
                     e.skipped();
                     longest = longest.max(e.waited);

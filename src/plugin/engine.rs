@@ -210,6 +210,14 @@ impl Engine {
         }
     }
 
+    /// Each iteration's seconds in the last solve (empty for Poisson).
+    pub(super) fn iteration_seconds(&self) -> &[f64] {
+        match self {
+            Engine::Arap { workspace, .. } => workspace.iteration_seconds(),
+            Engine::Poisson { .. } => &[],
+        }
+    }
+
     /// Whether the next solve has nothing to do: the shape converged (ARAP) or was solved
     /// (Poisson) and no handle moved since.
     pub(super) fn is_idle(&self) -> bool {

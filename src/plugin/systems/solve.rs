@@ -53,9 +53,12 @@ pub(crate) fn solve_deformers(
                     // not rewritten (and not re-uploaded)
                     ready.needs_write |= report.iterations > 0;
                     let solve_ms = clock.elapsed().as_secs_f32() * 1e3;
-                    ready
-                        .estimate
-                        .record(active.engine.energies(), solve_ms, report.iterations);
+                    ready.estimate.record(
+                        active.engine.energies(),
+                        active.engine.iteration_seconds(),
+                        solve_ms,
+                        report.iterations,
+                    );
                     *stats = DeformStats {
                         energy: report.energy,
                         iterations: report.iterations as u32,
