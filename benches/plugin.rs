@@ -109,11 +109,14 @@ fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
     (e, top)
 }
 
-/// The time the plugin's system sets take in a frame, timed from inside the schedule.
+/// The time the plugin's system sets take in a frame, timed from inside the schedule; `solve_ms`
+/// the `Solve` set's alone.
 #[derive(Resource, Default)]
 struct PluginClock {
     start: Option<Instant>,
     ms: f64,
+    solve_start: Option<Instant>,
+    solve_ms: f64,
 }
 
 fn timed_app() -> App {
@@ -132,6 +135,16 @@ fn timed_app_with(deform: DeformPlugin) -> App {
                 c.ms = c.start.map_or(0.0, |s| s.elapsed().as_secs_f64() * 1e3);
             })
             .after(DeformSystems::Writeback),
+            (|mut c: ResMut<PluginClock>| c.solve_start = Some(Instant::now()))
+                .after(DeformSystems::SyncHandles)
+                .before(DeformSystems::Solve),
+            (|mut c: ResMut<PluginClock>| {
+                c.solve_ms = c
+                    .solve_start
+                    .map_or(0.0, |s| s.elapsed().as_secs_f64() * 1e3);
+            })
+            .after(DeformSystems::Solve)
+            .before(DeformSystems::Writeback),
         ),
     );
     app
@@ -497,8 +510,8 @@ fn crowd() {
                 )
             })
     };
-    let (mut spans, mut free_spans, mut dealt, mut ratios) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut spans, mut free_spans, mut dealt, mut ratios, mut solves) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut longest_wait = 0;
     for k in 0..200 {
         spans.push(plugin_ms(&mut budgeted, 1, |app, _| sway(app, &tops, k)));
@@ -506,6 +519,7 @@ fn crowd() {
         let (iterations, wait, energy) = totals(&budgeted, &bodies);
         let (_, _, free_energy) = totals(&free, &free_bodies);
         if k >= 50 {
+            solves.push(budgeted.world().resource::<PluginClock>().solve_ms);
             dealt.push(iterations as f64);
             ratios.push(energy / free_energy);
             longest_wait = longest_wait.max(wait);
@@ -519,7 +533,8 @@ fn crowd() {
         spans[spans.len() - 1],
     );
     println!(
-        "100 deformables of 5k vertices, swaying: frame_budget_ms {budget}: plugin median {median_span:.2} ms, 95th percentile {p95:.2} ms, longest {worst:.2} ms; {:.0} iterations a frame (median), longest wait {longest_wait} frames, energy {:.2}x that of 4 iterations each; without a budget (4 iterations each) {:.2} ms",
+        "100 deformables of 5k vertices, swaying: frame_budget_ms {budget}: the Solve set median {:.2} ms; the plugin median {median_span:.2} ms, 95th percentile {p95:.2} ms, longest {worst:.2} ms; {:.0} iterations a frame (median), longest wait {longest_wait} frames, energy {:.2}x that of 4 iterations each; without a budget (4 iterations each) {:.2} ms",
+        median(&mut solves),
         median(&mut dealt),
         median(&mut ratios),
         median(&mut free_spans[50..])

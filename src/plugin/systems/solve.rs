@@ -3,6 +3,7 @@
 
 use std::time::Instant;
 
+use bevy::ecs::batching::BatchingStrategy;
 use bevy::prelude::*;
 
 use bevy::tasks::ComputeTaskPool;
@@ -29,6 +30,9 @@ pub(crate) fn solve_deformers(
     }
     deformables
         .par_iter_mut()
+        // one deformable per task: a solve is heavy, and the few a frame budget deals must not
+        // land in one batch on one thread
+        .batching_strategy(BatchingStrategy::fixed(1))
         .for_each(|(_, mut state, mut stats)| {
             let Phase::Ready(ready) = &mut state.phase else {
                 return;
