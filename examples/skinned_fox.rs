@@ -36,7 +36,8 @@ fn main() -> AppExit {
             }),
             EguiPlugin::default(),
             DeformPlugins,
-            ExampleHarness::new("skinned_fox"),
+            // both pictures once the customisation is in, 0.4 s of the run cycle apart
+            ExampleHarness::new("skinned_fox").at_frames(120, 12),
         ))
         .init_resource::<Customisation>()
         .add_systems(Startup, setup)
@@ -203,13 +204,13 @@ fn start_running(
             Transform::from_translation(ear_c),
             Transform::from_translation(ear_c + Vec3::Y * 8.0),
         ),
-        // the snout longer and half again as wide
+        // the snout a long muzzle: 12 units longer, half again as wide and a third taller
         (
             snout,
             head,
             Transform::from_translation(snout_c),
-            Transform::from_translation(snout_c + Vec3::new(0.0, -1.0, 6.0))
-                .with_scale(Vec3::new(1.5, 1.0, 1.0)),
+            Transform::from_translation(snout_c + Vec3::new(0.0, -2.0, 12.0))
+                .with_scale(Vec3::new(1.5, 1.3, 1.0)),
         ),
         // the tail tip swung up and forward over the back
         (

@@ -64,12 +64,26 @@ pub struct DemoClock {
 /// Adds [`DemoClock`] and, when `DEFORM_CAPTURE` is set, the capture harness.
 pub struct ExampleHarness {
     name: &'static str,
+    /// The frame of the first picture and the frames from it to the second.
+    frames: (u32, u32),
 }
 
 impl ExampleHarness {
-    /// The harness for the example `name` (the screenshots' file names).
+    /// The harness for the example `name` (the screenshots' file names): the rest picture at
+    /// frame 30, the deformed one 60 frames later.
     pub fn new(name: &'static str) -> Self {
-        Self { name }
+        Self {
+            name,
+            frames: (30, 60),
+        }
+    }
+
+    /// Pictures at frame `first` and `after` frames later instead (`DEFORM_CAPTURE_REST` and
+    /// `DEFORM_CAPTURE_FRAMES` still override them).
+    #[allow(dead_code)]
+    pub fn at_frames(mut self, first: u32, after: u32) -> Self {
+        self.frames = (first, after);
+        self
     }
 }
 
@@ -99,8 +113,8 @@ impl Plugin for ExampleHarness {
                 .and_then(|v| v.parse().ok())
                 .unwrap_or(default)
         };
-        let rest_frame = number("DEFORM_CAPTURE_REST", 30);
-        let final_frame = rest_frame + number("DEFORM_CAPTURE_FRAMES", 60);
+        let rest_frame = number("DEFORM_CAPTURE_REST", self.frames.0);
+        let final_frame = rest_frame + number("DEFORM_CAPTURE_FRAMES", self.frames.1);
         if let Err(e) = std::fs::create_dir_all(&dir) {
             panic!("DEFORM_CAPTURE: cannot create {}: {e}", dir.display());
         }
