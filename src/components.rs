@@ -55,7 +55,11 @@ pub struct ArapSettings {
     /// Local/global iterations per frame (warm-started from the previous frame), at most
     /// [`ArapParams::MAX_ITERATIONS`](deform_core::arap::ArapParams::MAX_ITERATIONS).
     pub iterations_per_frame: u32,
-    /// Stop a frame's iterations early when one lowers the energy by less than this fraction.
+    /// Stop a frame's iterations early when one lowers the energy by less than this fraction
+    /// (default 1e-6). It also decides when a shape is final: once an iteration lowers it by
+    /// less, no solve runs until a handle moves. ARAP can converge slowly after a large jump of
+    /// a handle (a tail turned 50° in a few frames), so a loose tolerance (1e-4) can leave such a
+    /// shape short of its minimum, visibly bunched; 0 never stops.
     pub tolerance: f32,
     /// Stop a frame's iterations once they have taken this many milliseconds (at least one
     /// iteration runs); `None`, or a value that is not a finite non-negative number of
@@ -70,7 +74,7 @@ impl Default for ArapSettings {
         Self {
             energy: DeformEnergy::Spokes,
             iterations_per_frame: 4,
-            tolerance: 1e-4,
+            tolerance: 1e-6,
             time_budget_ms: None,
             accelerate: false,
         }
