@@ -5,7 +5,6 @@ use std::time::Instant;
 
 use bevy::ecs::batching::BatchingStrategy;
 use bevy::prelude::*;
-
 use bevy::tasks::ComputeTaskPool;
 
 use crate::components::DeformStats;
