@@ -240,3 +240,48 @@ fn refused_pose_weights_fail_once_and_the_last_blend_stays() {
     settle(&mut app, 2);
     assert_ne!(positions(&app, e), shown, "good weights blend again");
 }
+
+#[test]
+fn overlapping_twist_correctives_combine_without_collapse() {
+    // two correctives on the same region, a quarter turn each way (say pronation and
+    // supination), both half on: the linear blend (what morph targets do) collapses the top of
+    // the bar onto its axis; the nonlinear blends keep it its size
+    let mut app = app();
+    let mesh = bar_mesh();
+    let (rest, plus) = bar_poses(&mesh, std::f32::consts::FRAC_PI_2);
+    let (_, minus) = bar_poses(&mesh, -std::f32::consts::FRAC_PI_2);
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest.clone(), plus, minus],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(mesh), PoseBlend::new(set, vec![0.0, 0.5, 0.5])))
+        .id();
+    let ring: Vec<usize> = (0..rest.len())
+        .filter(|&i| (rest[i].y - 1.0).abs() < 1e-3 && rest[i].xz().length() > 0.15)
+        .collect();
+    assert!(!ring.is_empty());
+    let width = |p: &[Vec3]| {
+        let c = ring.iter().map(|&i| p[i]).sum::<Vec3>() / ring.len() as f32;
+        ring.iter().map(|&i| p[i].distance(c)).sum::<f32>() / ring.len() as f32
+    };
+    let at_rest = width(&rest);
+    for method in [
+        BlendMethod::Poisson,
+        BlendMethod::Dihedral,
+        BlendMethod::Linear,
+    ] {
+        app.world_mut().get_mut::<PoseBlend>(e).unwrap().method = method;
+        settle(&mut app, 30);
+        let w = width(&positions(&app, e)) / at_rest;
+        if method == BlendMethod::Linear {
+            assert!(w < 0.05, "linear: the top keeps {w} of its width");
+        } else {
+            assert!(w > 0.95, "{method:?}: the top keeps {w} of its width");
+        }
+    }
+}

@@ -65,7 +65,10 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         }
         _ => return Err("give --weights, --bake or --animate".into()),
     };
-    let (poses, triangles) = read_poses(&args.poses)?;
+    let Poses {
+        positions: poses,
+        triangles,
+    } = read_poses(&args.poses)?;
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
     // one-off blends: solve the frames to convergence rather than to a frame's budget
@@ -128,8 +131,14 @@ fn parse_weights(flag: &str, list: &str) -> Result<Vec<f64>, String> {
         .collect()
 }
 
-/// The poses' positions and their shared triangles.
-fn read_poses(paths: &[PathBuf]) -> Result<(Vec<Vec<Vec3>>, Vec<[u32; 3]>), String> {
+/// Poses of one mesh: each pose's positions and their shared triangles.
+struct Poses {
+    positions: Vec<Vec<Vec3>>,
+    triangles: Vec<[u32; 3]>,
+}
+
+/// The poses in `paths`, checked to share their triangles.
+fn read_poses(paths: &[PathBuf]) -> Result<Poses, String> {
     let mut poses: Vec<Vec<Vec3>> = Vec::with_capacity(paths.len());
     let mut triangles: Vec<[u32; 3]> = Vec::new();
     for (k, path) in paths.iter().enumerate() {
@@ -146,7 +155,10 @@ fn read_poses(paths: &[PathBuf]) -> Result<(Vec<Vec<Vec3>>, Vec<[u32; 3]>), Stri
         }
         poses.push(data.positions);
     }
-    Ok((poses, triangles))
+    Ok(Poses {
+        positions: poses,
+        triangles,
+    })
 }
 
 /// What `--report` writes for `--animate`.
@@ -197,7 +209,10 @@ fn animate(
         output::refuse_overwrites(&inputs, &outputs)?;
         std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
     }
-    let (poses, triangles) = read_poses(&args.poses)?;
+    let Poses {
+        positions: poses,
+        triangles,
+    } = read_poses(&args.poses)?;
     let clock = Instant::now();
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;

@@ -590,7 +590,7 @@ fn interpolate_animate_plays_the_frames_and_reports_each() {
         error(4)
     );
     assert!(error(2) > 1e-4, "{}", error(2));
-    let last = deform_core::io::read_mesh_data(&frames.join("frame_0004.obj")).unwrap();
+    let last = deform_core::io::read_mesh_data(frames.join("frame_0004.obj")).unwrap();
     let pose = deform_core::io::read_mesh_data(&b).unwrap();
     let d = last
         .positions
