@@ -1,0 +1,95 @@
+//! How close the ARAP back-substitution is to the memory-bandwidth limit: the factor of each
+//! mesh's system (the pattern ARAP factorizes: the mesh's edges and the diagonal, AMD-ordered;
+//! the values a diagonally dominant graph Laplacian with the same fill), solved for 3 interleaved
+//! right-hand sides as every ARAP global step does. The factor is read twice per solve (forward
+//! and backward: values and row indices); that rate is set against a plain copy of a buffer the
+//! factor's size, measured in the same run. One thread, medians of 41 runs.
+//!
+//! `cargo bench -p deform_core --bench bandwidth`
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Instant;
+
+use deform_core::TriMesh;
+use deform_core::linalg::{CholeskyFactor, Parallelism, SymbolicCholesky, SymmetricPattern};
+
+fn meshes() -> Vec<(&'static str, TriMesh)> {
+    let mut v = vec![
+        ("bar20k", deform_core::shapes::box_bar_with_vertices(20_000)),
+        ("bar80k", deform_core::shapes::box_bar_with_vertices(80_000)),
+    ];
+    if let Some(data) = std::env::var_os("DEFORM_RESEARCH_DATA") {
+        let path = std::path::Path::new(&data).join("meshes/armadillo_remeshed.obj");
+        match deform_core::io::read_mesh(&path) {
+            Ok(m) => v.push(("armadillo", m)),
+            Err(e) => eprintln!("skipping the armadillo: {}: {e}", path.display()),
+        }
+    }
+    v
+}
+
+/// The median of `runs` timings of `f`, in seconds.
+fn median_seconds(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let clock = Instant::now();
+            f();
+            clock.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[runs / 2]
+}
+
+fn main() {
+    println!(
+        "| mesh | vertices | factor nonzeros | factor MiB | 3-column solve | factor read | plain copy | ratio |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (name, mesh) in meshes() {
+        let n = mesh.vertex_count();
+        let edges = mesh.edges();
+        let pattern = Arc::new(SymmetricPattern::from_pairs(
+            n,
+            edges.iter().map(|e| (e[0], e[1])),
+        ));
+        let mut values = vec![0.0; pattern.nnz()];
+        for &[a, b] in &edges {
+            let (a, b) = (a as usize, b as usize);
+            if let Some(s) = pattern.slot(a, b) {
+                values[s] = -1.0;
+            }
+            values[pattern.diagonal_slot(a)] += 1.0;
+            values[pattern.diagonal_slot(b)] += 1.0;
+        }
+        for i in 0..n {
+            values[pattern.diagonal_slot(i)] += 1.0;
+        }
+        let symbolic = SymbolicCholesky::new(pattern).expect("an edge pattern analyses");
+        let factor = CholeskyFactor::new(&symbolic, &values, Parallelism::Sequential)
+            .expect("a diagonally dominant matrix factorizes");
+        let mut rhs: Vec<[f64; 3]> = (0..n).map(|i| [i as f64, 1.0, -(i as f64)]).collect();
+        let mut scratch = vec![[0.0; 3]; n];
+        let solve = median_seconds(41, || {
+            factor.solve_in_place(black_box(&mut rhs), &mut scratch);
+        });
+        // values and row indices, forward and backward
+        let read = 2.0 * factor.nnz() as f64 * 12.0;
+        let bytes = factor.value_bytes();
+        let source = vec![1u8; bytes];
+        let mut target = vec![0u8; bytes];
+        let copy = median_seconds(41, || {
+            target.copy_from_slice(black_box(&source));
+            black_box(&target);
+        });
+        let (read_rate, copy_rate) = (read / solve / 1e9, bytes as f64 / copy / 1e9);
+        println!(
+            "| {name} | {n} | {} | {:.1} | {:.2} ms | {read_rate:.1} GB/s | {copy_rate:.1} GB/s | {:.2} |",
+            factor.nnz(),
+            bytes as f64 / (1 << 20) as f64,
+            solve * 1e3,
+            read_rate / copy_rate
+        );
+    }
+}
