@@ -89,13 +89,23 @@ fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
             HandleOf(e),
         ))
         .id();
-    // wait for precomputation
-    for _ in 0..2000 {
+    wait_solving(app, e, top);
+    (e, top)
+}
+
+/// Runs frames, nudging `top`, until deformable `e` is ready, not rebuilding and solving.
+fn wait_solving(app: &mut App, e: Entity, top: Entity) {
+    for _ in 0..5000 {
         app.update();
-        if app
+        let ready = app
             .world()
-            .get::<DeformStats>(e)
-            .is_some_and(|s| s.solver_vertices > 0 && s.iterations > 0)
+            .get::<DeformerState>(e)
+            .is_some_and(|s| s.is_ready() && !s.is_rebuilding());
+        if ready
+            && app
+                .world()
+                .get::<DeformStats>(e)
+                .is_some_and(|s| s.iterations > 0)
         {
             break;
         }
@@ -106,7 +116,6 @@ fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
             .x = 0.01;
         std::thread::sleep(Duration::from_millis(1));
     }
-    (e, top)
 }
 
 /// The time the plugin's system sets take in a frame, timed from inside the schedule; `solve_ms`
@@ -220,27 +229,7 @@ fn spawn_skinned(app: &mut App, skinned: bool) -> (Entity, Entity, Entity) {
         world.entity_mut(bottom).insert(ChildOf(root));
         world.entity_mut(top).insert(ChildOf(tip));
     }
-    for _ in 0..5000 {
-        app.update();
-        let ready = app
-            .world()
-            .get::<DeformerState>(e)
-            .is_some_and(|s| s.is_ready() && !s.is_rebuilding());
-        if ready
-            && app
-                .world()
-                .get::<DeformStats>(e)
-                .is_some_and(|s| s.iterations > 0)
-        {
-            break;
-        }
-        app.world_mut()
-            .get_mut::<Transform>(top)
-            .unwrap()
-            .translation
-            .x = 0.01;
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    wait_solving(app, e, top);
     (e, top, root)
 }
 

@@ -122,15 +122,7 @@ pub fn check_skin(
     {
         return Err(SkinningError::SingularBindpose { joint });
     }
-    let Some(VertexAttributeValues::Uint16x4(joints)) = mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX)
-    else {
-        return Err(SkinningError::MissingAttribute("joint index"));
-    };
-    let Some(VertexAttributeValues::Float32x4(weights)) =
-        mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT)
-    else {
-        return Err(SkinningError::MissingAttribute("joint weight"));
-    };
+    let (joints, weights) = skin_attributes(mesh)?;
     for (vertex, (j, w)) in joints.iter().zip(weights).enumerate() {
         if let Some(k) = (0..4).find(|&k| w[k] != 0.0 && j[k] as usize >= skin.joints.len()) {
             return Err(SkinningError::JointOutOfRange {
@@ -141,6 +133,23 @@ pub fn check_skin(
         }
     }
     Ok(true)
+}
+
+/// A mesh's joint indices and weights, per vertex.
+type SkinAttributes<'a> = (&'a [[u16; 4]], &'a [[f32; 4]]);
+
+/// The mesh's joint indices and weights, in Bevy's formats.
+fn skin_attributes(mesh: &Mesh) -> Result<SkinAttributes<'_>, SkinningError> {
+    let Some(VertexAttributeValues::Uint16x4(joints)) = mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX)
+    else {
+        return Err(SkinningError::MissingAttribute("joint index"));
+    };
+    let Some(VertexAttributeValues::Float32x4(weights)) =
+        mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT)
+    else {
+        return Err(SkinningError::MissingAttribute("joint weight"));
+    };
+    Ok((joints, weights))
 }
 
 /// Whether an affine matrix is finite and its linear part invertible (its determinant not
@@ -164,15 +173,7 @@ pub fn skin_positions(
     matrices: &[Affine3A],
     out: &mut Vec<Vec3>,
 ) -> Result<(), SkinningError> {
-    let Some(VertexAttributeValues::Uint16x4(joints)) = mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX)
-    else {
-        return Err(SkinningError::MissingAttribute("joint index"));
-    };
-    let Some(VertexAttributeValues::Float32x4(weights)) =
-        mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT)
-    else {
-        return Err(SkinningError::MissingAttribute("joint weight"));
-    };
+    let (joints, weights) = skin_attributes(mesh)?;
     out.clear();
     for (vertex, ((p, j), w)) in positions.iter().zip(joints).zip(weights).enumerate() {
         let mut skinned = Vec3::ZERO;

@@ -260,6 +260,15 @@ mod tests {
         }
     }
 
+    fn unmeasured(most: u32, iterative: bool) -> Candidate {
+        Candidate {
+            estimate: SolveEstimate::default(),
+            vertices: 5000,
+            most,
+            iterative,
+        }
+    }
+
     fn deal(candidates: &[Candidate], budget_ms: f32, threads: usize) -> Vec<u32> {
         let mut dealer = Dealer::default();
         dealer.candidates.extend_from_slice(candidates);
@@ -332,12 +341,7 @@ mod tests {
 
     #[test]
     fn one_iteration_is_dealt_even_when_none_fits_and_the_unmeasured_come_first() {
-        let unmeasured = Candidate {
-            estimate: SolveEstimate::default(),
-            vertices: 5000,
-            most: 4,
-            iterative: true,
-        };
+        let unmeasured = unmeasured(4, true);
         let dealt = deal(&[measured(2.0, 100.0, 0.5, 0), unmeasured], 0.0, 2);
         assert_eq!(dealt, [0, 1]);
     }
@@ -376,12 +380,7 @@ mod tests {
 
     #[test]
     fn a_poisson_solve_is_dealt_whole() {
-        let poisson = Candidate {
-            estimate: SolveEstimate::default(),
-            vertices: 5000,
-            most: 1,
-            iterative: false,
-        };
+        let poisson = unmeasured(1, false);
         let dealt = deal(&[measured(1.0, 1.0, 0.5, 0), poisson], 100.0, 1);
         assert_eq!(dealt, [8, 1]);
     }

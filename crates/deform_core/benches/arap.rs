@@ -9,27 +9,14 @@ use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Duration;
 
+mod common;
+
+use common::meshes;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use deform_core::TriMesh;
 use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
 use deform_core::glam::{Affine3A, Quat, Vec3};
 use deform_core::linalg::Parallelism;
-
-fn meshes() -> Vec<(&'static str, TriMesh)> {
-    let mut v = vec![
-        ("bar20k", deform_core::shapes::box_bar_with_vertices(20_000)),
-        ("bar80k", deform_core::shapes::box_bar_with_vertices(80_000)),
-    ];
-    // the armadillo scan is research data: measured when DEFORM_RESEARCH_DATA names its folder
-    if let Some(data) = std::env::var_os("DEFORM_RESEARCH_DATA") {
-        let path = std::path::Path::new(&data).join("meshes/armadillo_remeshed.obj");
-        match deform_core::io::read_mesh(&path) {
-            Ok(m) => v.push(("armadillo", m)),
-            Err(e) => eprintln!("skipping the armadillo: {}: {e}", path.display()),
-        }
-    }
-    v
-}
 
 /// Bottom 5 % pinned, top 5 % turned 90° about the long axis and pushed sideways.
 fn handles(mesh: &TriMesh) -> (Vec<Handle>, Affine3A) {

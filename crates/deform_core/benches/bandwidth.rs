@@ -11,23 +11,10 @@ use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Instant;
 
-use deform_core::TriMesh;
-use deform_core::linalg::{CholeskyFactor, Parallelism, SymbolicCholesky, SymmetricPattern};
+mod common;
 
-fn meshes() -> Vec<(&'static str, TriMesh)> {
-    let mut v = vec![
-        ("bar20k", deform_core::shapes::box_bar_with_vertices(20_000)),
-        ("bar80k", deform_core::shapes::box_bar_with_vertices(80_000)),
-    ];
-    if let Some(data) = std::env::var_os("DEFORM_RESEARCH_DATA") {
-        let path = std::path::Path::new(&data).join("meshes/armadillo_remeshed.obj");
-        match deform_core::io::read_mesh(&path) {
-            Ok(m) => v.push(("armadillo", m)),
-            Err(e) => eprintln!("skipping the armadillo: {}: {e}", path.display()),
-        }
-    }
-    v
-}
+use common::meshes;
+use deform_core::linalg::{CholeskyFactor, Parallelism, SymbolicCholesky, SymmetricPattern};
 
 /// The median of `runs` timings of `f`, in seconds.
 fn median_seconds(runs: usize, mut f: impl FnMut()) -> f64 {
