@@ -221,6 +221,8 @@ pub struct CholeskyFactor {
     perm: Vec<u32>,
     col_ptr: Vec<u32>,
     row_idx: Vec<u32>,
+    /// Per column, the reciprocal of the diagonal first (the solve multiplies by it), then the
+    /// entries below the diagonal.
     values: Vec<f64>,
 }
 
@@ -286,7 +288,7 @@ impl CholeskyFactor {
                         )));
                     };
                     row_idx.push(j as u32);
-                    vals.push(l_values[d]);
+                    vals.push(1.0 / l_values[d]);
                     for k in range.filter(|&k| ri[k] > j) {
                         row_idx.push(ri[k] as u32);
                         vals.push(l_values[k]);
@@ -303,7 +305,9 @@ impl CholeskyFactor {
                     let width = val.ncols();
                     let pattern = node.pattern();
                     for jj in 0..width {
-                        for ii in jj..width {
+                        row_idx.push((start + jj) as u32);
+                        vals.push(1.0 / val[(jj, jj)]);
+                        for ii in jj + 1..width {
                             row_idx.push((start + ii) as u32);
                             vals.push(val[(ii, jj)]);
                         }
@@ -375,7 +379,7 @@ impl CholeskyFactor {
         // forward: L z = y, column by column
         for j in 0..n {
             let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
-            let inv = 1.0 / v[s];
+            let inv = v[s];
             let mut zj = y[j];
             for c in 0..N {
                 zj[c] *= inv;
@@ -400,7 +404,7 @@ impl CholeskyFactor {
                     acc[c] -= l * yr[c];
                 }
             }
-            let inv = 1.0 / v[s];
+            let inv = v[s];
             for c in 0..N {
                 acc[c] *= inv;
             }

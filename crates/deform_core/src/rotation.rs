@@ -80,32 +80,38 @@ pub(crate) fn fit_rotation_warm(c: DMat3, guess: DMat3) -> (DMat3, f64) {
     let cn = c * (1.0 / scale);
     let mut r = guess;
     for _ in 0..NEWTON_STEPS {
-        let g = r.x_axis.cross(cn.x_axis) + r.y_axis.cross(cn.y_axis) + r.z_axis.cross(cn.z_axis);
         let m = cn * r.transpose();
+        // g = Σ_k r_k × c_k, the axial vector of M − Mᵀ
+        let g = DVec3::new(
+            m.y_axis.z - m.z_axis.y,
+            m.z_axis.x - m.x_axis.z,
+            m.x_axis.y - m.y_axis.x,
+        );
         let tr = m.x_axis.x + m.y_axis.y + m.z_axis.z;
-        // H = tr(M)·I − sym(M), factored as L D Lᵀ: positive pivots mean R is in the basin of
-        // the maximum (Sylvester), and the same factors solve H ω = g
+        // H = tr(M)·I − sym(M); positive leading minors mean R is in the basin of the maximum
+        // (Sylvester), and H ω = g is solved by its adjugate (one division)
         let h00 = tr - m.x_axis.x;
         let h11 = tr - m.y_axis.y;
         let h22 = tr - m.z_axis.z;
         let h01 = -0.5 * (m.y_axis.x + m.x_axis.y);
         let h02 = -0.5 * (m.z_axis.x + m.x_axis.z);
         let h12 = -0.5 * (m.z_axis.y + m.y_axis.z);
+        let a00 = h11 * h22 - h12 * h12;
+        let a01 = h02 * h12 - h01 * h22;
+        let a02 = h01 * h12 - h02 * h11;
+        let a11 = h00 * h22 - h02 * h02;
+        let a12 = h01 * h02 - h00 * h12;
+        let a22 = h00 * h11 - h01 * h01;
+        let det = h00 * a00 + h01 * a01 + h02 * a02;
+        // the pivots h00, a22 / h00 and det / a22 all above `tiny`
         let tiny = 1e-9 * tr.abs().max(1e-300);
-        let d0 = h00;
-        let (l10, l20) = (h01 / d0, h02 / d0);
-        let d1 = h11 - l10 * h01;
-        let l21 = (h12 - l20 * h01) / d1;
-        let d2 = h22 - l20 * h02 - l21 * l21 * d1;
-        let definite = d0 > tiny && d1 > tiny && d2 > tiny;
+        let definite = h00 > tiny && a22 > tiny * h00 && det > tiny * a22;
         let mut omega = if definite {
-            let y0 = g.x;
-            let y1 = g.y - l10 * y0;
-            let y2 = g.z - l20 * y0 - l21 * y1;
-            let z2 = y2 / d2;
-            let z1 = y1 / d1 - l21 * z2;
-            let z0 = y0 / d0 - l10 * z1 - l20 * z2;
-            DVec3::new(z0, z1, z2)
+            DVec3::new(
+                a00 * g.x + a01 * g.y + a02 * g.z,
+                a01 * g.x + a11 * g.y + a12 * g.z,
+                a02 * g.x + a12 * g.y + a22 * g.z,
+            ) * (1.0 / det)
         } else {
             g / (tr.abs() + 1e-9)
         };
@@ -118,18 +124,21 @@ pub(crate) fn fit_rotation_warm(c: DMat3, guess: DMat3) -> (DMat3, f64) {
             break;
         }
         if angle2 > 1.0 {
-            omega /= angle2.sqrt();
+            omega = unit_step(omega, angle2);
         }
         // exp(ω) by the Cayley transform of ω/2: an exact rotation about ω by 2·atan(|ω|/2)
         // (equal to |ω| to third order), with no trigonometry
+        // I + k([a]× + [a]×²) with [a]×² = a aᵀ − |a|² I
         let a = omega * 0.5;
-        let k = 2.0 / (1.0 + a.length_squared());
-        let ax = DMat3::from_cols(
-            DVec3::new(0.0, a.z, -a.y),
-            DVec3::new(-a.z, 0.0, a.x),
-            DVec3::new(a.y, -a.x, 0.0),
+        let s = a.length_squared();
+        let k = 2.0 / (1.0 + s);
+        let (ka, diag) = (a * k, 1.0 - k * s);
+        let q = DMat3::from_cols(
+            DVec3::new(diag + ka.x * a.x, ka.y * a.x + ka.z, ka.z * a.x - ka.y),
+            DVec3::new(ka.x * a.y - ka.z, diag + ka.y * a.y, ka.z * a.y + ka.x),
+            DVec3::new(ka.x * a.z + ka.y, ka.y * a.z - ka.x, diag + ka.z * a.z),
         );
-        r = (DMat3::IDENTITY + (ax + ax * ax) * k) * r;
+        r = q * r;
         if definite && angle2 < ACCEPT_STEP * ACCEPT_STEP {
             // quadratic convergence: the error after this step is about angle²,
             // and the step must not lower the trace (so the local step never raises the energy)
@@ -140,6 +149,14 @@ pub(crate) fn fit_rotation_warm(c: DMat3, guess: DMat3) -> (DMat3, f64) {
         }
     }
     fit_rotation(c)
+}
+
+/// A Newton step longer than a radian cut to one; out of line, so that the common short step
+/// pays no square root.
+#[cold]
+#[inline(never)]
+fn unit_step(omega: DVec3, angle2: f64) -> DVec3 {
+    omega / angle2.sqrt()
 }
 
 /// Whether `tr(S)·I − S` (S symmetrised) is positive semi-definite, by its principal minors.
