@@ -61,9 +61,10 @@ pub struct ArapSettings {
     /// a handle (a tail turned 50° in a few frames), so a loose tolerance (1e-4) can leave such a
     /// shape short of its minimum, visibly bunched; 0 never stops.
     pub tolerance: f32,
-    /// Stop a frame's iterations once they have taken this many milliseconds (at least one
-    /// iteration runs); `None`, or a value that is not a finite non-negative number of
-    /// milliseconds, for no limit. The next frame continues from where this one stopped.
+    /// A frame's iterations stay within this many milliseconds: no iteration starts that the
+    /// last one's time says would end past it (the first always runs); `None`, or a value that
+    /// is not a finite non-negative number of milliseconds, for no limit. The next frame
+    /// continues from where this one stopped.
     pub time_budget_ms: Option<f32>,
     /// Accelerate the iterations (L-BFGS with the factorized Laplacian).
     pub accelerate: bool,

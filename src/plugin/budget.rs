@@ -78,6 +78,13 @@ impl SolveEstimate {
         }
     }
 
+    /// Milliseconds a solve of `iterations` iterations is expected to take; `None` before the
+    /// first solve.
+    pub(crate) fn solve_ms(&self, iterations: u32) -> Option<f32> {
+        self.ms_per_iteration
+            .map(|per| self.fixed_ms + per * iterations as f32)
+    }
+
     /// A frame due without an iteration.
     pub(crate) fn skipped(&mut self) {
         self.waited = self.waited.saturating_add(1);

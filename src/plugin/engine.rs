@@ -270,9 +270,6 @@ impl Engine {
     }
 }
 
-/// The core's per-frame parameters for one deformable's settings: iteration counts above the
-/// core's maximum are clamped to it, and a budget that is not a finite, non-negative number of
-/// milliseconds (or too long for a `Duration`, such as `Some(f32::MAX)`) is no budget at all.
 /// Whether two handle transforms are the same placement, up to the rounding of the transform
 /// chain that computes them (a handle under a joint of a skeleton in motion comes out a few ulps
 /// different every frame while it holds still relative to the joint).
@@ -292,6 +289,9 @@ fn finite(positions: &[Vec3]) -> Result<(), DeformError> {
     }
 }
 
+/// The core's per-frame parameters for one deformable's settings: iteration counts above the
+/// core's maximum are clamped to it, and a budget that is not a finite, non-negative number of
+/// milliseconds (or too long for a `Duration`, such as `Some(f32::MAX)`) is no budget at all.
 pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
     let DeformMethod::Arap(s) = &d.method else {
         return ArapParams::default();

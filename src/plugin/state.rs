@@ -332,11 +332,20 @@ pub(super) struct Ready {
     pub(super) failing: bool,
     /// What the frame budget knows of this deformable's solves.
     pub(super) estimate: SolveEstimate,
+    /// The same, from the frames without a refactorization on the async pool: what a frame's
+    /// solve costs when it has the cores to itself.
+    pub(super) steady: SolveEstimate,
     /// This frame's iterations under the frame budget (`None` without one).
     pub(super) allotment: Option<u32>,
 }
 
 impl Ready {
+    /// Whether a refactorization or a rebuild of this deformable's solver runs on the async
+    /// pool (while the current solver goes on deforming it).
+    pub(super) fn is_building(&self) -> bool {
+        self.pending.is_some() || self.rebuild.is_some()
+    }
+
     pub(super) fn new(built: Built) -> Self {
         let positions = built.welded.mesh().positions().to_vec();
         Self {
@@ -354,6 +363,7 @@ impl Ready {
             solve_failure: None,
             failing: false,
             estimate: SolveEstimate::default(),
+            steady: SolveEstimate::default(),
             allotment: None,
         }
     }

@@ -74,6 +74,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     // one-off blends: solve the frames to convergence rather than to a frame's budget
     interp.set_dihedral_params(DihedralParams {
         refinement_iterations: args.refine,
+        parallelism: crate::input::parallelism(args.threads)?,
         ..DihedralParams::converged()
     });
     let mut ws = interp.workspace();
@@ -168,6 +169,8 @@ struct AnimationReport {
     vertex_count: usize,
     triangle_count: usize,
     steps: usize,
+    /// Threads the dihedral frame solve runs on (its preconditioner splits over at most two).
+    frame_solve_threads: usize,
     precompute_seconds: f64,
     /// The per-frame solve budget: the frame solve's tolerance and most iterations.
     frame_tolerance: f64,
@@ -220,6 +223,7 @@ fn animate(
     // the plugin's per-frame budget
     let params = DihedralParams {
         refinement_iterations: args.refine,
+        parallelism: crate::input::parallelism(args.threads)?,
         ..DihedralParams::default()
     };
     interp.set_dihedral_params(params);
@@ -267,6 +271,11 @@ fn animate(
         vertex_count: interp.vertex_count(),
         triangle_count: triangles.len(),
         steps,
+        frame_solve_threads: if params.parallelism.is_parallel() {
+            rayon::current_num_threads().min(2)
+        } else {
+            1
+        },
         precompute_seconds,
         frame_tolerance: params.tolerance,
         frame_max_iterations: params.max_iterations,

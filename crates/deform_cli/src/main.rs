@@ -7,8 +7,8 @@
 //! deform poisson-deform --mesh IN --constraints C.txt|C.sel --handle-transform H.txt -o OUT.obj
 //! deform denoise --mesh IN [--iterations N] [--sigma S] -o OUT.obj
 //! deform interpolate --pose P0 --pose P1 [--pose ...] (--weights w0,w1,... | --bake "w;w;...")
-//!                    [--method linear|poisson|dihedral] [--reference INDEX] -o OUT
-//! deform interpolate --pose A --pose B --animate N [--method M] [--report R.json]
+//!                    [--method linear|poisson|dihedral] [--reference INDEX] [--threads T] -o OUT
+//! deform interpolate --pose A --pose B --animate N [--method M] [--threads T] [--report R.json]
 //!                    (-o LAST.obj | --out-dir DIR)
 //! deform transfer --source-ref S0 --source-pose S1 [--source-pose ...] --target-ref T0
 //!                 (--out-dir DIR | -o OUT.glb)
@@ -266,6 +266,11 @@ pub struct InterpolateArgs {
     /// before, with the per-frame solve budget the plugin's `PoseBlend` uses (at most 1,000,000).
     #[arg(long, value_name = "N", conflicts_with_all = ["weights", "bake"])]
     pub animate: Option<usize>,
+    /// Threads for the dihedral method's frame solve (its preconditioner's nine right-hand sides
+    /// split over two): 1 runs single-threaded, 0 every core the process may use (its CPU
+    /// affinity and quota respected), at most 1,024. The other methods run on one thread.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
     /// With --animate: write every frame into this folder (frame_0000.obj, ...).
     #[arg(long)]
     pub out_dir: Option<PathBuf>,

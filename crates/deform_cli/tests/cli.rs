@@ -620,3 +620,71 @@ fn interpolate_animate_plays_the_frames_and_reports_each() {
         assert!(!never.exists());
     }
 }
+
+#[test]
+fn interpolate_animate_on_two_threads_plays_the_same_frames() {
+    let dir = assets().join("poses/cylinder-skinning");
+    let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-2.obj"));
+    let play = |threads: &str| {
+        let (out, report) = (
+            tmp(&format!("animate_threads_{threads}.obj")),
+            tmp(&format!("animate_threads_{threads}.json")),
+        );
+        run_ok(&[
+            "interpolate".as_ref(),
+            "--pose".as_ref(),
+            a.as_os_str(),
+            "--pose".as_ref(),
+            b.as_os_str(),
+            "--method".as_ref(),
+            "dihedral".as_ref(),
+            "--animate".as_ref(),
+            "6".as_ref(),
+            "--threads".as_ref(),
+            threads.as_ref(),
+            "--report".as_ref(),
+            report.as_os_str(),
+            "-o".as_ref(),
+            out.as_os_str(),
+        ]);
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        let mesh = deform_core::io::read_mesh_data(&out).unwrap();
+        (r, mesh.positions)
+    };
+    let (one, last_one) = play("1");
+    let (two, last_two) = play("2");
+    assert_eq!(one["frame_solve_threads"], 1);
+    assert_eq!(two["frame_solve_threads"], 2);
+    // the split solve is the same arithmetic, column by column
+    assert_eq!(last_one, last_two);
+    for (f, g) in one["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(two["frames"].as_array().unwrap())
+    {
+        assert_eq!(f["iterations"], g["iterations"]);
+    }
+    // a thread count past the limit is refused
+    let output = deform()
+        .arg("interpolate")
+        .arg("--pose")
+        .arg(&a)
+        .arg("--pose")
+        .arg(&b)
+        .args([
+            "--method",
+            "dihedral",
+            "--animate",
+            "2",
+            "--threads",
+            "5000",
+            "-o",
+        ])
+        .arg(tmp("never_threaded.obj"))
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--threads"));
+}

@@ -373,43 +373,96 @@ impl CholeskyFactor {
 
     /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
     pub fn solve_permuted<const N: usize>(&self, y: &mut [[f64; N]]) {
-        let n = self.col_ptr.len() - 1;
-        assert_eq!(y.len(), n, "right-hand side has the wrong length");
-        let (cp, ri, v) = (&self.col_ptr, &self.row_idx, &self.values);
-        // forward: L z = y, column by column
-        for j in 0..n {
-            let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
-            let inv = v[s];
-            let mut zj = y[j];
+        substitute(&self.col_ptr, &self.row_idx, &self.values, y);
+    }
+
+    /// The same factor with its values in `f32`: half the bytes to read per solve, for solves
+    /// that need only single precision (a preconditioner).
+    pub fn to_single(&self) -> SingleFactor {
+        SingleFactor {
+            perm: self.perm.clone(),
+            col_ptr: self.col_ptr.clone(),
+            row_idx: self.row_idx.clone(),
+            values: self.values.iter().map(|&v| v as f32).collect(),
+        }
+    }
+}
+
+/// A [`CholeskyFactor`] with its values in `f32` (from [`CholeskyFactor::to_single`]): for
+/// approximate solves, such as a preconditioner's, where the factor's bytes are the cost.
+#[derive(Debug, Clone)]
+pub struct SingleFactor {
+    perm: Vec<u32>,
+    col_ptr: Vec<u32>,
+    row_idx: Vec<u32>,
+    values: Vec<f32>,
+}
+
+impl SingleFactor {
+    /// Matrix dimension.
+    pub fn dim(&self) -> usize {
+        self.perm.len()
+    }
+
+    /// Bytes held by the factor (values, row indices, column pointers, permutation).
+    pub fn value_bytes(&self) -> usize {
+        self.values.len() * 8 + (self.col_ptr.len() + self.perm.len()) * 4
+    }
+
+    /// `perm[k]`: the original row placed at position `k` of the factor.
+    pub fn permutation(&self) -> &[u32] {
+        &self.perm
+    }
+
+    /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
+    pub fn solve_permuted<const N: usize>(&self, y: &mut [[f32; N]]) {
+        substitute(&self.col_ptr, &self.row_idx, &self.values, y);
+    }
+}
+
+/// The values a factor's back-substitution runs in.
+trait Scalar: Copy + std::ops::Mul<Output = Self> + std::ops::SubAssign + std::ops::MulAssign {}
+impl Scalar for f32 {}
+impl Scalar for f64 {}
+
+/// Forward and backward substitution with the factor `(cp, ri, v)` (per column the diagonal's
+/// reciprocal first, then the entries below it) on `N` interleaved right-hand sides.
+fn substitute<T: Scalar, const N: usize>(cp: &[u32], ri: &[u32], v: &[T], y: &mut [[T; N]]) {
+    let n = cp.len() - 1;
+    assert_eq!(y.len(), n, "right-hand side has the wrong length");
+    // forward: L z = y, column by column
+    for j in 0..n {
+        let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
+        let inv = v[s];
+        let mut zj = y[j];
+        for c in 0..N {
+            zj[c] *= inv;
+        }
+        y[j] = zj;
+        for k in s + 1..e {
+            let (r, l) = (ri[k] as usize, v[k]);
+            let yr = &mut y[r];
             for c in 0..N {
-                zj[c] *= inv;
-            }
-            y[j] = zj;
-            for k in s + 1..e {
-                let (r, l) = (ri[k] as usize, v[k]);
-                let yr = &mut y[r];
-                for c in 0..N {
-                    yr[c] -= l * zj[c];
-                }
+                yr[c] -= l * zj[c];
             }
         }
-        // backward: Lᵀ w = z
-        for j in (0..n).rev() {
-            let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
-            let mut acc = y[j];
-            for k in s + 1..e {
-                let (r, l) = (ri[k] as usize, v[k]);
-                let yr = y[r];
-                for c in 0..N {
-                    acc[c] -= l * yr[c];
-                }
-            }
-            let inv = v[s];
+    }
+    // backward: Lᵀ w = z
+    for j in (0..n).rev() {
+        let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
+        let mut acc = y[j];
+        for k in s + 1..e {
+            let (r, l) = (ri[k] as usize, v[k]);
+            let yr = y[r];
             for c in 0..N {
-                acc[c] *= inv;
+                acc[c] -= l * yr[c];
             }
-            y[j] = acc;
         }
+        let inv = v[s];
+        for c in 0..N {
+            acc[c] *= inv;
+        }
+        y[j] = acc;
     }
 }
 

@@ -384,7 +384,7 @@ fn start_solver(
     settings: &DeformSettings,
     cache: &mut DeformCache,
 ) {
-    if !ready.dirty || ready.pending.is_some() || ready.rebuild.is_some() {
+    if !ready.dirty || ready.is_building() {
         return;
     }
     ready.dirty = false;

@@ -36,6 +36,7 @@ pub(crate) fn solve_deformers(
             let Phase::Ready(ready) = &mut state.phase else {
                 return;
             };
+            let building = ready.is_building();
             let Some(active) = &mut ready.active else {
                 return;
             };
@@ -62,6 +63,14 @@ pub(crate) fn solve_deformers(
                         solve_ms,
                         report.iterations,
                     );
+                    if !building {
+                        ready.steady.record(
+                            active.engine.energies(),
+                            active.engine.iteration_seconds(),
+                            solve_ms,
+                            report.iterations,
+                        );
+                    }
                     *stats = DeformStats {
                         energy: report.energy,
                         iterations: report.iterations as u32,

@@ -2,6 +2,7 @@
 //! transform relative to its rest placement, read into its deformable's targets.
 
 use std::collections::HashSet;
+use std::time::Duration;
 
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
@@ -41,13 +42,23 @@ pub(crate) fn sync_handles(
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
+        let building = ready.is_building();
         let Some(active) = &mut ready.active else {
             continue;
         };
-        // while a refactorization runs on the async pool, the local step stays on one thread so
-        // that the two do not fight over the cores (measured: frames 2.2x the median otherwise)
-        let parallel = settings.parallel_local_step && ready.pending.is_none();
-        active.engine.set_params(params_of(deformable, parallel));
+        // while a refactorization or rebuild runs on the async pool, the local step stays on one
+        // thread so that the two do not fight over the cores (measured: frames 2.2x the median
+        // otherwise), and the iterations stop where a frame's solve with both cores would have:
+        // one thread takes longer per iteration, and the frame must not (the shape catches up
+        // once the new solver is in)
+        let mut params = params_of(deformable, settings.parallel_local_step && !building);
+        if building
+            && let Some(ms) = ready.steady.solve_ms(params.max_iterations as u32)
+            && let Ok(steady) = Duration::try_from_secs_f32(ms / 1e3)
+        {
+            params.time_budget = Some(params.time_budget.map_or(steady, |b| b.min(steady)));
+        }
+        active.engine.set_params(params);
         let space = BindSpace::new(global, skin, &bindposes);
         if let Some(joint) = space.missing_joint(&globals)
             && lost_joints.insert(joint)

@@ -192,8 +192,9 @@ pub struct ArapParams {
     pub parallelism: Parallelism,
     /// Where the iterations start.
     pub initial_guess: InitialGuess,
-    /// Stop iterating once the solve has run this long (checked after each iteration, so one
-    /// iteration always runs); `None` for no limit. For a per-frame time budget.
+    /// A per-frame time budget: no iteration starts that would take the solve past this time,
+    /// predicted from the last iteration's time (so the first iteration always runs); `None` for
+    /// no limit.
     pub time_budget: Option<std::time::Duration>,
 }
 

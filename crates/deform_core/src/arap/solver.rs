@@ -370,7 +370,7 @@ impl ArapSolver {
                 break;
             } else if params
                 .time_budget
-                .is_some_and(|budget| start.elapsed() >= budget)
+                .is_some_and(|budget| start.elapsed() + clock.elapsed() > budget)
             {
                 report.stop = StopReason::TimeBudget;
                 break;

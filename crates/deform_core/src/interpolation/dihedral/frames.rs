@@ -8,7 +8,7 @@ use std::time::Duration;
 use glam::DMat3;
 
 use super::{DihedralModel, DihedralParams, DihedralReport, DihedralWorkspace, frame_matrix};
-use crate::linalg::LinalgError;
+use crate::linalg::{LinalgError, Parallelism};
 use crate::rotation::fit_rotation_from;
 
 /// Conjugate-gradient iterations after which the frame solve, not converged, restarts with its
@@ -63,7 +63,7 @@ impl DihedralModel {
                     *g = fit_rotation_from(frame_matrix(&ws.frames, t), *g).0;
                 }
             }
-            self.precondition(ws);
+            self.precondition(ws, params.parallelism);
             ws.direction.copy_from_slice(&ws.preconditioned);
             let mut rz = dot(&ws.residual, &ws.preconditioned);
             // cycles double, so that a long solve ends as plain conjugate gradients
@@ -81,7 +81,7 @@ impl DihedralModel {
                 axpy(alpha, &ws.direction, &mut ws.frames);
                 axpy(-alpha, &ws.product, &mut ws.residual);
                 rr = dot(&ws.residual, &ws.residual);
-                self.precondition(ws);
+                self.precondition(ws, params.parallelism);
                 let rz_next = dot(&ws.residual, &ws.preconditioned);
                 let beta = rz_next / rz;
                 rz = rz_next;
@@ -107,28 +107,62 @@ impl DihedralModel {
     }
 
     /// `ws.preconditioned = G L⁻¹ Gᵀ ws.residual`: each triangle's residual rotated into the
-    /// gauge, nine scalar Laplacian solves, rotated back.
-    pub(super) fn precondition(&self, ws: &mut DihedralWorkspace) {
-        for (t, (y, g)) in ws.gauge_rhs.iter_mut().zip(&ws.gauge).enumerate() {
-            // y = F r: y[i][c] = Σ_a F[i][a] r[a][c], F's column a the gauge image of axis a
-            let cols = g.to_cols_array_2d();
-            for i in 0..3 {
-                for c in 0..3 {
-                    y[3 * i + c] = (0..3).map(|a| cols[a][i] * ws.residual[3 * t + a][c]).sum();
-                }
-            }
-        }
-        self.hinge_laplacian
-            .factor()
-            .solve_in_place(&mut ws.gauge_rhs, &mut ws.gauge_scratch);
-        for (t, (y, g)) in ws.gauge_rhs.iter().zip(&ws.gauge).enumerate() {
+    /// gauge, nine scalar Laplacian solves in single precision (a preconditioner needs no more,
+    /// and the factor's bytes are its cost), rotated back. With parallelism the nine columns are
+    /// split five and four over two threads, each reading the factor.
+    pub(super) fn precondition(&self, ws: &mut DihedralWorkspace, par: Parallelism) {
+        let factor = &self.preconditioner;
+        let perm = factor.permutation();
+        let residual = &ws.residual;
+        // y = F r: y[i][c] = Σ_a F[i][a] r[a][c], F's column a the gauge image of axis a; into
+        // the factor's order
+        let rotated = |k: usize| -> [f32; 9] {
+            let t = perm[k] as usize;
+            let cols = ws.gauge[t].to_cols_array_2d();
+            std::array::from_fn(|e| {
+                let (i, c) = (e / 3, e % 3);
+                (0..3)
+                    .map(|a| cols[a][i] * residual[3 * t + a][c])
+                    .sum::<f64>() as f32
+            })
+        };
+        let preconditioned = &mut ws.preconditioned;
+        let mut store = |k: usize, y: [f32; 9]| {
             // z = Fᵀ y
-            let cols = g.to_cols_array_2d();
+            let t = perm[k] as usize;
+            let cols = ws.gauge[t].to_cols_array_2d();
             for a in 0..3 {
                 for c in 0..3 {
-                    ws.preconditioned[3 * t + a][c] =
-                        (0..3).map(|i| cols[a][i] * y[3 * i + c]).sum();
+                    preconditioned[3 * t + a][c] =
+                        (0..3).map(|i| cols[a][i] * y[3 * i + c] as f64).sum();
                 }
+            }
+        };
+        if par.is_parallel() {
+            let (left, right) = (&mut ws.gauge_left, &mut ws.gauge_right);
+            for k in 0..perm.len() {
+                let y = rotated(k);
+                left[k] = std::array::from_fn(|c| y[c]);
+                right[k] = std::array::from_fn(|c| y[5 + c]);
+            }
+            rayon::join(
+                || factor.solve_permuted(left),
+                || factor.solve_permuted(right),
+            );
+            for k in 0..perm.len() {
+                store(
+                    k,
+                    std::array::from_fn(|e| if e < 5 { left[k][e] } else { right[k][e - 5] }),
+                );
+            }
+        } else {
+            let all = &mut ws.gauge_rhs;
+            for (k, y) in all.iter_mut().enumerate() {
+                *y = rotated(k);
+            }
+            factor.solve_permuted(all);
+            for (k, y) in all.iter().enumerate() {
+                store(k, *y);
             }
         }
         self.clear_held(&mut ws.preconditioned);

@@ -19,7 +19,8 @@
 //!    `G_iᵀ R_ij G_j ≈ I`, so the matrix in the rotated unknowns `G_t X_t` is nearly the scalar
 //!    hinge-graph Laplacian (times the 3 × 3 identity), which never changes and is factorized once.
 //!    A preconditioner application is a rotation per triangle and one scalar back-substitution with
-//!    nine right-hand sides. A solve that has not converged after a few iterations restarts in the
+//!    nine right-hand sides, in single precision (its factor's bytes are its cost) and, with
+//!    [`DihedralParams::parallelism`], split over two threads. A solve that has not converged after a few iterations restarts in the
 //!    gauge of its current frames (so a cold start far from the answer catches up quickly);
 //! 4. optionally replaces each frame by its closest rotation (without it, frames shrink where
 //!    the blended transitions disagree);
@@ -45,7 +46,8 @@ use std::time::{Duration, Instant};
 use glam::{DMat3, DVec3};
 
 use crate::linalg::{
-    HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3_mut,
+    HeldSystem, LinalgError, Parallelism, SingleFactor, SymbolicCholesky, SymmetricPattern,
+    flat3_mut,
 };
 use crate::mesh::TriMesh;
 use crate::rotation::fit_rotation_from;
@@ -69,6 +71,8 @@ pub struct DihedralParams {
     pub max_iterations: usize,
     /// Local/global refinements after the linear reconstruction.
     pub refinement_iterations: usize,
+    /// Threads for the frame solve's preconditioner (its nine right-hand sides split over two).
+    pub parallelism: Parallelism,
 }
 
 impl Default for DihedralParams {
@@ -79,6 +83,7 @@ impl Default for DihedralParams {
             tolerance: 1e-6,
             max_iterations: 40,
             refinement_iterations: 0,
+            parallelism: Parallelism::Sequential,
         }
     }
 }
@@ -135,7 +140,9 @@ pub(crate) struct DihedralModel {
     /// The reference pose's frames (`3 #F` rows): the first blend's starting point.
     reference_frames: Vec<[f64; 3]>,
     /// The scalar hinge-graph Laplacian with the anchors held, factorized: the preconditioner.
-    hinge_laplacian: HeldSystem,
+    /// The hinge-graph Laplacian (anchors held), factorized once, in single precision: the
+    /// frame solve's preconditioner.
+    preconditioner: SingleFactor,
     positions: HeldSystem,
     position_held_values: Vec<[f64; 3]>,
     placement: Placement,
@@ -165,8 +172,11 @@ pub(crate) struct DihedralWorkspace {
     history: WeightHistory,
     /// The preconditioner's gauge: the last blend's frames as rotations (#F).
     gauge: Vec<DMat3>,
-    gauge_rhs: Vec<[f64; 9]>,
-    gauge_scratch: Vec<[f64; 9]>,
+    /// The preconditioner's nine right-hand sides in the factor's order; split five and four
+    /// for two threads.
+    gauge_rhs: Vec<[f32; 9]>,
+    gauge_left: Vec<[f32; 5]>,
+    gauge_right: Vec<[f32; 4]>,
     pub(crate) report: Option<DihedralReport>,
 }
 
@@ -327,12 +337,14 @@ impl DihedralModel {
                 hinge_values[hinge_pattern.slot(i, j).expect("hinge in pattern")] -= h.weight;
             }
         }
-        let hinge_laplacian = HeldSystem::new(
+        let preconditioner = HeldSystem::new(
             &SymbolicCholesky::new(hinge_pattern)?,
             &hinge_values,
             &anchors,
             Parallelism::Sequential,
-        )?;
+        )?
+        .factor()
+        .to_single();
 
         // the position system: Σ over triangle sides of ‖x_b − x_a − g‖²
         let v_count = mesh.vertex_count();
@@ -389,7 +401,7 @@ impl DihedralModel {
             frame_held,
             frame_held_values,
             reference_frames,
-            hinge_laplacian,
+            preconditioner,
             positions,
             position_held_values,
         })
@@ -449,8 +461,12 @@ impl DihedralModel {
             ws.gauge = (0..f_count).map(|t| frame_matrix(&ws.frames, t)).collect();
             ws.history.clear();
         }
-        ws.gauge_rhs.resize(f_count, [0.0; 9]);
-        ws.gauge_scratch.resize(f_count, [0.0; 9]);
+        if params.parallelism.is_parallel() {
+            ws.gauge_left.resize(f_count, [0.0; 5]);
+            ws.gauge_right.resize(f_count, [0.0; 4]);
+        } else {
+            ws.gauge_rhs.resize(f_count, [0.0; 9]);
+        }
         // when the weights keep moving the same way (an animation), start from the frames
         // extrapolated along the last step
         let step = ws.history.step_towards(weights);
@@ -538,7 +554,7 @@ impl DihedralModel {
 
     /// Bytes held by the two reference factorizations.
     pub(crate) fn factor_bytes(&self) -> usize {
-        self.hinge_laplacian.factor().value_bytes() + self.positions.factor().value_bytes()
+        self.preconditioner.value_bytes() + self.positions.factor().value_bytes()
     }
 }
 
