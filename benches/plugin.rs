@@ -3,14 +3,22 @@
 //! 1. a 20k-vertex mesh with two moving handles at 4 iterations per frame: frame time against
 //!    the core solver's time for those iterations (`DeformStats::solve_ms`); the difference is
 //!    the plugin's own cost (reading targets, writing positions and normals back);
-//! 2. adding a handle to a 50k-vertex mesh: the longest frame after the addition against the
-//!    median frame (the refactorization runs on the async compute pool);
+//! 2. adding a handle to a 50k-vertex mesh, three times: the longest frame while the
+//!    refactorization runs on the async compute pool (and the one that takes the new factor up)
+//!    against the median frame, beside the spread of the frames after it (the machine's own);
+//!    `DEFORM_BENCH_FRAMES=1` prints each frame;
 //! 3. a skinned 20k-vertex mesh (two joints, handles glued to them): the plugin's per-frame time
 //!    (its system sets, timed from inside the schedule) with moving handles against the same
 //!    mesh without a skin, and with the skeleton animated but no handle moving relative to its
 //!    joint;
 //! 4. 100 deformables of 5k vertices swaying under a shared frame budget of 8 ms, against each
 //!    running its own 4 iterations.
+//!
+//! 5. the whole frame with Bevy's render world (headless, on any adapter wgpu finds, a software
+//!    Vulkan one included): 1 mesh of 80k vertices and 100 of 5k, swaying at 4 iterations a frame,
+//!    against the same scene held still. The render world's extra time while the meshes change
+//!    is what their extraction and upload cost; the plugin's share (its sets plus that extra)
+//!    is compared with the core solve's time (`DeformStats::solve_ms`).
 //!
 //! `cargo bench --bench plugin -- 2 3` runs only the cases named.
 
@@ -134,7 +142,14 @@ fn timed_app() -> App {
 
 fn timed_app_with(deform: DeformPlugin) -> App {
     let mut app = headless_app_with(deform);
-    app.init_resource::<PluginClock>().add_systems(
+    app.init_resource::<PluginClock>();
+    add_plugin_clock(&mut app);
+    app
+}
+
+/// The systems that fill `PluginClock`.
+fn add_plugin_clock(app: &mut App) {
+    app.add_systems(
         PostUpdate,
         (
             (|mut c: ResMut<PluginClock>| c.start = Some(Instant::now()))
@@ -156,7 +171,6 @@ fn timed_app_with(deform: DeformPlugin) -> App {
             .before(DeformSystems::Writeback),
         ),
     );
-    app
 }
 
 /// A 20k-vertex cylinder, skinned to two joints (bottom end and top end, weights blending with
@@ -303,7 +317,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let cases: [fn(); 4] = [overhead, handle_added, skinned, crowd];
+    let cases: [fn(); 5] = [overhead, handle_added, skinned, crowd, render];
     for (k, case) in cases.iter().enumerate() {
         if chosen.is_empty() || chosen.iter().any(|c| *c == (k + 1).to_string()) {
             case();
@@ -360,39 +374,58 @@ fn handle_added() {
         frames.push(clock.elapsed().as_secs_f64() * 1e3);
     }
     let base = median(&mut frames.clone());
-    app.world_mut().spawn((
-        DeformHandle::sphere(Vec3::new(0.25, 0.0, 0.0), 0.15),
-        Transform::from_xyz(0.25, 0.0, 0.0),
-        HandleOf(e),
-    ));
-    let mut after = Vec::new();
-    let mut taken_up = None;
-    for k in 0..120 {
-        app.world_mut()
-            .get_mut::<Transform>(top)
-            .unwrap()
-            .translation
-            .x = 0.3 * ((60 + k) as f32 / 30.0).sin();
-        let clock = Instant::now();
-        app.update();
-        after.push(clock.elapsed().as_secs_f64() * 1e3);
-        if taken_up.is_none() && !app.world().get::<DeformerState>(e).unwrap().is_rebuilding() {
-            taken_up = Some(k);
+    // three handles added one after the other, 40 frames apart: each time, the frames while the
+    // refactorization runs (and the one that takes the new factor up) against the median, and
+    // the frames after it as the machine's own spread
+    let (mut worst_ratios, mut steady) = (Vec::new(), Vec::new());
+    let mut frame = 60;
+    for (n, y) in [0.0f32, 0.5, -0.5].into_iter().enumerate() {
+        app.world_mut().spawn((
+            DeformHandle::sphere(Vec3::new(0.25, y, 0.0), 0.15),
+            Transform::from_xyz(0.25, y, 0.0),
+            HandleOf(e),
+        ));
+        let mut during = Vec::new();
+        let mut rebuilding = true;
+        for k in 0..40 {
+            app.world_mut()
+                .get_mut::<Transform>(top)
+                .unwrap()
+                .translation
+                .x = 0.3 * (frame as f32 / 30.0).sin();
+            frame += 1;
+            let clock = Instant::now();
+            app.update();
+            let ms = clock.elapsed().as_secs_f64() * 1e3;
+            if std::env::var_os("DEFORM_BENCH_FRAMES").is_some() && k < 12 {
+                let stats = app.world().get::<DeformStats>(e).unwrap();
+                eprintln!(
+                    "handle {n}, frame {k}: {ms:.1} ms, {} iterations, solve {:.1} ms",
+                    stats.iterations, stats.solve_ms
+                );
+            }
+            if rebuilding {
+                // this frame ran while the factorization did, or took it up
+                during.push(ms);
+                rebuilding = app.world().get::<DeformerState>(e).unwrap().is_rebuilding();
+            } else {
+                steady.push(ms);
+            }
         }
+        let worst = during.iter().copied().fold(0.0, f64::max);
+        println!(
+            "handle {n} added: {} frames until the new factor was taken up, the longest {worst:.2} ms ({:.2}x the median)",
+            during.len(),
+            worst / base
+        );
+        worst_ratios.push(worst / base);
     }
-    let worst = after.iter().copied().fold(0.0, f64::max);
-    let slow: Vec<String> = after
-        .iter()
-        .enumerate()
-        .filter(|(_, t)| **t > 1.5 * base)
-        .map(|(k, t)| format!("frame {k}: {t:.1} ms"))
-        .collect();
+    steady.sort_by(f64::total_cmp);
     println!(
-        "frames over 1.5x the median after the addition: {slow:?}; the new factorization was taken up in frame {taken_up:?}"
-    );
-    println!(
-        "50k mesh, adding a handle: median frame {base:.2} ms, longest frame after the addition {worst:.2} ms, ratio {:.2}",
-        worst / base
+        "50k mesh, adding a handle: median frame {base:.2} ms; the longest frame while a refactorization runs {:.2?}x the median; the frames after it (the machine's spread): 95th percentile {:.2}x, longest {:.2}x",
+        worst_ratios,
+        steady[steady.len() * 95 / 100] / base,
+        steady[steady.len() - 1] / base
     );
 }
 
@@ -528,4 +561,162 @@ fn crowd() {
         median(&mut ratios),
         median(&mut free_spans[50..])
     );
+}
+
+/// An app with Bevy's renderer and no window, rendering synchronously inside `update` (so that a
+/// frame's render-world time can be read), with `DeformClock` around the plugin's sets and the
+/// end of the main world's frame.
+fn render_app() -> App {
+    let mut app = App::new();
+    app.add_plugins((
+        DefaultPlugins
+            .set(WindowPlugin {
+                primary_window: None,
+                exit_condition: bevy::window::ExitCondition::DontExit,
+                close_when_requested: false,
+                ..default()
+            })
+            .disable::<bevy::winit::WinitPlugin>()
+            .disable::<bevy::log::LogPlugin>()
+            .disable::<bevy::render::pipelined_rendering::PipelinedRenderingPlugin>(),
+        DeformPlugins,
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f32(
+        1.0 / 60.0,
+    )));
+    while app.plugins_state() == bevy::app::PluginsState::Adding {
+        bevy::tasks::tick_global_task_pools_on_main_thread();
+    }
+    app.finish();
+    app.cleanup();
+    app.init_resource::<PluginClock>()
+        .init_resource::<MainDone>()
+        .add_systems(Last, |mut done: ResMut<MainDone>| {
+            done.0 = Some(Instant::now())
+        });
+    add_plugin_clock(&mut app);
+    app
+}
+
+/// When the main world's frame ended (the render world's extraction and rendering follow).
+#[derive(Resource, Default)]
+struct MainDone(Option<Instant>);
+
+/// `count` deformables of `vertices` vertices on one mesh asset, 4 iterations a frame, in a
+/// render app, once all are ready; returns the app, the deformables and their top handles.
+fn render_scene(count: usize, vertices: u32) -> (App, Vec<Entity>, Vec<Entity>) {
+    let mut app = render_app();
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(cylinder(vertices));
+    let (mut bodies, mut tops) = (Vec::new(), Vec::new());
+    for i in 0..count {
+        let world = app.world_mut();
+        let e = world
+            .spawn((
+                Mesh3d(mesh.clone()),
+                Deformable::arap(ArapSettings {
+                    iterations_per_frame: 4,
+                    ..default()
+                }),
+                Transform::from_xyz((i % 10) as f32, 0.0, (i / 10) as f32),
+            ))
+            .id();
+        world.spawn((
+            DeformHandle::sphere(-Vec3::Y, 0.3),
+            Transform::from_translation(-Vec3::Y),
+            HandleOf(e),
+            ChildOf(e),
+        ));
+        tops.push(
+            world
+                .spawn((
+                    DeformHandle::sphere(Vec3::Y, 0.3),
+                    Transform::from_translation(Vec3::Y),
+                    HandleOf(e),
+                    ChildOf(e),
+                ))
+                .id(),
+        );
+        bodies.push(e);
+    }
+    for _ in 0..20_000 {
+        app.update();
+        let world = app.world();
+        if bodies.iter().all(|&e| {
+            world
+                .get::<DeformerState>(e)
+                .is_some_and(|s| s.is_ready() && !s.is_rebuilding())
+        }) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    (app, bodies, tops)
+}
+
+/// One frame of a render app: (render world ms, the plugin's sets ms, the Solve set ms, the core
+/// solves' ms summed over the deformables).
+fn render_frame(app: &mut App, bodies: &[Entity]) -> [f64; 4] {
+    app.update();
+    let end = Instant::now();
+    let world = app.world();
+    let render_ms = world
+        .resource::<MainDone>()
+        .0
+        .map_or(0.0, |t| (end - t).as_secs_f64() * 1e3);
+    let clock = world.resource::<PluginClock>();
+    let core: f64 = bodies
+        .iter()
+        .map(|&e| world.get::<DeformStats>(e).unwrap().solve_ms as f64)
+        .sum();
+    [render_ms, clock.ms, clock.solve_ms, core]
+}
+
+/// Case 5: the render world's time with the meshes changing every frame against the same scene
+/// held still (its shapes settled: nothing written, nothing uploaded), frame by frame in turn.
+fn render() {
+    for (count, vertices) in [(1usize, 80_000u32), (100, 5_000)] {
+        let (mut moving, bodies, tops) = render_scene(count, vertices);
+        let (mut still, still_bodies, _) = render_scene(count, vertices);
+        let adapter = moving
+            .world()
+            .get_resource::<bevy::render::renderer::RenderAdapterInfo>()
+            .map_or_else(|| "no adapter".to_string(), |a| a.name.clone());
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for k in 0..150 {
+            for (i, &top) in tops.iter().enumerate() {
+                let t = k as f32 / 60.0 + i as f32 * 0.37;
+                moving
+                    .world_mut()
+                    .get_mut::<Transform>(top)
+                    .unwrap()
+                    .translation
+                    .x = 0.3 * t.sin();
+            }
+            let (x, y) = (
+                render_frame(&mut moving, &bodies),
+                render_frame(&mut still, &still_bodies),
+            );
+            if k >= 30 {
+                a.push(x);
+                b.push(y);
+            }
+        }
+        let column =
+            |v: &[[f64; 4]], k: usize| median(&mut v.iter().map(|s| s[k]).collect::<Vec<_>>());
+        let (render_moving, render_still) = (column(&a, 0), column(&b, 0));
+        let (plugin, solve_set, core) = (column(&a, 1), column(&a, 2), column(&a, 3));
+        let upload = render_moving - render_still;
+        // with one deformable the core solve is its own time; with many, solved in parallel,
+        // the Solve set's span is theirs
+        let solve = if count == 1 { core } else { solve_set };
+        println!(
+            "{count} x {vertices} vertices ({adapter}): render world {render_moving:.2} ms a frame while the meshes change, {render_still:.2} ms held still: extraction and upload {upload:.2} ms; the plugin's sets {plugin:.2} ms (the Solve set {solve_set:.2} ms, core solves {core:.2} ms summed); plugin + upload {:.2} ms, {:.2}x the core solve (still: plugin {:.3} ms)",
+            plugin + upload,
+            (plugin + upload) / solve,
+            column(&b, 1)
+        );
+    }
 }
