@@ -1,7 +1,8 @@
 //! The gradient-domain tools: deformation transfer (factorization once per target against one
 //! pose), Poisson and dihedral shape interpolation (one blend against the precomputation; the
 //! dihedral one as an animation plays it and jumping) and boundary-based deformation, on the horse
-//! (16,843 triangles) and a generated bar of about 20k vertices (40k triangles), one thread.
+//! (16,843 triangles) and a generated bar of about 20k vertices (40k triangles), one thread (the
+//! animated dihedral blend also on two).
 //!
 //! `cargo bench -p deform_core --bench editing`
 
@@ -11,7 +12,7 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use deform_core::TriMesh;
 use deform_core::glam::{DQuat, DVec3, Quat, Vec3};
-use deform_core::interpolation::{InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
 use deform_core::linalg::Parallelism;
 use deform_core::poisson::{BoundaryDeformer, HandleTransform};
 use deform_core::transfer::DeformationTransfer;
@@ -107,6 +108,27 @@ fn bench(c: &mut Criterion) {
                 })
             });
             print_reports(&reports);
+            if orthonormalize {
+                // the same on two threads (the preconditioner's right-hand sides split)
+                let mut step = 0usize;
+                let mut reports = Vec::new();
+                let mut iws = interp.workspace();
+                iws.set_dihedral_params(DihedralParams {
+                    parallelism: Parallelism::Rayon(0),
+                    ..DihedralParams::default()
+                });
+                g.bench_function(format!("dihedral blend, animated, 2 threads/{name}"), |b| {
+                    b.iter(|| {
+                        step += 1;
+                        let w = 0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos();
+                        interp
+                            .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
+                            .unwrap();
+                        reports.push(iws.dihedral_report().unwrap());
+                    })
+                });
+                print_reports(&reports);
+            }
             // and the worst case: jumping between two weight vectors far apart
             let mut flip = false;
             let mut reports = Vec::new();

@@ -114,29 +114,25 @@ impl DihedralModel {
         let factor = &self.preconditioner;
         let perm = factor.permutation();
         let residual = &ws.residual;
-        // y = F r: y[i][c] = Σ_a F[i][a] r[a][c], F's column a the gauge image of axis a; into
-        // the factor's order
+        // Y = G R (R's rows: triangle t's residual rows, G its gauge rotation), y[3i + c] =
+        // Y[i][c], into the factor's order
         let rotated = |k: usize| -> [f32; 9] {
             let t = perm[k] as usize;
-            let cols = ws.gauge[t].to_cols_array_2d();
-            std::array::from_fn(|e| {
-                let (i, c) = (e / 3, e % 3);
-                (0..3)
-                    .map(|a| cols[a][i] * residual[3 * t + a][c])
-                    .sum::<f64>() as f32
-            })
+            let r = &residual[3 * t..3 * t + 3];
+            let rm =
+                DMat3::from_cols_array_2d(&std::array::from_fn(|c| [r[0][c], r[1][c], r[2][c]]));
+            (ws.gauge[t] * rm)
+                .transpose()
+                .to_cols_array()
+                .map(|v| v as f32)
         };
         let preconditioned = &mut ws.preconditioned;
         let mut store = |k: usize, y: [f32; 9]| {
-            // z = Fᵀ y
+            // Z = Gᵀ Y, its rows triangle t's
             let t = perm[k] as usize;
-            let cols = ws.gauge[t].to_cols_array_2d();
-            for a in 0..3 {
-                for c in 0..3 {
-                    preconditioned[3 * t + a][c] =
-                        (0..3).map(|i| cols[a][i] * y[3 * i + c] as f64).sum();
-                }
-            }
+            let ym = DMat3::from_cols_array(&y.map(f64::from)).transpose();
+            let z = (ws.gauge[t].transpose() * ym).transpose();
+            preconditioned[3 * t..3 * t + 3].copy_from_slice(&z.to_cols_array_2d());
         };
         if par.is_parallel() {
             let (left, right) = (&mut ws.gauge_left, &mut ws.gauge_right);
