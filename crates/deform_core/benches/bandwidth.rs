@@ -2,8 +2,9 @@
 //! mesh's system (the pattern ARAP factorizes: the mesh's edges and the diagonal, AMD-ordered;
 //! the values a diagonally dominant graph Laplacian with the same fill), solved for 3 interleaved
 //! right-hand sides as every ARAP global step does. The factor is read twice per solve (forward
-//! and backward: values and row indices); that rate is set against a plain copy of a buffer the
-//! factor's size, measured in the same run. One thread, medians of 41 runs.
+//! and backward: its values, and the row indices outside the supernodes' dense blocks); that rate
+//! is set against a plain copy of a buffer the factor's size, measured in the same run. One
+//! thread, medians of 41 runs.
 //!
 //! `cargo bench -p deform_core --bench bandwidth`
 
@@ -61,9 +62,10 @@ fn main() {
         let solve = median_seconds(41, || {
             factor.solve_in_place(black_box(&mut rhs), &mut scratch);
         });
-        // values and row indices, forward and backward
-        let read = 2.0 * factor.nnz() as f64 * 12.0;
+        // the whole factor (values, and row indices outside the supernodes' dense blocks),
+        // forward and backward
         let bytes = factor.value_bytes();
+        let read = 2.0 * bytes as f64;
         let source = vec![1u8; bytes];
         let mut target = vec![0u8; bytes];
         let copy = median_seconds(41, || {

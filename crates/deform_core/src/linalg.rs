@@ -209,21 +209,54 @@ impl SymbolicCholesky {
 
 /// A numeric sparse Cholesky factor `P A Pᵀ = L Lᵀ` of a symmetric positive definite matrix.
 ///
-/// faer computes it (supernodal or simplicial, as faer chooses); the factor is then kept as plain
-/// compressed columns (diagonal first in each column, `u32` row indices) and solved by our own
-/// kernels, which run the forward and backward substitutions on several interleaved right-hand
-/// sides in one pass over the factor. On the 80k bar this solves three columns in about 60 % of
-/// faer's supernodal solve time, without changing faer's fast factorization.
+/// faer computes it (supernodal or simplicial, as faer chooses); the factor is then kept as
+/// compressed columns (the diagonal's reciprocal first in each column, then the run of rows right
+/// below it, which within a supernode needs no row index, then `u32` row indices shared by the
+/// supernode's columns) and solved by our own kernels, which run the forward and backward
+/// substitutions on several interleaved right-hand sides in one pass over the factor. On the 80k
+/// bar this solves three columns in about 60 % of faer's supernodal solve time (before the shared
+/// indices, which took another 20–34 % off), without changing faer's fast factorization.
 #[derive(Debug, Clone)]
 pub struct CholeskyFactor {
     symbolic: SymbolicCholesky,
     /// `perm[k]`: the original row at position `k` of the factor.
     perm: Vec<u32>,
-    col_ptr: Vec<u32>,
-    row_idx: Vec<u32>,
+    layout: FactorLayout,
     /// Per column, the reciprocal of the diagonal first (the solve multiplies by it), then the
-    /// entries below the diagonal.
+    /// entries below the diagonal, in the order of [`FactorLayout`].
     values: Vec<f64>,
+}
+
+/// Where each column's entries below the diagonal sit: first a run of consecutive rows right
+/// below the diagonal (`j + 1, j + 2, …`: within a supernode, its dense block), then rows listed
+/// in `rows`, which the columns of one supernode share. So the solve reads a row index only
+/// outside the dense blocks, once per supernode rather than once per entry.
+#[derive(Debug, Clone, Default)]
+struct FactorLayout {
+    /// Where each column's values start (one more, the end, after the last column).
+    col_ptr: Vec<u32>,
+    /// Per column, the length of its run of consecutive rows below the diagonal.
+    run: Vec<u32>,
+    /// Per column, where its listed rows start in `rows` (as many as its values after the run).
+    rows_start: Vec<u32>,
+    rows: Vec<u32>,
+}
+
+impl FactorLayout {
+    fn with_capacity(n: usize) -> Self {
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        col_ptr.push(0);
+        Self {
+            col_ptr,
+            run: Vec::with_capacity(n),
+            rows_start: Vec::with_capacity(n),
+            rows: Vec::new(),
+        }
+    }
+
+    fn bytes(&self) -> usize {
+        (self.col_ptr.len() + self.run.len() + self.rows_start.len() + self.rows.len()) * 4
+    }
 }
 
 impl CholeskyFactor {
@@ -271,56 +304,63 @@ impl CholeskyFactor {
                 "factor too large for 32-bit indices".into(),
             ));
         }
-        let mut col_ptr = Vec::with_capacity(n + 1);
-        let mut row_idx = Vec::with_capacity(l_values.len());
+        let mut layout = FactorLayout::with_capacity(n);
         let mut vals = Vec::with_capacity(l_values.len());
-        col_ptr.push(0u32);
         match sym.raw() {
             SymbolicCholeskyRaw::Simplicial(s) => {
                 let (cp, ri) = (s.col_ptr(), s.row_idx());
+                let mut below: Vec<(usize, f64)> = Vec::new();
                 for j in 0..n {
                     let range = cp[j]..cp[j + 1];
-                    // diagonal first, then the rows below it
+                    // diagonal first, then the rows below it, in order
                     let diag = range.clone().find(|&k| ri[k] == j);
                     let Some(d) = diag else {
                         return Err(LinalgError::Factorization(format!(
                             "column {j} has no diagonal"
                         )));
                     };
-                    row_idx.push(j as u32);
                     vals.push(1.0 / l_values[d]);
-                    for k in range.filter(|&k| ri[k] > j) {
-                        row_idx.push(ri[k] as u32);
-                        vals.push(l_values[k]);
-                    }
-                    col_ptr.push(row_idx.len() as u32);
+                    below.clear();
+                    below.extend(range.filter(|&k| ri[k] > j).map(|k| (ri[k], l_values[k])));
+                    below.sort_unstable_by_key(|e| e.0);
+                    let run = below
+                        .iter()
+                        .enumerate()
+                        .take_while(|(k, (r, _))| *r == j + 1 + k)
+                        .count();
+                    layout.run.push(run as u32);
+                    layout.rows_start.push(layout.rows.len() as u32);
+                    layout.rows.extend(below[run..].iter().map(|e| e.0 as u32));
+                    vals.extend(below.iter().map(|e| e.1));
+                    layout.col_ptr.push(vals.len() as u32);
                 }
             }
             SymbolicCholeskyRaw::Supernodal(sn) => {
                 let l = SupernodalLltRef::new(sn, &l_values);
                 for s in 0..sn.n_supernodes() {
                     let node = l.supernode(s);
-                    let start = node.start();
                     let val = node.val();
                     let width = val.ncols();
-                    let pattern = node.pattern();
+                    if node.start() != layout.run.len() {
+                        return Err(LinalgError::Factorization(format!(
+                            "supernode {s} does not start at column {}",
+                            layout.run.len()
+                        )));
+                    }
+                    // the supernode's rows below its block, once for all its columns
+                    let shared = layout.rows.len() as u32;
+                    layout.rows.extend(node.pattern().iter().map(|&r| r as u32));
                     for jj in 0..width {
-                        row_idx.push((start + jj) as u32);
                         vals.push(1.0 / val[(jj, jj)]);
-                        for ii in jj + 1..width {
-                            row_idx.push((start + ii) as u32);
-                            vals.push(val[(ii, jj)]);
-                        }
-                        for (p, &r) in pattern.iter().enumerate() {
-                            row_idx.push(r as u32);
-                            vals.push(val[(width + p, jj)]);
-                        }
-                        col_ptr.push(row_idx.len() as u32);
+                        vals.extend((jj + 1..val.nrows()).map(|ii| val[(ii, jj)]));
+                        layout.run.push((width - jj - 1) as u32);
+                        layout.rows_start.push(shared);
+                        layout.col_ptr.push(vals.len() as u32);
                     }
                 }
             }
         }
-        if col_ptr.len() != n + 1 {
+        if layout.col_ptr.len() != n + 1 {
             return Err(LinalgError::Factorization(
                 "factor does not cover every column".into(),
             ));
@@ -328,8 +368,7 @@ impl CholeskyFactor {
         Ok(Self {
             symbolic: symbolic.clone(),
             perm,
-            col_ptr,
-            row_idx,
+            layout,
             values: vals,
         })
     }
@@ -351,7 +390,7 @@ impl CholeskyFactor {
 
     /// Bytes held by the numeric factor (values, row indices, column pointers, permutation).
     pub fn value_bytes(&self) -> usize {
-        self.values.len() * 12 + (self.col_ptr.len() + self.perm.len()) * 4
+        self.values.len() * 8 + self.layout.bytes() + self.perm.len() * 4
     }
 
     /// `perm[k]`: the original row placed at position `k` of the factor.
@@ -373,7 +412,7 @@ impl CholeskyFactor {
 
     /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
     pub fn solve_permuted<const N: usize>(&self, y: &mut [[f64; N]]) {
-        substitute(&self.col_ptr, &self.row_idx, &self.values, y);
+        substitute(&self.layout, &self.values, y);
     }
 
     /// The same factor with its values in `f32`: half the bytes to read per solve, for solves
@@ -381,8 +420,7 @@ impl CholeskyFactor {
     pub fn to_single(&self) -> SingleFactor {
         SingleFactor {
             perm: self.perm.clone(),
-            col_ptr: self.col_ptr.clone(),
-            row_idx: self.row_idx.clone(),
+            layout: self.layout.clone(),
             values: self.values.iter().map(|&v| v as f32).collect(),
         }
     }
@@ -393,8 +431,7 @@ impl CholeskyFactor {
 #[derive(Debug, Clone)]
 pub struct SingleFactor {
     perm: Vec<u32>,
-    col_ptr: Vec<u32>,
-    row_idx: Vec<u32>,
+    layout: FactorLayout,
     values: Vec<f32>,
 }
 
@@ -406,7 +443,7 @@ impl SingleFactor {
 
     /// Bytes held by the factor (values, row indices, column pointers, permutation).
     pub fn value_bytes(&self) -> usize {
-        self.values.len() * 8 + (self.col_ptr.len() + self.perm.len()) * 4
+        self.values.len() * 4 + self.layout.bytes() + self.perm.len() * 4
     }
 
     /// `perm[k]`: the original row placed at position `k` of the factor.
@@ -416,7 +453,7 @@ impl SingleFactor {
 
     /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
     pub fn solve_permuted<const N: usize>(&self, y: &mut [[f32; N]]) {
-        substitute(&self.col_ptr, &self.row_idx, &self.values, y);
+        substitute(&self.layout, &self.values, y);
     }
 }
 
@@ -425,23 +462,35 @@ trait Scalar: Copy + std::ops::Mul<Output = Self> + std::ops::SubAssign + std::o
 impl Scalar for f32 {}
 impl Scalar for f64 {}
 
-/// Forward and backward substitution with the factor `(cp, ri, v)` (per column the diagonal's
-/// reciprocal first, then the entries below it) on `N` interleaved right-hand sides.
-fn substitute<T: Scalar, const N: usize>(cp: &[u32], ri: &[u32], v: &[T], y: &mut [[T; N]]) {
-    let n = cp.len() - 1;
+/// Forward and backward substitution with the factor `v` laid out by `layout` (per column the
+/// diagonal's reciprocal first, then its run of consecutive rows, then its listed rows) on `N`
+/// interleaved right-hand sides.
+fn substitute<T: Scalar, const N: usize>(layout: &FactorLayout, v: &[T], y: &mut [[T; N]]) {
+    let FactorLayout {
+        col_ptr: cp,
+        run,
+        rows_start,
+        rows,
+    } = layout;
+    let n = run.len();
     assert_eq!(y.len(), n, "right-hand side has the wrong length");
     // forward: L z = y, column by column
     for j in 0..n {
-        let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
+        let (s, e, d) = (cp[j] as usize, cp[j + 1] as usize, run[j] as usize);
         let inv = v[s];
         let mut zj = y[j];
         for c in 0..N {
             zj[c] *= inv;
         }
         y[j] = zj;
-        for k in s + 1..e {
-            let (r, l) = (ri[k] as usize, v[k]);
-            let yr = &mut y[r];
+        for (yr, &l) in y[j + 1..j + 1 + d].iter_mut().zip(&v[s + 1..s + 1 + d]) {
+            for c in 0..N {
+                yr[c] -= l * zj[c];
+            }
+        }
+        let listed = &rows[rows_start[j] as usize..][..e - s - 1 - d];
+        for (&r, &l) in listed.iter().zip(&v[s + 1 + d..e]) {
+            let yr = &mut y[r as usize];
             for c in 0..N {
                 yr[c] -= l * zj[c];
             }
@@ -449,11 +498,16 @@ fn substitute<T: Scalar, const N: usize>(cp: &[u32], ri: &[u32], v: &[T], y: &mu
     }
     // backward: Lᵀ w = z
     for j in (0..n).rev() {
-        let (s, e) = (cp[j] as usize, cp[j + 1] as usize);
+        let (s, e, d) = (cp[j] as usize, cp[j + 1] as usize, run[j] as usize);
         let mut acc = y[j];
-        for k in s + 1..e {
-            let (r, l) = (ri[k] as usize, v[k]);
-            let yr = y[r];
+        for (yr, &l) in y[j + 1..j + 1 + d].iter().zip(&v[s + 1..s + 1 + d]) {
+            for c in 0..N {
+                acc[c] -= l * yr[c];
+            }
+        }
+        let listed = &rows[rows_start[j] as usize..][..e - s - 1 - d];
+        for (&r, &l) in listed.iter().zip(&v[s + 1 + d..e]) {
+            let yr = y[r as usize];
             for c in 0..N {
                 acc[c] -= l * yr[c];
             }
