@@ -25,6 +25,7 @@ struct Report {
     energy: &'static str,
     accelerator: String,
     initial_guess: String,
+    /// The threads the solve ran on (`--threads 0` resolved to the cores the process may use).
     threads: usize,
     precompute_seconds: f64,
     iterations: usize,
@@ -155,7 +156,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             },
             accelerator: format!("{accelerator:?}").to_lowercase(),
             initial_guess: format!("{init:?}").to_lowercase(),
-            threads: args.threads,
+            threads: input::thread_count(par),
             precompute_seconds,
             iterations: report.iterations,
             per_iteration_seconds: ws.iteration_seconds().to_vec(),

@@ -61,6 +61,15 @@ pub fn write_unwelded(
     crate::output::write_mesh(path, &out, &data.triangles)
 }
 
+/// The threads `par` runs on: 1 for sequential, else the global pool's (at most the count asked).
+pub fn thread_count(par: Parallelism) -> usize {
+    match par {
+        Parallelism::Sequential => 1,
+        Parallelism::Rayon(0) => rayon::current_num_threads(),
+        Parallelism::Rayon(n) => n.min(rayon::current_num_threads()),
+    }
+}
+
 /// `--threads N`: 1 is single-threaded, 0 every core the process may use (its CPU affinity and
 /// quota respected), at most [`MAX_THREADS`](crate::output::MAX_THREADS).
 pub fn parallelism(threads: usize) -> Result<Parallelism, String> {

@@ -271,11 +271,7 @@ fn animate(
         vertex_count: interp.vertex_count(),
         triangle_count: triangles.len(),
         steps,
-        frame_solve_threads: if params.parallelism.is_parallel() {
-            rayon::current_num_threads().min(2)
-        } else {
-            1
-        },
+        frame_solve_threads: input::thread_count(params.parallelism).min(2),
         precompute_seconds,
         frame_tolerance: params.tolerance,
         frame_max_iterations: params.max_iterations,

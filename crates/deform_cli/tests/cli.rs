@@ -71,6 +71,7 @@ fn arap_writes_the_mesh_in_input_order_and_a_report() {
     assert_eq!(r["vertex_count"], 5204);
     assert_eq!(r["triangle_count"], 10404);
     assert_eq!(r["iterations"], 6);
+    assert_eq!(r["threads"], 1);
     let e: Vec<f64> = r["energies"]
         .as_array()
         .unwrap()
@@ -687,4 +688,30 @@ fn interpolate_animate_on_two_threads_plays_the_same_frames() {
         .unwrap();
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("--threads"));
+}
+
+#[test]
+fn arap_reports_the_threads_an_automatic_count_resolved_to() {
+    let report = tmp("bar_auto_threads.json");
+    let status = deform()
+        .args(["arap", "--mesh"])
+        .arg(fixtures().join("bar5000.obj"))
+        .arg("--constraints")
+        .arg(fixtures().join("bar5000.txt"))
+        .args(["--iterations", "1", "--threads", "0", "-o"])
+        .arg(tmp("bar_auto_threads.obj"))
+        .arg("--report")
+        .arg(&report)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let threads = r["threads"].as_u64().unwrap();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
+    assert!(threads >= 1, "{threads}");
+    if cores == 1 {
+        // one core the process may use: single-threaded, not a pool fighting over it
+        assert_eq!(threads, 1);
+    }
 }
