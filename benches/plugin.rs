@@ -247,14 +247,14 @@ fn spawn_skinned(app: &mut App, skinned: bool) -> (Entity, Entity, Entity) {
     (e, top, root)
 }
 
-/// `n` deformables of 5k vertices on one mesh asset (so that they share operators and
+/// `n` deformables of `vertices` vertices on one mesh asset (so that they share operators and
 /// factorization), 4 iterations a frame each, a handle at each end; returns (deformables, top
 /// handles) once all are ready.
-fn spawn_crowd(app: &mut App, n: usize) -> (Vec<Entity>, Vec<Entity>) {
+fn spawn_crowd(app: &mut App, n: usize, vertices: u32) -> (Vec<Entity>, Vec<Entity>) {
     let mesh = app
         .world_mut()
         .resource_mut::<Assets<Mesh>>()
-        .add(cylinder(5_000));
+        .add(cylinder(vertices));
     let (mut bodies, mut tops) = (Vec::new(), Vec::new());
     for i in 0..n {
         let world = app.world_mut();
@@ -507,9 +507,9 @@ fn crowd() {
     let budget = 8.0;
     let crowd = DeformPlugin::default().with_parallel_local_step(false);
     let mut budgeted = timed_app_with(crowd.clone().with_frame_budget_ms(budget));
-    let (bodies, tops) = spawn_crowd(&mut budgeted, 100);
+    let (bodies, tops) = spawn_crowd(&mut budgeted, 100, 5_000);
     let mut free = timed_app_with(crowd);
-    let (free_bodies, free_tops) = spawn_crowd(&mut free, 100);
+    let (free_bodies, free_tops) = spawn_crowd(&mut free, 100, 5_000);
     let sway = |app: &mut App, tops: &[Entity], k: usize| {
         for (i, &top) in tops.iter().enumerate() {
             let t = k as f32 / 60.0 + i as f32 * 0.37;
@@ -602,57 +602,10 @@ fn render_app() -> App {
 #[derive(Resource, Default)]
 struct MainDone(Option<Instant>);
 
-/// `count` deformables of `vertices` vertices on one mesh asset, 4 iterations a frame, in a
-/// render app, once all are ready; returns the app, the deformables and their top handles.
+/// [`spawn_crowd`] in a render app: `count` deformables of `vertices` vertices.
 fn render_scene(count: usize, vertices: u32) -> (App, Vec<Entity>, Vec<Entity>) {
     let mut app = render_app();
-    let mesh = app
-        .world_mut()
-        .resource_mut::<Assets<Mesh>>()
-        .add(cylinder(vertices));
-    let (mut bodies, mut tops) = (Vec::new(), Vec::new());
-    for i in 0..count {
-        let world = app.world_mut();
-        let e = world
-            .spawn((
-                Mesh3d(mesh.clone()),
-                Deformable::arap(ArapSettings {
-                    iterations_per_frame: 4,
-                    ..default()
-                }),
-                Transform::from_xyz((i % 10) as f32, 0.0, (i / 10) as f32),
-            ))
-            .id();
-        world.spawn((
-            DeformHandle::sphere(-Vec3::Y, 0.3),
-            Transform::from_translation(-Vec3::Y),
-            HandleOf(e),
-            ChildOf(e),
-        ));
-        tops.push(
-            world
-                .spawn((
-                    DeformHandle::sphere(Vec3::Y, 0.3),
-                    Transform::from_translation(Vec3::Y),
-                    HandleOf(e),
-                    ChildOf(e),
-                ))
-                .id(),
-        );
-        bodies.push(e);
-    }
-    for _ in 0..20_000 {
-        app.update();
-        let world = app.world();
-        if bodies.iter().all(|&e| {
-            world
-                .get::<DeformerState>(e)
-                .is_some_and(|s| s.is_ready() && !s.is_rebuilding())
-        }) {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    let (bodies, tops) = spawn_crowd(&mut app, count, vertices);
     (app, bodies, tops)
 }
 

@@ -1,5 +1,6 @@
 //! End-to-end tests of the `deform` binary.
 
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -211,6 +212,21 @@ fn bad_input_is_a_one_line_error_and_writes_nothing() {
     let nan = tmp("nan.obj");
     std::fs::write(&nan, "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
     fails_cleanly(&[], &nan, "0 0 0 0\n", "vertex 1");
+}
+
+/// `deform interpolate --pose A --pose B --method dihedral --animate STEPS`, to be continued.
+fn dihedral_animation<'a>(a: &'a Path, b: &'a Path, steps: &'a str) -> Vec<&'a OsStr> {
+    vec![
+        "interpolate".as_ref(),
+        "--pose".as_ref(),
+        a.as_os_str(),
+        "--pose".as_ref(),
+        b.as_os_str(),
+        "--method".as_ref(),
+        "dihedral".as_ref(),
+        "--animate".as_ref(),
+        steps.as_ref(),
+    ]
 }
 
 fn run_ok(args: &[&std::ffi::OsStr]) {
@@ -554,21 +570,10 @@ fn interpolate_animate_plays_the_frames_and_reports_each() {
     let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-2.obj"));
     let frames = tmp("animate_frames");
     let report = tmp("animate_report.json");
-    run_ok(&[
-        "interpolate".as_ref(),
-        "--pose".as_ref(),
-        a.as_os_str(),
-        "--pose".as_ref(),
-        b.as_os_str(),
-        "--method".as_ref(),
-        "dihedral".as_ref(),
-        "--animate".as_ref(),
-        "4".as_ref(),
-        "--out-dir".as_ref(),
-        frames.as_os_str(),
-        "--report".as_ref(),
-        report.as_os_str(),
-    ]);
+    let mut args = dihedral_animation(&a, &b, "4");
+    args.extend([OsStr::new("--out-dir"), frames.as_os_str()]);
+    args.extend([OsStr::new("--report"), report.as_os_str()]);
+    run_ok(&args);
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     let per_frame = r["frames"].as_array().unwrap();
@@ -631,23 +636,11 @@ fn interpolate_animate_on_two_threads_plays_the_same_frames() {
             tmp(&format!("animate_threads_{threads}.obj")),
             tmp(&format!("animate_threads_{threads}.json")),
         );
-        run_ok(&[
-            "interpolate".as_ref(),
-            "--pose".as_ref(),
-            a.as_os_str(),
-            "--pose".as_ref(),
-            b.as_os_str(),
-            "--method".as_ref(),
-            "dihedral".as_ref(),
-            "--animate".as_ref(),
-            "6".as_ref(),
-            "--threads".as_ref(),
-            threads.as_ref(),
-            "--report".as_ref(),
-            report.as_os_str(),
-            "-o".as_ref(),
-            out.as_os_str(),
-        ]);
+        let mut args = dihedral_animation(&a, &b, "6");
+        args.extend([OsStr::new("--threads"), OsStr::new(threads)]);
+        args.extend([OsStr::new("--report"), report.as_os_str()]);
+        args.extend([OsStr::new("-o"), out.as_os_str()]);
+        run_ok(&args);
         let r: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
         let mesh = deform_core::io::read_mesh_data(&out).unwrap();

@@ -94,39 +94,36 @@ fn bench(c: &mut Criterion) {
             } else {
                 ", frames not orthonormalized"
             };
-            let mut step = 0usize;
-            let mut reports = Vec::new();
-            let mut iws = interp.workspace();
-            g.bench_function(format!("dihedral blend, animated{label}/{name}"), |b| {
-                b.iter(|| {
-                    step += 1;
-                    let w = 0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos();
-                    interp
-                        .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
-                        .unwrap();
-                    reports.push(iws.dihedral_report().unwrap());
-                })
-            });
-            print_reports(&reports);
-            if orthonormalize {
-                // the same on two threads (the preconditioner's right-hand sides split)
+            // with orthonormalized frames also on two threads (the preconditioner's right-hand
+            // sides split)
+            let threads: &[(&str, Option<Parallelism>)] = if orthonormalize {
+                &[("", None), (", 2 threads", Some(Parallelism::Rayon(0)))]
+            } else {
+                &[("", None)]
+            };
+            for &(threads_label, parallelism) in threads {
                 let mut step = 0usize;
                 let mut reports = Vec::new();
                 let mut iws = interp.workspace();
-                iws.set_dihedral_params(DihedralParams {
-                    parallelism: Parallelism::Rayon(0),
-                    ..DihedralParams::default()
-                });
-                g.bench_function(format!("dihedral blend, animated, 2 threads/{name}"), |b| {
-                    b.iter(|| {
-                        step += 1;
-                        let w = 0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos();
-                        interp
-                            .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
-                            .unwrap();
-                        reports.push(iws.dihedral_report().unwrap());
-                    })
-                });
+                if let Some(parallelism) = parallelism {
+                    iws.set_dihedral_params(DihedralParams {
+                        parallelism,
+                        ..DihedralParams::default()
+                    });
+                }
+                g.bench_function(
+                    format!("dihedral blend, animated{label}{threads_label}/{name}"),
+                    |b| {
+                        b.iter(|| {
+                            step += 1;
+                            let w = 0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos();
+                            interp
+                                .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
+                                .unwrap();
+                            reports.push(iws.dihedral_report().unwrap());
+                        })
+                    },
+                );
                 print_reports(&reports);
             }
             // and the worst case: jumping between two weight vectors far apart

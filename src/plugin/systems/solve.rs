@@ -57,19 +57,16 @@ pub(crate) fn solve_deformers(
                     // not rewritten (and not re-uploaded)
                     ready.needs_write |= report.iterations > 0;
                     let solve_ms = clock.elapsed().as_secs_f32() * 1e3;
-                    ready.estimate.record(
-                        active.engine.energies(),
-                        active.engine.iteration_seconds(),
-                        solve_ms,
-                        report.iterations,
-                    );
+                    let (energies, seconds) =
+                        (active.engine.energies(), active.engine.iteration_seconds());
+                    ready
+                        .estimate
+                        .record(energies, seconds, solve_ms, report.iterations);
+                    // what a solve costs with the cores to itself, for the frames during a build
                     if !building {
-                        ready.steady.record(
-                            active.engine.energies(),
-                            active.engine.iteration_seconds(),
-                            solve_ms,
-                            report.iterations,
-                        );
+                        ready
+                            .steady
+                            .record(energies, seconds, solve_ms, report.iterations);
                     }
                     *stats = DeformStats {
                         energy: report.energy,
