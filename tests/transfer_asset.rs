@@ -22,7 +22,13 @@ enum Characters {
 
 /// A fresh asset folder holding a source, one pose, the target, the markers and a recipe.
 fn assets(name: &str, characters: Characters) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("bevy-deform-{name}-{}", std::process::id()));
+    let pair = match characters {
+        Characters::Cylinders => "cylinders",
+        Characters::HorseCamel => "horse-camel",
+    };
+    // a folder per test and pair, since tests run in parallel
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("transfer-asset-{name}-{pair}"));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.join("characters")).unwrap();
     let recipe = match characters {

@@ -132,7 +132,7 @@ fn crafted_gltf_off_and_ply_files_are_errors_without_large_allocations() {
     // buffers that name files: refused when read from memory, and never an absolute path
     let external = grid.replacen("data:application/octet-stream;base64,", "/dev/zero#", 1);
     refused("external.gltf", external.as_bytes(), "external file");
-    let dir = std::env::temp_dir().join(format!("deform-hostile-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("hostile-files");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("zero.gltf");
     std::fs::write(&path, external.replace("/dev/zero#", "/dev/zero")).unwrap();

@@ -105,7 +105,7 @@ fn a_recipe_transfers_horse_poses_onto_the_camel_into_a_glb_or_writes_nothing() 
         .join("poses/horse-camel")
         .canonicalize()
         .unwrap();
-    let dir = std::env::temp_dir().join(format!("deform-recipe-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("recipe");
     std::fs::create_dir_all(&dir).unwrap();
     let recipe = dir.join("camel.transfer");
     let d = data.display();
