@@ -16,9 +16,10 @@
 //!
 //! 5. the whole frame with Bevy's render world (headless, on any adapter wgpu finds, a software
 //!    Vulkan one included): 1 mesh of 80k vertices and 100 of 5k, swaying at 4 iterations a frame,
-//!    against the same scene held still. The render world's extra time while the meshes change
-//!    is what their extraction and upload cost; the plugin's share (its sets plus that extra)
-//!    is compared with the core solve's time (`DeformStats::solve_ms`).
+//!    uploaded directly (`DeformSettings::direct_upload`, with the `render` feature) and through
+//!    the asset, against the same scene held still. The render world's extra time while the
+//!    meshes change is what their extraction and upload cost; the plugin's share (its sets plus
+//!    that extra) is compared with the core solve's time (`DeformStats::solve_ms`).
 //!
 //! `cargo bench --bench plugin -- 2 3` runs only the cases named.
 
@@ -602,9 +603,17 @@ fn render_app() -> App {
 #[derive(Resource, Default)]
 struct MainDone(Option<Instant>);
 
-/// [`spawn_crowd`] in a render app: `count` deformables of `vertices` vertices.
-fn render_scene(count: usize, vertices: u32) -> (App, Vec<Entity>, Vec<Entity>) {
+/// [`spawn_crowd`] in a render app: `count` deformables of `vertices` vertices, their shapes
+/// uploaded directly or through the asset (`DeformSettings::direct_upload`).
+fn render_scene(
+    count: usize,
+    vertices: u32,
+    direct_upload: bool,
+) -> (App, Vec<Entity>, Vec<Entity>) {
     let mut app = render_app();
+    app.world_mut()
+        .resource_mut::<DeformSettings>()
+        .direct_upload = direct_upload;
     let (bodies, tops) = spawn_crowd(&mut app, count, vertices);
     (app, bodies, tops)
 }
@@ -627,49 +636,66 @@ fn render_frame(app: &mut App, bodies: &[Entity]) -> [f64; 4] {
     [render_ms, clock.ms, clock.solve_ms, core]
 }
 
-/// Case 5: the render world's time with the meshes changing every frame against the same scene
-/// held still (its shapes settled: nothing written, nothing uploaded), frame by frame in turn.
+/// Case 5: the render world's time with the meshes changing every frame, uploaded directly and
+/// through the asset, against the same scene held still (its shapes settled: nothing written,
+/// nothing uploaded), frame by frame in turn.
 fn render() {
+    if !cfg!(feature = "render") {
+        println!(
+            "(without the `render` feature both moving scenes upload through the asset: \
+             `cargo bench --bench plugin --features render -- 5`)"
+        );
+    }
     for (count, vertices) in [(1usize, 80_000u32), (100, 5_000)] {
-        let (mut moving, bodies, tops) = render_scene(count, vertices);
-        let (mut still, still_bodies, _) = render_scene(count, vertices);
-        let adapter = moving
+        let (mut direct, bodies, tops) = render_scene(count, vertices, true);
+        let (mut asset, asset_bodies, asset_tops) = render_scene(count, vertices, false);
+        let (mut still, still_bodies, _) = render_scene(count, vertices, true);
+        let adapter = direct
             .world()
             .get_resource::<bevy::render::renderer::RenderAdapterInfo>()
             .map_or_else(|| "no adapter".to_string(), |a| a.name.clone());
-        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let (mut a, mut b, mut c) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..150 {
-            for (i, &top) in tops.iter().enumerate() {
-                let t = k as f32 / 60.0 + i as f32 * 0.37;
-                moving
-                    .world_mut()
-                    .get_mut::<Transform>(top)
-                    .unwrap()
-                    .translation
-                    .x = 0.3 * t.sin();
+            for (app, tops) in [(&mut direct, &tops), (&mut asset, &asset_tops)] {
+                for (i, &top) in tops.iter().enumerate() {
+                    let t = k as f32 / 60.0 + i as f32 * 0.37;
+                    app.world_mut()
+                        .get_mut::<Transform>(top)
+                        .unwrap()
+                        .translation
+                        .x = 0.3 * t.sin();
+                }
             }
-            let (x, y) = (
-                render_frame(&mut moving, &bodies),
+            let (x, y, z) = (
+                render_frame(&mut direct, &bodies),
+                render_frame(&mut asset, &asset_bodies),
                 render_frame(&mut still, &still_bodies),
             );
             if k >= 30 {
                 a.push(x);
                 b.push(y);
+                c.push(z);
             }
         }
         let column =
             |v: &[[f64; 4]], k: usize| median(&mut v.iter().map(|s| s[k]).collect::<Vec<_>>());
-        let (render_moving, render_still) = (column(&a, 0), column(&b, 0));
-        let (plugin, solve_set, core) = (column(&a, 1), column(&a, 2), column(&a, 3));
-        let upload = render_moving - render_still;
-        // with one deformable the core solve is its own time; with many, solved in parallel,
-        // the Solve set's span is theirs
-        let solve = if count == 1 { core } else { solve_set };
+        let render_still = column(&c, 0);
         println!(
-            "{count} x {vertices} vertices ({adapter}): render world {render_moving:.2} ms a frame while the meshes change, {render_still:.2} ms held still: extraction and upload {upload:.2} ms; the plugin's sets {plugin:.2} ms (the Solve set {solve_set:.2} ms, core solves {core:.2} ms summed); plugin + upload {:.2} ms, {:.2}x the core solve (still: plugin {:.3} ms)",
-            plugin + upload,
-            (plugin + upload) / solve,
-            column(&b, 1)
+            "{count} x {vertices} vertices ({adapter}): render world held still {render_still:.2} ms a frame (plugin {:.3} ms)",
+            column(&c, 1)
         );
+        for (name, v) in [("direct upload", &a), ("through the asset", &b)] {
+            let render_moving = column(v, 0);
+            let (plugin, solve_set, core) = (column(v, 1), column(v, 2), column(v, 3));
+            let upload = render_moving - render_still;
+            // with one deformable the core solve is its own time; with many, solved in
+            // parallel, the Solve set's span is theirs
+            let solve = if count == 1 { core } else { solve_set };
+            println!(
+                "  {name}: render world {render_moving:.2} ms while the meshes change: extraction and upload {upload:.2} ms; the plugin's sets {plugin:.2} ms (the Solve set {solve_set:.2} ms, core solves {core:.2} ms summed); plugin + upload {:.2} ms, {:.2}x the core solve",
+                plugin + upload,
+                (plugin + upload) / solve,
+            );
+        }
     }
 }

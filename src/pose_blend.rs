@@ -5,6 +5,7 @@
 //! nonlinear blend. [`PoseBlendState::bake`] samples blends back into morph targets, for playback
 //! at no CPU cost.
 
+use bevy::camera::primitives::Aabb;
 use bevy::mesh::morph::{MAX_MORPH_WEIGHTS, MeshMorphWeights, MorphAttributes, MorphWeights};
 use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
 use bevy::prelude::*;
@@ -24,7 +25,8 @@ use crate::components::Deformable;
 use crate::convert::{MeshConversionError, mesh_triangles};
 use crate::plugin::systems::prepare::prepare_deformers;
 use crate::plugin::systems::write_back::write_back;
-use crate::plugin::{DeformSystems, deform_schedule};
+use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_aabb};
+use crate::plugin::{DeformSettings, DeformSystems, deform_schedule};
 
 /// [`PoseBlend`]s and [`PoseSet`] assets. Needs [`DeformPlugin`](crate::plugin::DeformPlugin)
 /// added before it (its system sets and schedule); [`DeformPlugins`](crate::plugin::DeformPlugins)
@@ -695,8 +697,11 @@ fn follow_morph_weights(
 /// Blends and writes every [`PoseBlend`] whose weights or method changed.
 fn apply_blends(
     mut commands: Commands,
+    settings: Res<DeformSettings>,
+    mut uploads: ResMut<VertexUploads>,
     mut meshes: ResMut<Assets<Mesh>>,
     mut blends: Query<(Entity, &PoseBlend, &mut PoseBlendState)>,
+    mut bounds: Query<&mut Aabb, KeptBounds>,
 ) {
     for (entity, blend, mut state) in &mut blends {
         let BlendPhase::Ready(ready) = &mut state.phase else {
@@ -739,7 +744,9 @@ fn apply_blends(
         {
             ready.shown_method = None;
         }
-        let Some(mut mesh) = meshes.get_mut(&ready.mesh) else {
+        let Some((mesh, keep_bounds)) =
+            uploads.mesh_mut(&mut meshes, ready.mesh.id(), settings.direct_upload)
+        else {
             continue;
         };
         let map = ready.welded.to_welded();
@@ -762,6 +769,9 @@ fn apply_blends(
                 *dst = ready.normals[w as usize].to_array();
             }
         }
-        crate::skinning::refresh_skinned_bounds(&mut mesh);
+        crate::skinning::refresh_skinned_bounds(mesh);
+        if keep_bounds {
+            refresh_aabb(mesh, bounds.get_mut(entity).ok());
+        }
     }
 }

@@ -7,7 +7,9 @@
 //!    changes of settings, meshes and handle sets;
 //! 2. `systems::sync`: reads each handle's transform into its deformable's targets;
 //! 3. `systems::solve`: runs the solves, in parallel across deformables;
-//! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes.
+//! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes, and
+//!    on to the GPU as `upload` describes (with the `render` feature, `render` copies them into
+//!    the renderer's vertex buffers during extraction).
 //!
 //! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
 //! per-method solver in `engine`.
@@ -16,8 +18,11 @@ mod budget;
 mod cache;
 mod engine;
 mod events;
+#[cfg(feature = "render")]
+mod render;
 mod state;
 pub(crate) mod systems;
+pub(crate) mod upload;
 
 use bevy::app::PluginGroupBuilder;
 use bevy::asset::AssetEventSystems;
@@ -131,6 +136,15 @@ pub struct DeformSettings {
     pub frame_budget_ms: Option<f32>,
     /// What [`DeformableDefaults`] inserts ([`DeformPlugin::with_defaults`]).
     pub defaults: Deformable,
+    /// Whether a deformed mesh goes to the GPU by a write straight into the vertex buffer it
+    /// already occupies (default true; it takes the `render` feature and a render app, and
+    /// without them this does nothing). Every frame a shape changes, Bevy otherwise clones the
+    /// mesh into the render world and uploads its vertices and its index buffer again. The mesh
+    /// asset is still written, but without an `AssetEvent::Modified`, and the plugin keeps the
+    /// entity's `Aabb` (unless it has `NoAutoAabb`, `NoFrustumCulling` or
+    /// `DynamicSkinnedMeshBounds`). Turn it off for a system that reacts to the mesh's change
+    /// events.
+    pub direct_upload: bool,
 }
 
 /// The schedule the crate's systems run in, chosen by [`DeformPlugin::in_schedule`].
@@ -196,7 +210,9 @@ impl Plugin for DeformPlugin {
                 parallel_local_step: self.parallel,
                 frame_budget_ms: self.frame_budget_ms,
                 defaults: self.defaults.clone(),
+                direct_upload: true,
             })
+            .init_resource::<upload::VertexUploads>()
             .insert_resource(DeformSchedule(self.schedule))
             .add_observer(insert_defaults);
         let sets = (
@@ -220,6 +236,9 @@ impl Plugin for DeformPlugin {
             (
                 // always: it also lets go of what despawned deformables held
                 systems::prepare::prepare_deformers.in_set(DeformSystems::Prepare),
+                upload::reupload_refused
+                    .run_if(upload::any_refused)
+                    .in_set(DeformSystems::Prepare),
                 (
                     systems::sync::sync_handles.in_set(DeformSystems::SyncHandles),
                     systems::solve::solve_deformers
@@ -233,6 +252,12 @@ impl Plugin for DeformPlugin {
                     .run_if(any_with_component::<Deformable>),
             ),
         );
+    }
+
+    fn finish(&self, _app: &mut App) {
+        // after every plugin's build, so the render app exists whatever the plugins' order
+        #[cfg(feature = "render")]
+        render::add_direct_upload(_app);
     }
 }
 

@@ -1,19 +1,25 @@
 //! [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback): positions, normals
 //! and tangents written into each deformable's copy of its mesh, in place (only when the solve
-//! changed them; the index buffer is never touched).
+//! changed them; the index buffer is never touched), and on to the GPU as `upload` describes.
 
+use bevy::camera::primitives::Aabb;
 use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 
+use crate::plugin::DeformSettings;
 use crate::plugin::state::{DeformerState, Phase};
+use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_aabb};
 use crate::skinning::refresh_skinned_bounds;
 
 /// Writes every changed deformable's shape into its mesh.
 pub(crate) fn write_back(
+    settings: Res<DeformSettings>,
+    mut uploads: ResMut<VertexUploads>,
     mut meshes: ResMut<Assets<Mesh>>,
-    mut deformables: Query<&mut DeformerState>,
+    mut deformables: Query<(Entity, &mut DeformerState)>,
+    mut bounds: Query<&mut Aabb, KeptBounds>,
 ) {
-    for mut state in &mut deformables {
+    for (entity, mut state) in &mut deformables {
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
@@ -24,7 +30,11 @@ pub(crate) fn write_back(
         let Some(active) = &ready.active else {
             continue;
         };
-        let Some(mut mesh) = meshes.get_mut(&ready.built.source.mesh) else {
+        let Some((mesh, keep_bounds)) = uploads.mesh_mut(
+            &mut meshes,
+            ready.built.source.mesh.id(),
+            settings.direct_upload,
+        ) else {
             continue;
         };
         let welded = &ready.built.welded;
@@ -57,7 +67,10 @@ pub(crate) fn write_back(
                 *dst = xyz.extend(t.w).to_array();
             }
         }
-        refresh_skinned_bounds(&mut mesh);
+        refresh_skinned_bounds(mesh);
+        if keep_bounds {
+            refresh_aabb(mesh, bounds.get_mut(entity).ok());
+        }
     }
 }
 
