@@ -70,6 +70,13 @@ pub struct ArapSettings {
     pub accelerate: bool,
 }
 
+/// A budget in milliseconds as a duration: `None` for none, or for a value that is not a finite
+/// non-negative number of milliseconds (or too long for a `Duration`).
+pub(crate) fn time_budget(ms: Option<f32>) -> Option<std::time::Duration> {
+    ms.filter(|ms| ms.is_finite() && *ms >= 0.0)
+        .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok())
+}
+
 impl Default for ArapSettings {
     fn default() -> Self {
         Self {

@@ -12,8 +12,8 @@ use bevy::prelude::*;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task};
 use deform_core::interpolation::{
-    DihedralReport, InterpolationError, InterpolationMethod, InterpolationWorkspace,
-    PoseInterpolator,
+    DihedralParams, DihedralReport, InterpolationError, InterpolationMethod,
+    InterpolationWorkspace, PoseInterpolator,
 };
 use deform_core::weld::WeldedMesh;
 use thiserror::Error;
@@ -164,6 +164,14 @@ pub struct PoseBlend {
     /// Copy `weights` every frame from the entity's morph weights (its `MeshMorphWeights`, which
     /// a glTF scene points at the node's animated `MorphWeights`, or a `MorphWeights` of its own).
     pub follow_morph_weights: bool,
+    /// For [`BlendMethod::Dihedral`]: a frame's frame solve stays within this many milliseconds
+    /// (`DihedralParams::time_budget`: no iteration starts that the last one's time says would end
+    /// past it; the first always runs). A solve it stops goes on in the next frames, as one
+    /// solve, while the weights stay; the shape shown is the last iterate's. `None` (default), or
+    /// a value that is not a finite non-negative number of milliseconds, for no limit beyond the
+    /// 40 iterations a frame of `DihedralParams::default()`. The rest of a blend (blending,
+    /// positions, placement) is a fixed cost on top.
+    pub time_budget_ms: Option<f32>,
 }
 
 impl PoseBlend {
@@ -175,6 +183,7 @@ impl PoseBlend {
             method: BlendMethod::default(),
             reference: 0,
             follow_morph_weights: false,
+            time_budget_ms: None,
         }
     }
 
@@ -195,6 +204,13 @@ impl PoseBlend {
     /// The same with another reference pose.
     pub fn with_reference(mut self, reference: usize) -> Self {
         self.reference = reference;
+        self
+    }
+
+    /// The same with a per-frame time budget for the dihedral frame solve
+    /// ([`PoseBlend::time_budget_ms`]).
+    pub fn with_time_budget_ms(mut self, ms: f32) -> Self {
+        self.time_budget_ms = Some(ms);
         self
     }
 }
@@ -352,7 +368,7 @@ impl PoseBlendState {
         let map = ready.welded.to_welded();
         let mut ws = ready.interp.workspace();
         // offline: the frame solve runs to convergence, not to a frame's budget
-        ws.set_dihedral_params(deform_core::interpolation::DihedralParams::converged());
+        ws.set_dihedral_params(DihedralParams::converged());
         let mut out = vec![Vec3::ZERO; ready.interp.vertex_count()];
         let reference = ready.interp.reference();
         let mut base_weights = vec![0.0; ready.interp.pose_count()];
@@ -712,6 +728,10 @@ fn apply_blends(
         {
             continue;
         }
+        ready.workspace.set_dihedral_params(DihedralParams {
+            time_budget: crate::components::time_budget(blend.time_budget_ms),
+            ..DihedralParams::default()
+        });
         let mut weights = std::mem::take(&mut ready.weights);
         let result = ready
             .pose_weights(&blend.weights, &mut weights)

@@ -300,10 +300,7 @@ pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
         max_iterations: (s.iterations_per_frame as usize).min(ArapParams::MAX_ITERATIONS),
         tolerance: s.tolerance as f64,
         acceleration: s.accelerate.then_some(Acceleration::DEFAULT),
-        time_budget: s
-            .time_budget_ms
-            .filter(|ms| ms.is_finite() && *ms >= 0.0)
-            .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok()),
+        time_budget: crate::components::time_budget(s.time_budget_ms),
         parallelism: if parallel {
             Parallelism::available()
         } else {

@@ -285,3 +285,54 @@ fn overlapping_twist_correctives_combine_without_collapse() {
         }
     }
 }
+
+#[test]
+fn a_dihedral_blend_out_of_time_goes_on_in_the_next_frames() {
+    // a full-turn twist, jumped to from rest: far more than one iteration's work
+    let spawn = |app: &mut App, budget: Option<f32>| {
+        let mesh = bar_mesh();
+        let (rest, twisted) = bar_poses(&mesh, 2.0 * std::f32::consts::PI);
+        let set = app
+            .world_mut()
+            .resource_mut::<Assets<PoseSet>>()
+            .add(PoseSet {
+                poses: vec![rest, twisted],
+            });
+        let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+        let mut blend = PoseBlend::new(set, vec![1.0, 0.0]).with_method(BlendMethod::Dihedral);
+        blend.time_budget_ms = budget;
+        app.world_mut().spawn((Mesh3d(mesh), blend)).id()
+    };
+    let mut app = app();
+    let (budgeted, free) = (spawn(&mut app, Some(0.0)), spawn(&mut app, None));
+    settle(&mut app, 5);
+    for e in [budgeted, free] {
+        app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, 1.0];
+    }
+    let mut frames = 0;
+    loop {
+        app.update();
+        frames += 1;
+        let report = |e| {
+            app.world()
+                .get::<PoseBlendState>(e)
+                .unwrap()
+                .dihedral_report()
+                .unwrap()
+        };
+        let (b, f) = (report(budgeted), report(free));
+        if b.converged && f.converged {
+            break;
+        }
+        if !b.converged {
+            assert_eq!(b.iterations, 1, "one iteration a frame with no time");
+        }
+        assert!(frames < 2000, "the budgeted blend never converged");
+    }
+    assert!(frames > 3, "the jump took {frames} frames");
+    let d = max_distance(&positions(&app, budgeted), &positions(&app, free));
+    assert!(
+        d < 1e-4,
+        "the budgeted blend ends where the free one does: {d}"
+    );
+}

@@ -141,6 +141,9 @@ fn bench(c: &mut Criterion) {
                 })
             });
             print_reports(&reports);
+            if orthonormalize {
+                jump_within_budgets(name, &interp, method, &mut out);
+            }
         }
         let (lo, hi) = mesh.bounding_box();
         let h = hi.y - lo.y;
@@ -171,6 +174,45 @@ fn bench(c: &mut Criterion) {
 }
 
 /// Where the dihedral blends' time went.
+/// A jump of the weights (0.1 to 0.9) as a game meets it: each frame's frame solve within a
+/// budget (`DihedralParams::time_budget`), going on in the next frames while the weights stay,
+/// until it converges; printed, not timed by criterion.
+fn jump_within_budgets(
+    name: &str,
+    interp: &PoseInterpolator,
+    method: InterpolationMethod,
+    out: &mut [Vec3],
+) {
+    for budget_ms in [3.0, 8.0, 16.0] {
+        let mut ws = interp.workspace();
+        ws.set_dihedral_params(DihedralParams::converged());
+        interp.blend(method, &[0.0, 0.1], out, &mut ws).unwrap();
+        ws.set_dihedral_params(DihedralParams {
+            time_budget: Some(Duration::from_secs_f64(budget_ms / 1e3)),
+            ..DihedralParams::default()
+        });
+        let (mut frames, mut iterations, mut longest, mut longest_solve) = (0, 0, 0.0f64, 0.0f64);
+        loop {
+            let clock = std::time::Instant::now();
+            interp.blend(method, &[0.0, 0.9], out, &mut ws).unwrap();
+            let ms = clock.elapsed().as_secs_f64() * 1e3;
+            let report = ws.dihedral_report().unwrap();
+            frames += 1;
+            iterations += report.iterations;
+            longest = longest.max(ms);
+            longest_solve = longest_solve.max(report.frame_solve.as_secs_f64() * 1e3);
+            if report.converged || frames == 1000 {
+                break;
+            }
+        }
+        println!(
+            "    {name}: a jump 0.1 -> 0.9 with the frame solve within {budget_ms} ms a frame: \
+             converged after {frames} frames ({iterations} CG iterations); the longest frame \
+             {longest:.1} ms, its frame solve {longest_solve:.1} ms"
+        );
+    }
+}
+
 fn print_reports(reports: &[deform_core::interpolation::DihedralReport]) {
     if reports.is_empty() {
         return;

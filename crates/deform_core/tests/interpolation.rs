@@ -418,3 +418,73 @@ fn the_edge_length_error_is_zero_on_a_pose_and_measures_a_shrinking_blend() {
     assert!(interp.edge_length_error(&[1.0], &out).is_err());
     assert!(interp.edge_length_error(&w, &out[1..]).is_err());
 }
+
+#[test]
+fn a_frame_solve_stopped_short_goes_on_in_the_next_blends_as_one_solve() {
+    let mesh = deform_core::shapes::box_bar(4, 4);
+    let poses = vec![
+        mesh.positions().to_vec(),
+        twisted(&mesh, 2.0 * std::f32::consts::PI),
+    ];
+    let method = InterpolationMethod::Dihedral {
+        orthonormalize: true,
+    };
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    // blends of the same weights until the frame solve converges: (the last blend, iterations
+    // of each blend)
+    let until_converged = |params: DihedralParams| {
+        let mut ws = interp.workspace();
+        ws.set_dihedral_params(params);
+        let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+        let mut iterations = Vec::new();
+        loop {
+            interp
+                .blend(method, &[0.0, 1.0], &mut out, &mut ws)
+                .unwrap();
+            let report = ws.dihedral_report().unwrap();
+            iterations.push(report.iterations);
+            if report.converged {
+                return (out, iterations);
+            }
+            assert!(iterations.len() < 1000, "never converged");
+        }
+    };
+    // the same frames up to the closest rotations' warm starts (each blend refits them)
+    let max_distance = |a: &[Vec3], b: &[Vec3]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| x.distance(*y))
+            .fold(0.0, f32::max)
+    };
+    // a cold start at a full turn: the solve, left alone, converges in one blend
+    let (expected, one) = until_converged(DihedralParams {
+        max_iterations: 10_000,
+        ..Default::default()
+    });
+    assert_eq!(one.len(), 1);
+    assert!(one[0] > 3, "{one:?}");
+    // no time at all: one iteration a blend, the same solve spread over as many blends
+    let (out, spread) = until_converged(DihedralParams {
+        time_budget: Some(std::time::Duration::ZERO),
+        max_iterations: 10_000,
+        ..Default::default()
+    });
+    assert!(spread.iter().all(|&i| i == 1), "{spread:?}");
+    assert_eq!(spread.len(), one[0]);
+    assert!(max_distance(&out, &expected) < 1e-5);
+    // and out of iterations: 2 a blend
+    let (out, spread) = until_converged(DihedralParams {
+        max_iterations: 2,
+        ..Default::default()
+    });
+    assert_eq!(spread.iter().sum::<usize>(), one[0], "{spread:?}");
+    assert!(max_distance(&out, &expected) < 1e-5);
+    // time enough: the same as no budget
+    let (out, spread) = until_converged(DihedralParams {
+        time_budget: Some(std::time::Duration::from_secs(3600)),
+        max_iterations: 10_000,
+        ..Default::default()
+    });
+    assert_eq!(spread, one);
+    assert!(max_distance(&out, &expected) < 1e-5);
+}

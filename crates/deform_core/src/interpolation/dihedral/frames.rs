@@ -3,7 +3,7 @@
 //! scalar hinge-graph Laplacian factorized once, and restarted in a fresh gauge when far from the
 //! answer (step 4, the closest rotations, is part of the same pass).
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use glam::DMat3;
 
@@ -30,75 +30,121 @@ pub(super) fn axpy(alpha: f64, x: &[[f64; 3]], y: &mut [[f64; 3]]) {
     }
 }
 
+/// Where a frame solve that stopped short stands, besides the workspace's frames, residual,
+/// direction and gauge: enough to go on as if it had not stopped.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Unfinished {
+    /// The residual's squared norm and its product with the preconditioned residual.
+    rr: f64,
+    rz: f64,
+    /// Iterations since the solve started, where the current cycle ends and the next one's
+    /// length.
+    total: usize,
+    cycle_end: usize,
+    cycle: usize,
+}
+
 impl DihedralModel {
     /// Conjugate gradients on the frame system from `ws.frames`, preconditioned in the gauge
-    /// `ws.gauge`.
+    /// `ws.gauge`, or going on from `resume`. A solve that stops short of the tolerance (out of
+    /// time or of iterations, not broken down) leaves its state in `ws.unfinished`.
     pub(super) fn solve_frames(
         &self,
         params: &DihedralParams,
         ws: &mut DihedralWorkspace,
+        resume: Option<Unfinished>,
     ) -> Result<DihedralReport, LinalgError> {
         let f_count = self.triangles.len();
         let threshold = params.tolerance * params.tolerance * f_count as f64;
         for (&r, v) in self.frame_held.iter().zip(&self.frame_held_values) {
             ws.frames[r as usize] = *v;
         }
+        // iterations of this blend, and of the whole solve (for its restarts)
         let mut iterations = 0;
-        let mut cycle = REGAUGE_AFTER;
-        let mut rr;
+        let mut state = resume.unwrap_or(Unfinished {
+            rr: f64::INFINITY,
+            rz: 0.0,
+            total: 0,
+            cycle_end: 0,
+            cycle: REGAUGE_AFTER,
+        });
+        let start = Instant::now();
+        let mut last = Duration::ZERO;
+        let mut stopped_short = false;
+        let mut restart = resume.is_none();
         loop {
-            // r = −M x on the free rows
-            self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
-            for r in ws.residual.iter_mut() {
-                *r = r.map(|v| -v);
-            }
-            self.clear_held(&mut ws.residual);
-            rr = dot(&ws.residual, &ws.residual);
-            if rr <= threshold || iterations >= params.max_iterations {
-                break;
-            }
-            if iterations > 0 {
-                // the frames have moved away from the gauge: restart in theirs
-                for (t, g) in ws.gauge.iter_mut().enumerate() {
-                    *g = fit_rotation_from(frame_matrix(&ws.frames, t), *g).0;
+            if restart {
+                // r = −M x on the free rows
+                self.frame_product(&ws.frames, &ws.transitions, &mut ws.residual);
+                for r in ws.residual.iter_mut() {
+                    *r = r.map(|v| -v);
                 }
+                self.clear_held(&mut ws.residual);
+                state.rr = dot(&ws.residual, &ws.residual);
+                if state.rr <= threshold {
+                    break;
+                }
+                if iterations >= params.max_iterations {
+                    stopped_short = true;
+                    break;
+                }
+                if state.total > 0 {
+                    // the frames have moved away from the gauge: restart in theirs
+                    for (t, g) in ws.gauge.iter_mut().enumerate() {
+                        *g = fit_rotation_from(frame_matrix(&ws.frames, t), *g).0;
+                    }
+                }
+                self.precondition(ws, params.parallelism);
+                ws.direction.copy_from_slice(&ws.preconditioned);
+                state.rz = dot(&ws.residual, &ws.preconditioned);
+                // cycles double, so that a long solve ends as plain conjugate gradients
+                state.cycle_end = state.total + state.cycle;
+                state.cycle *= 2;
             }
-            self.precondition(ws, params.parallelism);
-            ws.direction.copy_from_slice(&ws.preconditioned);
-            let mut rz = dot(&ws.residual, &ws.preconditioned);
-            // cycles double, so that a long solve ends as plain conjugate gradients
-            let cycle_end = (iterations + cycle).min(params.max_iterations);
-            cycle *= 2;
-            while iterations < cycle_end && rr > threshold {
+            restart = true;
+            while state.total < state.cycle_end && state.rr > threshold {
+                let out_of_time = iterations > 0
+                    && params
+                        .time_budget
+                        .is_some_and(|budget| start.elapsed() + last > budget);
+                if out_of_time || iterations >= params.max_iterations {
+                    stopped_short = true;
+                    break;
+                }
+                let clock = Instant::now();
                 iterations += 1;
+                state.total += 1;
                 self.frame_product(&ws.direction, &ws.transitions, &mut ws.product);
                 self.clear_held(&mut ws.product);
                 let pq = dot(&ws.direction, &ws.product);
                 if pq <= 0.0 || !pq.is_finite() {
                     break;
                 }
-                let alpha = rz / pq;
+                let alpha = state.rz / pq;
                 axpy(alpha, &ws.direction, &mut ws.frames);
                 axpy(-alpha, &ws.product, &mut ws.residual);
-                rr = dot(&ws.residual, &ws.residual);
+                state.rr = dot(&ws.residual, &ws.residual);
                 self.precondition(ws, params.parallelism);
                 let rz_next = dot(&ws.residual, &ws.preconditioned);
-                let beta = rz_next / rz;
-                rz = rz_next;
+                let beta = rz_next / state.rz;
+                state.rz = rz_next;
                 for (d, z) in ws.direction.iter_mut().zip(&ws.preconditioned) {
                     for c in 0..3 {
                         d[c] = z[c] + beta * d[c];
                     }
                 }
+                last = clock.elapsed();
             }
-            if rr <= threshold {
+            if state.rr <= threshold || stopped_short {
                 break;
             }
         }
+        let converged = state.rr <= threshold;
+        ws.unfinished = (stopped_short && !converged).then_some(state);
         Ok(DihedralReport {
             iterations,
-            converged: rr <= threshold,
-            residual: (rr / f_count.max(1) as f64).sqrt(),
+            converged,
+            residual: (state.rr / f_count.max(1) as f64).sqrt(),
             setup: Duration::ZERO,
             frame_solve: Duration::ZERO,
             positions: Duration::ZERO,

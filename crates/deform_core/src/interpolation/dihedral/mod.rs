@@ -73,6 +73,12 @@ pub struct DihedralParams {
     pub refinement_iterations: usize,
     /// Threads for the frame solve's preconditioner (its nine right-hand sides split over two).
     pub parallelism: Parallelism,
+    /// A blend's frame solve stays within this time: no conjugate-gradient iteration starts that
+    /// the last one's time says would end past it (the first always runs), and the frames so far
+    /// are used (not [`DihedralReport::converged`]; the next blend goes on from them). The rest
+    /// of a blend (blending, positions, placement: [`DihedralReport`]) is a fixed cost on top.
+    /// `None` for no limit.
+    pub time_budget: Option<Duration>,
 }
 
 impl Default for DihedralParams {
@@ -84,6 +90,7 @@ impl Default for DihedralParams {
             max_iterations: 40,
             refinement_iterations: 0,
             parallelism: Parallelism::Sequential,
+            time_budget: None,
         }
     }
 }
@@ -170,8 +177,13 @@ pub(crate) struct DihedralWorkspace {
     /// The blend before the last one: its frames (`3 #F` rows) and the last two weight vectors.
     previous_frames: Vec<[f64; 3]>,
     history: WeightHistory,
-    /// The preconditioner's gauge: the last blend's frames as rotations (#F).
+    /// The preconditioner's gauge: the frames as rotations when the solve started (#F).
     gauge: Vec<DMat3>,
+    /// The last blend's frames as rotations (#F): its placement, and the next solve's gauge.
+    rotations: Vec<DMat3>,
+    /// Where a frame solve that stopped short (out of time or iterations) stands: the next
+    /// blend with the same weights goes on with it, as one solve.
+    unfinished: Option<frames::Unfinished>,
     /// The preconditioner's nine right-hand sides in the factor's order; split five and four
     /// for two threads.
     gauge_rhs: Vec<[f32; 9]>,
@@ -220,6 +232,11 @@ impl WeightHistory {
 
     fn clear(&mut self) {
         self.count = 0;
+    }
+
+    /// Whether the last blend had exactly `weights`.
+    fn last_is(&self, weights: &[f64]) -> bool {
+        self.count > 0 && self.last == weights
     }
 }
 
@@ -407,19 +424,10 @@ impl DihedralModel {
         })
     }
 
-    /// Blends into `out` (#V). `weights` are checked by the caller.
-    pub(crate) fn blend(
-        &self,
-        weights: &[f64],
-        orthonormalize: bool,
-        params: &DihedralParams,
-        out: &mut [DVec3],
-        ws: &mut DihedralWorkspace,
-    ) -> Result<(), LinalgError> {
-        let start = Instant::now();
+    /// Steps 1–2: the blended lengths, each triangle in its local frame and the transitions.
+    fn transitions(&self, weights: &[f64], ws: &mut DihedralWorkspace) {
         let k_count = self.pose_count;
         let f_count = self.triangles.len();
-        let rows = 3 * f_count;
         let blend = |values: &[f64], item: usize| {
             let r = values[item * k_count + self.reference];
             r + weights
@@ -428,7 +436,6 @@ impl DihedralModel {
                 .map(|(k, w)| w * (values[item * k_count + k] - r))
                 .sum::<f64>()
         };
-        // 1–2. blended lengths, local triangles, transitions
         let e_count = self.lengths.len() / k_count;
         ws.lengths.resize(e_count, 0.0);
         for (e, l) in ws.lengths.iter_mut().enumerate() {
@@ -444,6 +451,29 @@ impl DihedralModel {
             let [i, j] = hinge.triangles.map(|t| &ws.local[t as usize]);
             *r = transition(hinge, i, j, blend(&self.angles, h));
         }
+    }
+
+    /// Blends into `out` (#V). `weights` are checked by the caller.
+    pub(crate) fn blend(
+        &self,
+        weights: &[f64],
+        orthonormalize: bool,
+        params: &DihedralParams,
+        out: &mut [DVec3],
+        ws: &mut DihedralWorkspace,
+    ) -> Result<(), LinalgError> {
+        let start = Instant::now();
+        let f_count = self.triangles.len();
+        let rows = 3 * f_count;
+        // a solve that stopped short goes on where it stood when the weights are the same (so
+        // are the lengths and transitions)
+        let resume = ws
+            .unfinished
+            .take()
+            .filter(|_| ws.frames.len() == rows && ws.history.last_is(weights));
+        if resume.is_none() {
+            self.transitions(weights, ws);
+        }
 
         // 3. frames
         let setup = start.elapsed();
@@ -458,7 +488,8 @@ impl DihedralModel {
         }
         if ws.frames.len() != rows {
             ws.frames.clone_from(&self.reference_frames);
-            ws.gauge = (0..f_count).map(|t| frame_matrix(&ws.frames, t)).collect();
+            ws.rotations = (0..f_count).map(|t| frame_matrix(&ws.frames, t)).collect();
+            ws.gauge.clone_from(&ws.rotations);
             ws.history.clear();
         }
         if params.parallelism.is_parallel() {
@@ -467,31 +498,44 @@ impl DihedralModel {
         } else {
             ws.gauge_rhs.resize(f_count, [0.0; 9]);
         }
-        // when the weights keep moving the same way (an animation), start from the frames
-        // extrapolated along the last step
-        let step = ws.history.step_towards(weights);
-        ws.previous_frames.resize(rows, [0.0; 3]);
-        if let Some(s) = step {
-            for (x, p) in ws.frames.iter_mut().zip(&mut ws.previous_frames) {
-                let last = *x;
-                for c in 0..3 {
-                    x[c] += s * (last[c] - p[c]);
-                }
-                *p = last;
-            }
+        let mut report = if let Some(state) = resume {
+            self.solve_frames(params, ws, Some(state))?
         } else {
-            ws.previous_frames.copy_from_slice(&ws.frames);
-        }
-        let mut report = self.solve_frames(params, ws)?;
-        ws.history.push(weights);
+            // when the weights keep moving the same way (an animation), start from the frames
+            // extrapolated along the last step, in the gauge of the last blend's frames (the
+            // rotations' old values are not read again)
+            let step = ws.history.step_towards(weights);
+            ws.previous_frames.resize(rows, [0.0; 3]);
+            if let Some(s) = step {
+                for (x, p) in ws.frames.iter_mut().zip(&mut ws.previous_frames) {
+                    let last = *x;
+                    for c in 0..3 {
+                        x[c] += s * (last[c] - p[c]);
+                    }
+                    *p = last;
+                }
+            } else {
+                ws.previous_frames.copy_from_slice(&ws.frames);
+            }
+            std::mem::swap(&mut ws.gauge, &mut ws.rotations);
+            let report = self.solve_frames(params, ws, None)?;
+            ws.history.push(weights);
+            report
+        };
 
         // 4. frames as matrices, orthonormalized or not
         ws.world_frames.resize(f_count, DMat3::IDENTITY);
-        for (t, (f, g)) in ws.world_frames.iter_mut().zip(&mut ws.gauge).enumerate() {
+        ws.rotations.resize(f_count, DMat3::IDENTITY);
+        for (t, (f, r)) in ws
+            .world_frames
+            .iter_mut()
+            .zip(&mut ws.rotations)
+            .enumerate()
+        {
             let m = frame_matrix(&ws.frames, t);
-            // warm-started from the gauge, the last blend's rotation: a few 3 × 3 products
-            let rotation = fit_rotation_from(m, *g).0;
-            *g = rotation;
+            // warm-started from the gauge (near the last blend's rotation): a few 3 × 3 products
+            let rotation = fit_rotation_from(m, ws.gauge[t]).0;
+            *r = rotation;
             *f = if orthonormalize { rotation } else { m };
         }
 
@@ -524,7 +568,7 @@ impl DihedralModel {
         // 6. placement
         report.positions = start.elapsed() - report.setup - report.frame_solve;
         ws.logs.resize(f_count, DVec3::ZERO);
-        let rotations = &ws.gauge;
+        let rotations = &ws.rotations;
         self.placement
             .relative_logs(&self.reference_frames, |t| rotations[t], &mut ws.logs);
         self.placement
