@@ -13,7 +13,7 @@ use crate::rotation::fit_rotation_from;
 
 /// Conjugate-gradient iterations after which the frame solve, not converged, restarts with its
 /// preconditioner in the gauge of its current frames (then after twice as many, and so on).
-pub(super) const REGAUGE_AFTER: usize = 10;
+pub(super) const REGAUGE_AFTER: usize = 20;
 
 pub(super) fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     a.iter()

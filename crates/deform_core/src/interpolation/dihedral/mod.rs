@@ -21,7 +21,10 @@
 //!    A preconditioner application is a rotation per triangle and one scalar back-substitution with
 //!    nine right-hand sides, in single precision (its factor's bytes are its cost) and, with
 //!    [`DihedralParams::parallelism`], split over two threads. A solve that has not converged after a few iterations restarts in the
-//!    gauge of its current frames (so a cold start far from the answer catches up quickly);
+//!    gauge of its current frames (so a cold start far from the answer catches up quickly).
+//!    A solve stopped short, out of iterations or of [`DihedralParams::time_budget`], goes on in
+//!    the next blend with the same weights as the same solve (its residual, direction and gauge
+//!    kept), so a frame's budget spreads one solve over frames instead of starting it over;
 //! 4. optionally replaces each frame by its closest rotation (without it, frames shrink where
 //!    the blended transitions disagree);
 //! 5. solves the positions from the frames and the local edge vectors: a graph Laplacian that
