@@ -172,9 +172,11 @@ struct AnimationReport {
     /// Threads the dihedral frame solve runs on (its preconditioner splits over at most two).
     frame_solve_threads: usize,
     precompute_seconds: f64,
-    /// The per-frame solve budget: the frame solve's tolerance and most iterations.
+    /// The per-frame solve budget: the frame solve's tolerance, most iterations and time
+    /// (`--time-budget-ms`).
     frame_tolerance: f64,
     frame_max_iterations: usize,
+    frame_time_budget_ms: Option<f64>,
     frames: Vec<FrameReport>,
     median_milliseconds: f64,
     max_milliseconds: f64,
@@ -200,6 +202,17 @@ fn animate(
     method: InterpolationMethod,
     steps: usize,
 ) -> Result<(), String> {
+    let time_budget = match args.time_budget_ms {
+        None => None,
+        Some(ms) if ms.is_finite() && (0.0..=60_000.0).contains(&ms) => {
+            Some(std::time::Duration::from_secs_f64(ms / 1e3))
+        }
+        Some(ms) => {
+            return Err(format!(
+                "--time-budget-ms {ms}: a number of milliseconds from 0 to 60,000"
+            ));
+        }
+    };
     let dir = args.out_dir.as_deref();
     let frame_path = |f: usize| dir.map(|d| d.join(format!("frame_{f:04}.obj")));
     if let Some(d) = dir {
@@ -224,6 +237,7 @@ fn animate(
     let params = DihedralParams {
         refinement_iterations: args.refine,
         parallelism: crate::input::parallelism(args.threads)?,
+        time_budget,
         ..DihedralParams::default()
     };
     interp.set_dihedral_params(params);
@@ -275,6 +289,7 @@ fn animate(
         precompute_seconds,
         frame_tolerance: params.tolerance,
         frame_max_iterations: params.max_iterations,
+        frame_time_budget_ms: args.time_budget_ms,
         median_milliseconds: ms[ms.len() / 2],
         max_milliseconds: ms[ms.len() - 1],
         mean_edge_length_error: frames.iter().map(|f| f.edge_length_error).sum::<f64>()

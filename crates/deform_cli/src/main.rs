@@ -266,6 +266,17 @@ pub struct InterpolateArgs {
     /// before, with the per-frame solve budget the plugin's `PoseBlend` uses (at most 1,000,000).
     #[arg(long, value_name = "N", conflicts_with_all = ["weights", "bake"])]
     pub animate: Option<usize>,
+    /// With --animate: hold each frame's dihedral frame solve to this many milliseconds, as
+    /// `PoseBlend::time_budget_ms` does (no iteration starts that the last one's time says would
+    /// end past it; a solve stopped short goes on in the next frame while the weights stay);
+    /// at most 60,000.
+    #[arg(
+        long,
+        value_name = "MS",
+        requires = "animate",
+        allow_negative_numbers = true
+    )]
+    pub time_budget_ms: Option<f64>,
     /// Threads for the dihedral method's frame solve (its preconditioner's nine right-hand sides
     /// split over two): 1 runs single-threaded, 0 every core the process may use (its CPU
     /// affinity and quota respected), at most 1,024. The other methods run on one thread.

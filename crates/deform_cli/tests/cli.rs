@@ -628,6 +628,56 @@ fn interpolate_animate_plays_the_frames_and_reports_each() {
 }
 
 #[test]
+fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
+    let dir = assets().join("poses/cylinder-skinning");
+    // a jump-like animation (two steps over a large bend), so that frames need several iterations
+    let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-4.obj"));
+    let play = |budget: Option<&str>| {
+        let name = budget.unwrap_or("none");
+        let (out, report) = (
+            tmp(&format!("animate_budget_{name}.obj")),
+            tmp(&format!("animate_budget_{name}.json")),
+        );
+        let mut args = dihedral_animation(&a, &b, "2");
+        if let Some(ms) = budget {
+            args.extend([OsStr::new("--time-budget-ms"), OsStr::new(ms)]);
+        }
+        args.extend([OsStr::new("--report"), report.as_os_str()]);
+        args.extend([OsStr::new("-o"), out.as_os_str()]);
+        run_ok(&args);
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        r
+    };
+    let free = play(None);
+    let held = play(Some("0"));
+    assert_eq!(held["frame_time_budget_ms"], 0.0);
+    assert!(free["frame_time_budget_ms"].is_null());
+    let iterations = |r: &serde_json::Value| -> Vec<u64> {
+        r["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f["iterations"].as_u64().unwrap())
+            .collect()
+    };
+    // no time: one iteration a frame where the free solve takes more
+    assert!(iterations(&held).iter().all(|&i| i <= 1), "{held}");
+    assert!(iterations(&free).iter().any(|&i| i > 1), "{free}");
+    // a budget that is not a number of milliseconds is refused before anything is written
+    for bad in ["-1", "NaN", "1e9"] {
+        let never = tmp("never_budgeted.obj");
+        let mut args = dihedral_animation(&a, &b, "2");
+        args.extend([OsStr::new("--time-budget-ms"), OsStr::new(bad)]);
+        args.extend([OsStr::new("-o"), never.as_os_str()]);
+        let output = deform().args(&args).output().unwrap();
+        assert!(!output.status.success(), "{bad}");
+        assert!(String::from_utf8_lossy(&output.stderr).contains("--time-budget-ms"));
+        assert!(!never.exists());
+    }
+}
+
+#[test]
 fn interpolate_animate_on_two_threads_plays_the_same_frames() {
     let dir = assets().join("poses/cylinder-skinning");
     let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-2.obj"));
