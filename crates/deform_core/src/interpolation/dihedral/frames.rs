@@ -217,18 +217,18 @@ impl DihedralModel {
                 y[3 * t + a] = x[3 * t + a].map(|v| v * d);
             }
         }
+        // with X_t's rows as a matrix's columns (Xᵀ): Y_iᵀ −= w X_jᵀ Rᵀ and Y_jᵀ −= w X_iᵀ R,
+        // in registers, each block read and written once
+        let block =
+            |v: &[[f64; 3]], t: usize| DMat3::from_cols_array_2d(&[v[t], v[t + 1], v[t + 2]]);
         for (hinge, r) in self.hinges.iter().zip(transitions) {
             let [i, j] = hinge.triangles.map(|t| 3 * t as usize);
-            let m = r.to_cols_array_2d(); // m[col][row]
-            for a in 0..3 {
-                for b in 0..3 {
-                    let v = m[b][a] * hinge.weight; // R[a][b]
-                    for c in 0..3 {
-                        y[i + a][c] -= v * x[j + b][c];
-                        y[j + b][c] -= v * x[i + a][c];
-                    }
-                }
-            }
+            let wr = *r * hinge.weight;
+            let (xi, xj) = (block(x, i), block(x, j));
+            let yi = block(y, i) - xj * wr.transpose();
+            let yj = block(y, j) - xi * wr;
+            y[i..i + 3].copy_from_slice(&yi.to_cols_array_2d());
+            y[j..j + 3].copy_from_slice(&yj.to_cols_array_2d());
         }
     }
 
