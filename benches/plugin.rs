@@ -511,16 +511,6 @@ fn crowd() {
     let (bodies, tops) = spawn_crowd(&mut budgeted, 100, 5_000);
     let mut free = timed_app_with(crowd);
     let (free_bodies, free_tops) = spawn_crowd(&mut free, 100, 5_000);
-    let sway = |app: &mut App, tops: &[Entity], k: usize| {
-        for (i, &top) in tops.iter().enumerate() {
-            let t = k as f32 / 60.0 + i as f32 * 0.37;
-            app.world_mut()
-                .get_mut::<Transform>(top)
-                .unwrap()
-                .translation
-                .x = 0.3 * t.sin();
-        }
-    };
     let totals = |app: &App, bodies: &[Entity]| {
         bodies
             .iter()
@@ -603,6 +593,18 @@ fn render_app() -> App {
 #[derive(Resource, Default)]
 struct MainDone(Option<Instant>);
 
+/// Frame `k` of the crowd's sway: each top handle along x, out of phase with the others.
+fn sway(app: &mut App, tops: &[Entity], k: usize) {
+    for (i, &top) in tops.iter().enumerate() {
+        let t = k as f32 / 60.0 + i as f32 * 0.37;
+        app.world_mut()
+            .get_mut::<Transform>(top)
+            .unwrap()
+            .translation
+            .x = 0.3 * t.sin();
+    }
+}
+
 /// [`spawn_crowd`] in a render app: `count` deformables of `vertices` vertices, their shapes
 /// uploaded directly or through the asset (`DeformSettings::direct_upload`).
 fn render_scene(
@@ -656,16 +658,8 @@ fn render() {
             .map_or_else(|| "no adapter".to_string(), |a| a.name.clone());
         let (mut a, mut b, mut c) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..150 {
-            for (app, tops) in [(&mut direct, &tops), (&mut asset, &asset_tops)] {
-                for (i, &top) in tops.iter().enumerate() {
-                    let t = k as f32 / 60.0 + i as f32 * 0.37;
-                    app.world_mut()
-                        .get_mut::<Transform>(top)
-                        .unwrap()
-                        .translation
-                        .x = 0.3 * t.sin();
-                }
-            }
+            sway(&mut direct, &tops, k);
+            sway(&mut asset, &asset_tops, k);
             let (x, y, z) = (
                 render_frame(&mut direct, &bodies),
                 render_frame(&mut asset, &asset_bodies),

@@ -25,7 +25,7 @@ use crate::components::Deformable;
 use crate::convert::{MeshConversionError, mesh_triangles};
 use crate::plugin::systems::prepare::prepare_deformers;
 use crate::plugin::systems::write_back::write_back;
-use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_aabb};
+use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_bounds};
 use crate::plugin::{DeformSettings, DeformSystems, deform_schedule};
 
 /// [`PoseBlend`]s and [`PoseSet`] assets. Needs [`DeformPlugin`](crate::plugin::DeformPlugin)
@@ -789,9 +789,6 @@ fn apply_blends(
                 *dst = ready.normals[w as usize].to_array();
             }
         }
-        crate::skinning::refresh_skinned_bounds(mesh);
-        if keep_bounds {
-            refresh_aabb(mesh, bounds.get_mut(entity).ok());
-        }
+        refresh_bounds(mesh, keep_bounds, bounds.get_mut(entity).ok());
     }
 }

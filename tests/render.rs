@@ -204,19 +204,7 @@ fn a_pose_blend_uploads_directly_too() {
     let Some(mut app) = render_app(true) else {
         return;
     };
-    let mesh = bar_mesh();
-    let (rest, twisted) = bar_poses(&mesh, 1.6);
-    let set = app
-        .world_mut()
-        .resource_mut::<Assets<PoseSet>>()
-        .add(PoseSet {
-            poses: vec![rest, twisted],
-        });
-    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
-    let e = app
-        .world_mut()
-        .spawn((Mesh3d(mesh), PoseBlend::new(set, vec![1.0, 0.0])))
-        .id();
+    let e = spawn_twist_blend(&mut app, 1.6, |set| PoseBlend::new(set, vec![1.0, 0.0]));
     settle(&mut app, 5);
     let id = app.world().get::<Mesh3d>(e).unwrap().id();
     app.world_mut().resource_mut::<Modified>().0.clear();

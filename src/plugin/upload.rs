@@ -55,10 +55,13 @@ fn vertex_size_fits(mesh: &Mesh) -> bool {
     mesh.try_attributes().is_ok() && mesh.get_vertex_size().is_multiple_of(4)
 }
 
-/// The bounds of a mesh written without a change event (Bevy's `calculate_bounds` only sees
-/// tracked changes), unless the entity opted out of automatic bounds.
-pub(crate) fn refresh_aabb(mesh: &Mesh, aabb: Option<Mut<Aabb>>) {
-    if let Some(mut aabb) = aabb
+/// The bounds of a mesh just written: its skinned bounds, and, when `keep_bounds` (written
+/// without a change event, which Bevy's `calculate_bounds` never sees), the entity's `aabb`
+/// (`None` when it opted out of automatic bounds).
+pub(crate) fn refresh_bounds(mesh: &mut Mesh, keep_bounds: bool, aabb: Option<Mut<Aabb>>) {
+    crate::skinning::refresh_skinned_bounds(mesh);
+    if keep_bounds
+        && let Some(mut aabb) = aabb
         && let Some(bounds) = mesh.compute_aabb()
     {
         *aabb = bounds;

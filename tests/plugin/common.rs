@@ -161,6 +161,25 @@ pub fn bar_poses(mesh: &Mesh, angle: f32) -> (Vec<Vec3>, Vec<Vec3>) {
     (rest, twisted)
 }
 
+/// A bar with the pose blend `blend` makes of a set of two poses: the bar at rest and twisted by
+/// `angle` ([`bar_poses`]).
+pub fn spawn_twist_blend(
+    app: &mut App,
+    angle: f32,
+    blend: impl FnOnce(Handle<PoseSet>) -> PoseBlend,
+) -> Entity {
+    let mesh = bar_mesh();
+    let (rest, twisted) = bar_poses(&mesh, angle);
+    let set = app
+        .world_mut()
+        .resource_mut::<Assets<PoseSet>>()
+        .add(PoseSet {
+            poses: vec![rest, twisted],
+        });
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    app.world_mut().spawn((Mesh3d(mesh), blend(set))).id()
+}
+
 /// Moves `entity`'s transform by `by`.
 pub fn nudge(app: &mut App, entity: Entity, by: Vec3) {
     app.world_mut()

@@ -216,19 +216,7 @@ fn refused_pose_weights_fail_once_and_the_last_blend_stays() {
     struct Failed(usize);
     app.init_resource::<Failed>();
     app.add_observer(|_: On<PoseBlendFailed>, mut f: ResMut<Failed>| f.0 += 1);
-    let mesh = bar_mesh();
-    let (rest, twisted) = bar_poses(&mesh, 1.0);
-    let set = app
-        .world_mut()
-        .resource_mut::<Assets<PoseSet>>()
-        .add(PoseSet {
-            poses: vec![rest, twisted],
-        });
-    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
-    let e = app
-        .world_mut()
-        .spawn((Mesh3d(mesh), PoseBlend::new(set, vec![0.0, 0.5])))
-        .id();
+    let e = spawn_twist_blend(&mut app, 1.0, |set| PoseBlend::new(set, vec![0.0, 0.5]));
     settle(&mut app, 10);
     assert!(app.world().get::<PoseBlendState>(e).unwrap().is_ready());
     let shown = positions(&app, e);
@@ -290,18 +278,10 @@ fn overlapping_twist_correctives_combine_without_collapse() {
 fn a_dihedral_blend_out_of_time_goes_on_in_the_next_frames() {
     // a full-turn twist, jumped to from rest: far more than one iteration's work
     let spawn = |app: &mut App, budget: Option<f32>| {
-        let mesh = bar_mesh();
-        let (rest, twisted) = bar_poses(&mesh, 2.0 * std::f32::consts::PI);
-        let set = app
-            .world_mut()
-            .resource_mut::<Assets<PoseSet>>()
-            .add(PoseSet {
-                poses: vec![rest, twisted],
-            });
-        let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
-        let mut blend = PoseBlend::new(set, vec![1.0, 0.0]).with_method(BlendMethod::Dihedral);
-        blend.time_budget_ms = budget;
-        app.world_mut().spawn((Mesh3d(mesh), blend)).id()
+        spawn_twist_blend(app, std::f32::consts::TAU, |set| PoseBlend {
+            time_budget_ms: budget,
+            ..PoseBlend::new(set, vec![1.0, 0.0]).with_method(BlendMethod::Dihedral)
+        })
     };
     let mut app = app();
     let (budgeted, free) = (spawn(&mut app, Some(0.0)), spawn(&mut app, None));

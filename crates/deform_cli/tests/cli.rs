@@ -229,6 +229,33 @@ fn dihedral_animation<'a>(a: &'a Path, b: &'a Path, steps: &'a str) -> Vec<&'a O
     ]
 }
 
+/// A dihedral animation from `a` to `b` in `steps` with `extra` arguments, its files named after
+/// `name`: (its report, its last frame's positions).
+fn play_dihedral(
+    a: &Path,
+    b: &Path,
+    steps: &str,
+    extra: &[&str],
+    name: &str,
+) -> (serde_json::Value, Vec<deform_core::glam::Vec3>) {
+    let (out, report) = (tmp(&format!("{name}.obj")), tmp(&format!("{name}.json")));
+    let mut args = dihedral_animation(a, b, steps);
+    args.extend(extra.iter().map(OsStr::new));
+    args.extend([OsStr::new("--report"), report.as_os_str()]);
+    args.extend([OsStr::new("-o"), out.as_os_str()]);
+    run_ok(&args);
+    let r = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    (r, deform_core::io::read_mesh_data(&out).unwrap().positions)
+}
+
+/// `deform ARGS` fails, naming `what` on stderr.
+fn run_refused(args: &[&std::ffi::OsStr], what: &str) {
+    let output = deform().args(args).output().unwrap();
+    assert!(!output.status.success(), "{args:?}");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains(what), "{args:?}: {stderr}");
+}
+
 fn run_ok(args: &[&std::ffi::OsStr]) {
     let output = deform().args(args).output().unwrap();
     assert!(
@@ -632,25 +659,8 @@ fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
     let dir = assets().join("poses/cylinder-skinning");
     // a jump-like animation (two steps over a large bend), so that frames need several iterations
     let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-4.obj"));
-    let play = |budget: Option<&str>| {
-        let name = budget.unwrap_or("none");
-        let (out, report) = (
-            tmp(&format!("animate_budget_{name}.obj")),
-            tmp(&format!("animate_budget_{name}.json")),
-        );
-        let mut args = dihedral_animation(&a, &b, "2");
-        if let Some(ms) = budget {
-            args.extend([OsStr::new("--time-budget-ms"), OsStr::new(ms)]);
-        }
-        args.extend([OsStr::new("--report"), report.as_os_str()]);
-        args.extend([OsStr::new("-o"), out.as_os_str()]);
-        run_ok(&args);
-        let r: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-        r
-    };
-    let free = play(None);
-    let held = play(Some("0"));
+    let (free, _) = play_dihedral(&a, &b, "2", &[], "animate_budget_none");
+    let (held, _) = play_dihedral(&a, &b, "2", &["--time-budget-ms", "0"], "animate_budget_0");
     assert_eq!(held["frame_time_budget_ms"], 0.0);
     assert!(free["frame_time_budget_ms"].is_null());
     let iterations = |r: &serde_json::Value| -> Vec<u64> {
@@ -670,9 +680,7 @@ fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
         let mut args = dihedral_animation(&a, &b, "2");
         args.extend([OsStr::new("--time-budget-ms"), OsStr::new(bad)]);
         args.extend([OsStr::new("-o"), never.as_os_str()]);
-        let output = deform().args(&args).output().unwrap();
-        assert!(!output.status.success(), "{bad}");
-        assert!(String::from_utf8_lossy(&output.stderr).contains("--time-budget-ms"));
+        run_refused(&args, "--time-budget-ms");
         assert!(!never.exists());
     }
 }
@@ -682,19 +690,8 @@ fn interpolate_animate_on_two_threads_plays_the_same_frames() {
     let dir = assets().join("poses/cylinder-skinning");
     let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-2.obj"));
     let play = |threads: &str| {
-        let (out, report) = (
-            tmp(&format!("animate_threads_{threads}.obj")),
-            tmp(&format!("animate_threads_{threads}.json")),
-        );
-        let mut args = dihedral_animation(&a, &b, "6");
-        args.extend([OsStr::new("--threads"), OsStr::new(threads)]);
-        args.extend([OsStr::new("--report"), report.as_os_str()]);
-        args.extend([OsStr::new("-o"), out.as_os_str()]);
-        run_ok(&args);
-        let r: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-        let mesh = deform_core::io::read_mesh_data(&out).unwrap();
-        (r, mesh.positions)
+        let name = format!("animate_threads_{threads}");
+        play_dihedral(&a, &b, "6", &["--threads", threads], &name)
     };
     let (one, last_one) = play("1");
     let (two, last_two) = play("2");
@@ -711,26 +708,11 @@ fn interpolate_animate_on_two_threads_plays_the_same_frames() {
         assert_eq!(f["iterations"], g["iterations"]);
     }
     // a thread count past the limit is refused
-    let output = deform()
-        .arg("interpolate")
-        .arg("--pose")
-        .arg(&a)
-        .arg("--pose")
-        .arg(&b)
-        .args([
-            "--method",
-            "dihedral",
-            "--animate",
-            "2",
-            "--threads",
-            "5000",
-            "-o",
-        ])
-        .arg(tmp("never_threaded.obj"))
-        .output()
-        .unwrap();
-    assert!(!output.status.success());
-    assert!(String::from_utf8_lossy(&output.stderr).contains("--threads"));
+    let never = tmp("never_threaded.obj");
+    let mut args = dihedral_animation(&a, &b, "2");
+    args.extend([OsStr::new("--threads"), OsStr::new("5000")]);
+    args.extend([OsStr::new("-o"), never.as_os_str()]);
+    run_refused(&args, "--threads");
 }
 
 #[test]

@@ -8,8 +8,7 @@ use bevy::prelude::*;
 
 use crate::plugin::DeformSettings;
 use crate::plugin::state::{DeformerState, Phase};
-use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_aabb};
-use crate::skinning::refresh_skinned_bounds;
+use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_bounds};
 
 /// Writes every changed deformable's shape into its mesh.
 pub(crate) fn write_back(
@@ -67,10 +66,7 @@ pub(crate) fn write_back(
                 *dst = xyz.extend(t.w).to_array();
             }
         }
-        refresh_skinned_bounds(mesh);
-        if keep_bounds {
-            refresh_aabb(mesh, bounds.get_mut(entity).ok());
-        }
+        refresh_bounds(mesh, keep_bounds, bounds.get_mut(entity).ok());
     }
 }
 
