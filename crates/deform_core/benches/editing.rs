@@ -12,7 +12,10 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use deform_core::TriMesh;
 use deform_core::glam::{DQuat, DVec3, Quat, Vec3};
-use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{
+    DihedralParams, InterpolationMethod, PoseInterpolator, ReducedInterpolator, ReducedOptions,
+    ReducedParams, ReducedReport,
+};
 use deform_core::linalg::Parallelism;
 use deform_core::poisson::{BoundaryDeformer, HandleTransform};
 use deform_core::transfer::DeformationTransfer;
@@ -145,6 +148,7 @@ fn bench(c: &mut Criterion) {
                 jump_within_budgets(name, &interp, method, &mut out);
             }
         }
+        reduced_blends(name, &interp, &mut out);
         let (lo, hi) = mesh.bounding_box();
         let h = hi.y - lo.y;
         let p = mesh.positions();
@@ -171,6 +175,84 @@ fn bench(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+/// The reduced model of the dihedral blend: its build (printed), one blend animated as the
+/// dihedral one above and one jumping 0.1 <-> 0.9 (criterion), each frame's iterations, and its
+/// distance at the midpoint from the converged dihedral blend.
+fn reduced_blends(name: &str, interp: &PoseInterpolator, out: &mut [Vec3]) {
+    let reduced = ReducedInterpolator::new(interp, &ReducedOptions::default()).unwrap();
+    let (edges, hinges) = reduced.cubature_size();
+    let method = InterpolationMethod::Dihedral {
+        orthonormalize: true,
+    };
+    let mut full = vec![Vec3::ZERO; out.len()];
+    let mut ws = interp.workspace();
+    ws.set_dihedral_params(DihedralParams::converged());
+    interp
+        .blend(method, &[0.0, 0.5], &mut full, &mut ws)
+        .unwrap();
+    let mut rws = reduced.workspace();
+    let params = ReducedParams::default();
+    reduced.blend(&[0.0, 0.5], &params, out, &mut rws).unwrap();
+    let (lo, hi) = full
+        .iter()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(*p), hi.max(*p))
+        });
+    let off = out
+        .iter()
+        .zip(&full)
+        .map(|(a, b)| a.distance(*b))
+        .fold(0.0, f32::max);
+    println!(
+        "    {name}: reduced model built in {:.2} s: {} snapshots, {} modes, {edges} edges and          {hinges} hinges sampled; at the midpoint {:.2e} of the diagonal from the converged          dihedral blend",
+        reduced.build_time().as_secs_f64(),
+        reduced.snapshot_count(),
+        reduced.mode_count(),
+        off / lo.distance(hi)
+    );
+    let mut c = Criterion::default()
+        .sample_size(20)
+        .measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_secs(1));
+    let mut g = c.benchmark_group("editing");
+    for jumping in [false, true] {
+        let (mut step, mut reports) = (0usize, Vec::new());
+        let mut rws = reduced.workspace();
+        let label = if jumping { "jumping" } else { "animated" };
+        g.bench_function(format!("reduced blend, {label}/{name}"), |b| {
+            b.iter(|| {
+                step += 1;
+                let w = if jumping {
+                    if step % 2 == 0 { 0.9 } else { 0.1 }
+                } else {
+                    0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos()
+                };
+                let report = reduced
+                    .blend(black_box(&[0.0, w]), &params, out, &mut rws)
+                    .unwrap();
+                reports.push(report);
+            })
+        });
+        print_reduced(&reports);
+    }
+    g.finish();
+}
+
+fn print_reduced(reports: &[ReducedReport]) {
+    let n = reports.len().max(1) as f64;
+    let most = reports.iter().map(|r| r.iterations).max().unwrap_or(0);
+    let longest = reports
+        .iter()
+        .map(|r| r.time.as_secs_f64() * 1e3)
+        .fold(0.0, f64::max);
+    println!(
+        "    {} blends: {:.1} iterations (at most {most}), {:.1} % converged; the longest {longest:.2} ms",
+        reports.len(),
+        reports.iter().map(|r| r.iterations as f64).sum::<f64>() / n,
+        100.0 * reports.iter().filter(|r| r.converged).count() as f64 / n,
+    );
 }
 
 /// Where the dihedral blends' time went.

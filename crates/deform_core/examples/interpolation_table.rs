@@ -4,11 +4,17 @@
 //!
 //! `cargo run --release -p deform_core --example interpolation_table -- A.obj B.obj [A.obj B.obj ...]`
 //!
+//! The reduced model's row ("dihedral, reduced") blends with `ReducedParams::default()` after
+//! `ReducedInterpolator::new` with `ReducedOptions::default()` (whose time is not in the row).
+//!
 //! With `DEFORM_TABLE_OBJ=DIR`, each blend is also written to `DIR/<B>_<method>.obj` (`_raw` for
 //! the dihedral method without orthonormalization), for pictures.
 
 use deform_core::glam::Vec3;
-use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{
+    DihedralParams, InterpolationMethod, PoseInterpolator, ReducedInterpolator, ReducedOptions,
+    ReducedParams,
+};
 
 fn dihedrals(p: &[Vec3], mesh: &deform_core::TriMesh) -> Vec<f32> {
     let n = deform_core::mesh::triangle_normals(p, mesh.triangles());
@@ -63,9 +69,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 },
             ),
         ];
-        for (label, method) in methods {
+        let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default())?;
+        let mut rws = reduced.workspace();
+        for method in methods.into_iter().map(Some).chain([None]) {
             let start = std::time::Instant::now();
-            interp.blend(method, &[0.5, 0.5], &mut out, &mut ws)?;
+            let label = match method {
+                Some((label, method)) => {
+                    interp.blend(method, &[0.5, 0.5], &mut out, &mut ws)?;
+                    label
+                }
+                None => {
+                    reduced.blend(&[0.5, 0.5], &ReducedParams::default(), &mut out, &mut rws)?;
+                    "dihedral, reduced"
+                }
+            };
             if let Ok(dir) = std::env::var("DEFORM_TABLE_OBJ") {
                 let file = format!(
                     "{}_{}.obj",
@@ -75,7 +92,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         .to_string_lossy(),
                     label.split(',').next().unwrap()
                 );
-                let suffix = if label.contains("not") { "_raw" } else { "" };
+                let suffix = if label.contains("not") {
+                    "_raw"
+                } else if label.contains("reduced") {
+                    "_reduced"
+                } else {
+                    ""
+                };
                 let path =
                     std::path::Path::new(&dir).join(file.replace(".obj", &format!("{suffix}.obj")));
                 deform_core::io::write_mesh(&path, &out, ma.triangles())?;

@@ -3,7 +3,8 @@
 
 use deform_core::glam::{Quat, Vec3};
 use deform_core::interpolation::{
-    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator,
+    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator, ReducedInterpolator,
+    ReducedOptions, ReducedParams,
 };
 
 /// The 1 × 1 × 4 bar twisted about its axis by `angle` at the top, proportionally to height.
@@ -487,4 +488,249 @@ fn a_frame_solve_stopped_short_goes_on_in_the_next_blends_as_one_solve() {
     });
     assert_eq!(spread, one);
     assert!(max_distance(&out, &expected) < 1e-5);
+}
+
+fn largest_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.distance(*y))
+        .fold(0.0, f32::max)
+}
+
+const DIHEDRAL: InterpolationMethod = InterpolationMethod::Dihedral {
+    orthonormalize: true,
+};
+
+/// The reduced model gives back the poses, follows the converged dihedral blend between and
+/// beyond its snapshots (half and full turns, the midpoint not a snapshot), and keeps the
+/// dihedral method's bounds on the twist tests.
+#[test]
+fn the_reduced_model_follows_the_converged_dihedral_blend() {
+    let mesh = deform_core::shapes::box_bar(4, 4);
+    let edges = mesh.edges();
+    let n = mesh.vertex_count();
+    // the bar's bounding-box diagonal
+    let diagonal = 18f32.sqrt();
+    let params = ReducedParams::default();
+    for (degrees, worst_allowed) in [(180f32, 0.01), (360.0, 0.03)] {
+        let angle = degrees.to_radians();
+        let poses = vec![mesh.positions().to_vec(), twisted(&mesh, angle)];
+        let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+        let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+        // 9 steps a unit from -5/9 to 14/9, the poses among them
+        assert_eq!(reduced.snapshot_count(), 20);
+        assert_eq!(reduced.mode_count(), 19);
+        let mut ws = interp.workspace();
+        ws.set_dihedral_params(DihedralParams::converged());
+        let mut rws = reduced.workspace();
+        let (mut full, mut out) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
+        for (w, pose) in [(0.0, &poses[0]), (1.0, &poses[1])] {
+            reduced
+                .blend(&[0.0, w], &params, &mut out, &mut rws)
+                .unwrap();
+            let off = largest_distance(&out, pose);
+            assert!(
+                off < 1e-5 * diagonal,
+                "{degrees}° at {w}: {off} from the pose"
+            );
+        }
+        for w in [0.5f32, 0.3, 0.9, 1.5] {
+            let weights = [0.0, w as f64];
+            interp
+                .blend(DIHEDRAL, &weights, &mut full, &mut ws)
+                .unwrap();
+            let report = reduced
+                .blend(&weights, &params, &mut out, &mut rws)
+                .unwrap();
+            assert!(report.converged && report.iterations == 0);
+            let label = format!("{degrees}° at {w}");
+            // measured: at most 1.3e-3 of the diagonal within the poses' range, 9.8e-3 for the
+            // full turn's extrapolation to 1.5 (in the snapshots' last step)
+            let off = largest_distance(&out, &full) / diagonal;
+            let allowed = if w > 1.0 { 2e-2 } else { 2e-3 };
+            assert!(
+                off < allowed,
+                "{label}: {off} of the diagonal from the dihedral blend"
+            );
+            let twist = relative_twist(&out, &mesh, w * angle);
+            let expected = relative_twist(&full, &mesh, w * angle);
+            assert!(
+                (twist - expected).abs() < 0.01 * angle,
+                "{label}: twist {twist}, the dihedral blend's {expected}"
+            );
+            if w == 0.5 {
+                let (worst, mean) = length_error(&out, &poses[0], &poses[1], &edges);
+                let (_, full_mean) = length_error(&full, &poses[0], &poses[1], &edges);
+                assert!(
+                    mean < 1.1 * full_mean,
+                    "{label}: mean {mean} vs {full_mean}"
+                );
+                assert!(worst < worst_allowed, "{label}: worst edge {worst}");
+            }
+        }
+    }
+}
+
+/// A reduced blend holds no state between blends without refinement: a jump in the weights
+/// lands on exactly the shape an animation reaches there, in one blend.
+#[test]
+fn a_jump_in_the_weights_lands_on_the_animated_shape_at_once() {
+    let mesh = deform_core::shapes::box_bar(4, 4);
+    let n = mesh.vertex_count();
+    let poses = vec![
+        mesh.positions().to_vec(),
+        twisted(&mesh, 2.0 * std::f32::consts::PI),
+    ];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    let params = ReducedParams::default();
+    let (mut animated, mut jumped) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
+    let mut ws = reduced.workspace();
+    for step in 0..=38 {
+        let w = 0.1 + 0.8 * step as f64 / 38.0;
+        reduced
+            .blend(&[0.0, w], &params, &mut animated, &mut ws)
+            .unwrap();
+    }
+    let mut ws = reduced.workspace();
+    reduced
+        .blend(&[0.0, 0.1], &params, &mut jumped, &mut ws)
+        .unwrap();
+    reduced
+        .blend(&[0.0, 0.9], &params, &mut jumped, &mut ws)
+        .unwrap();
+    assert_eq!(animated, jumped);
+}
+
+/// With three poses mixed, the poses' contributions only add; refinement brings the edge lengths
+/// closer to the blended ones and lowers its energy.
+#[test]
+fn refinement_brings_mixed_poses_closer_to_the_blended_lengths() {
+    let mesh = deform_core::shapes::box_bar(3, 4);
+    let n = mesh.vertex_count();
+    // pose 2 bends the bar about the x axis, by up to 60° at the top
+    let bent: Vec<Vec3> = mesh
+        .positions()
+        .iter()
+        .map(|p| {
+            let q = Quat::from_rotation_x(std::f32::consts::FRAC_PI_3 * p.z / 4.0);
+            Vec3::new(0.0, 0.5, 0.0) + q * (*p - Vec3::new(0.0, 0.5, 0.0))
+        })
+        .collect();
+    let poses = vec![
+        mesh.positions().to_vec(),
+        twisted(&mesh, std::f32::consts::PI),
+        bent,
+    ];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    // 20 along each pose's weight, the reference shared, and two for the pair
+    assert_eq!(reduced.snapshot_count(), 1 + 2 * 19 + 2);
+    let weights = [0.0, 0.6, 0.6];
+    let mut out = vec![Vec3::ZERO; n];
+    let mut ws = reduced.workspace();
+    reduced
+        .blend(&weights, &ReducedParams::default(), &mut out, &mut ws)
+        .unwrap();
+    let added = interp.edge_length_error(&weights, &out).unwrap();
+    let refined = ReducedParams {
+        refinement_iterations: 10,
+        ..Default::default()
+    };
+    let report = reduced
+        .blend(&weights, &refined, &mut out, &mut ws)
+        .unwrap();
+    let error = interp.edge_length_error(&weights, &out).unwrap();
+    assert!(report.iterations > 0);
+    assert!(report.energy.unwrap() < report.initial_energy.unwrap());
+    assert!(error < added, "refined {error}, added {added}");
+}
+
+/// Options and parameters out of range, and bad weights, are named.
+#[test]
+fn reduced_options_and_weights_out_of_range_are_named() {
+    let mesh = deform_core::shapes::box_bar(2, 2);
+    let poses = vec![mesh.positions().to_vec(), twisted(&mesh, 1.0)];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    let base = ReducedOptions::default();
+    for (options, name) in [
+        (
+            ReducedOptions {
+                samples_per_unit: 0,
+                ..base
+            },
+            "samples_per_unit",
+        ),
+        (
+            ReducedOptions {
+                samples_per_unit: 65,
+                ..base
+            },
+            "samples_per_unit",
+        ),
+        (
+            ReducedOptions {
+                extrapolation: f64::NAN,
+                ..base
+            },
+            "extrapolation",
+        ),
+        (
+            ReducedOptions {
+                extrapolation: -0.5,
+                ..base
+            },
+            "extrapolation",
+        ),
+        (
+            ReducedOptions {
+                cubature: 0,
+                ..base
+            },
+            "cubature",
+        ),
+        (
+            ReducedOptions {
+                bending: f64::INFINITY,
+                ..base
+            },
+            "bending",
+        ),
+    ] {
+        match ReducedInterpolator::new(&interp, &options) {
+            Err(InterpolationError::ReducedOption { option, .. }) => assert_eq!(option, name),
+            other => panic!("{name}: {other:?}"),
+        }
+    }
+    let reduced = ReducedInterpolator::new(&interp, &base).unwrap();
+    let mut ws = reduced.workspace();
+    let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+    let params = ReducedParams::default();
+    assert!(matches!(
+        reduced.blend(&[0.5], &params, &mut out, &mut ws),
+        Err(InterpolationError::WeightCount {
+            expected: 2,
+            found: 1
+        })
+    ));
+    assert!(matches!(
+        reduced.blend(&[0.0, f64::NAN], &params, &mut out, &mut ws),
+        Err(InterpolationError::NonFiniteWeight { index: 1, .. })
+    ));
+    assert!(matches!(
+        reduced.blend(&[0.0, 0.5], &params, &mut out[1..], &mut ws),
+        Err(InterpolationError::OutputLength { .. })
+    ));
+    let pulled = ReducedParams {
+        refinement_iterations: 3,
+        snapshot_weight: -1.0,
+        ..params
+    };
+    assert!(matches!(
+        reduced.blend(&[0.0, 0.5], &pulled, &mut out, &mut ws),
+        Err(InterpolationError::ReducedOption {
+            option: "snapshot_weight",
+            ..
+        })
+    ));
 }

@@ -38,10 +38,14 @@ use crate::poisson::PoissonError;
 
 pub mod dihedral;
 mod poisson;
+pub mod reduced;
 
 use dihedral::{DihedralModel, DihedralWorkspace};
 pub use dihedral::{DihedralParams, DihedralReport};
 use poisson::PoissonModel;
+pub use reduced::{
+    ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport, ReducedWorkspace,
+};
 
 /// How poses are blended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -128,6 +132,16 @@ pub enum InterpolationError {
     /// The Poisson system failed.
     #[error(transparent)]
     Poisson(#[from] PoissonError),
+    /// An option of a reduced model is out of its range.
+    #[error("reduced model: {option} is {value}, expected {expected}")]
+    ReducedOption {
+        /// The option's name.
+        option: &'static str,
+        /// Its value.
+        value: f64,
+        /// The values it may take.
+        expected: &'static str,
+    },
     /// A sparse factorization of the dihedral method failed.
     #[error("dihedral method: {0}")]
     Linalg(LinalgError),

@@ -599,6 +599,25 @@ impl DihedralModel {
         );
     }
 
+    /// Every hinge as a term of the reduced model: its vertices `[p, q, a, b]` (the edge `p → q`,
+    /// `p < q`, then the first and the second triangle's third corners), whether `p → q` follows
+    /// each triangle's winding (+1 or −1), its weight and its angle in each pose (unwrapped
+    /// against the reference).
+    pub(crate) fn hinge_terms(&self) -> impl Iterator<Item = ([u32; 4], [f64; 2], f64, &[f64])> {
+        let k = self.pose_count;
+        self.hinges.iter().enumerate().map(move |(h, hinge)| {
+            let [ti, tj] = hinge.triangles.map(|t| self.triangles[t as usize]);
+            let [[cp, cq], [dp, dq]] = hinge.corners.map(|c| c.map(usize::from));
+            let vertices = [ti[cp], ti[cq], ti[3 - cp - cq], tj[3 - dp - dq]];
+            (
+                vertices,
+                hinge.signs,
+                hinge.weight,
+                &self.angles[h * k..(h + 1) * k],
+            )
+        })
+    }
+
     /// Bytes held by the two reference factorizations.
     pub(crate) fn factor_bytes(&self) -> usize {
         self.preconditioner.value_bytes() + self.positions.factor().value_bytes()
