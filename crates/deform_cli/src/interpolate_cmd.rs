@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use deform_core::glam::Vec3;
-use deform_core::interpolation::{DihedralParams, InterpolationMethod, PoseInterpolator};
+use deform_core::interpolation::{
+    DihedralParams, InterpolationMethod, PoseInterpolator, ReducedInterpolator, ReducedOptions,
+    ReducedParams, ReducedWorkspace,
+};
 use deform_core::io;
 use serde::Serialize;
 
@@ -35,7 +38,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     let method = match args.method {
         MethodArg::Linear => InterpolationMethod::Linear,
         MethodArg::Poisson => InterpolationMethod::Poisson,
-        MethodArg::Dihedral => InterpolationMethod::Dihedral {
+        MethodArg::Dihedral | MethodArg::Reduced => InterpolationMethod::Dihedral {
             orthonormalize: !args.no_orthonormalize,
         },
     };
@@ -78,12 +81,15 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         ..DihedralParams::converged()
     });
     let mut ws = interp.workspace();
+    let mut reduced = Reduced::new(args, &interp)?;
     let mut blends = Vec::with_capacity(samples.len());
     for (k, weights) in samples.iter().enumerate() {
         let mut out = vec![Vec3::ZERO; interp.vertex_count()];
-        interp
-            .blend(method, weights, &mut out, &mut ws)
-            .map_err(|e| format!("blend {k}: {e}"))?;
+        match &mut reduced {
+            Some(r) => r.blend(weights, &mut out).map(|_| ()),
+            None => interp.blend(method, weights, &mut out, &mut ws),
+        }
+        .map_err(|e| format!("blend {k}: {e}"))?;
         if let Some(report) = ws.dihedral_report().filter(|r| !r.converged) {
             eprintln!(
                 "warning: blend {k}: the frame solve stopped at residual {:.2e} after {} iterations",
@@ -232,6 +238,7 @@ fn animate(
     let clock = Instant::now();
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
+    let mut reduced = Reduced::new(args, &interp)?;
     let precompute_seconds = clock.elapsed().as_secs_f64();
     // the plugin's per-frame budget
     let params = DihedralParams {
@@ -250,19 +257,25 @@ fn animate(
         weights[0] = 1.0 - t;
         weights[1] = t;
         let clock = Instant::now();
-        interp
-            .blend(method, &weights, &mut out, &mut ws)
-            .map_err(|e| format!("frame {f}: {e}"))?;
+        let solved = match &mut reduced {
+            Some(r) => r
+                .blend(&weights, &mut out)
+                .map(|r| Some((r.iterations, r.converged))),
+            None => interp.blend(method, &weights, &mut out, &mut ws).map(|()| {
+                matches!(method, InterpolationMethod::Dihedral { .. })
+                    .then(|| ws.dihedral_report())
+                    .flatten()
+                    .map(|r| (r.iterations, r.converged))
+            }),
+        }
+        .map_err(|e| format!("frame {f}: {e}"))?;
         let milliseconds = clock.elapsed().as_secs_f64() * 1e3;
-        let report = matches!(method, InterpolationMethod::Dihedral { .. })
-            .then(|| ws.dihedral_report())
-            .flatten();
         frames.push(FrameReport {
             frame: f,
             t,
             milliseconds,
-            iterations: report.map(|r| r.iterations),
-            converged: report.map(|r| r.converged),
+            iterations: solved.map(|r| r.0),
+            converged: solved.map(|r| r.1),
             edge_length_error: interp
                 .edge_length_error(&weights, &out)
                 .map_err(|e| e.to_string())?,
@@ -281,6 +294,7 @@ fn animate(
             MethodArg::Linear => "linear",
             MethodArg::Poisson => "poisson",
             MethodArg::Dihedral => "dihedral",
+            MethodArg::Reduced => "reduced",
         },
         vertex_count: interp.vertex_count(),
         triangle_count: triangles.len(),
@@ -308,4 +322,42 @@ fn animate(
         output::write_text(path, &json)?;
     }
     Ok(())
+}
+
+/// `--method reduced`: the reduced model of the dihedral blend, built once, and its buffers.
+struct Reduced {
+    model: ReducedInterpolator,
+    ws: ReducedWorkspace,
+    params: ReducedParams,
+}
+
+impl Reduced {
+    /// The reduced model of `interp` when `--method reduced` asks for it.
+    fn new(args: &InterpolateArgs, interp: &PoseInterpolator) -> Result<Option<Self>, String> {
+        if !matches!(args.method, MethodArg::Reduced) {
+            return Ok(None);
+        }
+        let model = ReducedInterpolator::new(interp, &ReducedOptions::default())
+            .map_err(|e| format!("the reduced model: {e}"))?;
+        let ws = model.workspace();
+        Ok(Some(Self {
+            model,
+            ws,
+            params: ReducedParams {
+                refinement_iterations: args.refine,
+                ..ReducedParams::default()
+            },
+        }))
+    }
+
+    fn blend(
+        &mut self,
+        weights: &[f64],
+        out: &mut [Vec3],
+    ) -> Result<
+        deform_core::interpolation::ReducedReport,
+        deform_core::interpolation::InterpolationError,
+    > {
+        self.model.blend(weights, &self.params, out, &mut self.ws)
+    }
 }

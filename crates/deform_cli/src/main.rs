@@ -227,6 +227,10 @@ pub enum MethodArg {
     /// Dihedral angles and edge lengths (Winkler et al. 2010) reconstructed linearly (Wang et
     /// al. 2012): handles full turns.
     Dihedral,
+    /// The dihedral method's reduced model: built once from converged dihedral blends along
+    /// each pose's weight, then a spline of their coefficients a blend (a fraction of a
+    /// millisecond); --refine counts its refinement iterations.
+    Reduced,
 }
 
 /// Arguments of `deform interpolate`.
@@ -251,8 +255,8 @@ pub struct InterpolateArgs {
     /// Dihedral method: use the solved frames as they are instead of their closest rotations.
     #[arg(long)]
     pub no_orthonormalize: bool,
-    /// Dihedral method: local/global refinements of the edge lengths after the linear solve (at
-    /// most 10,000).
+    /// Dihedral method: local/global refinements of the edge lengths after the linear solve;
+    /// reduced method: refinement iterations of its coefficients (at most 10,000).
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
     /// Bake blends into morph targets instead: weight vectors separated by `;` (each as in

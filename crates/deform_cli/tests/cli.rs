@@ -655,6 +655,47 @@ fn interpolate_animate_plays_the_frames_and_reports_each() {
 }
 
 #[test]
+fn interpolate_animate_plays_the_reduced_model_as_the_dihedral_blend() {
+    let dir = assets().join("poses/cylinder-skinning");
+    let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-2.obj"));
+    let (dihedral, _) = play_dihedral(&a, &b, "8", &[], "animate_dihedral_8");
+    let (out, report) = (tmp("animate_reduced.obj"), tmp("animate_reduced.json"));
+    let mut args = dihedral_animation(&a, &b, "8");
+    args[6] = OsStr::new("reduced");
+    args.extend([OsStr::new("--report"), report.as_os_str()]);
+    args.extend([OsStr::new("-o"), out.as_os_str()]);
+    run_ok(&args);
+    let reduced: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(reduced["method"], "reduced");
+    let frames = reduced["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 9);
+    // without refinement no iterations, every frame final
+    assert!(
+        frames
+            .iter()
+            .all(|f| f["iterations"] == 0 && f["converged"] == true),
+        "{reduced}"
+    );
+    // as close to the blended lengths as the dihedral blend, and the last frame the pose itself
+    let error = |r: &serde_json::Value| r["mean_edge_length_error"].as_f64().unwrap();
+    assert!(
+        error(&reduced) <= 1.1 * error(&dihedral),
+        "{} vs {}",
+        error(&reduced),
+        error(&dihedral)
+    );
+    let last = deform_core::io::read_mesh_data(&out).unwrap().positions;
+    let pose = deform_core::io::read_mesh_data(&b).unwrap().positions;
+    let off = last
+        .iter()
+        .zip(&pose)
+        .map(|(x, y)| x.distance(*y))
+        .fold(0.0, f32::max);
+    assert!(off < 1e-4, "the last frame is {off} from the pose");
+}
+
+#[test]
 fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
     let dir = assets().join("poses/cylinder-skinning");
     // a jump-like animation (two steps over a large bend), so that frames need several iterations
