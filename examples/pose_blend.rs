@@ -1,7 +1,8 @@
 //! Shape interpolation in Bevy: one bar, three poses (rest, bent a quarter turn, twisted a full
 //! turn), blended with a slider per pose (from −0.5 to 1.5, so past the poses: extrapolation).
 //! Left to right: linear blending (what morph targets do), Poisson shape interpolation and the
-//! dihedral-angle method; each bar's method can be switched in the panel.
+//! dihedral-angle method; each bar's method can be switched in the panel, also to the dihedral
+//! method's reduced model (built in the background the first time it is picked).
 //!
 //! `cargo run --release --example pose_blend`
 
@@ -142,12 +143,21 @@ fn panel(
                         ("linear", BlendMethod::Linear),
                         ("Poisson", BlendMethod::Poisson),
                         ("dihedral", BlendMethod::Dihedral),
+                        ("reduced", BlendMethod::Reduced),
                     ] {
                         if ui.radio(blend.method == method, label).clicked() {
                             blend.method = method;
                         }
                     }
-                    if let Some(r) = state
+                    if blend.method == BlendMethod::Reduced {
+                        match state.reduced_report() {
+                            Some(r) => ui.label(format!(
+                                "{:.2} ms, reduced model",
+                                r.time.as_secs_f64() * 1e3
+                            )),
+                            None => ui.label("building the reduced model"),
+                        };
+                    } else if let Some(r) = state
                         .dihedral_report()
                         .filter(|_| blend.method == BlendMethod::Dihedral)
                     {

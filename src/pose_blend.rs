@@ -1,5 +1,6 @@
 //! [`PoseBlend`]: a mesh blended between K poses with weights, every frame the weights change,
-//! by linear, Poisson or dihedral-angle shape interpolation ([`deform_core::interpolation`]).
+//! by linear, Poisson or dihedral-angle shape interpolation ([`deform_core::interpolation`]),
+//! or the dihedral method's reduced model.
 //! The poses come from a [`PoseSet`] asset or from the mesh's own morph targets (glTF), and the
 //! weights can follow the entity's `MorphWeights`, so a glTF morph animation plays through the
 //! nonlinear blend. [`PoseBlendState::bake`] samples blends back into morph targets, for playback
@@ -11,9 +12,12 @@ use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task};
+use std::sync::Arc;
+
 use deform_core::interpolation::{
     DihedralParams, DihedralReport, InterpolationError, InterpolationMethod,
-    InterpolationWorkspace, PoseInterpolator,
+    InterpolationWorkspace, PoseInterpolator, ReducedInterpolator, ReducedOptions, ReducedParams,
+    ReducedReport, ReducedWorkspace,
 };
 use deform_core::weld::WeldedMesh;
 use thiserror::Error;
@@ -92,6 +96,15 @@ pub enum BlendMethod {
     /// conjugate-gradient iterations per change of weights. When they do not converge within
     /// their budget the blend goes on from there in the next frames.
     Dihedral,
+    /// The dihedral method's reduced model (`deform_core::interpolation::reduced`): built once
+    /// per pose set from converged dihedral blends along each pose's weight (seconds, on the
+    /// async compute pool, the first time this method is asked for), then a fraction of a
+    /// millisecond per change of weights whatever the change, with nothing left to converge in
+    /// later frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s. Weights that
+    /// mix several poses add the poses' contributions, and weights far outside −0.5 to 1.5 leave
+    /// what it was built from; [`PoseBlendState::bake`] bakes the dihedral method's converged
+    /// blends.
+    Reduced,
 }
 
 impl BlendMethod {
@@ -99,7 +112,7 @@ impl BlendMethod {
         match self {
             BlendMethod::Linear => InterpolationMethod::Linear,
             BlendMethod::Poisson => InterpolationMethod::Poisson,
-            BlendMethod::Dihedral => InterpolationMethod::Dihedral {
+            BlendMethod::Dihedral | BlendMethod::Reduced => InterpolationMethod::Dihedral {
                 orthonormalize: true,
             },
         }
@@ -164,7 +177,8 @@ pub struct PoseBlend {
     /// Copy `weights` every frame from the entity's morph weights (its `MeshMorphWeights`, which
     /// a glTF scene points at the node's animated `MorphWeights`, or a `MorphWeights` of its own).
     pub follow_morph_weights: bool,
-    /// For [`BlendMethod::Dihedral`]: a frame's frame solve stays within this many milliseconds
+    /// For [`BlendMethod::Dihedral`] (and [`BlendMethod::Reduced`] until its model is built): a
+    /// frame's frame solve stays within this many milliseconds
     /// (`DihedralParams::time_budget`: no iteration starts that the last one's time says would end
     /// past it; the first always runs). A solve it stops goes on in the next frames, as one
     /// solve, while the weights stay; the shape shown is the last iterate's. `None` (default), or
@@ -345,6 +359,18 @@ impl PoseBlendState {
         }
     }
 
+    /// What the last blend with the reduced model of [`BlendMethod::Reduced`] did (`None`
+    /// before the model is built and has blended).
+    pub fn reduced_report(&self) -> Option<ReducedReport> {
+        match &self.phase {
+            BlendPhase::Ready(r) => match &r.reduced {
+                ReducedPhase::Ready(model) => model.1.report(),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
     /// Samples blends into morph targets: a copy of `mesh` (the [`PoseBlend`]'s mesh, as the
     /// entity's `Mesh3d` now holds it) at the reference pose, with one morph target (position and
     /// normal deltas) per weight vector in `samples`, named after its weights. Play it back with
@@ -444,8 +470,21 @@ enum BlendPhase {
     Failed,
 }
 
+/// The reduced model of a ready blend: not asked for yet, building, built (with its
+/// workspace) or failed.
+#[derive(Default)]
+enum ReducedPhase {
+    #[default]
+    None,
+    Building(Task<Result<ReducedInterpolator, InterpolationError>>),
+    Ready(Box<(ReducedInterpolator, ReducedWorkspace)>),
+    Failed,
+}
+
 struct BlendReady {
-    interp: PoseInterpolator,
+    /// Shared with the reduced model's build.
+    interp: Arc<PoseInterpolator>,
+    reduced: ReducedPhase,
     /// Whether pose 0 is the mesh itself and the weights are the morph targets' (1..K).
     morph_targets: bool,
     welded: WeldedMesh,
@@ -480,6 +519,35 @@ impl BlendReady {
         }
         out.extend(weights.iter().map(|&w| w as f64));
         Ok(())
+    }
+
+    /// Starts building the reduced model, or takes it up once built (the next blend then uses
+    /// it); a failure is reported as a [`PoseBlendFailed`] and the dihedral blend stays.
+    fn reduce(&mut self, commands: &mut Commands, entity: Entity) {
+        match &mut self.reduced {
+            ReducedPhase::None => {
+                let interp = self.interp.clone();
+                self.reduced =
+                    ReducedPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
+                        ReducedInterpolator::new(&interp, &ReducedOptions::default())
+                    }));
+            }
+            ReducedPhase::Building(task) => match check_ready(task) {
+                Some(Ok(model)) => {
+                    let ws = model.workspace();
+                    self.reduced = ReducedPhase::Ready(Box::new((model, ws)));
+                    self.shown_method = None;
+                }
+                Some(Err(e)) => {
+                    self.reduced = ReducedPhase::Failed;
+                    let error = PoseBlendError::from(e);
+                    warn!("pose blend {entity}: no reduced model: {error}");
+                    commands.trigger(PoseBlendFailed { entity, error });
+                }
+                None => {}
+            },
+            ReducedPhase::Ready(_) | ReducedPhase::Failed => {}
+        }
     }
 }
 
@@ -604,7 +672,12 @@ fn prepare_blends(
                     Err(e) => fail(&mut commands, entity, &mut state.phase, e),
                 }
             }
-            BlendPhase::Ready(_) | BlendPhase::Failed => {}
+            BlendPhase::Ready(ready) => {
+                if blend.method == BlendMethod::Reduced {
+                    ready.reduce(&mut commands, entity);
+                }
+            }
+            BlendPhase::Failed => {}
         }
     }
 }
@@ -659,7 +732,8 @@ fn build(
     let interp = PoseInterpolator::new(&welded_poses, welded.mesh().triangles(), reference)?;
     let workspace = interp.workspace();
     Ok(Box::new(BlendReady {
-        interp,
+        interp: Arc::new(interp),
+        reduced: ReducedPhase::None,
         morph_targets: false,
         welded,
         mesh: Handle::default(),
@@ -733,19 +807,31 @@ fn apply_blends(
             ..DihedralParams::default()
         });
         let mut weights = std::mem::take(&mut ready.weights);
-        let result = ready
-            .pose_weights(&blend.weights, &mut weights)
-            .and_then(|()| {
-                ready
-                    .interp
-                    .blend(
-                        blend.method.core(),
-                        &weights,
-                        &mut ready.out,
-                        &mut ready.workspace,
-                    )
-                    .map_err(PoseBlendError::from)
-            });
+        let mut result = ready.pose_weights(&blend.weights, &mut weights);
+        let ready = &mut **ready;
+        // the reduced model once built; the dihedral blend (or the method's own) until then
+        let reduced = match (&mut ready.reduced, blend.method) {
+            (ReducedPhase::Ready(model), BlendMethod::Reduced) => Some(model),
+            _ => None,
+        };
+        let full = reduced.is_none();
+        if result.is_ok() {
+            result = match reduced {
+                Some(model) => {
+                    let (model, ws) = &mut **model;
+                    model
+                        .blend(&weights, &ReducedParams::default(), &mut ready.out, ws)
+                        .map(|_| ())
+                }
+                None => ready.interp.blend(
+                    blend.method.core(),
+                    &weights,
+                    &mut ready.out,
+                    &mut ready.workspace,
+                ),
+            }
+            .map_err(PoseBlendError::from);
+        }
         ready.weights = weights;
         ready.shown_weights.clone_from(&blend.weights);
         ready.shown_method = Some(blend.method);
@@ -756,7 +842,8 @@ fn apply_blends(
             continue;
         }
         // a dihedral frame solve that ran out of iterations goes on from here next frame
-        if blend.method == BlendMethod::Dihedral
+        if full
+            && matches!(blend.method, BlendMethod::Dihedral | BlendMethod::Reduced)
             && ready
                 .workspace
                 .dihedral_report()

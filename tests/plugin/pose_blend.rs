@@ -316,3 +316,45 @@ fn a_dihedral_blend_out_of_time_goes_on_in_the_next_frames() {
         "the budgeted blend ends where the free one does: {d}"
     );
 }
+
+/// The reduced model: the dihedral blend stands in while it builds, then every change of weights
+/// is one blend with nothing left for later frames, within a small distance of the converged
+/// dihedral blend.
+#[test]
+fn a_reduced_blend_follows_the_converged_dihedral_blend_from_its_first_frame() {
+    let mut app = app();
+    let spawn = |app: &mut App, method| {
+        spawn_twist_blend(app, std::f32::consts::TAU, |set| {
+            PoseBlend::new(set, vec![0.5, 0.5]).with_method(method)
+        })
+    };
+    let (reduced, dihedral) = (
+        spawn(&mut app, BlendMethod::Reduced),
+        spawn(&mut app, BlendMethod::Dihedral),
+    );
+    fn state(app: &App, e: Entity) -> &PoseBlendState {
+        app.world().get::<PoseBlendState>(e).unwrap()
+    }
+    let mut frames = 0;
+    while state(&app, reduced).reduced_report().is_none() {
+        app.update();
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        frames += 1;
+        assert!(frames < 5000, "the reduced model was never built");
+    }
+    // a full turn's weights animated as a game does, and a jump: each one blend
+    for w in [0.3, 0.33, 0.36, 0.9, 0.1] {
+        for e in [reduced, dihedral] {
+            app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![1.0 - w, w];
+        }
+        // the dihedral blend may need more than one frame (its 40 iterations a frame)
+        for _ in 0..20 {
+            app.update();
+        }
+        let report = state(&app, reduced).reduced_report().unwrap();
+        assert_eq!(report.iterations, 0);
+        let d = max_distance(&positions(&app, reduced), &positions(&app, dihedral));
+        // measured in the core at most 1.3e-3 of the diagonal; this bar's diagonal is about 2.1
+        assert!(d < 1e-2, "at {w}: {d} from the dihedral blend");
+    }
+}

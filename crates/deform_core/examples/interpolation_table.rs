@@ -4,8 +4,9 @@
 //!
 //! `cargo run --release -p deform_core --example interpolation_table -- A.obj B.obj [A.obj B.obj ...]`
 //!
-//! The reduced model's row ("dihedral, reduced") blends with `ReducedParams::default()` after
-//! `ReducedInterpolator::new` with `ReducedOptions::default()` (whose time is not in the row).
+//! The reduced model's rows ("dihedral, reduced") blend with `ReducedParams::default()` and with 10
+//! refinement iterations after `ReducedInterpolator::new` with `ReducedOptions::default()` (whose
+//! time is not in the rows).
 //!
 //! With `DEFORM_TABLE_OBJ=DIR`, each blend is also written to `DIR/<B>_<method>.obj` (`_raw` for
 //! the dihedral method without orthonormalization), for pictures.
@@ -71,18 +72,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ];
         let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default())?;
         let mut rws = reduced.workspace();
-        for method in methods.into_iter().map(Some).chain([None]) {
+        let refined = ReducedParams {
+            refinement_iterations: 10,
+            ..ReducedParams::default()
+        };
+        let reduced_rows = [
+            ("dihedral, reduced", ReducedParams::default()),
+            ("dihedral, reduced, 10 refinements", refined),
+        ];
+        let rows = methods
+            .into_iter()
+            .map(|(label, method)| (label, Some(method), ReducedParams::default()))
+            .chain(reduced_rows.map(|(label, params)| (label, None, params)));
+        for (label, method, params) in rows {
             let start = std::time::Instant::now();
-            let label = match method {
-                Some((label, method)) => {
-                    interp.blend(method, &[0.5, 0.5], &mut out, &mut ws)?;
-                    label
-                }
+            match method {
+                Some(method) => interp.blend(method, &[0.5, 0.5], &mut out, &mut ws)?,
                 None => {
-                    reduced.blend(&[0.5, 0.5], &ReducedParams::default(), &mut out, &mut rws)?;
-                    "dihedral, reduced"
+                    reduced.blend(&[0.5, 0.5], &params, &mut out, &mut rws)?;
                 }
-            };
+            }
             if let Ok(dir) = std::env::var("DEFORM_TABLE_OBJ") {
                 let file = format!(
                     "{}_{}.obj",
@@ -94,6 +103,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 );
                 let suffix = if label.contains("not") {
                     "_raw"
+                } else if label.contains("refinements") {
+                    "_reduced_refined"
                 } else if label.contains("reduced") {
                     "_reduced"
                 } else {
