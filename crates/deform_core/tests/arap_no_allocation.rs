@@ -1,9 +1,8 @@
-//! The per-frame solve allocates nothing once its workspace exists and a first solve has run
-//! (single-threaded; the rayon path may allocate inside rayon's scheduler).
+//! The per-frame solve and a reduced pose blend allocate nothing once their workspace exists and
+//! a first solve has run (single-threaded; the rayon path may allocate inside rayon's scheduler).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use deform_core::arap::{
     Acceleration, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle,
@@ -12,20 +11,24 @@ use deform_core::arap::{
 use deform_core::glam::{Quat, Vec3};
 use deform_core::linalg::Parallelism;
 
-/// The system allocator, counting the allocations of the threads that ask to be counted (the
-/// test's own thread: the test harness's threads allocate at times of their own).
+/// The system allocator, counting the allocations of each thread that asks to be counted, per
+/// thread (the tests run side by side, and the harness's threads allocate at times of their own).
 struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
 thread_local! {
     static COUNTED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    static ALLOCATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
 }
 
 fn count() {
     if COUNTED.with(|c| c.get()) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
     }
+}
+
+/// This thread's allocations since it asked to be counted.
+fn allocations() -> usize {
+    ALLOCATIONS.with(|n| n.get())
 }
 
 unsafe impl GlobalAlloc for Counting {
@@ -100,7 +103,7 @@ fn solve_allocates_nothing() {
             let mut x = mesh.positions().to_vec();
             // one warm-up frame: libraries may initialise process-wide state on first use
             solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
-            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            let before = allocations();
             for frame in 0..5 {
                 let angle = 0.3 * frame as f32;
                 targets
@@ -113,7 +116,7 @@ fn solve_allocates_nothing() {
                     .unwrap();
                 solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
             }
-            let after = ALLOCATIONS.load(Ordering::Relaxed);
+            let after = allocations();
             assert_eq!(
                 after,
                 before,
@@ -121,5 +124,44 @@ fn solve_allocates_nothing() {
                 after - before
             );
         }
+    }
+}
+
+/// A reduced pose blend, with and without refinement, allocates nothing once its workspace has
+/// blended once.
+#[test]
+fn a_reduced_blend_allocates_nothing() {
+    use deform_core::interpolation::{
+        PoseInterpolator, ReducedInterpolator, ReducedOptions, ReducedParams,
+    };
+    COUNTED.with(|c| c.set(true));
+    let mesh = deform_core::shapes::box_bar(3, 4);
+    let twisted: Vec<Vec3> = mesh
+        .positions()
+        .iter()
+        .map(|p| Quat::from_rotation_z(p.z) * *p)
+        .collect();
+    let poses = vec![mesh.positions().to_vec(), twisted];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
+    for refinement_iterations in [0, 5] {
+        let params = ReducedParams {
+            refinement_iterations,
+            ..Default::default()
+        };
+        let mut ws = reduced.workspace();
+        reduced
+            .blend(&[0.0, 0.2], &params, &mut out, &mut ws)
+            .unwrap();
+        let before = allocations();
+        for frame in 0..5 {
+            let w = 0.3 + 0.15 * frame as f64;
+            reduced
+                .blend(&[0.0, w], &params, &mut out, &mut ws)
+                .unwrap();
+        }
+        let after = allocations();
+        assert_eq!(after, before, "{refinement_iterations} refinements");
     }
 }

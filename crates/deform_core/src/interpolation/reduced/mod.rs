@@ -48,6 +48,9 @@ mod elements;
 
 use elements::{edge_length, hinge_angle};
 
+/// The reference pose's snapshot: the first.
+const REFERENCE_SNAPSHOT: usize = 0;
+
 /// How a [`ReducedInterpolator`] is built (once, from the poses).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReducedOptions {
@@ -154,9 +157,8 @@ pub struct ReducedInterpolator {
     snapshot_weights: Vec<Vec<f64>>,
     coefficients: Vec<f64>,
     /// Per pose, the snapshots along its weight, `(weight, snapshot)` in increasing weight
-    /// (empty for the reference); and the reference's snapshot.
+    /// (empty for the reference); the reference pose is snapshot [`REFERENCE_SNAPSHOT`].
     axes: Vec<Vec<(f64, usize)>>,
-    reference_snapshot: usize,
     /// The sampled elements' vertices: their means and basis rows (in double precision).
     sampled_mean: Vec<DVec3>,
     sampled_basis: Vec<f64>,
@@ -432,7 +434,6 @@ impl ReducedInterpolator {
             snapshot_weights: weights,
             coefficients,
             axes,
-            reference_snapshot: 0,
             sampled_mean,
             sampled_basis,
             edges,
@@ -678,7 +679,7 @@ impl ReducedInterpolator {
     fn interpolated(&self, weights: &[f64], q: &mut [f64]) {
         let r = self.modes;
         let coefficients = |s: usize| &self.coefficients[s * r..(s + 1) * r];
-        let base = coefficients(self.reference_snapshot);
+        let base = coefficients(REFERENCE_SNAPSHOT);
         q.copy_from_slice(base);
         for (axis, &w) in self.axes.iter().zip(weights) {
             let last = axis.len().saturating_sub(1);
