@@ -100,7 +100,8 @@ pub enum BlendMethod {
     /// per pose set from converged dihedral blends along each pose's weight (seconds, on the
     /// async compute pool, the first time this method is asked for), then a fraction of a
     /// millisecond per change of weights whatever the change, with nothing left to converge in
-    /// later frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s. Weights that
+    /// later frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s; a set of more
+    /// than 16 poses is refused (a [`PoseBlendFailed`]) and stays dihedral. Weights that
     /// mix several poses add the poses' contributions, and weights far outside −0.5 to 1.5 leave
     /// what it was built from; [`PoseBlendState::bake`] bakes the dihedral method's converged
     /// blends.

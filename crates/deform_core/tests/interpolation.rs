@@ -702,6 +702,16 @@ fn reduced_options_and_weights_out_of_range_are_named() {
             other => panic!("{name}: {other:?}"),
         }
     }
+    // 30 poses would take 1 + 29 · 19 + 28 · 29 snapshots
+    let many: Vec<Vec<Vec3>> = (0..30).map(|k| twisted(&mesh, 0.1 * k as f32)).collect();
+    let crowd = PoseInterpolator::new(&many, mesh.triangles(), 0).unwrap();
+    match ReducedInterpolator::new(&crowd, &base) {
+        Err(InterpolationError::ReducedOption { option, value, .. }) => {
+            assert_eq!(option, "the snapshot count");
+            assert_eq!(value, (1 + 29 * 19 + 28 * 29) as f64);
+        }
+        other => panic!("30 poses: {other:?}"),
+    }
     let reduced = ReducedInterpolator::new(&interp, &base).unwrap();
     let mut ws = reduced.workspace();
     let mut out = vec![Vec3::ZERO; mesh.vertex_count()];

@@ -221,10 +221,15 @@ fn wrap_pi(a: f64) -> f64 {
 }
 
 impl ReducedInterpolator {
+    /// The most snapshots a model is built from: `1 + (K − 1) · (samples_per_unit · (1 + 2 ·
+    /// extrapolation)) + (K − 1)(K − 2)` (rounded outwards), 20 a pose by default.
+    pub const MAX_SNAPSHOTS: usize = 512;
+
     /// Builds the reduced model of `interp`'s dihedral blend (steps 1–3 of the
     /// [module](self)); this runs `(K − 1)` times about `(1 + 2 · extrapolation) ·
     /// samples_per_unit` dihedral blends to convergence, so it belongs in loading or asset
-    /// processing, not in a frame.
+    /// processing, not in a frame. More than [`Self::MAX_SNAPSHOTS`] snapshots (16 poses at most
+    /// with the default options) are refused.
     pub fn new(
         interp: &PoseInterpolator,
         options: &ReducedOptions,
@@ -258,6 +263,19 @@ impl ReducedInterpolator {
             interp.vertex_count(),
             interp.reference(),
         );
+        let unit = options.samples_per_unit as i64;
+        let beyond = (options.extrapolation * unit as f64).ceil() as i64;
+        // each a converged dihedral blend to build, and a mode to every blend
+        let others = k.saturating_sub(1);
+        let snapshots =
+            1 + others * (unit + 2 * beyond) as usize + others.saturating_sub(1) * others;
+        if snapshots > Self::MAX_SNAPSHOTS {
+            return invalid(
+                "the snapshot count",
+                snapshots as f64,
+                "at most 512: fewer poses, samples_per_unit or extrapolation",
+            );
+        }
         let to_f64 = |p: &[Vec3]| p.iter().map(|x| x.as_dvec3()).collect::<Vec<DVec3>>();
 
         // 1. snapshots
@@ -268,8 +286,6 @@ impl ReducedInterpolator {
             orthonormalize: true,
         };
         let mut out = vec![Vec3::ZERO; n];
-        let unit = options.samples_per_unit as i64;
-        let beyond = (options.extrapolation * unit as f64).ceil() as i64;
         for (a, axis) in axes.iter_mut().enumerate() {
             if a == reference {
                 continue;
