@@ -98,9 +98,10 @@ pub enum BlendMethod {
     Dihedral,
     /// The dihedral method's reduced model (`deform_core::interpolation::reduced`): built once
     /// per pose set from converged dihedral blends along each pose's weight (seconds, on the
-    /// async compute pool, the first time this method is asked for), then a fraction of a
-    /// millisecond per change of weights whatever the change, with nothing left to converge in
-    /// later frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s; a set of more
+    /// async compute pool, the first time this method is asked for), then a blend of a fraction
+    /// of a millisecond per change of weights whatever the change (0.36 ms on a 20k-vertex bar,
+    /// before the normals and the write into the mesh), with nothing left to converge in later
+    /// frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s; a set of more
     /// than 16 poses is refused (a [`PoseBlendFailed`]) and stays dihedral. Weights that
     /// mix several poses add the poses' contributions, and weights far outside −0.5 to 1.5 leave
     /// what it was built from; [`PoseBlendState::bake`] bakes the dihedral method's converged
