@@ -2,7 +2,8 @@
 //! pose), Poisson and dihedral shape interpolation (one blend against the precomputation; the
 //! dihedral one as an animation plays it and jumping) and boundary-based deformation, on the horse
 //! (16,843 triangles) and a generated bar of about 20k vertices (40k triangles), one thread (the
-//! animated dihedral blend also on two).
+//! animated dihedral blend also on two); and the dihedral blend's reduced model
+//! (`ReducedInterpolator`), built once, animated and jumping.
 //!
 //! `cargo bench -p deform_core --bench editing`
 

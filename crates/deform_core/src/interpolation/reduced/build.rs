@@ -1,0 +1,260 @@
+//! Steps 1–3 of the reduced model: the snapshots, their basis and the cubature.
+
+use std::time::Instant;
+
+use glam::{DVec3, Vec3};
+
+use super::{EdgeTerm, HingeTerm, ReducedInterpolator, ReducedOptions};
+use crate::interpolation::{InterpolationError, InterpolationMethod, PoseInterpolator};
+
+impl ReducedInterpolator {
+    /// The most snapshots a model is built from: `1 + (K − 1) · (samples_per_unit · (1 + 2 ·
+    /// extrapolation)) + (K − 1)(K − 2)` (rounded outwards), 20 a pose by default.
+    pub const MAX_SNAPSHOTS: usize = 512;
+
+    /// Builds the reduced model of `interp`'s dihedral blend (steps 1–3 of the
+    /// [module](super)); this runs `(K − 1)` times about `(1 + 2 · extrapolation) ·
+    /// samples_per_unit` dihedral blends to convergence, so it belongs in loading or asset
+    /// processing, not in a frame. More than [`Self::MAX_SNAPSHOTS`] snapshots (16 poses at most
+    /// with the default options) are refused.
+    pub fn new(
+        interp: &PoseInterpolator,
+        options: &ReducedOptions,
+    ) -> Result<Self, InterpolationError> {
+        let invalid = |option, value: f64, expected| {
+            Err(InterpolationError::ReducedOption {
+                option,
+                value,
+                expected,
+            })
+        };
+        if !(1..=64).contains(&options.samples_per_unit) {
+            return invalid(
+                "samples_per_unit",
+                options.samples_per_unit as f64,
+                "1 to 64",
+            );
+        }
+        if !(0.0..=4.0).contains(&options.extrapolation) {
+            return invalid("extrapolation", options.extrapolation, "0 to 4");
+        }
+        if options.cubature == 0 {
+            return invalid("cubature", 0.0, "at least 1");
+        }
+        if !(options.bending >= 0.0 && options.bending.is_finite()) {
+            return invalid("bending", options.bending, "a finite number, at least 0");
+        }
+        let start = Instant::now();
+        let (k, n, reference) = (
+            interp.pose_count(),
+            interp.vertex_count(),
+            interp.reference(),
+        );
+        let unit = options.samples_per_unit as i64;
+        let beyond = (options.extrapolation * unit as f64).ceil() as i64;
+        // each a converged dihedral blend to build, and a mode to every blend
+        let others = k.saturating_sub(1);
+        let snapshots =
+            1 + others * (unit + 2 * beyond) as usize + others.saturating_sub(1) * others;
+        if snapshots > Self::MAX_SNAPSHOTS {
+            return invalid(
+                "the snapshot count",
+                snapshots as f64,
+                "at most 512: fewer poses, samples_per_unit or extrapolation",
+            );
+        }
+        let to_f64 = |p: &[Vec3]| p.iter().map(|x| x.as_dvec3()).collect::<Vec<DVec3>>();
+
+        // 1. snapshots
+        let mut weights: Vec<Vec<f64>> = vec![vec![0.0; k]];
+        let mut positions: Vec<Vec<DVec3>> = vec![interp.poses[reference].clone()];
+        let mut axes = vec![Vec::new(); k];
+        let method = InterpolationMethod::Dihedral {
+            orthonormalize: true,
+        };
+        let mut out = vec![Vec3::ZERO; n];
+        for (a, axis) in axes.iter_mut().enumerate() {
+            if a == reference {
+                continue;
+            }
+            axis.push((0.0, 0));
+            // outwards from the reference both ways, each blend warm-started from the last
+            for steps in [
+                (1..=unit + beyond).collect::<Vec<_>>(),
+                (1..=beyond).map(|i| -i).collect(),
+            ] {
+                let mut ws = interp.workspace();
+                ws.set_dihedral_params(options.snapshot_params);
+                for i in steps {
+                    let t = i as f64 / unit as f64;
+                    let mut w = vec![0.0; k];
+                    w[a] = t;
+                    interp.blend(method, &w, &mut out, &mut ws)?;
+                    axis.push((t, positions.len()));
+                    // where the weights select the pose, the pose itself
+                    positions.push(if i == unit {
+                        interp.poses[a].clone()
+                    } else {
+                        to_f64(&out)
+                    });
+                    weights.push(w);
+                }
+            }
+            axis.sort_by(|x, y| x.0.total_cmp(&y.0));
+        }
+        for a in 0..k {
+            for b in a + 1..k {
+                if a == reference || b == reference {
+                    continue;
+                }
+                let mut ws = interp.workspace();
+                ws.set_dihedral_params(options.snapshot_params);
+                for s in [0.5, 1.0] {
+                    let mut w = vec![0.0; k];
+                    (w[a], w[b]) = (s, s);
+                    interp.blend(method, &w, &mut out, &mut ws)?;
+                    positions.push(to_f64(&out));
+                    weights.push(w);
+                }
+            }
+        }
+
+        // 2. basis
+        let s_count = positions.len();
+        let mut mean = vec![DVec3::ZERO; n];
+        for p in &positions {
+            for (m, x) in mean.iter_mut().zip(p) {
+                *m += *x;
+            }
+        }
+        for m in &mut mean {
+            *m /= s_count as f64;
+        }
+        let mut columns: Vec<Vec<f64>> = Vec::new();
+        let mut largest: f64 = 0.0;
+        for p in &positions {
+            let mut c: Vec<f64> = p
+                .iter()
+                .zip(&mean)
+                .flat_map(|(x, m)| (*x - *m).to_array())
+                .collect();
+            let norm = dot(&c, &c).sqrt();
+            largest = largest.max(norm);
+            for _ in 0..2 {
+                for b in &columns {
+                    let d = dot(&c, b);
+                    for (x, y) in c.iter_mut().zip(b) {
+                        *x -= d * y;
+                    }
+                }
+            }
+            let rest = dot(&c, &c).sqrt();
+            // what is left of a snapshot the others already span is round-off
+            if rest > 1e-7 * norm.max(largest) && rest > 0.0 {
+                c.iter_mut().for_each(|x| *x /= rest);
+                columns.push(c);
+            }
+        }
+        let r = columns.len();
+        let mut coefficients = vec![0.0; s_count * r];
+        for (s, p) in positions.iter().enumerate() {
+            let d: Vec<f64> = p
+                .iter()
+                .zip(&mean)
+                .flat_map(|(x, m)| (*x - *m).to_array())
+                .collect();
+            for (j, b) in columns.iter().enumerate() {
+                coefficients[s * r + j] = dot(&d, b);
+            }
+        }
+        let mut basis = vec![0.0f32; 3 * n * r];
+        for (j, b) in columns.iter().enumerate() {
+            for (row, x) in b.iter().enumerate() {
+                basis[row * r + j] = *x as f32;
+            }
+        }
+
+        // 3. cubature: every stride-th element, each standing for the stride around it
+        let stride_pick = |count: usize| -> Vec<usize> {
+            let m = options.cubature.min(count);
+            (0..m).map(|i| (2 * i + 1) * count / (2 * m)).collect()
+        };
+        let mut slot = vec![u32::MAX; n];
+        let mut sampled: Vec<u32> = Vec::new();
+        let mut local = |v: u32| -> u32 {
+            if slot[v as usize] == u32::MAX {
+                slot[v as usize] = sampled.len() as u32;
+                sampled.push(v);
+            }
+            slot[v as usize]
+        };
+        let reference_pose = &interp.poses[reference];
+        let all_edges = &interp.edges;
+        let picked = stride_pick(all_edges.len());
+        let edge_share = 1.0 / picked.len().max(1) as f64;
+        let mut edges = Vec::with_capacity(picked.len());
+        let mut edge_values = Vec::with_capacity(picked.len() * k);
+        for &e in &picked {
+            let [a, b] = all_edges[e];
+            let rest = reference_pose[a as usize].distance(reference_pose[b as usize]);
+            edges.push(EdgeTerm {
+                ends: [local(a), local(b)],
+                scale: edge_share.sqrt() / rest.max(f64::MIN_POSITIVE),
+            });
+            for p in &interp.poses {
+                edge_values.push(p[a as usize].distance(p[b as usize]));
+            }
+        }
+        let all_hinges: Vec<_> = interp.dihedral.hinge_terms().collect();
+        let mean_weight =
+            all_hinges.iter().map(|h| h.2).sum::<f64>() / all_hinges.len().max(1) as f64;
+        let picked = stride_pick(all_hinges.len());
+        let hinge_share = options.bending / picked.len().max(1) as f64;
+        let mut hinges = Vec::with_capacity(picked.len());
+        let mut hinge_values = Vec::with_capacity(picked.len() * k);
+        for &h in &picked {
+            let (vertices, signs, weight, angles) = all_hinges[h];
+            hinges.push(HingeTerm {
+                vertices: vertices.map(&mut local),
+                signs,
+                scale: (hinge_share * weight / mean_weight).sqrt(),
+            });
+            hinge_values.extend_from_slice(angles);
+        }
+        let sampled_mean = sampled.iter().map(|&v| mean[v as usize]).collect();
+        let sampled_basis = sampled
+            .iter()
+            .flat_map(|&v| (0..3 * r).map(move |e| (3 * v as usize + e / r, e % r)))
+            .map(|(row, j)| columns[j][row])
+            .collect();
+
+        Ok(Self {
+            pose_count: k,
+            reference,
+            modes: r,
+            mean,
+            basis,
+            snapshot_weights: weights,
+            coefficients,
+            axes,
+            sampled_mean,
+            sampled_basis,
+            edges,
+            edge_values,
+            hinges,
+            hinge_values,
+            coefficient_scale: {
+                let (lo, hi) = reference_pose.iter().fold(
+                    (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                    |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+                );
+                1.0 / (n as f64 * lo.distance_squared(hi)).max(f64::MIN_POSITIVE)
+            },
+            build_time: start.elapsed(),
+        })
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
