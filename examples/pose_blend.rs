@@ -1,8 +1,9 @@
 //! Shape interpolation in Bevy: one bar, three poses (rest, bent a quarter turn, twisted a full
 //! turn), blended with a slider per pose (from −0.5 to 1.5, so past the poses: extrapolation).
-//! Left to right: linear blending (what morph targets do), Poisson shape interpolation and the
-//! dihedral-angle method; each bar's method can be switched in the panel, also to the dihedral
-//! method's reduced model (built in the background the first time it is picked).
+//! Left to right: linear blending (what morph targets do), Poisson shape interpolation, the
+//! dihedral-angle method within its per-frame iterations, and the dihedral method's reduced model
+//! (built in the background once; the dihedral blend stands in until then); each bar's method can
+//! be switched in the panel.
 //!
 //! `cargo run --release --example pose_blend`
 
@@ -77,9 +78,10 @@ fn setup(
     });
     let mesh = meshes.add(mesh);
     for (x, method, color) in [
-        (-2.2, BlendMethod::Linear, Color::srgb(0.85, 0.45, 0.4)),
-        (0.0, BlendMethod::Poisson, Color::srgb(0.4, 0.7, 0.9)),
-        (2.2, BlendMethod::Dihedral, Color::srgb(0.5, 0.8, 0.45)),
+        (-3.3, BlendMethod::Linear, Color::srgb(0.85, 0.45, 0.4)),
+        (-1.1, BlendMethod::Poisson, Color::srgb(0.4, 0.7, 0.9)),
+        (1.1, BlendMethod::Dihedral, Color::srgb(0.5, 0.8, 0.45)),
+        (3.3, BlendMethod::Reduced, Color::srgb(0.85, 0.75, 0.4)),
     ] {
         commands.spawn((
             Mesh3d(mesh.clone()),
@@ -138,7 +140,12 @@ fn panel(
             bars.sort_by(|a, b| a.0.total_cmp(&b.0));
             for (k, (_, blend, state)) in bars.iter_mut().enumerate() {
                 ui.horizontal(|ui| {
-                    ui.label(["left", "middle", "right"].get(k).copied().unwrap_or("bar"));
+                    ui.label(
+                        ["first", "second", "third", "fourth"]
+                            .get(k)
+                            .copied()
+                            .unwrap_or("bar"),
+                    );
                     for (label, method) in [
                         ("linear", BlendMethod::Linear),
                         ("Poisson", BlendMethod::Poisson),

@@ -102,8 +102,10 @@ pub enum BlendMethod {
     /// of a millisecond per change of weights whatever the change (0.36 ms on a 20k-vertex bar,
     /// before the normals and the write into the mesh), with nothing left to converge in later
     /// frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s; a set of more
-    /// than 16 poses is refused (a [`PoseBlendFailed`]) and stays dihedral. Weights that
-    /// mix several poses add the poses' contributions, and weights far outside −0.5 to 1.5 leave
+    /// than 13 poses is refused (a [`PoseBlendFailed`]) and stays dihedral. Weights that
+    /// mix two poses combine through a cross term built from four blends of the pair (in a test,
+    /// within 1 % of the bar's size of the dihedral blend where the two weights are about equal,
+    /// 6 % at 0.3 against 0.7), and weights far outside −0.5 to 1.5 leave
     /// what it was built from; [`PoseBlendState::bake`] bakes the dihedral method's converged
     /// blends.
     Reduced,

@@ -602,7 +602,7 @@ fn a_jump_in_the_weights_lands_on_the_animated_shape_at_once() {
     assert_eq!(animated, jumped);
 }
 
-/// With three poses mixed, the poses' contributions only add; refinement brings the edge lengths
+/// With three poses mixed, the coefficients are interpolated, not solved; refinement brings the edge lengths
 /// closer to the blended ones and lowers its energy.
 #[test]
 fn refinement_brings_mixed_poses_closer_to_the_blended_lengths() {
@@ -624,8 +624,8 @@ fn refinement_brings_mixed_poses_closer_to_the_blended_lengths() {
     ];
     let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
     let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
-    // 20 along each pose's weight, the reference shared, and two for the pair
-    assert_eq!(reduced.snapshot_count(), 1 + 2 * 19 + 2);
+    // 20 along each pose's weight, the reference shared, and four for the pair
+    assert_eq!(reduced.snapshot_count(), 1 + 2 * 19 + 4);
     let weights = [0.0, 0.6, 0.6];
     let mut out = vec![Vec3::ZERO; n];
     let mut ws = reduced.workspace();
@@ -702,13 +702,13 @@ fn reduced_options_and_weights_out_of_range_are_named() {
             other => panic!("{name}: {other:?}"),
         }
     }
-    // 30 poses would take 1 + 29 · 19 + 28 · 29 snapshots
+    // 30 poses would take 1 + 29 · 19 + 2 · 28 · 29 snapshots
     let many: Vec<Vec<Vec3>> = (0..30).map(|k| twisted(&mesh, 0.1 * k as f32)).collect();
     let crowd = PoseInterpolator::new(&many, mesh.triangles(), 0).unwrap();
     match ReducedInterpolator::new(&crowd, &base) {
         Err(InterpolationError::ReducedOption { option, value, .. }) => {
             assert_eq!(option, "the snapshot count");
-            assert_eq!(value, (1 + 29 * 19 + 28 * 29) as f64);
+            assert_eq!(value, (1 + 29 * 19 + 2 * 28 * 29) as f64);
         }
         other => panic!("30 poses: {other:?}"),
     }
@@ -743,4 +743,52 @@ fn reduced_options_and_weights_out_of_range_are_named() {
             ..
         })
     ));
+}
+
+/// Two poses moving the same part (a bend and a twist of the whole bar) mixed: the pair's cross
+/// term keeps the blend near the converged dihedral blend where the poses' contributions alone
+/// would add a bend to a twist.
+#[test]
+fn mixed_poses_blend_as_the_dihedral_method_mixes_them() {
+    let mesh = deform_core::shapes::box_bar(3, 4);
+    let n = mesh.vertex_count();
+    let bent: Vec<Vec3> = mesh
+        .positions()
+        .iter()
+        .map(|p| {
+            let q = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2 * p.z / 4.0);
+            Vec3::new(0.0, 0.5, 0.0) + q * (*p - Vec3::new(0.0, 0.5, 0.0))
+        })
+        .collect();
+    let poses = vec![
+        mesh.positions().to_vec(),
+        bent,
+        twisted(&mesh, 2.0 * std::f32::consts::PI),
+    ];
+    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
+    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    let mut ws = interp.workspace();
+    ws.set_dihedral_params(DihedralParams::converged());
+    let mut rws = reduced.workspace();
+    let (mut full, mut out) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
+    let diagonal = 18f32.sqrt();
+    // measured: 7.2e-3, 6.0e-2 (the poses' contributions added alone: 2.0e-1) and 2.3e-7 of the
+    // diagonal
+    for (weights, allowed) in [
+        ([0.0, 0.49, 0.49], 2e-2),
+        ([0.0, 0.3, 0.7], 0.1),
+        ([0.0, 1.0, 1.0], 1e-5),
+    ] {
+        interp
+            .blend(DIHEDRAL, &weights, &mut full, &mut ws)
+            .unwrap();
+        reduced
+            .blend(&weights, &ReducedParams::default(), &mut out, &mut rws)
+            .unwrap();
+        let off = largest_distance(&out, &full) / diagonal;
+        assert!(
+            off < allowed,
+            "{weights:?}: {off} of the diagonal from the dihedral blend"
+        );
+    }
 }

@@ -4,18 +4,18 @@ use std::time::Instant;
 
 use glam::{DVec3, Vec3};
 
-use super::{EdgeTerm, HingeTerm, ReducedInterpolator, ReducedOptions};
+use super::{EdgeTerm, HingeTerm, PAIR_GRID, PairTerm, ReducedInterpolator, ReducedOptions};
 use crate::interpolation::{InterpolationError, InterpolationMethod, PoseInterpolator};
 
 impl ReducedInterpolator {
     /// The most snapshots a model is built from: `1 + (K − 1) · (samples_per_unit · (1 + 2 ·
-    /// extrapolation)) + (K − 1)(K − 2)` (rounded outwards), 20 a pose by default.
+    /// extrapolation)) + 2 (K − 1)(K − 2)` (rounded outwards), 20 for two poses by default.
     pub const MAX_SNAPSHOTS: usize = 512;
 
     /// Builds the reduced model of `interp`'s dihedral blend (steps 1–3 of the
     /// [module](super)); this runs `(K − 1)` times about `(1 + 2 · extrapolation) ·
     /// samples_per_unit` dihedral blends to convergence, so it belongs in loading or asset
-    /// processing, not in a frame. More than [`Self::MAX_SNAPSHOTS`] snapshots (16 poses at most
+    /// processing, not in a frame. More than [`Self::MAX_SNAPSHOTS`] snapshots (13 poses at most
     /// with the default options) are refused.
     pub fn new(
         interp: &PoseInterpolator,
@@ -55,7 +55,7 @@ impl ReducedInterpolator {
         // each a converged dihedral blend to build, and a mode to every blend
         let others = k.saturating_sub(1);
         let snapshots =
-            1 + others * (unit + 2 * beyond) as usize + others.saturating_sub(1) * others;
+            1 + others * (unit + 2 * beyond) as usize + 2 * others.saturating_sub(1) * others;
         if snapshots > Self::MAX_SNAPSHOTS {
             return invalid(
                 "the snapshot count",
@@ -102,6 +102,8 @@ impl ReducedInterpolator {
             }
             axis.sort_by(|x, y| x.0.total_cmp(&y.0));
         }
+        // per pair, its poses and its four snapshots (each weight ½ or 1, in PAIR_GRID's order)
+        let mut pair_snapshots = Vec::new();
         for a in 0..k {
             for b in a + 1..k {
                 if a == reference || b == reference {
@@ -109,9 +111,11 @@ impl ReducedInterpolator {
                 }
                 let mut ws = interp.workspace();
                 ws.set_dihedral_params(options.snapshot_params);
-                for s in [0.5, 1.0] {
+                let first = positions.len();
+                pair_snapshots.push(([a as u32, b as u32], std::array::from_fn(|i| first + i)));
+                for (u, v) in PAIR_GRID {
                     let mut w = vec![0.0; k];
-                    (w[a], w[b]) = (s, s);
+                    (w[a], w[b]) = (u, v);
                     interp.blend(method, &w, &mut out, &mut ws)?;
                     positions.push(to_f64(&out));
                     weights.push(w);
@@ -228,7 +232,8 @@ impl ReducedInterpolator {
             .map(|(row, j)| columns[j][row])
             .collect();
 
-        Ok(Self {
+        let mut model = Self {
+            pairs: Vec::new(),
             pose_count: k,
             reference,
             modes: r,
@@ -251,7 +256,26 @@ impl ReducedInterpolator {
                 1.0 / (n as f64 * lo.distance_squared(hi)).max(f64::MIN_POSITIVE)
             },
             build_time: start.elapsed(),
-        })
+        };
+        // each pair's cross term: what its four snapshots hold beyond the sum of the poses'
+        // contributions
+        let mut added = vec![0.0; r];
+        for ([a, b], snapshots) in pair_snapshots {
+            let difference = |s: usize, added: &mut [f64]| -> Vec<f64> {
+                let w = &model.snapshot_weights[s];
+                model.additive(w, added);
+                (0..r)
+                    .map(|j| model.coefficients[s * r + j] - added[j])
+                    .collect()
+            };
+            let differences = snapshots.map(|s| difference(s, &mut added));
+            model.pairs.push(PairTerm {
+                poses: [a, b],
+                differences,
+            });
+        }
+        model.build_time = start.elapsed();
+        Ok(model)
     }
 }
 

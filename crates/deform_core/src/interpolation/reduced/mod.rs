@@ -9,7 +9,7 @@
 //!    [`ReducedOptions::snapshot_params`]) at weights sampled along each pose's weight, from
 //!    `−extrapolation` to `1 + extrapolation` in steps of `1 / samples_per_unit`, warm-started
 //!    from one another; the poses themselves where the weights select them; with three poses or
-//!    more also each pair of non-reference poses at weights ½, ½ and 1, 1;
+//!    more also each pair of non-reference poses at each of its weights ½ or 1 (four);
 //! 2. **basis**: the snapshots' mean and an orthonormal basis of their differences from it
 //!    (Gram–Schmidt, twice), so that every snapshot is exactly `mean + B q` for its
 //!    coefficients `q`;
@@ -20,7 +20,11 @@
 //!
 //! 4. **coefficients**: along each pose's weight, a Catmull–Rom spline through its snapshots'
 //!    coefficients (so that a part turning between two snapshots does not shrink as a straight
-//!    blend of them would), the poses' contributions added as morph targets add theirs;
+//!    blend of them would), the poses' contributions added as morph targets add theirs, plus
+//!    for each pair of non-reference poses a cross term, quadratic in each of their weights and
+//!    zero where either is, through what the pair's four snapshots hold beyond the sum (so that
+//!    poses moving the same part
+//!    combine as the dihedral blend combines them, not as their displacements add);
 //! 5. optionally ([`ReducedParams::refinement_iterations`]) **refinement**: the energy of the
 //!    dihedral method's targets (each edge's length and each hinge's angle, blended as it blends
 //!    them), `mean((l − l̄)² / l_ref²) + bending · mean(w_h (θ − θ̄)²)` over the sampled elements,
@@ -146,6 +150,18 @@ struct HingeTerm {
     scale: f64,
 }
 
+/// The weights `(w_a, w_b)` of each pair's snapshots.
+const PAIR_GRID: [(f64, f64); 4] = [(0.5, 0.5), (0.5, 1.0), (1.0, 0.5), (1.0, 1.0)];
+
+/// A pair of non-reference poses' cross term in the coefficients: at each of [`PAIR_GRID`]'s
+/// weights, what the pair's snapshot there holds beyond the sum of the two poses'
+/// contributions; between them, quadratic in each weight and zero where either is.
+#[derive(Debug, Clone)]
+struct PairTerm {
+    poses: [u32; 2],
+    differences: [Vec<f64>; 4],
+}
+
 /// The reduced model of a [`PoseInterpolator`](super::PoseInterpolator)'s dihedral blend (see the [module](self)).
 /// Immutable; per-blend buffers live in a [`ReducedWorkspace`].
 #[derive(Debug)]
@@ -163,6 +179,8 @@ pub struct ReducedInterpolator {
     /// Per pose, the snapshots along its weight, `(weight, snapshot)` in increasing weight
     /// (empty for the reference); the reference pose is snapshot [`REFERENCE_SNAPSHOT`].
     axes: Vec<Vec<(f64, usize)>>,
+    /// Per pair of non-reference poses, its cross term.
+    pairs: Vec<PairTerm>,
     /// The sampled elements' vertices: their means and basis rows (in double precision).
     sampled_mean: Vec<DVec3>,
     sampled_basis: Vec<f64>,
@@ -356,11 +374,31 @@ impl ReducedInterpolator {
         }
     }
 
+    /// The coefficients at `weights`: the poses' contributions ([`Self::additive`]) and each
+    /// pair's cross term.
+    fn interpolated(&self, weights: &[f64], q: &mut [f64]) {
+        self.additive(weights, q);
+        // the quadratics through 0, ½ and 1 that vanish at 0: 1 at ½ and 0 at 1, 0 at ½ and 1 at 1
+        let basis = |t: f64| [4.0 * t * (1.0 - t), t * (2.0 * t - 1.0)];
+        for pair in &self.pairs {
+            let (u, v) = (
+                basis(weights[pair.poses[0] as usize]),
+                basis(weights[pair.poses[1] as usize]),
+            );
+            let factors = [u[0] * v[0], u[0] * v[1], u[1] * v[0], u[1] * v[1]];
+            for (f, d) in factors.iter().zip(&pair.differences) {
+                for (x, d) in q.iter_mut().zip(d) {
+                    *x += f * d;
+                }
+            }
+        }
+    }
+
     /// The snapshots' coefficients at `weights`: the reference's, plus along each pose's weight
     /// the interpolation of its snapshots' (a Catmull–Rom spline through them, evenly spaced as
     /// they are, so that parts turning between two snapshots do not shrink as a straight blend
     /// does; extended linearly past the ends) less the reference's.
-    fn interpolated(&self, weights: &[f64], q: &mut [f64]) {
+    fn additive(&self, weights: &[f64], q: &mut [f64]) {
         let r = self.modes;
         let coefficients = |s: usize| &self.coefficients[s * r..(s + 1) * r];
         let base = coefficients(REFERENCE_SNAPSHOT);
