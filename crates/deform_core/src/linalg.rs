@@ -621,6 +621,11 @@ impl HeldSystem {
     }
 }
 
+/// The dot product of two vectors.
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
 /// `DVec3`s as rows of three `f64`.
 pub(crate) fn flat3(v: &[DVec3]) -> &[[f64; 3]] {
     // SAFETY: DVec3 is #[repr(C)] { x, y, z: f64 }, the layout of [f64; 3].

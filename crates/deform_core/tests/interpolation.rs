@@ -19,6 +19,15 @@ fn twisted(mesh: &deform_core::TriMesh, angle: f32) -> Vec<Vec3> {
         .collect()
 }
 
+/// The bar bent about the x axis by `angle` at the top, proportionally to height.
+fn bent(mesh: &deform_core::TriMesh, angle: f32) -> Vec<Vec3> {
+    let axis = Vec3::new(0.0, 0.5, 0.0);
+    mesh.positions()
+        .iter()
+        .map(|p| axis + Quat::from_rotation_x(angle * p.z / 4.0) * (*p - axis))
+        .collect()
+}
+
 fn edge_lengths(p: &[Vec3], edges: &[[u32; 2]]) -> Vec<f32> {
     edges
         .iter()
@@ -608,19 +617,10 @@ fn a_jump_in_the_weights_lands_on_the_animated_shape_at_once() {
 fn refinement_brings_mixed_poses_closer_to_the_blended_lengths() {
     let mesh = deform_core::shapes::box_bar(3, 4);
     let n = mesh.vertex_count();
-    // pose 2 bends the bar about the x axis, by up to 60° at the top
-    let bent: Vec<Vec3> = mesh
-        .positions()
-        .iter()
-        .map(|p| {
-            let q = Quat::from_rotation_x(std::f32::consts::FRAC_PI_3 * p.z / 4.0);
-            Vec3::new(0.0, 0.5, 0.0) + q * (*p - Vec3::new(0.0, 0.5, 0.0))
-        })
-        .collect();
     let poses = vec![
         mesh.positions().to_vec(),
         twisted(&mesh, std::f32::consts::PI),
-        bent,
+        bent(&mesh, std::f32::consts::FRAC_PI_3),
     ];
     let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
     let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
@@ -752,17 +752,9 @@ fn reduced_options_and_weights_out_of_range_are_named() {
 fn mixed_poses_blend_as_the_dihedral_method_mixes_them() {
     let mesh = deform_core::shapes::box_bar(3, 4);
     let n = mesh.vertex_count();
-    let bent: Vec<Vec3> = mesh
-        .positions()
-        .iter()
-        .map(|p| {
-            let q = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2 * p.z / 4.0);
-            Vec3::new(0.0, 0.5, 0.0) + q * (*p - Vec3::new(0.0, 0.5, 0.0))
-        })
-        .collect();
     let poses = vec![
         mesh.positions().to_vec(),
-        bent,
+        bent(&mesh, std::f32::consts::FRAC_PI_2),
         twisted(&mesh, 2.0 * std::f32::consts::PI),
     ];
     let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();

@@ -1,6 +1,8 @@
 //! Anderson acceleration (type II, Walker & Ni 2011) of a fixed-point map `x ↦ G(x)` on flat
 //! `f64` vectors, with a fixed history and preallocated storage.
 
+use crate::linalg::dot;
+
 /// History of residual and map differences, in ring buffers of `m` columns.
 #[derive(Debug, Clone)]
 pub(crate) struct AndersonState {
@@ -139,10 +141,6 @@ impl AndersonState {
         }
         out.iter().all(|v| v.is_finite())
     }
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Gaussian elimination with partial pivoting on a k × k row-major system; `b` becomes x.

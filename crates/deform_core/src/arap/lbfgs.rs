@@ -1,6 +1,8 @@
 //! L-BFGS memory and the two-loop recursion (Nocedal & Wright, algorithm 7.4) on flat `f64`
 //! vectors, with the initial inverse Hessian supplied by the caller (a sparse Cholesky solve).
 
+use crate::linalg::dot;
+
 #[derive(Debug, Clone)]
 pub(crate) struct LbfgsState {
     m: usize,
@@ -98,10 +100,6 @@ impl LbfgsState {
             }
         }
     }
-}
-
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 #[cfg(test)]

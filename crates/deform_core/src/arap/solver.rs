@@ -12,12 +12,12 @@ use std::time::Instant;
 use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
-use super::lbfgs::dot;
 use super::local_step::local_step;
 use super::operators::ArapOperators;
 use super::targets::HandleTargets;
 use super::workspace::{AccelState, ArapWorkspace, SolveScratch};
 use super::{ArapError, ArapParams, Constraint, Handle, InitialGuess};
+use crate::linalg::dot;
 use crate::linalg::{CholeskyFactor, Parallelism, flat3, flat3_mut};
 use crate::rotation::fit_rotation;
 

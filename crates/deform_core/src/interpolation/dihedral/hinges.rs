@@ -74,7 +74,7 @@ pub(super) fn transition(
 }
 
 /// `a` moved by a multiple of 2π into `(−π, π]`.
-pub(super) fn wrap_pi(a: f64) -> f64 {
+pub(crate) fn wrap_pi(a: f64) -> f64 {
     let w = a.rem_euclid(TAU);
     if w > std::f64::consts::PI { w - TAU } else { w }
 }

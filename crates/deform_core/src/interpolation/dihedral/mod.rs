@@ -56,7 +56,7 @@ use crate::mesh::TriMesh;
 use crate::rotation::fit_rotation_from;
 
 mod frames;
-mod hinges;
+pub(crate) mod hinges;
 mod placement;
 
 use hinges::{

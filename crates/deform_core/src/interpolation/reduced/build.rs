@@ -6,6 +6,7 @@ use glam::{DVec3, Vec3};
 
 use super::{EdgeTerm, HingeTerm, PAIR_GRID, PairTerm, ReducedInterpolator, ReducedOptions};
 use crate::interpolation::{InterpolationError, InterpolationMethod, PoseInterpolator};
+use crate::linalg::dot;
 
 impl ReducedInterpolator {
     /// The most snapshots a model is built from: `1 + (K − 1) · (samples_per_unit · (1 + 2 ·
@@ -277,8 +278,4 @@ impl ReducedInterpolator {
         model.build_time = start.elapsed();
         Ok(model)
     }
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }

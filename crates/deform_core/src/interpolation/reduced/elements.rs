@@ -63,11 +63,7 @@ pub(super) fn hinge_angle(x: [DVec3; 4], signs: [f64; 2]) -> (f64, [DVec3; 4]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn wrap_pi(a: f64) -> f64 {
-        let w = a.rem_euclid(TAU);
-        if w > std::f64::consts::PI { w - TAU } else { w }
-    }
+    use crate::interpolation::dihedral::hinges::wrap_pi;
 
     /// The analytic gradients agree with central differences, for hinges folded either way and
     /// either winding.

@@ -6,22 +6,13 @@ use glam::DVec3;
 
 use super::elements::{edge_length, hinge_angle};
 use super::{ReducedInterpolator, ReducedParams, ReducedWorkspace};
+use crate::interpolation::dihedral::hinges::wrap_pi;
 
 /// `values[item · K ..]` blended with `weights`, the remainder going to the reference.
 fn blended(values: &[f64], item: usize, k: usize, reference: usize, weights: &[f64]) -> f64 {
     let v = &values[item * k..(item + 1) * k];
     let r = v[reference];
     r + weights.iter().zip(v).map(|(w, x)| w * (x - r)).sum::<f64>()
-}
-
-/// `a` moved by a multiple of 2π into `(−π, π]`.
-fn wrap_pi(a: f64) -> f64 {
-    let w = a.rem_euclid(std::f64::consts::TAU);
-    if w > std::f64::consts::PI {
-        w - std::f64::consts::TAU
-    } else {
-        w
-    }
 }
 
 impl ReducedInterpolator {
