@@ -103,7 +103,7 @@ fn bench(c: &mut Criterion) {
 /// warm-started from the answer perturbed by 1e-3 rad.
 fn rotation_fit(c: &mut Criterion) {
     use deform_core::glam::{DMat3, DVec3};
-    use deform_core::rotation::{fit_rotation, fit_rotation_from};
+    use deform_core::rotation::{fit_rotation, fit_rotation_from, fit_rotations_from};
     let mut seed = 1u64;
     let mut rnd = || {
         seed = seed
@@ -135,6 +135,13 @@ fn rotation_fit(c: &mut Criterion) {
                 .zip(&guesses)
                 .map(|(m, g)| fit_rotation_from(*m, *g).1)
                 .sum::<f64>()
+        })
+    });
+    let mut out = vec![DMat3::ZERO; cs.len()];
+    group.bench_function("warm_1e-3_four_at_a_time", |b| {
+        b.iter(|| {
+            fit_rotations_from(&cs, &guesses, &mut out);
+            black_box(&out);
         })
     });
     group.finish();

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::operators::ArapOperators;
 use crate::linalg::Parallelism;
-use crate::rotation::{fit_rotation_warm, trace_at_b};
+use crate::rotation::{LANES, fit_rotations_warm, trace_at_b};
 
 /// The local step: fits every vertex's rotation to `x` into `rot` and returns the ARAP energy of
 /// `x` with those rotations. `prev` holds the previous rotations (used by smooth rotations).
@@ -19,31 +19,54 @@ pub(crate) fn local_step(
     par: Parallelism,
 ) -> f64 {
     let sw = ops.smooth_weight;
-    let fit = |i: usize, r: &mut DMat3| -> f64 {
-        let mut c = DMat3::ZERO;
-        let mut deformed = 0.0;
-        for term in ops.cov.of(i) {
-            let d = x[term.a as usize] - x[term.b as usize];
-            let wd = d * term.w;
-            deformed += wd.dot(d);
-            c.x_axis += wd * term.e.x;
-            c.y_axis += wd * term.e.y;
-            c.z_axis += wd * term.e.z;
-        }
-        let data = c;
-        if sw > 0.0 {
-            for &(j, w) in ops.smooth.of(i) {
-                c += prev[j as usize] * (2.0 * sw * w);
+    // the covariances of up to LANES vertices from `first`, fitted together; returns their energy
+    let fit = |first: usize, out: &mut [DMat3]| -> f64 {
+        let mut c = [DMat3::ZERO; LANES];
+        let mut data = [DMat3::ZERO; LANES];
+        let mut deformed = [0.0; LANES];
+        let mut guess = [prev[first]; LANES];
+        for l in 0..out.len() {
+            let i = first + l;
+            let mut cov = DMat3::ZERO;
+            for term in ops.cov.of(i) {
+                let d = x[term.a as usize] - x[term.b as usize];
+                let wd = d * term.w;
+                deformed[l] += wd.dot(d);
+                cov.x_axis += wd * term.e.x;
+                cov.y_axis += wd * term.e.y;
+                cov.z_axis += wd * term.e.z;
             }
+            data[l] = cov;
+            if sw > 0.0 {
+                for &(j, w) in ops.smooth.of(i) {
+                    cov += prev[j as usize] * (2.0 * sw * w);
+                }
+            }
+            c[l] = cov;
+            guess[l] = prev[i];
         }
-        let (fitted, _) = fit_rotation_warm(c, prev[i]);
-        *r = fitted;
-        deformed + ops.rest_energy[i] - 2.0 * trace_at_b(fitted, data)
+        // lanes past the last vertex repeat the first one's fit
+        for l in out.len()..LANES {
+            c[l] = c[0];
+        }
+        let fitted = fit_rotations_warm(&c, &guess);
+        let mut energy = 0.0;
+        for (l, r) in out.iter_mut().enumerate() {
+            *r = fitted[l];
+            energy += deformed[l] + ops.rest_energy[first + l] - 2.0 * trace_at_b(*r, data[l]);
+        }
+        energy
     };
     let data_energy: f64 = if par.is_parallel() {
-        rot.par_iter_mut().enumerate().map(|(i, r)| fit(i, r)).sum()
+        rot.par_chunks_mut(LANES)
+            .enumerate()
+            .map(|(k, out)| fit(k * LANES, out))
+            .sum()
     } else {
-        rot.iter_mut().enumerate().map(|(i, r)| fit(i, r)).sum()
+        rot.chunks_mut(LANES)
+            .enumerate()
+            .map(|(k, out)| fit(k * LANES, out))
+            .sum()
     };
     if sw == 0.0 {
         return data_energy;

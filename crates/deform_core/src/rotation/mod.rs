@@ -9,6 +9,11 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
+mod batch;
+
+pub use batch::fit_rotations_from;
+pub(crate) use batch::{LANES, fit_rotations_warm};
+
 /// The rotation closest to `c` and the value of `tr(Rᵀ c)` (the sum of signed singular values).
 pub fn fit_rotation(c: DMat3) -> (DMat3, f64) {
     let Some(scale) = normalising_scale(c) else {
@@ -60,15 +65,18 @@ const ACCEPT_STEP: f64 = 1.5e-3;
 /// A fixed point is checked to be the maximum (not a saddle); without convergence within
 /// [`NEWTON_STEPS`] steps, the exact decomposition is used.
 pub fn fit_rotation_from(c: DMat3, guess: DMat3) -> (DMat3, f64) {
-    // the guess must be a rotation
-    let ortho = guess.transpose() * guess - DMat3::IDENTITY;
-    if !ortho.is_finite()
-        || ortho.abs().to_cols_array().iter().any(|&e| e > 1e-6)
-        || guess.determinant() < 0.0
-    {
+    if !is_rotation_guess(guess) {
         return fit_rotation(c);
     }
     fit_rotation_warm(c, guess)
+}
+
+/// Whether `guess` is a rotation to 1e-6, so that [`fit_rotation_from`] may start from it.
+fn is_rotation_guess(guess: DMat3) -> bool {
+    let ortho = guess.transpose() * guess - DMat3::IDENTITY;
+    ortho.is_finite()
+        && ortho.abs().to_cols_array().iter().all(|&e| e <= 1e-6)
+        && guess.determinant() >= 0.0
 }
 
 /// [`fit_rotation_from`] without checking that `guess` is a rotation (the local step's own
