@@ -4,7 +4,9 @@
 //! right-hand sides as every ARAP global step does. The factor is read twice per solve (forward
 //! and backward: its values, and the row indices outside the supernodes' dense blocks); that rate
 //! is set against a plain copy of a buffer the factor's size, measured in the same run. One
-//! thread, medians of 41 runs.
+//! thread, medians of 41 runs; then the same solve on two threads, each substituting half of
+//! the factor (`solve_permuted_parallel`), against the split it replaced (one column on one
+//! thread, two on the other, each reading the whole factor), in the same run.
 //!
 //! `cargo bench -p deform_core --bench bandwidth`
 
@@ -35,6 +37,7 @@ fn main() {
         "| mesh | vertices | factor nonzeros | factor MiB | 3-column solve | factor read | plain copy | ratio |"
     );
     println!("|---|---|---|---|---|---|---|---|");
+    let mut splits = Vec::new();
     for (name, mesh) in meshes() {
         let n = mesh.vertex_count();
         let edges = mesh.edges();
@@ -58,10 +61,29 @@ fn main() {
         let factor = CholeskyFactor::new(&symbolic, &values, Parallelism::Sequential)
             .expect("a diagonally dominant matrix factorizes");
         let mut rhs: Vec<[f64; 3]> = (0..n).map(|i| [i as f64, 1.0, -(i as f64)]).collect();
-        let mut scratch = vec![[0.0; 3]; n];
         let solve = median_seconds(41, || {
-            factor.solve_in_place(black_box(&mut rhs), &mut scratch);
+            factor.solve_permuted(black_box(&mut rhs));
         });
+        let mut top = vec![[0.0; 3]; factor.top_rows()];
+        let halves = median_seconds(41, || {
+            factor.solve_permuted_parallel(black_box(&mut rhs), &mut top);
+        });
+        let (mut one, mut two) = (vec![[1.0; 1]; n], vec![[1.0; 2]; n]);
+        let by_columns = median_seconds(41, || {
+            rayon::join(
+                || factor.solve_permuted(black_box(&mut one)),
+                || factor.solve_permuted(black_box(&mut two)),
+            );
+        });
+        splits.push(format!(
+            "| {name} | {:.2} ms | {:.2} ms ({:.2}x) | {:.2} ms ({:.2}x) | {:.1} % |",
+            solve * 1e3,
+            by_columns * 1e3,
+            by_columns / solve,
+            halves * 1e3,
+            halves / solve,
+            100.0 * factor.top_rows() as f64 / n as f64
+        ));
         // the whole factor (values, and row indices outside the supernodes' dense blocks),
         // forward and backward
         let bytes = factor.value_bytes();
@@ -80,5 +102,13 @@ fn main() {
             solve * 1e3,
             read_rate / copy_rate
         );
+    }
+    println!();
+    println!(
+        "| mesh | 3-column solve, one thread | two threads, a column and two | two threads, half the factor each | rows both halves share |"
+    );
+    println!("|---|---|---|---|---|");
+    for line in splits {
+        println!("{line}");
     }
 }

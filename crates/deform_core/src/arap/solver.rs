@@ -248,7 +248,13 @@ impl ArapSolver {
 
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
     pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
-        ArapWorkspace::new(self.id, self.ops.vertex_count(), self.region_count, params)
+        ArapWorkspace::new(
+            self.id,
+            self.ops.vertex_count(),
+            self.region_count,
+            self.factor.top_rows(),
+            params,
+        )
     }
 
     /// Runs local/global iterations from the caller's `positions` (#V, in/out: the warm start on
@@ -627,39 +633,24 @@ impl ArapSolver {
     }
 
     /// Back-substitution on the three columns of `cols` (column-major, n × 3), permuted and
-    /// interleaved into the scratch for one pass over the factor. With parallelism, x is solved
-    /// on one thread and y, z on the other (each pass reads the factor; faer's own parallel
-    /// triangular solve was measured 40x slower on two cores).
+    /// interleaved into the scratch for one pass over the factor; with parallelism, each half of
+    /// the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
     fn solve_columns(&self, cols: &mut [f64], scratch: &mut SolveScratch, par: Parallelism) {
         let n = cols.len() / 3;
         let perm = self.factor.permutation();
+        let three = &mut scratch.three;
+        for (k, &p) in perm.iter().enumerate() {
+            let p = p as usize;
+            three[k] = [cols[p], cols[n + p], cols[2 * n + p]];
+        }
         if par.is_parallel() {
-            let (one, two) = (&mut scratch.one, &mut scratch.two);
-            for (k, &p) in perm.iter().enumerate() {
-                let p = p as usize;
-                one[k] = [cols[p]];
-                two[k] = [cols[n + p], cols[2 * n + p]];
-            }
-            rayon::join(
-                || self.factor.solve_permuted(one),
-                || self.factor.solve_permuted(two),
-            );
-            for (k, &p) in perm.iter().enumerate() {
-                let p = p as usize;
-                cols[p] = one[k][0];
-                (cols[n + p], cols[2 * n + p]) = (two[k][0], two[k][1]);
-            }
+            self.factor.solve_permuted_parallel(three, &mut scratch.top);
         } else {
-            let three = &mut scratch.three;
-            for (k, &p) in perm.iter().enumerate() {
-                let p = p as usize;
-                three[k] = [cols[p], cols[n + p], cols[2 * n + p]];
-            }
             self.factor.solve_permuted(three);
-            for (k, &p) in perm.iter().enumerate() {
-                let p = p as usize;
-                (cols[p], cols[n + p], cols[2 * n + p]) = (three[k][0], three[k][1], three[k][2]);
-            }
+        }
+        for (k, &p) in perm.iter().enumerate() {
+            let p = p as usize;
+            (cols[p], cols[n + p], cols[2 * n + p]) = (three[k][0], three[k][1], three[k][2]);
         }
     }
 

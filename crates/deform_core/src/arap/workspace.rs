@@ -46,8 +46,15 @@ fn recorded(params: &ArapParams) -> usize {
 }
 
 impl ArapWorkspace {
-    /// Every buffer a solve of `n` vertices and `regions` held regions needs, for `params`.
-    pub(super) fn new(solver_id: u64, n: usize, regions: usize, params: &ArapParams) -> Self {
+    /// Every buffer a solve of `n` vertices and `regions` held regions needs, for `params`, with
+    /// a factor whose halves share `top_rows` rows.
+    pub(super) fn new(
+        solver_id: u64,
+        n: usize,
+        regions: usize,
+        top_rows: usize,
+        params: &ArapParams,
+    ) -> Self {
         Self {
             solver_id,
             x: vec![DVec3::ZERO; n],
@@ -63,8 +70,7 @@ impl ArapWorkspace {
             rhs: vec![0.0; 3 * n],
             scratch: SolveScratch {
                 three: vec![[0.0; 3]; n],
-                one: vec![[0.0; 1]; n],
-                two: vec![[0.0; 2]; n],
+                top: vec![[0.0; 3]; top_rows],
             },
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(recorded(params) + 1),
@@ -121,7 +127,8 @@ impl ArapWorkspace {
         use std::mem::size_of;
         let n = self.x.len();
         // five position buffers, four rotation buffers, the right-hand side, the solve scratch
-        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 6 * 8)
+        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 3 * 8)
+            + self.scratch.top.len() * 3 * 8
             + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
             + self.accel.heap_bytes()
     }
@@ -188,10 +195,9 @@ impl AccelState {
     }
 }
 
-/// Back-substitution scratch: the permuted right-hand sides, interleaved, for three columns on
-/// one thread or one and two columns on two.
+/// Back-substitution scratch: the permuted right-hand sides, interleaved three columns a row.
 pub(super) struct SolveScratch {
     pub(super) three: Vec<[f64; 3]>,
-    pub(super) one: Vec<[f64; 1]>,
-    pub(super) two: Vec<[f64; 2]>,
+    /// The second half's updates of the rows both halves of a two-thread solve share.
+    pub(super) top: Vec<[f64; 3]>,
 }

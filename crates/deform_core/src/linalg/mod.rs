@@ -22,6 +22,10 @@ use faer::{Par, Side};
 use glam::DVec3;
 use thiserror::Error;
 
+mod layout;
+
+use layout::FactorLayout;
+
 /// A failure of the sparse linear algebra.
 #[derive(Debug, Clone, Error, PartialEq)]
 pub enum LinalgError {
@@ -227,38 +231,6 @@ pub struct CholeskyFactor {
     values: Vec<f64>,
 }
 
-/// Where each column's entries below the diagonal sit: first a run of consecutive rows right
-/// below the diagonal (`j + 1, j + 2, …`: within a supernode, its dense block), then rows listed
-/// in `rows`, which the columns of one supernode share. So the solve reads a row index only
-/// outside the dense blocks, once per supernode rather than once per entry.
-#[derive(Debug, Clone, Default)]
-struct FactorLayout {
-    /// Where each column's values start (one more, the end, after the last column).
-    col_ptr: Vec<u32>,
-    /// Per column, the length of its run of consecutive rows below the diagonal.
-    run: Vec<u32>,
-    /// Per column, where its listed rows start in `rows` (as many as its values after the run).
-    rows_start: Vec<u32>,
-    rows: Vec<u32>,
-}
-
-impl FactorLayout {
-    fn with_capacity(n: usize) -> Self {
-        let mut col_ptr = Vec::with_capacity(n + 1);
-        col_ptr.push(0);
-        Self {
-            col_ptr,
-            run: Vec::with_capacity(n),
-            rows_start: Vec::with_capacity(n),
-            rows: Vec::new(),
-        }
-    }
-
-    fn bytes(&self) -> usize {
-        (self.col_ptr.len() + self.run.len() + self.rows_start.len() + self.rows.len()) * 4
-    }
-}
-
 impl CholeskyFactor {
     /// Factorizes the matrix whose lower triangle has `values` (one per slot of the symbolic
     /// factor's pattern).
@@ -330,6 +302,7 @@ impl CholeskyFactor {
                         .count();
                     layout.run.push(run as u32);
                     layout.rows_start.push(layout.rows.len() as u32);
+                    layout.inner.push((below.len() - run) as u32);
                     layout.rows.extend(below[run..].iter().map(|e| e.0 as u32));
                     vals.extend(below.iter().map(|e| e.1));
                     layout.col_ptr.push(vals.len() as u32);
@@ -355,6 +328,7 @@ impl CholeskyFactor {
                         vals.extend((jj + 1..val.nrows()).map(|ii| val[(ii, jj)]));
                         layout.run.push((width - jj - 1) as u32);
                         layout.rows_start.push(shared);
+                        layout.inner.push(node.pattern().len() as u32);
                         layout.col_ptr.push(vals.len() as u32);
                     }
                 }
@@ -365,6 +339,11 @@ impl CholeskyFactor {
                 "factor does not cover every column".into(),
             ));
         }
+        // two parts that two threads can substitute side by side, where the tree has them
+        let (layout, vals, perm) = match layout::split(&layout) {
+            Some(part) => layout::relabel(&layout, &vals, &perm, &part),
+            None => (layout, vals, perm),
+        };
         Ok(Self {
             symbolic: symbolic.clone(),
             perm,
@@ -415,6 +394,29 @@ impl CholeskyFactor {
         substitute(&self.layout, &self.values, y);
     }
 
+    /// [`solve_permuted`](Self::solve_permuted) on two threads of the rayon pool, each
+    /// substituting about half of the factor (the same answer, up to round-off), with
+    /// `top` (at least [`top_rows`](Self::top_rows) rows) for the second thread's updates of the
+    /// rows both share. On one thread when the factor has no two such halves.
+    pub fn solve_permuted_parallel<const N: usize>(
+        &self,
+        y: &mut [[f64; N]],
+        top: &mut [[f64; N]],
+    ) {
+        substitute_parallel(&self.layout, &self.values, y, top);
+    }
+
+    /// Rows that both halves of a [`solve_permuted_parallel`](Self::solve_permuted_parallel)
+    /// update (0 when the factor is not split).
+    pub fn top_rows(&self) -> usize {
+        self.layout.top_rows()
+    }
+
+    /// Whether [`solve_permuted_parallel`](Self::solve_permuted_parallel) runs on two threads.
+    pub fn is_split(&self) -> bool {
+        self.layout.parts[1] > 0
+    }
+
     /// The same factor with its values in `f32`: half the bytes to read per solve, for solves
     /// that need only single precision (a preconditioner).
     pub fn to_single(&self) -> SingleFactor {
@@ -458,56 +460,166 @@ impl SingleFactor {
 }
 
 /// The values a factor's back-substitution runs in.
-trait Scalar: Copy + std::ops::Mul<Output = Self> + std::ops::SubAssign + std::ops::MulAssign {}
-impl Scalar for f32 {}
-impl Scalar for f64 {}
+trait Scalar:
+    Copy
+    + Send
+    + Sync
+    + std::ops::Mul<Output = Self>
+    + std::ops::SubAssign
+    + std::ops::AddAssign
+    + std::ops::MulAssign
+{
+    const ZERO: Self;
+}
+impl Scalar for f32 {
+    const ZERO: Self = 0.0;
+}
+impl Scalar for f64 {
+    const ZERO: Self = 0.0;
+}
 
 /// Forward and backward substitution with the factor `v` laid out by `layout` (per column the
 /// diagonal's reciprocal first, then its run of consecutive rows, then its listed rows) on `N`
 /// interleaved right-hand sides.
 fn substitute<T: Scalar, const N: usize>(layout: &FactorLayout, v: &[T], y: &mut [[T; N]]) {
+    let n = layout.run.len();
+    assert_eq!(y.len(), n, "right-hand side has the wrong length");
+    let b = layout.parts[1];
+    let (parts, top) = y.split_at_mut(b);
+    forward(layout, v, 0..b, parts, 0, top);
+    forward(layout, v, b..n, top, b, &mut []);
+    backward(layout, v, b..n, top, b, &[]);
+    backward(layout, v, 0..b, parts, 0, top);
+}
+
+/// [`substitute`] with the layout's two parts on two threads: forward, both parts side by side
+/// (the second one's updates of top rows into `private`, added afterwards), then the top; backward,
+/// the top, then both parts side by side.
+fn substitute_parallel<T: Scalar, const N: usize>(
+    layout: &FactorLayout,
+    v: &[T],
+    y: &mut [[T; N]],
+    private: &mut [[T; N]],
+) {
+    let n = layout.run.len();
+    let [a, b] = layout.parts;
+    if b == 0 {
+        return substitute(layout, v, y);
+    }
+    assert_eq!(y.len(), n, "right-hand side has the wrong length");
+    let private = &mut private[..n - b];
+    private.fill([T::ZERO; N]);
+    let (parts, top) = y.split_at_mut(b);
+    let (first, second) = parts.split_at_mut(a);
+    rayon::join(
+        || forward(layout, v, 0..a, first, 0, top),
+        || forward(layout, v, a..b, second, a, private),
+    );
+    for (t, p) in top.iter_mut().zip(private.iter()) {
+        for c in 0..N {
+            t[c] += p[c];
+        }
+    }
+    forward(layout, v, b..n, top, b, &mut []);
+    backward(layout, v, b..n, top, b, &[]);
+    let top: &[[T; N]] = top;
+    rayon::join(
+        || backward(layout, v, 0..a, first, 0, top),
+        || backward(layout, v, a..b, second, a, top),
+    );
+}
+
+/// Forward substitution `L z = y` over the columns `cols` of one part: `own` holds the part's
+/// rows (from row `base`), `top` the top's rows (from row `layout.parts[1]`), which the part's
+/// columns update.
+fn forward<T: Scalar, const N: usize>(
+    layout: &FactorLayout,
+    v: &[T],
+    cols: std::ops::Range<usize>,
+    own: &mut [[T; N]],
+    base: usize,
+    top: &mut [[T; N]],
+) {
     let FactorLayout {
         col_ptr: cp,
         run,
         rows_start,
+        inner,
         rows,
+        parts,
     } = layout;
-    let n = run.len();
-    assert_eq!(y.len(), n, "right-hand side has the wrong length");
-    // forward: L z = y, column by column
-    for j in 0..n {
+    let top_base = parts[1];
+    for j in cols {
         let (s, e, d) = (cp[j] as usize, cp[j + 1] as usize, run[j] as usize);
+        let jl = j - base;
         let inv = v[s];
-        let mut zj = y[j];
+        let mut zj = own[jl];
         for c in 0..N {
             zj[c] *= inv;
         }
-        y[j] = zj;
-        for (yr, &l) in y[j + 1..j + 1 + d].iter_mut().zip(&v[s + 1..s + 1 + d]) {
+        own[jl] = zj;
+        for (yr, &l) in own[jl + 1..jl + 1 + d].iter_mut().zip(&v[s + 1..s + 1 + d]) {
             for c in 0..N {
                 yr[c] -= l * zj[c];
             }
         }
         let listed = &rows[rows_start[j] as usize..][..e - s - 1 - d];
-        for (&r, &l) in listed.iter().zip(&v[s + 1 + d..e]) {
-            let yr = &mut y[r as usize];
+        let (mine, theirs) = listed.split_at(inner[j] as usize);
+        let (lm, lt) = v[s + 1 + d..e].split_at(mine.len());
+        for (&r, &l) in mine.iter().zip(lm) {
+            let yr = &mut own[r as usize - base];
+            for c in 0..N {
+                yr[c] -= l * zj[c];
+            }
+        }
+        for (&r, &l) in theirs.iter().zip(lt) {
+            let yr = &mut top[r as usize - top_base];
             for c in 0..N {
                 yr[c] -= l * zj[c];
             }
         }
     }
-    // backward: Lᵀ w = z
-    for j in (0..n).rev() {
+}
+
+/// Backward substitution `Lᵀ w = z` over the columns `cols` of one part, last first: `own` and
+/// `top` as in [`forward`], the top already solved.
+fn backward<T: Scalar, const N: usize>(
+    layout: &FactorLayout,
+    v: &[T],
+    cols: std::ops::Range<usize>,
+    own: &mut [[T; N]],
+    base: usize,
+    top: &[[T; N]],
+) {
+    let FactorLayout {
+        col_ptr: cp,
+        run,
+        rows_start,
+        inner,
+        rows,
+        parts,
+    } = layout;
+    let top_base = parts[1];
+    for j in cols.rev() {
         let (s, e, d) = (cp[j] as usize, cp[j + 1] as usize, run[j] as usize);
-        let mut acc = y[j];
-        for (yr, &l) in y[j + 1..j + 1 + d].iter().zip(&v[s + 1..s + 1 + d]) {
+        let jl = j - base;
+        let mut acc = own[jl];
+        for (yr, &l) in own[jl + 1..jl + 1 + d].iter().zip(&v[s + 1..s + 1 + d]) {
             for c in 0..N {
                 acc[c] -= l * yr[c];
             }
         }
         let listed = &rows[rows_start[j] as usize..][..e - s - 1 - d];
-        for (&r, &l) in listed.iter().zip(&v[s + 1 + d..e]) {
-            let yr = y[r as usize];
+        let (mine, theirs) = listed.split_at(inner[j] as usize);
+        let (lm, lt) = v[s + 1 + d..e].split_at(mine.len());
+        for (&r, &l) in mine.iter().zip(lm) {
+            let yr = own[r as usize - base];
+            for c in 0..N {
+                acc[c] -= l * yr[c];
+            }
+        }
+        for (&r, &l) in theirs.iter().zip(lt) {
+            let yr = top[r as usize - top_base];
             for c in 0..N {
                 acc[c] -= l * yr[c];
             }
@@ -516,7 +628,7 @@ fn substitute<T: Scalar, const N: usize>(layout: &FactorLayout, v: &[T], y: &mut
         for c in 0..N {
             acc[c] *= inv;
         }
-        y[j] = acc;
+        own[jl] = acc;
     }
 }
 
@@ -723,6 +835,54 @@ mod tests {
         for i in 0..n {
             for k in 0..2 {
                 assert!((rhs[i][k] - x[i][k]).abs() < 1e-8, "{i} {k}");
+            }
+        }
+    }
+
+    /// A bar's Laplacian (a mesh's, large enough to be split) plus identity: the two-thread
+    /// solve, the one-thread solve of the same split factor and the exact answer agree.
+    #[test]
+    fn split_factor_solves_on_two_threads_as_on_one() {
+        let mesh = crate::shapes::box_bar_with_vertices(20_000);
+        let n = mesh.positions().len();
+        let pairs: Vec<(u32, u32)> = mesh
+            .triangles()
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .collect();
+        let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
+        let mut values = vec![0.0; pattern.nnz()];
+        for i in 0..n {
+            values[pattern.diagonal_slot(i)] = 0.25;
+        }
+        for &(a, b) in &pairs {
+            let (a, b) = (a as usize, b as usize);
+            let s = pattern.slot(a, b).unwrap();
+            if values[s] == 0.0 {
+                values[s] = -1.0;
+                values[pattern.diagonal_slot(a)] += 1.0;
+                values[pattern.diagonal_slot(b)] += 1.0;
+            }
+        }
+        let sym = SymbolicCholesky::new(pattern.clone()).unwrap();
+        let f = CholeskyFactor::new(&sym, &values, Parallelism::Sequential).unwrap();
+        assert!(f.is_split(), "a 20k-vertex bar's factor has two halves");
+        assert!(f.top_rows() > 0 && f.top_rows() < n / 4, "{}", f.top_rows());
+        let x: Vec<[f64; 3]> = (0..n)
+            .map(|i| [(i % 13) as f64, (i as f64 * 0.01).sin(), 1.0])
+            .collect();
+        let mut b = vec![[0.0; 3]; n];
+        pattern.symmetric_mul_add(&values, &x, &mut b);
+        let permuted: Vec<[f64; 3]> = f.permutation().iter().map(|&p| b[p as usize]).collect();
+        let mut one = permuted.clone();
+        f.solve_permuted(&mut one);
+        let mut two = permuted;
+        let mut top = vec![[f64::NAN; 3]; f.top_rows()];
+        f.solve_permuted_parallel(&mut two, &mut top);
+        for (k, &p) in f.permutation().iter().enumerate() {
+            for c in 0..3 {
+                assert!((one[k][c] - x[p as usize][c]).abs() < 1e-8, "row {p}");
+                assert!((two[k][c] - one[k][c]).abs() < 1e-12, "row {p}");
             }
         }
     }
