@@ -18,9 +18,9 @@ pub(crate) const LANES: usize = 4;
 #[derive(Clone, Copy)]
 struct Lanes([f64; LANES]);
 
-/// One flag per lane.
+/// One flag per lane, all bits set or none (so that selecting by it is a vector blend).
 #[derive(Clone, Copy)]
-struct Mask([bool; LANES]);
+struct Mask([u64; LANES]);
 
 impl Lanes {
     fn splat(x: f64) -> Self {
@@ -39,17 +39,23 @@ impl Lanes {
 
     #[inline(always)]
     fn gt(self, o: Self) -> Mask {
-        Mask(std::array::from_fn(|l| self.0[l] > o.0[l]))
+        Mask(std::array::from_fn(|l| {
+            if self.0[l] > o.0[l] { u64::MAX } else { 0 }
+        }))
     }
 
     #[inline(always)]
     fn lt(self, o: Self) -> Mask {
-        Mask(std::array::from_fn(|l| self.0[l] < o.0[l]))
+        Mask(std::array::from_fn(|l| {
+            if self.0[l] < o.0[l] { u64::MAX } else { 0 }
+        }))
     }
 
     #[inline(always)]
     fn ge(self, o: Self) -> Mask {
-        Mask(std::array::from_fn(|l| self.0[l] >= o.0[l]))
+        Mask(std::array::from_fn(|l| {
+            if self.0[l] >= o.0[l] { u64::MAX } else { 0 }
+        }))
     }
 }
 
@@ -70,22 +76,39 @@ lane_op!(Mul, mul, *);
 lane_op!(Div, div, /);
 
 impl Mask {
+    const NONE: Self = Self([0; LANES]);
+
     #[inline(always)]
     fn and(self, o: Self) -> Self {
-        Self(std::array::from_fn(|l| self.0[l] && o.0[l]))
+        Self(std::array::from_fn(|l| self.0[l] & o.0[l]))
+    }
+
+    #[inline(always)]
+    fn or(self, o: Self) -> Self {
+        Self(std::array::from_fn(|l| self.0[l] | o.0[l]))
+    }
+
+    #[inline(always)]
+    fn and_not(self, o: Self) -> Self {
+        Self(std::array::from_fn(|l| self.0[l] & !o.0[l]))
     }
 
     #[inline(always)]
     fn any(self) -> bool {
-        self.0.iter().any(|&m| m)
+        self.0.iter().fold(0, |a, &m| a | m) != 0
+    }
+
+    #[inline(always)]
+    fn lane(self, l: usize) -> bool {
+        self.0[l] != 0
     }
 
     /// `a` where the flag is set, `b` elsewhere.
     #[inline(always)]
     fn select(self, a: Lanes, b: Lanes) -> Lanes {
-        Lanes(std::array::from_fn(
-            |l| if self.0[l] { a.0[l] } else { b.0[l] },
-        ))
+        Lanes(std::array::from_fn(|l| {
+            f64::from_bits((a.0[l].to_bits() & self.0[l]) | (b.0[l].to_bits() & !self.0[l]))
+        }))
     }
 }
 
@@ -133,40 +156,39 @@ fn fit_lanes(c: &[DMat3; LANES], guess: &[DMat3; LANES]) -> [DMat3; LANES] {
         // not finite if any entry is not
         sum = sum + *v * Lanes::splat(0.0);
     }
-    let mut scalar: [bool; LANES] =
-        std::array::from_fn(|l| !(scale.0[l] > 0.0 && scale.0[l].is_finite() && sum.0[l] == 0.0));
+    let usable = scale
+        .gt(Lanes::splat(0.0))
+        .and(scale.lt(Lanes::splat(f64::INFINITY)))
+        .and(
+            sum.ge(Lanes::splat(0.0))
+                .and(sum.lt(Lanes::splat(f64::MIN_POSITIVE))),
+        );
     let inv = Lanes::splat(1.0) / scale;
     for v in cn.as_flattened_mut() {
         *v = *v * inv;
     }
-    let mut active: [bool; LANES] = std::array::from_fn(|l| !scalar[l]);
+    // lanes still iterating, and lanes handed to the scalar fit
+    let mut active = usable;
+    let mut scalar = Mask([u64::MAX; LANES]).and_not(usable);
     for _ in 0..NEWTON_STEPS {
-        if !active.iter().any(|&a| a) {
+        if !active.any() {
             break;
         }
         let step = newton_step(&cn, &r);
-        for l in 0..LANES {
-            if !active[l] {
-                continue;
-            }
-            if step.fixed_point.0[l] {
-                // a fixed point that is not definite is checked by the scalar fit
-                active[l] = false;
-                scalar[l] |= !step.definite.0[l];
-                continue;
-            }
-            for (col, new) in r.iter_mut().zip(&step.rotated) {
-                for (v, nv) in col.iter_mut().zip(new) {
-                    v.0[l] = nv.0[l];
-                }
-            }
-            if step.accepted.0[l] {
-                active[l] = false;
+        // a fixed point that is not definite is checked by the scalar fit
+        let fixed = active.and(step.fixed_point);
+        scalar = scalar.or(fixed.and_not(step.definite));
+        let moved = active.and_not(step.fixed_point);
+        for (col, new) in r.iter_mut().zip(&step.rotated) {
+            for (v, nv) in col.iter_mut().zip(new) {
+                *v = moved.select(*nv, *v);
             }
         }
+        active = moved.and_not(step.accepted);
     }
+    let scalar = scalar.or(active);
     std::array::from_fn(|l| {
-        if scalar[l] || active[l] {
+        if scalar.lane(l) {
             fit_rotation_warm(c[l], guess[l]).0
         } else {
             let col = |k: usize| DVec3::new(r[k][0].0[l], r[k][1].0[l], r[k][2].0[l]);
@@ -270,7 +292,7 @@ fn newton_step(cn: &Mat3s, r: &Mat3s) -> Step {
         };
         accepted.and((dot(0) + dot(1) + dot(2)).ge(tr))
     } else {
-        accepted
+        Mask::NONE
     };
     Step {
         fixed_point,
