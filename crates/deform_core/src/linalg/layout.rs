@@ -199,50 +199,58 @@ pub(super) fn relabel(
     let mut out = FactorLayout::with_capacity(n);
     out.parts = parts;
     let mut vals = Vec::with_capacity(values.len());
-    let mut entries: Vec<(u32, f64)> = Vec::new();
+    let (mut listed, mut top): (Vec<u32>, Vec<(u32, f64)>) = (Vec::new(), Vec::new());
     for (j, &o) in old.iter().enumerate() {
         let (s, e, d) = (
             layout.col_ptr[o] as usize,
             layout.col_ptr[o + 1] as usize,
             layout.run[o] as usize,
         );
-        entries.clear();
-        entries.extend(
-            (o + 1..o + 1 + d)
-                .map(|r| new_of[r])
-                .chain(layout.listed(o).iter().map(|&r| new_of[r as usize]))
-                .zip(values[s + 1..e].iter().copied()),
-        );
-        entries.sort_unstable_by_key(|e| e.0);
         let end = match part[o] {
             0 => parts[0],
             1 => parts[1],
             _ => n,
         };
-        let run = entries
+        // the old rows ascend and the renumbering keeps their order within the part and within
+        // the top, which comes after it: the rows in the part first, then those in the top, ascend
+        let rows = (o + 1..o + 1 + d)
+            .map(|r| new_of[r])
+            .chain(layout.listed(o).iter().map(|&r| new_of[r as usize]));
+        let start = vals.len();
+        vals.push(values[s]);
+        listed.clear();
+        top.clear();
+        for (r, &v) in rows.zip(&values[s + 1..e]) {
+            if (r as usize) < end {
+                vals.push(v);
+                listed.push(r);
+            } else {
+                top.push((r, v));
+            }
+        }
+        vals.extend(top.iter().map(|t| t.1));
+        listed.extend(top.iter().map(|t| t.0));
+        debug_assert!(listed.is_sorted());
+        let run = listed
             .iter()
             .enumerate()
-            .take_while(|(k, (r, _))| (*r as usize) == j + 1 + k && (*r as usize) < end)
+            .take_while(|&(k, &r)| (r as usize) == j + 1 + k && (r as usize) < end)
             .count();
-        let listed: Vec<u32> = entries[run..].iter().map(|e| e.0).collect();
+        let listed = &listed[run..];
         // share the previous column's rows when they are the same (a supernode)
-        let previous = j
-            .checked_sub(1)
-            .filter(|&p| out.listed(p) == listed.as_slice());
-        let start = match previous {
+        let previous = j.checked_sub(1).filter(|&p| out.listed(p) == listed);
+        let rows_start = match previous {
             Some(p) => out.rows_start[p],
             None => {
-                let start = out.rows.len() as u32;
-                out.rows.extend_from_slice(&listed);
-                start
+                out.rows.extend_from_slice(listed);
+                (out.rows.len() - listed.len()) as u32
             }
         };
         out.run.push(run as u32);
-        out.rows_start.push(start);
+        out.rows_start.push(rows_start);
         out.inner
             .push(listed.iter().filter(|&&r| (r as usize) < end).count() as u32);
-        vals.push(values[s]);
-        vals.extend(entries.iter().map(|e| e.1));
+        debug_assert_eq!(vals.len() - start, 1 + run + listed.len());
         out.col_ptr.push(vals.len() as u32);
     }
     let perm = old.iter().map(|&o| perm[o]).collect();
