@@ -1,5 +1,6 @@
 //! The per-frame solve and a reduced pose blend allocate nothing once their workspace exists and
-//! a first solve has run (single-threaded; the rayon path may allocate inside rayon's scheduler).
+//! a first solve has run: single-threaded, and on two threads inside the rayon pool (from outside
+//! it, handing work to the pool may allocate inside rayon's scheduler).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
@@ -125,6 +126,62 @@ fn solve_allocates_nothing() {
             );
         }
     }
+}
+
+/// On two threads, with a factor large enough to be split into halves, a solve run inside the
+/// rayon pool allocates nothing on the thread that runs it.
+#[test]
+fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
+    let mesh = deform_core::shapes::box_bar_with_vertices(20_000);
+    let (lo, hi) = mesh.bounding_box();
+    let ends = |f: fn(f32) -> bool| -> Vec<u32> {
+        (0..mesh.vertex_count() as u32)
+            .filter(|&v| f((mesh.positions()[v as usize].z - lo.z) / (hi.z - lo.z)))
+            .collect()
+    };
+    let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+    let solver = ArapSolver::new(
+        ops,
+        &[
+            Handle::hard(ends(|s| s < 0.05)),
+            Handle::hard(ends(|s| s > 0.95)),
+        ],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let params = ArapParams {
+        max_iterations: 3,
+        tolerance: 0.0,
+        parallelism: Parallelism::Rayon(0),
+        ..Default::default()
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let (before, after) = pool.install(|| {
+        let mut ws = solver.workspace(&params);
+        let mut targets = solver.targets();
+        let mut x = mesh.positions().to_vec();
+        solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
+        COUNTED.with(|c| c.set(true));
+        let before = allocations();
+        for frame in 0..4 {
+            targets
+                .set_rigid(
+                    1,
+                    Quat::from_rotation_z(0.2 * frame as f32),
+                    Vec3::new(0.5, 0.5, hi.z),
+                    Vec3::ZERO,
+                )
+                .unwrap();
+            solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
+        }
+        let after = allocations();
+        COUNTED.with(|c| c.set(false));
+        (before, after)
+    });
+    assert_eq!(after, before, "{} allocations in 4 frames", after - before);
 }
 
 /// A reduced pose blend, with and without refinement, allocates nothing once its workspace has
