@@ -140,7 +140,7 @@ fn rotation_fit(c: &mut Criterion) {
     let mut out = vec![DMat3::ZERO; cs.len()];
     group.bench_function("warm_1e-3_four_at_a_time", |b| {
         b.iter(|| {
-            fit_rotations_from(&cs, &guesses, &mut out);
+            fit_rotations_from(&cs, &guesses, &mut out).unwrap();
             black_box(&out);
         })
     });

@@ -9,7 +9,7 @@
 
 use glam::{DMat3, DVec3};
 
-use super::{ACCEPT_STEP, NEWTON_STEPS, fit_rotation_warm};
+use super::{ACCEPT_STEP, NEWTON_STEPS, RotationError, fit_rotation_warm};
 
 /// How many rotations [`fit_rotations_warm`] fits at once.
 pub(crate) const LANES: usize = 4;
@@ -303,19 +303,21 @@ fn newton_step(cn: &Mat3s, r: &Mat3s) -> Step {
 }
 
 /// [`fit_rotation_from`](super::fit_rotation_from) for every covariance of `c` from the guess
-/// beside it, into `out`: the same rotations bit for bit, fitted four at a time (about three
-/// times faster on a processor with AVX2). All three slices must have the same length.
-///
-/// # Panics
-/// If the slices' lengths differ.
-pub fn fit_rotations_from(c: &[DMat3], guess: &[DMat3], out: &mut [DMat3]) {
-    assert!(
-        c.len() == guess.len() && c.len() == out.len(),
-        "fit_rotations_from: {} covariances, {} guesses and {} outputs",
-        c.len(),
-        guess.len(),
-        out.len()
-    );
+/// beside it, into `out`: the same rotations bit for bit, fitted four at a time (about twice as
+/// fast as one at a time on a processor with AVX2). All three slices must have the same length;
+/// otherwise nothing is written and the lengths are returned in the error.
+pub fn fit_rotations_from(
+    c: &[DMat3],
+    guess: &[DMat3],
+    out: &mut [DMat3],
+) -> Result<(), RotationError> {
+    if c.len() != guess.len() || c.len() != out.len() {
+        return Err(RotationError::LengthMismatch {
+            covariances: c.len(),
+            guesses: guess.len(),
+            outputs: out.len(),
+        });
+    }
     for ((c, guess), out) in c
         .chunks(LANES)
         .zip(guess.chunks(LANES))
@@ -342,6 +344,7 @@ pub fn fit_rotations_from(c: &[DMat3], guess: &[DMat3], out: &mut [DMat3]) {
             };
         }
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -429,7 +432,16 @@ mod tests {
         guesses[5] = DMat3::ZERO;
         guesses[6] = DMat3::from_diagonal(DVec3::new(1.0, 1.0, -1.0));
         let mut out = vec![DMat3::ZERO; cs.len()];
-        fit_rotations_from(&cs, &guesses, &mut out);
+        assert_eq!(
+            fit_rotations_from(&cs, &guesses, &mut out[1..]),
+            Err(RotationError::LengthMismatch {
+                covariances: cs.len(),
+                guesses: cs.len(),
+                outputs: cs.len() - 1
+            })
+        );
+        assert!(out.iter().all(|r| *r == DMat3::ZERO), "nothing written");
+        fit_rotations_from(&cs, &guesses, &mut out).unwrap();
         for ((c, g), r) in cs.iter().zip(&guesses).zip(&out) {
             assert_eq!(
                 r.to_cols_array().map(f64::to_bits),

@@ -11,6 +11,23 @@ use glam::{DMat3, DQuat, DVec3};
 
 mod batch;
 
+/// What can go wrong in fitting rotations.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RotationError {
+    /// The slices given to [`fit_rotations_from`] differ in length.
+    #[error(
+        "{covariances} covariances, {guesses} guesses and {outputs} outputs: the lengths must match"
+    )]
+    LengthMismatch {
+        /// Covariances given.
+        covariances: usize,
+        /// Guesses given.
+        guesses: usize,
+        /// Room for rotations given.
+        outputs: usize,
+    },
+}
+
 pub use batch::fit_rotations_from;
 pub(crate) use batch::{LANES, fit_rotations_warm};
 
