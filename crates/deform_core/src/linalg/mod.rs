@@ -6,7 +6,9 @@
 //!   (shared through an `Arc`, so every numeric factor of the same pattern reuses it);
 //! * [`CholeskyFactor`]: the numeric factor, once per set of matrix values (per handle set);
 //! * [`CholeskyFactor::solve_in_place`]: back-substitution into the caller's right-hand sides with a
-//!   caller-owned scratch buffer, allocating nothing.
+//!   caller-owned scratch buffer, allocating nothing; on two threads by halves of the factor
+//!   ([`CholeskyFactor::solve_permuted_parallel`]; how the factor is kept and split is in
+//!   `layout.rs`).
 
 use std::sync::Arc;
 
@@ -398,6 +400,11 @@ impl CholeskyFactor {
     /// substituting about half of the factor (the same answer, up to round-off), with
     /// `top` (at least [`top_rows`](Self::top_rows) rows) for the second thread's updates of the
     /// rows both share. On one thread when the factor has no two such halves.
+    ///
+    /// # Panics
+    /// If `y` does not have [`dim`](Self::dim) rows or `top` has fewer than
+    /// [`top_rows`](Self::top_rows), as [`solve_permuted`](Self::solve_permuted) panics on a
+    /// wrong length.
     pub fn solve_permuted_parallel<const N: usize>(
         &self,
         y: &mut [[f64; N]],
@@ -507,6 +514,10 @@ fn substitute_parallel<T: Scalar, const N: usize>(
         return substitute(layout, v, y);
     }
     assert_eq!(y.len(), n, "right-hand side has the wrong length");
+    assert!(
+        private.len() >= n - b,
+        "the shared rows' buffer is too short"
+    );
     let private = &mut private[..n - b];
     private.fill([T::ZERO; N]);
     let (parts, top) = y.split_at_mut(b);
