@@ -264,7 +264,28 @@ impl ArapSolver {
     ///
     /// Allocates nothing when `ws` was made by [`workspace`](Self::workspace) with the same
     /// parallelism, acceleration and at least as many iterations. On error, `positions` is untouched.
+    ///
+    /// With parallelism, called from outside the rayon pool, the solve runs on one of the pool's
+    /// threads while the caller waits (so that its parallel steps share their work directly).
+    /// The reason is time: a 20k-vertex frame of 4 iterations on 2 cores went from 12.4–16.7 to
+    /// 10.7–14.8 ms (`cargo bench --bench plugin -- 1`, three runs each, alternating).
     pub fn solve(
+        &self,
+        targets: &HandleTargets,
+        positions: &mut [Vec3],
+        ws: &mut ArapWorkspace,
+        params: &ArapParams,
+    ) -> Result<SolveReport, ArapError> {
+        if params.parallelism.is_parallel() && rayon::current_thread_index().is_none() {
+            // on one of the pool's threads, so that every parallel step of the solve hands its
+            // work to the other threads directly rather than through the pool's queue
+            return rayon::scope(|_| self.solve_here(targets, positions, ws, params));
+        }
+        self.solve_here(targets, positions, ws, params)
+    }
+
+    /// [`solve`](Self::solve) on the calling thread.
+    fn solve_here(
         &self,
         targets: &HandleTargets,
         positions: &mut [Vec3],
