@@ -266,9 +266,8 @@ impl ArapSolver {
     /// parallelism, acceleration and at least as many iterations. On error, `positions` is untouched.
     ///
     /// With parallelism, called from outside the rayon pool, the solve runs on one of the pool's
-    /// threads while the caller waits (so that its parallel steps share their work directly).
-    /// The reason is time: a 20k-vertex frame of 4 iterations on 2 cores went from 12.4–16.7 to
-    /// 10.7–14.8 ms (`cargo bench --bench plugin -- 1`, three runs each, alternating).
+    /// threads while the caller waits (so that its parallel steps share their work directly,
+    /// which on two cores makes a 20k-vertex frame about 1.5 ms faster).
     pub fn solve(
         &self,
         targets: &HandleTargets,
