@@ -159,14 +159,20 @@ pub(super) fn split(layout: &FactorLayout) -> Option<Vec<u8>> {
     let (_, taken, heap) = descend(steps);
     // the subtrees left, largest first, each to the lighter part
     let mut part = vec![u8::MAX; n];
+    let mut top = 0;
     for node in taken {
         part[node] = 2;
+        top += cost[node];
     }
     let mut load = [0usize; 2];
     for (size, root) in heap.into_sorted_vec().into_iter().rev() {
         let k = usize::from(load[1] < load[0]);
         load[k] += size;
         part[root] = k as u8;
+    }
+    // the span estimated above is a lower bound: check the one dealt
+    if (load[0].max(load[1]) + top) as f64 > SPLIT_MAX_SPAN * total as f64 {
+        return None;
     }
     // every other column in its subtree root's part (parents come later in elimination order)
     for j in (0..n).rev() {
