@@ -460,12 +460,6 @@ fn a_frame_solve_stopped_short_goes_on_in_the_next_blends_as_one_solve() {
         }
     };
     // the same frames up to the closest rotations' warm starts (each blend refits them)
-    let max_distance = |a: &[Vec3], b: &[Vec3]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| x.distance(*y))
-            .fold(0.0, f32::max)
-    };
     // a cold start at a full turn: the solve, left alone, converges in one blend
     let (expected, one) = until_converged(DihedralParams {
         max_iterations: 10_000,
@@ -481,14 +475,14 @@ fn a_frame_solve_stopped_short_goes_on_in_the_next_blends_as_one_solve() {
     });
     assert!(spread.iter().all(|&i| i == 1), "{spread:?}");
     assert_eq!(spread.len(), one[0]);
-    assert!(max_distance(&out, &expected) < 1e-5);
+    assert!(largest_distance(&out, &expected) < 1e-5);
     // and out of iterations: 2 a blend
     let (out, spread) = until_converged(DihedralParams {
         max_iterations: 2,
         ..Default::default()
     });
     assert_eq!(spread.iter().sum::<usize>(), one[0], "{spread:?}");
-    assert!(max_distance(&out, &expected) < 1e-5);
+    assert!(largest_distance(&out, &expected) < 1e-5);
     // time enough: the same as no budget
     let (out, spread) = until_converged(DihedralParams {
         time_budget: Some(std::time::Duration::from_secs(3600)),
@@ -496,7 +490,17 @@ fn a_frame_solve_stopped_short_goes_on_in_the_next_blends_as_one_solve() {
         ..Default::default()
     });
     assert_eq!(spread, one);
-    assert!(max_distance(&out, &expected) < 1e-5);
+    assert!(largest_distance(&out, &expected) < 1e-5);
+}
+
+/// A pose set's interpolator (the first pose the reference) and its reduced model, default options.
+fn reduced_model(
+    mesh: &deform_core::TriMesh,
+    poses: &[Vec<Vec3>],
+) -> (PoseInterpolator, ReducedInterpolator) {
+    let interp = PoseInterpolator::new(poses, mesh.triangles(), 0).unwrap();
+    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    (interp, reduced)
 }
 
 fn largest_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
@@ -524,8 +528,7 @@ fn the_reduced_model_follows_the_converged_dihedral_blend() {
     for (degrees, worst_allowed) in [(180f32, 0.01), (360.0, 0.03)] {
         let angle = degrees.to_radians();
         let poses = vec![mesh.positions().to_vec(), twisted(&mesh, angle)];
-        let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
-        let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+        let (interp, reduced) = reduced_model(&mesh, &poses);
         // 9 steps a unit from -5/9 to 14/9, the poses among them
         assert_eq!(reduced.snapshot_count(), 20);
         assert_eq!(reduced.mode_count(), 19);
@@ -590,8 +593,7 @@ fn a_jump_in_the_weights_lands_on_the_animated_shape_at_once() {
         mesh.positions().to_vec(),
         twisted(&mesh, 2.0 * std::f32::consts::PI),
     ];
-    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
-    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    let (_, reduced) = reduced_model(&mesh, &poses);
     let params = ReducedParams::default();
     let (mut animated, mut jumped) = (vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]);
     let mut ws = reduced.workspace();
@@ -622,8 +624,7 @@ fn refinement_brings_mixed_poses_closer_to_the_blended_lengths() {
         twisted(&mesh, std::f32::consts::PI),
         bent(&mesh, std::f32::consts::FRAC_PI_3),
     ];
-    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
-    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    let (interp, reduced) = reduced_model(&mesh, &poses);
     // 20 along each pose's weight, the reference shared, and four for the pair
     assert_eq!(reduced.snapshot_count(), 1 + 2 * 19 + 4);
     let weights = [0.0, 0.6, 0.6];
@@ -757,8 +758,7 @@ fn mixed_poses_blend_as_the_dihedral_method_mixes_them() {
         bent(&mesh, std::f32::consts::FRAC_PI_2),
         twisted(&mesh, 2.0 * std::f32::consts::PI),
     ];
-    let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
-    let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
+    let (interp, reduced) = reduced_model(&mesh, &poses);
     let mut ws = interp.workspace();
     ws.set_dihedral_params(DihedralParams::converged());
     let mut rws = reduced.workspace();

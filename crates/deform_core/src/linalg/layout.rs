@@ -68,6 +68,14 @@ impl FactorLayout {
         &self.rows[self.rows_start[j] as usize..][..len]
     }
 
+    /// Column `j` for a substitution: where its values start (the diagonal's reciprocal, then
+    /// `run` values for the rows right below it, then one a listed row), the length of its run,
+    /// and its listed rows in its own part and in the top.
+    pub fn column(&self, j: usize) -> (usize, usize, &[u32], &[u32]) {
+        let (own, top) = self.listed(j).split_at(self.inner[j] as usize);
+        (self.col_ptr[j] as usize, self.run[j] as usize, own, top)
+    }
+
     /// Rows of the top, which both parts update.
     pub fn top_rows(&self) -> usize {
         self.run.len() - self.parts[1]

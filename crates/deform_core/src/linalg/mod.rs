@@ -540,6 +540,14 @@ fn substitute_parallel<T: Scalar, const N: usize>(
     );
 }
 
+/// `y -= l x`, on `N` interleaved columns.
+#[inline(always)]
+fn sub_scaled<T: Scalar, const N: usize>(y: &mut [T; N], l: T, x: &[T; N]) {
+    for c in 0..N {
+        y[c] -= l * x[c];
+    }
+}
+
 /// Forward substitution `L z = y` over the columns `cols` of one part: `own` holds the part's
 /// rows (from row `base`), `top` the top's rows (from row `layout.parts[1]`), which the part's
 /// columns update.
@@ -551,43 +559,25 @@ fn forward<T: Scalar, const N: usize>(
     base: usize,
     top: &mut [[T; N]],
 ) {
-    let FactorLayout {
-        col_ptr: cp,
-        run,
-        rows_start,
-        inner,
-        rows,
-        parts,
-    } = layout;
-    let top_base = parts[1];
+    let top_base = layout.parts[1];
     for j in cols {
-        let (s, e, d) = (cp[j] as usize, cp[j + 1] as usize, run[j] as usize);
+        let (s, d, mine, theirs) = layout.column(j);
+        let (inv, below) = (v[s], &v[s + 1..]);
         let jl = j - base;
-        let inv = v[s];
         let mut zj = own[jl];
         for c in 0..N {
             zj[c] *= inv;
         }
         own[jl] = zj;
-        for (yr, &l) in own[jl + 1..jl + 1 + d].iter_mut().zip(&v[s + 1..s + 1 + d]) {
-            for c in 0..N {
-                yr[c] -= l * zj[c];
-            }
+        for (yr, &l) in own[jl + 1..jl + 1 + d].iter_mut().zip(&below[..d]) {
+            sub_scaled(yr, l, &zj);
         }
-        let listed = &rows[rows_start[j] as usize..][..e - s - 1 - d];
-        let (mine, theirs) = listed.split_at(inner[j] as usize);
-        let (lm, lt) = v[s + 1 + d..e].split_at(mine.len());
+        let (lm, lt) = below[d..].split_at(mine.len());
         for (&r, &l) in mine.iter().zip(lm) {
-            let yr = &mut own[r as usize - base];
-            for c in 0..N {
-                yr[c] -= l * zj[c];
-            }
+            sub_scaled(&mut own[r as usize - base], l, &zj);
         }
         for (&r, &l) in theirs.iter().zip(lt) {
-            let yr = &mut top[r as usize - top_base];
-            for c in 0..N {
-                yr[c] -= l * zj[c];
-            }
+            sub_scaled(&mut top[r as usize - top_base], l, &zj);
         }
     }
 }
@@ -602,40 +592,22 @@ fn backward<T: Scalar, const N: usize>(
     base: usize,
     top: &[[T; N]],
 ) {
-    let FactorLayout {
-        col_ptr: cp,
-        run,
-        rows_start,
-        inner,
-        rows,
-        parts,
-    } = layout;
-    let top_base = parts[1];
+    let top_base = layout.parts[1];
     for j in cols.rev() {
-        let (s, e, d) = (cp[j] as usize, cp[j + 1] as usize, run[j] as usize);
+        let (s, d, mine, theirs) = layout.column(j);
+        let (inv, below) = (v[s], &v[s + 1..]);
         let jl = j - base;
         let mut acc = own[jl];
-        for (yr, &l) in own[jl + 1..jl + 1 + d].iter().zip(&v[s + 1..s + 1 + d]) {
-            for c in 0..N {
-                acc[c] -= l * yr[c];
-            }
+        for (yr, &l) in own[jl + 1..jl + 1 + d].iter().zip(&below[..d]) {
+            sub_scaled(&mut acc, l, yr);
         }
-        let listed = &rows[rows_start[j] as usize..][..e - s - 1 - d];
-        let (mine, theirs) = listed.split_at(inner[j] as usize);
-        let (lm, lt) = v[s + 1 + d..e].split_at(mine.len());
+        let (lm, lt) = below[d..].split_at(mine.len());
         for (&r, &l) in mine.iter().zip(lm) {
-            let yr = own[r as usize - base];
-            for c in 0..N {
-                acc[c] -= l * yr[c];
-            }
+            sub_scaled(&mut acc, l, &own[r as usize - base]);
         }
         for (&r, &l) in theirs.iter().zip(lt) {
-            let yr = top[r as usize - top_base];
-            for c in 0..N {
-                acc[c] -= l * yr[c];
-            }
+            sub_scaled(&mut acc, l, &top[r as usize - top_base]);
         }
-        let inv = v[s];
         for c in 0..N {
             acc[c] *= inv;
         }

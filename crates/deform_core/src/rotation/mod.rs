@@ -306,10 +306,7 @@ mod tests {
             let c = r0 * DMat3::from_diagonal(s);
             let (r, tr) = fit_rotation(c);
             assert!(is_rotation(r));
-            assert!(
-                (r - r0).to_cols_array().iter().all(|x| x.abs() < 1e-10),
-                "{s:?}"
-            );
+            assert!(r.abs_diff_eq(r0, 1e-10), "{s:?}");
             assert!((tr - s.element_sum()).abs() < 1e-10);
         }
     }
@@ -332,19 +329,13 @@ mod tests {
                 (tw - te).abs() < 1e-9 * te.abs().max(1.0),
                 "{k}: {tw} vs {te}"
             );
-            assert!(
-                (warm - exact)
-                    .to_cols_array()
-                    .iter()
-                    .all(|x| x.abs() < 1e-6),
-                "{k}"
-            );
+            assert!(warm.abs_diff_eq(exact, 1e-6), "{k}");
         }
         // planar (rank-2) covariance, as on a flat one-ring
         let r0 = DMat3::from_rotation_z(0.7);
         let c = r0 * DMat3::from_diagonal(DVec3::new(2.0, 1.0, 0.0));
         let (w, _) = fit_rotation_from(c, DMat3::IDENTITY);
-        assert!((w - r0).to_cols_array().iter().all(|x| x.abs() < 1e-9));
+        assert!(w.abs_diff_eq(r0, 1e-9));
     }
 
     #[test]
@@ -353,12 +344,7 @@ mod tests {
         let c = DMat3::from_diagonal(DVec3::new(3.0, 2.0, 1.0));
         let saddle = DMat3::from_diagonal(DVec3::new(1.0, -1.0, -1.0));
         let (r, tr) = fit_rotation_from(c, saddle);
-        assert!(
-            (r - DMat3::IDENTITY)
-                .to_cols_array()
-                .iter()
-                .all(|x| x.abs() < 1e-9)
-        );
+        assert!(r.abs_diff_eq(DMat3::IDENTITY, 1e-9));
         assert!((tr - 6.0).abs() < 1e-9);
     }
 
@@ -367,12 +353,7 @@ mod tests {
         let c = DMat3::from_diagonal(DVec3::new(3.0, 2.0, -1.0));
         let (r, tr) = fit_rotation(c);
         assert!(is_rotation(r));
-        assert!(
-            (r - DMat3::IDENTITY)
-                .to_cols_array()
-                .iter()
-                .all(|x| x.abs() < 1e-12)
-        );
+        assert!(r.abs_diff_eq(DMat3::IDENTITY, 1e-12));
         assert!((tr - 4.0).abs() < 1e-12);
     }
 

@@ -1,6 +1,6 @@
 //! Steps 1–3 of the reduced model: the snapshots, their basis and the cubature.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use glam::{DVec3, Vec3};
 
@@ -135,14 +135,17 @@ impl ReducedInterpolator {
         for m in &mut mean {
             *m /= s_count as f64;
         }
+        // a snapshot's difference from the mean, flattened
+        let centred = |p: &[DVec3]| -> Vec<f64> {
+            p.iter()
+                .zip(&mean)
+                .flat_map(|(x, m)| (*x - *m).to_array())
+                .collect()
+        };
         let mut columns: Vec<Vec<f64>> = Vec::new();
         let mut largest: f64 = 0.0;
         for p in &positions {
-            let mut c: Vec<f64> = p
-                .iter()
-                .zip(&mean)
-                .flat_map(|(x, m)| (*x - *m).to_array())
-                .collect();
+            let mut c = centred(p);
             let norm = dot(&c, &c).sqrt();
             largest = largest.max(norm);
             for _ in 0..2 {
@@ -163,11 +166,7 @@ impl ReducedInterpolator {
         let r = columns.len();
         let mut coefficients = vec![0.0; s_count * r];
         for (s, p) in positions.iter().enumerate() {
-            let d: Vec<f64> = p
-                .iter()
-                .zip(&mean)
-                .flat_map(|(x, m)| (*x - *m).to_array())
-                .collect();
+            let d = centred(p);
             for (j, b) in columns.iter().enumerate() {
                 coefficients[s * r + j] = dot(&d, b);
             }
@@ -256,7 +255,8 @@ impl ReducedInterpolator {
                 );
                 1.0 / (n as f64 * lo.distance_squared(hi)).max(f64::MIN_POSITIVE)
             },
-            build_time: start.elapsed(),
+            // set once the pairs' cross terms below are built
+            build_time: Duration::ZERO,
         };
         // each pair's cross term: what its four snapshots hold beyond the sum of the poses'
         // contributions
