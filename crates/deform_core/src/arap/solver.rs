@@ -63,6 +63,8 @@ pub struct ArapSolver {
     vertex_region: Vec<u32>,
     region_count: usize,
     factor: CholeskyFactor,
+    /// Per vertex, its row in the factor's order (the inverse of the factor's permutation).
+    position: Vec<u32>,
     /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
     values: Vec<f64>,
 }
@@ -207,6 +209,7 @@ impl ArapSolver {
             pinned_count,
             vertex_region,
             region_count,
+            position: inverse(factor.permutation()),
             factor,
             values,
         })
@@ -488,14 +491,10 @@ impl ArapSolver {
         } else {
             ws.rot_cand.iter_mut().for_each(project);
         }
-        self.assemble_rhs(&ws.rot_cand, &ws.x, t, &mut ws.rhs, par);
-        self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
-        copy_from_columns(&ws.rhs, &mut ws.cand);
+        self.global_step(&ws.rot_cand, &ws.x, t, &mut ws.cand, &mut ws.scratch, par);
         let e = self.fit_and_measure(&ws.cand, &ws.rot, &mut ws.rot_trial, t, par);
         // compare with the plain iteration
-        self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
-        self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
-        copy_from_columns(&ws.rhs, &mut ws.g);
+        self.global_step(&ws.rot, &ws.x, t, &mut ws.g, &mut ws.scratch, par);
         let plain = self.fit_and_measure(&ws.g, &ws.rot, &mut ws.rot_cand, t, par);
         std::mem::swap(&mut ws.rot_prev, &mut ws.rot);
         if e < plain {
@@ -520,9 +519,7 @@ impl ArapSolver {
         par: Parallelism,
     ) -> f64 {
         // g = G(x): global step with the rotations of x
-        self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
-        self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
-        copy_from_columns(&ws.rhs, &mut ws.g);
+        self.global_step(&ws.rot, &ws.x, t, &mut ws.g, &mut ws.scratch, par);
         if let AccelState::Anderson(aa) = &mut ws.accel {
             for ((f, g), x) in ws.f.iter_mut().zip(&ws.g).zip(&ws.x) {
                 *f = *g - *x;
@@ -697,6 +694,68 @@ impl ArapSolver {
             .sum()
     }
 
+    /// Row `i` of `b(R)`, the rotations' part of the global step's right-hand side.
+    fn rotation_term(&self, rot: &[DMat3], i: usize) -> DVec3 {
+        let ops = &*self.ops;
+        let mut b = rot[i] * ops.rhs_self[i];
+        for term in ops.rhs.of(i) {
+            let mut r = rot[term.o1 as usize];
+            if term.o2 != u32::MAX {
+                r += rot[term.o2 as usize];
+            }
+            b += r * term.g;
+        }
+        b
+    }
+
+    /// The global step for rotations `rot` into `out`: the right-hand side of
+    /// [`assemble_rhs`](Self::assemble_rhs) assembled straight into the factor's order (three
+    /// columns interleaved, as the substitution reads them), solved, and scattered back; the same
+    /// arithmetic as `assemble_rhs` and [`solve_columns`](Self::solve_columns), without the
+    /// column buffer and the two passes through it.
+    fn global_step(
+        &self,
+        rot: &[DMat3],
+        x: &[DVec3],
+        t: &[Vec3],
+        out: &mut [DVec3],
+        scratch: &mut SolveScratch,
+        par: Parallelism,
+    ) {
+        let perm = self.factor.permutation();
+        let three = &mut scratch.three;
+        let row = |(k, y): (usize, &mut [f64; 3])| {
+            *y = self.rotation_term(rot, perm[k] as usize).to_array();
+        };
+        if par.is_parallel() {
+            three.par_iter_mut().enumerate().for_each(row);
+        } else {
+            three.iter_mut().enumerate().for_each(row);
+        }
+        let at = |v: u32| self.position[v as usize] as usize;
+        for &(v, slot, d) in &self.soft {
+            let tv = t[slot as usize].as_dvec3() * d;
+            let y = &mut three[at(v)];
+            (y[0], y[1], y[2]) = (y[0] + tv.x, y[1] + tv.y, y[2] + tv.z);
+        }
+        for &(i, c, l) in &self.couplings {
+            let xc = x[c as usize] * l;
+            let y = &mut three[at(i)];
+            (y[0], y[1], y[2]) = (y[0] - xc.x, y[1] - xc.y, y[2] - xc.z);
+        }
+        for &(v, _) in &self.held {
+            three[at(v)] = x[v as usize].to_array();
+        }
+        if par.is_parallel() {
+            self.factor.solve_permuted_parallel(three, &mut scratch.top);
+        } else {
+            self.factor.solve_permuted(three);
+        }
+        for (y, &p) in three.iter().zip(perm) {
+            out[p as usize] = DVec3::from_array(*y);
+        }
+    }
+
     /// The global step's right-hand side for rotations `rot`, into three columns of `rhs`:
     /// `b(R) + D t − L_fc x_c` on free rows, `x_c` on held rows.
     fn assemble_rhs(
@@ -708,20 +767,9 @@ impl ArapSolver {
         par: Parallelism,
     ) {
         let n = self.ops.vertex_count();
-        let ops = &*self.ops;
         let (c0, rest) = rhs.split_at_mut(n);
         let (c1, c2) = rest.split_at_mut(n);
-        let row = |i: usize| -> DVec3 {
-            let mut b = rot[i] * ops.rhs_self[i];
-            for term in ops.rhs.of(i) {
-                let mut r = rot[term.o1 as usize];
-                if term.o2 != u32::MAX {
-                    r += rot[term.o2 as usize];
-                }
-                b += r * term.g;
-            }
-            b
-        };
+        let row = |i: usize| self.rotation_term(rot, i);
         if par.is_parallel() {
             c0.par_iter_mut()
                 .zip(c1.par_iter_mut())
@@ -759,6 +807,15 @@ impl ArapSolver {
             (c0[v as usize], c1[v as usize], c2[v as usize]) = (xv.x, xv.y, xv.z);
         }
     }
+}
+
+/// `perm`'s inverse: `out[perm[k]] = k`.
+fn inverse(perm: &[u32]) -> Vec<u32> {
+    let mut out = vec![0; perm.len()];
+    for (k, &p) in perm.iter().enumerate() {
+        out[p as usize] = k as u32;
+    }
+    out
 }
 
 fn copy_from_columns(cols: &[f64], out: &mut [DVec3]) {
