@@ -33,6 +33,7 @@
 //! ```
 #![warn(missing_docs)]
 
+mod background;
 pub mod components;
 pub mod convert;
 pub mod plugin;
