@@ -33,7 +33,6 @@
 //! ```
 #![warn(missing_docs)]
 
-mod background;
 pub mod components;
 pub mod convert;
 pub mod plugin;

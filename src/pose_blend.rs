@@ -10,6 +10,8 @@ use bevy::camera::primitives::Aabb;
 use bevy::mesh::morph::{MAX_MORPH_WEIGHTS, MeshMorphWeights, MorphAttributes, MorphWeights};
 use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
 use bevy::prelude::*;
+use bevy::tasks::futures::check_ready;
+use bevy::tasks::{AsyncComputeTaskPool, Task};
 use std::sync::Arc;
 
 use deform_core::interpolation::{
@@ -23,7 +25,6 @@ use thiserror::Error;
 use bevy::ecs::lifecycle::HookContext;
 use bevy::ecs::world::DeferredWorld;
 
-use crate::background::Background;
 use crate::components::Deformable;
 use crate::convert::{MeshConversionError, mesh_triangles};
 use crate::plugin::systems::prepare::prepare_deformers;
@@ -96,8 +97,8 @@ pub enum BlendMethod {
     /// their budget the blend goes on from there in the next frames.
     Dihedral,
     /// The dihedral method's reduced model (`deform_core::interpolation::reduced`): built once
-    /// per pose set from converged dihedral blends along each pose's weight (seconds, in the
-    /// background, the first time this method is asked for), then a blend of a fraction
+    /// per pose set from converged dihedral blends along each pose's weight (seconds, on the
+    /// async compute pool, the first time this method is asked for), then a blend of a fraction
     /// of a millisecond per change of weights whatever the change (0.36 ms on a 20k-vertex bar,
     /// before the normals and the write into the mesh), with nothing left to converge in later
     /// frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s; a set of more
@@ -145,7 +146,7 @@ impl From<Handle<PoseSet>> for PoseSource {
 /// what they leave (`1 − Σ w`) goes to the reference pose, and values outside [0, 1]
 /// extrapolate. The blend is recomputed when the weights, the method or the poses change, and
 /// written into the entity's own copy of the mesh, with smooth normals; the precomputation runs
-/// in the background. Do not put it on a [`Deformable`]
+/// on the async compute pool. Do not put it on a [`Deformable`]
 /// too: one added beside a `Deformable` is refused (removed again, with a
 /// [`PoseBlendFailed`] event). The plugin manages [`PoseBlendState`] beside it (a required
 /// component) and removes it with it.
@@ -468,7 +469,7 @@ enum BlendPhase {
     #[default]
     Waiting,
     /// Precomputing, with the entity's copy of the mesh to show once it is done.
-    Building(Background<Result<(Box<BlendReady>, Mesh), PoseBlendError>>),
+    Building(Task<Result<(Box<BlendReady>, Mesh), PoseBlendError>>),
     Ready(Box<BlendReady>),
     Failed,
 }
@@ -479,7 +480,7 @@ enum BlendPhase {
 enum ReducedPhase {
     #[default]
     None,
-    Building(Background<Result<ReducedInterpolator, InterpolationError>>),
+    Building(Task<Result<ReducedInterpolator, InterpolationError>>),
     Ready(Box<(ReducedInterpolator, ReducedWorkspace)>),
     Failed,
 }
@@ -530,11 +531,12 @@ impl BlendReady {
         match &mut self.reduced {
             ReducedPhase::None => {
                 let interp = self.interp.clone();
-                self.reduced = ReducedPhase::Building(Background::spawn(move || {
-                    ReducedInterpolator::new(&interp, &ReducedOptions::default())
-                }));
+                self.reduced =
+                    ReducedPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
+                        ReducedInterpolator::new(&interp, &ReducedOptions::default())
+                    }));
             }
-            ReducedPhase::Building(task) => match task.poll() {
+            ReducedPhase::Building(task) => match check_ready(task) {
                 Some(Ok(model)) => {
                     let ws = model.workspace();
                     self.reduced = ReducedPhase::Ready(Box::new((model, ws)));
@@ -645,7 +647,7 @@ fn prepare_blends(
                     }
                 };
                 state.source = Some(handle);
-                state.phase = BlendPhase::Building(Background::spawn(move || {
+                state.phase = BlendPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
                     build(positions, triangles, poses, reference).map(|mut ready| {
                         ready.poses = set;
                         ready.morph_targets = set.is_none();
@@ -654,7 +656,7 @@ fn prepare_blends(
                 }));
             }
             BlendPhase::Building(task) => {
-                let Some(result) = task.poll() else {
+                let Some(result) = check_ready(task) else {
                     continue;
                 };
                 match result {

@@ -320,7 +320,7 @@ pub(super) fn energy_of(e: DeformEnergy) -> ArapEnergy {
     }
 }
 
-/// Precomputes the operators of one method on the welded mesh (in the background).
+/// Precomputes the operators of one method on the welded mesh (on the async pool).
 pub(super) fn build_operators(
     welded: &WeldedMesh,
     d: &Deformable,
@@ -337,7 +337,7 @@ pub(super) fn build_operators(
     })
 }
 
-/// Factorizes the solver of one handle layout (in the background).
+/// Factorizes the solver of one handle layout (on the async pool).
 pub(super) fn build_solver(
     ops: &Operators,
     welded: &WeldedMesh,

@@ -3,8 +3,7 @@
 //!
 //! The per-frame path of a deformable, one file per step:
 //! 1. `systems::prepare`: reads new meshes, starts and collects precomputations (operators,
-//!    then one factorized solver per handle layout) in the background, below the
-//!    frame's threads (`crate::background`), and reacts to
+//!    then one factorized solver per handle layout) on the async compute pool, and reacts to
 //!    changes of settings, meshes and handle sets;
 //! 2. `systems::sync`: reads each handle's transform into its deformable's targets;
 //! 3. `systems::solve`: runs the solves, in parallel across deformables;
@@ -179,10 +178,10 @@ fn insert_defaults(
 /// `Solve` runs, with no new shape no write-back, and with no pose blend none of its systems.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DeformSystems {
-    /// Starts precomputation for new deformables and pose blends (on background threads below
-    /// the frame's priority), collects finished precomputations and refactorizations, and
-    /// restarts them when a setting, the mesh or the handle set changed. Run systems that add or
-    /// remove handles before this.
+    /// Starts precomputation for new deformables and pose blends (on the async compute pool),
+    /// collects finished precomputations and refactorizations, and restarts them when a
+    /// setting, the mesh or the handle set changed. Run systems that add or remove handles
+    /// before this.
     Prepare,
     /// Reads every handle's transform into its deformable's targets. Move handles before this.
     SyncHandles,

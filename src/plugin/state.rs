@@ -8,13 +8,14 @@ use std::sync::Arc;
 use bevy::math::Affine3A;
 use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
+use bevy::tasks::futures::check_ready;
+use bevy::tasks::{AsyncComputeTaskPool, Task};
 use deform_core::weld::WeldedMesh;
 
 use super::budget::SolveEstimate;
 use super::cache::{DeformCache, Operators, OperatorsKey, SolverKey, operators_key};
 use super::engine::{Engine, build_operators};
 use super::events::DeformError;
-use crate::background::{self, Background};
 use crate::components::{DeformHandle, DeformStats, Deformable};
 use crate::convert::mesh_triangles;
 
@@ -50,7 +51,7 @@ impl DeformerState {
     }
 
     /// Whether a rebuild (new settings, an edited or swapped mesh) or a refactorization (a new
-    /// handle set) is running in the background, or a changed handle set is yet to be taken up,
+    /// handle set) is running on the async pool, or a changed handle set is yet to be taken up,
     /// while the current shape goes on being deformed.
     pub fn is_rebuilding(&self) -> bool {
         match &self.phase {
@@ -123,8 +124,8 @@ pub(super) enum BuildStep {
     Loading(Handle<Mesh>),
     /// Read, and waiting while another entity computes the same operators.
     Queued(Arc<Source>),
-    /// Computing in the background.
-    Running(Background<Result<Built, DeformError>>),
+    /// Computing on the async pool.
+    Running(Task<Result<Built, DeformError>>),
 }
 
 impl Build {
@@ -186,7 +187,7 @@ impl Build {
             }
             cache.pending_operators.insert(key, entity);
             let (source, d) = (source.clone(), self.deformable.clone());
-            self.step = BuildStep::Running(Background::spawn(move || {
+            self.step = BuildStep::Running(AsyncComputeTaskPool::get().spawn(async move {
                 let welded =
                     WeldedMesh::new(&source.positions, &source.triangles, d.weld_tolerance)
                         .map_err(|e| DeformError::Mesh(e.into()))?;
@@ -202,7 +203,7 @@ impl Build {
         let BuildStep::Running(task) = &mut self.step else {
             return None;
         };
-        let result = task.poll()?;
+        let result = check_ready(task)?;
         cache.pending_operators.remove(&key);
         if let Ok(built) = &result {
             cache
@@ -314,7 +315,7 @@ pub(super) struct Ready {
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
     /// A refactorization for a new handle layout.
-    pub(super) pending: Option<Background<Result<ActiveSolver, DeformError>>>,
+    pub(super) pending: Option<Task<Result<ActiveSolver, DeformError>>>,
     /// A rebuild of the operators (new settings, an edited or swapped mesh).
     pub(super) rebuild: Option<Build>,
     /// The operators a rebuild failed to make (not tried again until the settings change).
@@ -331,7 +332,7 @@ pub(super) struct Ready {
     pub(super) failing: bool,
     /// What the frame budget knows of this deformable's solves.
     pub(super) estimate: SolveEstimate,
-    /// The same, from the frames that did not share the cores with a build: what a frame's
+    /// The same, from the frames without a refactorization on the async pool: what a frame's
     /// solve costs when it has the cores to itself.
     pub(super) steady: SolveEstimate,
     /// This frame's iterations under the frame budget (`None` without one).
@@ -339,16 +340,10 @@ pub(super) struct Ready {
 }
 
 impl Ready {
-    /// Whether a refactorization or a rebuild of this deformable's solver runs in the
-    /// background (while the current solver goes on deforming it).
+    /// Whether a refactorization or a rebuild of this deformable's solver runs on the async
+    /// pool (while the current solver goes on deforming it).
     pub(super) fn is_building(&self) -> bool {
         self.pending.is_some() || self.rebuild.is_some()
-    }
-
-    /// Whether this frame's solve shares the cores with a build of its own: one runs, and the
-    /// system could not put the background threads below the frame's.
-    pub(super) fn shares_cores(&self) -> bool {
-        self.is_building() && !background::yields_to_frames()
     }
 
     pub(super) fn new(built: Built) -> Self {

@@ -7,8 +7,7 @@
 //!    change, and [`collect_rebuild`] when it is done (the old solve runs until then);
 //! 4. [`track_layout`]: the handle layout, read again only when a handle changed;
 //! 5. [`collect_solver`] and [`start_solver`]: one factorized solver per handle layout, shared
-//!    between instances, refactorized in the background (`crate::background`) when the layout
-//!    changes.
+//!    between instances, refactorized on the async pool when the layout changes.
 
 use std::collections::HashSet;
 
@@ -16,10 +15,11 @@ use bevy::math::Affine3A;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
+use bevy::tasks::AsyncComputeTaskPool;
+use bevy::tasks::futures::check_ready;
 use deform_core::arap::Handle as CoreHandle;
 use deform_core::weld::WeldedMesh;
 
-use crate::background::Background;
 use crate::components::*;
 use crate::plugin::DeformSettings;
 use crate::plugin::cache::{DeformCache, operators_key, solver_key};
@@ -347,7 +347,7 @@ fn collect_solver(
     let Some(task) = &mut ready.pending else {
         return;
     };
-    let Some(result) = task.poll() else {
+    let Some(result) = check_ready(task) else {
         return;
     };
     ready.pending = None;
@@ -376,7 +376,7 @@ fn collect_solver(
 }
 
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
-///    waited for while another instance factorizes it, or factorized in the background.
+///    waited for while another instance factorizes it, or factorized on the async pool.
 fn start_solver(
     entity: Entity,
     ready: &mut Ready,
@@ -425,7 +425,7 @@ fn start_solver(
     }
     cache.pending_solvers.insert(key.clone(), entity);
     let welded = ready.built.welded.clone();
-    ready.pending = Some(Background::spawn(move || {
+    ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move {
         let shared = build_solver(&ops, &welded, &core_handles)?;
         Ok(ActiveSolver {
             engine: Engine::new(shared, params),

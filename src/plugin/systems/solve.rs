@@ -36,7 +36,7 @@ pub(crate) fn solve_deformers(
             let Phase::Ready(ready) = &mut state.phase else {
                 return;
             };
-            let sharing = ready.shares_cores();
+            let building = ready.is_building();
             let Some(active) = &mut ready.active else {
                 return;
             };
@@ -63,7 +63,7 @@ pub(crate) fn solve_deformers(
                         .estimate
                         .record(energies, seconds, solve_ms, report.iterations);
                     // what a solve costs with the cores to itself, for the frames during a build
-                    if !sharing {
+                    if !building {
                         ready
                             .steady
                             .record(energies, seconds, solve_ms, report.iterations);

@@ -42,18 +42,17 @@ pub(crate) fn sync_handles(
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
-        let sharing = ready.shares_cores();
+        let building = ready.is_building();
         let Some(active) = &mut ready.active else {
             continue;
         };
-        // while a refactorization or rebuild shares the cores with the solve (where the system
-        // cannot run it below the frame), the local step stays on one thread so that the two do
-        // not fight over the cores (measured: frames 2.2x the median otherwise), and the
-        // iterations stop where a frame's solve with both cores would have: one thread takes
-        // longer per iteration, and the frame must not (the shape catches up once the new solver
-        // is in)
-        let mut params = params_of(deformable, settings.parallel_local_step && !sharing);
-        if sharing
+        // while a refactorization or rebuild runs on the async pool, the local step stays on one
+        // thread so that the two do not fight over the cores (measured: frames 2.2x the median
+        // otherwise), and the iterations stop where a frame's solve with both cores would have:
+        // one thread takes longer per iteration, and the frame must not (the shape catches up
+        // once the new solver is in)
+        let mut params = params_of(deformable, settings.parallel_local_step && !building);
+        if building
             && let Some(ms) = ready.steady.solve_ms(params.max_iterations as u32)
             && let Ok(steady) = Duration::try_from_secs_f32(ms / 1e3)
         {
