@@ -428,7 +428,6 @@ impl ArapSolver {
     /// their own fitted rotations), projected to rotations, and one global step is taken with
     /// them. Falls back to a plain iteration when that would be better.
     fn propagated_iteration(&self, ws: &mut ArapWorkspace, t: &[Vec3], par: Parallelism) -> f64 {
-        let n = self.ops.vertex_count();
         let rest = &self.ops.rest;
         // per-region Kabsch fit: centroids, then covariance
         let regions = &mut ws.regions;
@@ -455,34 +454,24 @@ impl ArapSolver {
         let boundary = |k: usize, v: u32| -> DVec3 {
             regions[self.vertex_region[v as usize] as usize].3.col(k)
         };
+        let at = |v: u32| self.position[v as usize] as usize;
         for k in 0..3 {
-            let cols = &mut ws.rhs;
-            cols.fill(0.0);
+            // column k of every rotation, rows in the factor's order
+            let rows = &mut ws.scratch.three;
+            rows.fill([0.0; 3]);
             for &(v, _, d) in &self.soft {
-                let c = ws.rot[v as usize].col(k) * d;
-                (
-                    cols[v as usize],
-                    cols[n + v as usize],
-                    cols[2 * n + v as usize],
-                ) = (c.x, c.y, c.z);
+                rows[at(v)] = (ws.rot[v as usize].col(k) * d).to_array();
             }
             for &(i, c, l) in &self.couplings {
-                let rc = boundary(k, c) * l;
-                cols[i as usize] -= rc.x;
-                cols[n + i as usize] -= rc.y;
-                cols[2 * n + i as usize] -= rc.z;
+                let y = &mut rows[at(i)];
+                *y = (DVec3::from_array(*y) - boundary(k, c) * l).to_array();
             }
             for &(v, _) in &self.held {
-                let c = boundary(k, v);
-                (
-                    cols[v as usize],
-                    cols[n + v as usize],
-                    cols[2 * n + v as usize],
-                ) = (c.x, c.y, c.z);
+                rows[at(v)] = boundary(k, v).to_array();
             }
-            self.solve_columns(&mut ws.rhs, &mut ws.scratch, par);
+            self.substitute(&mut ws.scratch, par);
             for (i, r) in ws.rot_cand.iter_mut().enumerate() {
-                *r.col_mut(k) = DVec3::new(ws.rhs[i], ws.rhs[n + i], ws.rhs[2 * n + i]);
+                *r.col_mut(k) = DVec3::from_array(ws.scratch.three[at(i as u32)]);
             }
         }
         let project = |r: &mut DMat3| *r = fit_rotation(*r).0;
@@ -562,7 +551,7 @@ impl ArapSolver {
         // direction d = -H r, into ws.g
         ws.g.copy_from_slice(&ws.f);
         state.first_loop(flat_mut(&mut ws.g));
-        self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.scratch, par);
+        self.apply_inverse(&mut ws.g, &mut ws.scratch, par);
         state.second_loop(flat_mut(&mut ws.g));
         let mut slope = -dot(flat(&ws.f), flat(&ws.g));
         let quasi_newton = state.len() > 0;
@@ -570,7 +559,7 @@ impl ArapSolver {
             // not a descent direction: forget the memory, take the local/global step
             state.clear();
             ws.g.copy_from_slice(&ws.f);
-            self.apply_inverse(&mut ws.g, &mut ws.rhs, &mut ws.scratch, par);
+            self.apply_inverse(&mut ws.g, &mut ws.scratch, par);
             slope = -dot(flat(&ws.f), flat(&ws.g));
         }
         let kappa = self.ops.kappa;
@@ -619,55 +608,46 @@ impl ArapSolver {
         energy
     }
 
-    /// `r = A x − rhs` (the gradient over 2κ) on every row; zero on held rows. `rhs`: columns.
-    fn residual(&self, x: &[DVec3], rhs: &[f64], r: &mut [DVec3]) {
-        let n = x.len();
+    /// `r = A x − rhs` (the gradient over 2κ) on every row; zero on held rows. `rhs`: rows in
+    /// the factor's order, as [`assemble_rhs`](Self::assemble_rhs) leaves them.
+    fn residual(&self, x: &[DVec3], rhs: &[[f64; 3]], r: &mut [DVec3]) {
         r.fill(DVec3::ZERO);
         let pattern = self.ops.symbolic.pattern();
         pattern.symmetric_mul_add(&self.values, flat3(x), flat3_mut(r));
-        for (i, ri) in r.iter_mut().enumerate() {
-            *ri -= DVec3::new(rhs[i], rhs[n + i], rhs[2 * n + i]);
+        for (ri, &k) in r.iter_mut().zip(&self.position) {
+            *ri -= DVec3::from_array(rhs[k as usize]);
         }
         for &(v, _) in &self.held {
             r[v as usize] = DVec3::ZERO;
         }
     }
 
-    /// `v ← A⁻¹ v`, through the column buffer `cols`.
-    fn apply_inverse(
-        &self,
-        v: &mut [DVec3],
-        cols: &mut [f64],
-        scratch: &mut SolveScratch,
-        par: Parallelism,
-    ) {
-        let n = v.len();
-        for (i, p) in v.iter().enumerate() {
-            (cols[i], cols[n + i], cols[2 * n + i]) = (p.x, p.y, p.z);
+    /// `v ← A⁻¹ v`, through the scratch.
+    fn apply_inverse(&self, v: &mut [DVec3], scratch: &mut SolveScratch, par: Parallelism) {
+        let perm = self.factor.permutation();
+        for (y, &p) in scratch.three.iter_mut().zip(perm) {
+            *y = v[p as usize].to_array();
         }
-        self.solve_columns(cols, scratch, par);
-        copy_from_columns(cols, v);
+        self.substitute(scratch, par);
+        self.scatter(&scratch.three, v);
     }
 
-    /// Back-substitution on the three columns of `cols` (column-major, n × 3), permuted and
-    /// interleaved into the scratch for one pass over the factor; with parallelism, each half of
-    /// the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
-    fn solve_columns(&self, cols: &mut [f64], scratch: &mut SolveScratch, par: Parallelism) {
-        let n = cols.len() / 3;
-        let perm = self.factor.permutation();
-        let three = &mut scratch.three;
-        for (k, &p) in perm.iter().enumerate() {
-            let p = p as usize;
-            three[k] = [cols[p], cols[n + p], cols[2 * n + p]];
-        }
+    /// The back-substitution on the scratch's rows (in the factor's order, three columns
+    /// interleaved, solved in one pass over the factor); with parallelism, each half of the factor
+    /// on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
+    fn substitute(&self, scratch: &mut SolveScratch, par: Parallelism) {
         if par.is_parallel() {
-            self.factor.solve_permuted_parallel(three, &mut scratch.top);
+            self.factor
+                .solve_permuted_parallel(&mut scratch.three, &mut scratch.top);
         } else {
-            self.factor.solve_permuted(three);
+            self.factor.solve_permuted(&mut scratch.three);
         }
-        for (k, &p) in perm.iter().enumerate() {
-            let p = p as usize;
-            (cols[p], cols[n + p], cols[2 * n + p]) = (three[k][0], three[k][1], three[k][2]);
+    }
+
+    /// Rows in the factor's order into `out`, by vertex.
+    fn scatter(&self, rows: &[[f64; 3]], out: &mut [DVec3]) {
+        for (y, &p) in rows.iter().zip(self.factor.permutation()) {
+            out[p as usize] = DVec3::from_array(*y);
         }
     }
 
@@ -708,11 +688,8 @@ impl ArapSolver {
         b
     }
 
-    /// The global step for rotations `rot` into `out`: the right-hand side of
-    /// [`assemble_rhs`](Self::assemble_rhs) assembled straight into the factor's order (three
-    /// columns interleaved, as the substitution reads them), solved, and scattered back; the same
-    /// arithmetic as `assemble_rhs` and [`solve_columns`](Self::solve_columns), without the
-    /// column buffer and the two passes through it.
+    /// The global step for rotations `rot` into `out`: the right-hand side assembled in the
+    /// scratch, solved, and scattered back by vertex.
     fn global_step(
         &self,
         rot: &[DMat3],
@@ -722,89 +699,44 @@ impl ArapSolver {
         scratch: &mut SolveScratch,
         par: Parallelism,
     ) {
-        let perm = self.factor.permutation();
-        let three = &mut scratch.three;
-        let row = |(k, y): (usize, &mut [f64; 3])| {
-            *y = self.rotation_term(rot, perm[k] as usize).to_array();
-        };
-        if par.is_parallel() {
-            three.par_iter_mut().enumerate().for_each(row);
-        } else {
-            three.iter_mut().enumerate().for_each(row);
-        }
-        let at = |v: u32| self.position[v as usize] as usize;
-        for &(v, slot, d) in &self.soft {
-            let tv = t[slot as usize].as_dvec3() * d;
-            let y = &mut three[at(v)];
-            (y[0], y[1], y[2]) = (y[0] + tv.x, y[1] + tv.y, y[2] + tv.z);
-        }
-        for &(i, c, l) in &self.couplings {
-            let xc = x[c as usize] * l;
-            let y = &mut three[at(i)];
-            (y[0], y[1], y[2]) = (y[0] - xc.x, y[1] - xc.y, y[2] - xc.z);
-        }
-        for &(v, _) in &self.held {
-            three[at(v)] = x[v as usize].to_array();
-        }
-        if par.is_parallel() {
-            self.factor.solve_permuted_parallel(three, &mut scratch.top);
-        } else {
-            self.factor.solve_permuted(three);
-        }
-        for (y, &p) in three.iter().zip(perm) {
-            out[p as usize] = DVec3::from_array(*y);
-        }
+        self.assemble_rhs(rot, x, t, &mut scratch.three, par);
+        self.substitute(scratch, par);
+        self.scatter(&scratch.three, out);
     }
 
-    /// The global step's right-hand side for rotations `rot`, into three columns of `rhs`:
-    /// `b(R) + D t − L_fc x_c` on free rows, `x_c` on held rows.
+    /// The global step's right-hand side for rotations `rot`: `b(R) + D t − L_fc x_c` on free
+    /// rows, `x_c` on held rows, into `rhs` with its rows in the factor's order (three columns
+    /// interleaved, as the substitution reads them).
     fn assemble_rhs(
         &self,
         rot: &[DMat3],
         x: &[DVec3],
         t: &[Vec3],
-        rhs: &mut [f64],
+        rhs: &mut [[f64; 3]],
         par: Parallelism,
     ) {
-        let n = self.ops.vertex_count();
-        let (c0, rest) = rhs.split_at_mut(n);
-        let (c1, c2) = rest.split_at_mut(n);
-        let row = |i: usize| self.rotation_term(rot, i);
+        let perm = self.factor.permutation();
+        let row = |(k, y): (usize, &mut [f64; 3])| {
+            *y = self.rotation_term(rot, perm[k] as usize).to_array();
+        };
         if par.is_parallel() {
-            c0.par_iter_mut()
-                .zip(c1.par_iter_mut())
-                .zip(c2.par_iter_mut())
-                .enumerate()
-                .for_each(|(i, ((a, b), c))| {
-                    let v = row(i);
-                    (*a, *b, *c) = (v.x, v.y, v.z);
-                });
+            rhs.par_iter_mut().enumerate().for_each(row);
         } else {
-            for (i, ((a, b), c)) in c0
-                .iter_mut()
-                .zip(c1.iter_mut())
-                .zip(c2.iter_mut())
-                .enumerate()
-            {
-                let v = row(i);
-                (*a, *b, *c) = (v.x, v.y, v.z);
-            }
+            rhs.iter_mut().enumerate().for_each(row);
         }
+        let at = |v: u32| self.position[v as usize] as usize;
         for &(v, slot, d) in &self.soft {
             let tv = t[slot as usize].as_dvec3() * d;
-            c0[v as usize] += tv.x;
-            c1[v as usize] += tv.y;
-            c2[v as usize] += tv.z;
+            let y = &mut rhs[at(v)];
+            (y[0], y[1], y[2]) = (y[0] + tv.x, y[1] + tv.y, y[2] + tv.z);
         }
         for &(i, c, l) in &self.couplings {
             let xc = x[c as usize] * l;
-            c0[i as usize] -= xc.x;
-            c1[i as usize] -= xc.y;
-            c2[i as usize] -= xc.z;
+            let y = &mut rhs[at(i)];
+            (y[0], y[1], y[2]) = (y[0] - xc.x, y[1] - xc.y, y[2] - xc.z);
         }
         for &(v, _) in &self.held {
-            let xv = x[v as usize];
-            (c0[v as usize], c1[v as usize], c2[v as usize]) = (xv.x, xv.y, xv.z);
+            rhs[at(v)] = x[v as usize].to_array();
         }
     }
 }
@@ -816,13 +748,6 @@ fn inverse(perm: &[u32]) -> Vec<u32> {
         out[p as usize] = k as u32;
     }
     out
-}
-
-fn copy_from_columns(cols: &[f64], out: &mut [DVec3]) {
-    let n = out.len();
-    for (i, o) in out.iter_mut().enumerate() {
-        *o = DVec3::new(cols[i], cols[n + i], cols[2 * n + i]);
-    }
 }
 
 fn flat(v: &[DVec3]) -> &[f64] {

@@ -23,7 +23,8 @@ pub struct ArapWorkspace {
     pub(super) rot_trial: Vec<DMat3>,
     /// Per held region: target centroid, rest centroid, count, covariance then rotation.
     pub(super) regions: Vec<(DVec3, DVec3, f64, DMat3)>,
-    pub(super) rhs: Vec<f64>,
+    /// The L-BFGS gradient's right-hand side, rows in the factor's order.
+    pub(super) rhs: Vec<[f64; 3]>,
     pub(super) scratch: SolveScratch,
     pub(super) accel: AccelState,
     pub(super) energies: Vec<f64>,
@@ -67,7 +68,7 @@ impl ArapWorkspace {
             trial: vec![DVec3::ZERO; n],
             rot_trial: vec![DMat3::IDENTITY; n],
             regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); regions],
-            rhs: vec![0.0; 3 * n],
+            rhs: vec![[0.0; 3]; n],
             scratch: SolveScratch {
                 three: vec![[0.0; 3]; n],
                 top: vec![[0.0; 3]; top_rows],
