@@ -6,7 +6,9 @@
 //! is set against a plain copy of a buffer the factor's size, measured in the same run. One
 //! thread, medians of 41 runs; then the same solve on two threads, each substituting half of
 //! the factor (`solve_permuted_parallel`), against the split it replaced (one column on one
-//! thread, two on the other, each reading the whole factor), in the same run.
+//! thread, two on the other, each reading the whole factor), in the same run. Last, the same
+//! one-thread solve with the factor's values in `f32` (`CholeskyFactor::to_single`), half the
+//! values' bytes: how much of the solve's time the bytes read are.
 //!
 //! `cargo bench -p deform_core --bench bandwidth`
 
@@ -38,6 +40,7 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|---|---|");
     let mut splits = Vec::new();
+    let mut singles = Vec::new();
     for (name, mesh) in meshes() {
         let n = mesh.vertex_count();
         let edges = mesh.edges();
@@ -64,6 +67,19 @@ fn main() {
         let solve = median_seconds(41, || {
             factor.solve_permuted(black_box(&mut rhs));
         });
+        let single = factor.to_single();
+        let mut rhs32: Vec<[f32; 3]> = rhs.iter().map(|r| r.map(|v| v as f32)).collect();
+        let solve32 = median_seconds(41, || {
+            single.solve_permuted(black_box(&mut rhs32));
+        });
+        singles.push(format!(
+            "| {name} | {:.2} ms | {:.2} ms ({:.2}x) | {:.1} → {:.1} |",
+            solve * 1e3,
+            solve32 * 1e3,
+            solve32 / solve,
+            factor.value_bytes() as f64 / (1 << 20) as f64,
+            single.value_bytes() as f64 / (1 << 20) as f64,
+        ));
         let mut top = vec![[0.0; 3]; factor.top_rows()];
         let halves = median_seconds(41, || {
             factor.solve_permuted_parallel(black_box(&mut rhs), &mut top);
@@ -109,6 +125,12 @@ fn main() {
     );
     println!("|---|---|---|---|---|");
     for line in splits {
+        println!("{line}");
+    }
+    println!();
+    println!("| mesh | 3-column solve, f64 factor | f32 factor | factor MiB, f64 → f32 |");
+    println!("|---|---|---|---|");
+    for line in singles {
         println!("{line}");
     }
 }
