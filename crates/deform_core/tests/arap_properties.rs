@@ -565,6 +565,81 @@ fn bad_input_is_a_typed_error_and_changes_nothing(data: Data) {
     assert!(t.set_positions(5, &bad).is_err());
 }
 
+/// Frame after frame, with the last result passed back and a handle turning, a solve refits only
+/// the rotations the moved handle reaches: its start energy is still the energy of its start with
+/// the best rotations, and its frames stay with those of solves that refit every rotation.
+#[test]
+fn frame_after_frame_solves_refit_only_what_moved_and_agree_with_full_refits() {
+    let mesh = deform_core::shapes::box_bar_with_vertices(3000);
+    let (low, high) = ends(&mesh, 0.05);
+    let pivot = high
+        .iter()
+        .map(|&v| mesh.positions()[v as usize])
+        .sum::<Vec3>()
+        / high.len() as f32;
+    for energy in ENERGIES {
+        let ops = ops(&mesh, energy);
+        let solver = ArapSolver::new(
+            ops.clone(),
+            &[Handle::hard(low.clone()), Handle::hard(high.clone())],
+            Parallelism::Sequential,
+        )
+        .unwrap();
+        for acceleration in [None, Some(Acceleration::Anderson { history: 4 })] {
+            let params = ArapParams {
+                max_iterations: 4,
+                tolerance: 0.0,
+                acceleration,
+                ..Default::default()
+            };
+            let mut t = solver.targets();
+            let (mut ws, mut full) = (solver.workspace(&params), solver.workspace(&params));
+            let (mut x, mut y) = (mesh.positions().to_vec(), mesh.positions().to_vec());
+            for frame in 1..=12 {
+                let turn = Quat::from_rotation_z(0.08 * frame as f32);
+                t.set_transform(
+                    1,
+                    &(Affine3A::from_translation(pivot)
+                        * Affine3A::from_quat(turn)
+                        * Affine3A::from_translation(-pivot)),
+                )
+                .unwrap();
+                // the start: the last result with the turned handle at its targets
+                let mut start = x.clone();
+                for (&v, p) in solver.handles()[1].vertices.iter().zip(t.get(1).unwrap()) {
+                    start[v as usize] = *p;
+                }
+                let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+                full.forget_fit();
+                let reference = solver.solve(&t, &mut y, &mut full, &params).unwrap();
+                // (smooth rotations' energy has a term of its own, and refits every rotation)
+                let best = ops.energy(&start).unwrap();
+                let smooth = matches!(energy, ArapEnergy::SmoothRotations { .. });
+                assert!(
+                    smooth || (report.initial_energy - best).abs() <= 1e-6 * best,
+                    "{energy:?} {acceleration:?} frame {frame}: start energy {} against {best}",
+                    report.initial_energy
+                );
+                assert!(
+                    (report.energy - reference.energy).abs() <= 1e-5 * reference.energy,
+                    "{energy:?} {acceleration:?} frame {frame}: {} against {}",
+                    report.energy,
+                    reference.energy
+                );
+                let apart = x
+                    .iter()
+                    .zip(&y)
+                    .map(|(a, b)| a.distance(*b))
+                    .fold(0.0, f32::max);
+                assert!(
+                    apart < 1e-4,
+                    "{energy:?} {acceleration:?} frame {frame}: {apart}"
+                );
+            }
+        }
+    }
+}
+
 on_bundled_and_research_data! {
     fn handles_at_rest_give_the_rest_mesh_bundled / handles_at_rest_give_the_rest_mesh_research
         = handles_at_rest_give_the_rest_mesh;

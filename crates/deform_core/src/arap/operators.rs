@@ -75,6 +75,9 @@ pub struct ArapOperators {
     pub(crate) options: ArapOptions,
     pub(crate) rest: Vec<DVec3>,
     pub(crate) cov: PerVertex<CovTerm>,
+    /// Per vertex, the vertices whose covariance reads its position (the inverse of `cov`), so
+    /// that a frame refits only the rotations its moved vertices reach.
+    pub(crate) readers: PerVertex<u32>,
     /// `Σ w ‖e‖²` over each vertex's covariance terms.
     pub(crate) rest_energy: Vec<f64>,
     pub(crate) rhs: PerVertex<RhsTerm>,
@@ -159,6 +162,16 @@ impl ArapOperators {
         let rest_energy = (0..n)
             .map(|i| cov.of(i).iter().map(|t| t.w * t.e.length_squared()).sum())
             .collect();
+        let mut read: Vec<(u32, u32)> = (0..n)
+            .flat_map(|i| {
+                cov.of(i)
+                    .iter()
+                    .flat_map(move |t| [(t.a, i as u32), (t.b, i as u32)])
+            })
+            .collect();
+        read.sort_unstable();
+        read.dedup();
+        let readers = PerVertex::build(n, read);
         let rhs_self = (0..n)
             .map(|i| rhs.of(i).iter().map(|t| t.g).sum())
             .collect();
@@ -198,6 +211,7 @@ impl ArapOperators {
             options,
             rest,
             cov,
+            readers,
             rest_energy,
             rhs,
             rhs_self,
@@ -248,6 +262,8 @@ impl ArapOperators {
         use std::mem::size_of;
         self.rest.len() * size_of::<DVec3>()
             + self.cov.items.len() * size_of::<CovTerm>()
+            + self.readers.items.len() * 4
+            + self.readers.offsets.len() * 4
             + self.rhs.items.len() * size_of::<RhsTerm>()
             + self.laplacian.len() * 8 * 2
             + self.vertex_slots.items.len() * 8

@@ -12,14 +12,14 @@ use std::time::Instant;
 use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
-use super::local_step::local_step;
+use super::local_step::{chunks_energy, local_step, refit_chunks};
 use super::operators::ArapOperators;
 use super::targets::HandleTargets;
 use super::workspace::{AccelState, ArapWorkspace, SolveScratch};
 use super::{ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::dot;
 use crate::linalg::{CholeskyFactor, Parallelism, flat3, flat3_mut};
-use crate::rotation::fit_rotation;
+use crate::rotation::{LANES, fit_rotation};
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
 
@@ -328,27 +328,13 @@ impl ArapSolver {
         ws.ensure(params);
 
         let t = &targets.targets;
-        for (x, p) in ws.x.iter_mut().zip(positions.iter()) {
-            *x = p.as_dvec3();
-        }
-        for &(v, slot) in &self.held {
-            ws.x[v as usize] = if slot == u32::MAX {
-                self.ops.rest[v as usize]
-            } else {
-                t[slot as usize].as_dvec3()
-            };
-        }
-        for &(v, slot, _) in &self.soft {
-            ws.x[v as usize] = t[slot as usize].as_dvec3();
-        }
         ws.energies.clear();
         ws.seconds.clear();
         ws.accel.clear();
         let par = params.parallelism;
 
-        // energy of the start, and its rotations
-        std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
-        let mut energy = self.fit_and_measure(&ws.x, &ws.rot_prev, &mut ws.rot, t, par);
+        // the start, its rotations and its energy
+        let mut energy = self.start(positions, t, ws, par);
         ws.energies.push(energy);
         let mut report = SolveReport {
             iterations: 0,
@@ -418,7 +404,78 @@ impl ArapSolver {
         for (p, x) in positions.iter_mut().zip(&ws.x) {
             *p = x.as_vec3();
         }
+        // `ws.rot` is fitted to `ws.x`, for the next solve's start
+        ws.fitted = Some(energy - self.soft_energy(&ws.x, t));
         Ok(report)
+    }
+
+    /// A solve's start: `positions` with the held and soft vertices at their targets into `ws.x`,
+    /// the rotations fitted to it into `ws.rot`, and its energy.
+    ///
+    /// When the positions are the last solve's result (as a frame after frame passes them) and
+    /// the energy is not smooth rotations, only the rotations that the moved held and soft
+    /// vertices reach are refitted, and the energy is the last one updated for them; the iterate
+    /// keeps its double precision.
+    fn start(
+        &self,
+        positions: &[Vec3],
+        t: &[Vec3],
+        ws: &mut ArapWorkspace,
+        par: Parallelism,
+    ) -> f64 {
+        let target = |slot: u32, v: u32| {
+            if slot == u32::MAX {
+                self.ops.rest[v as usize]
+            } else {
+                t[slot as usize].as_dvec3()
+            }
+        };
+        let constrained = || {
+            self.held
+                .iter()
+                .copied()
+                .chain(self.soft.iter().map(|&(v, slot, _)| (v, slot)))
+        };
+        if let Some(last) = ws.fitted.take()
+            && self.ops.smooth_weight == 0.0
+            && positions.iter().zip(&ws.x).all(|(p, x)| *p == x.as_vec3())
+        {
+            // the chunks of the fit whose covariances read a moved vertex, while they are few
+            let most = ws.rot.len().div_ceil(LANES) / 4;
+            ws.chunks.clear();
+            let (marks, chunks) = (&mut ws.chunk_marks, &mut ws.chunks);
+            let few = constrained()
+                .filter(|&(v, slot)| target(slot, v) != ws.x[v as usize])
+                .all(|(v, _)| {
+                    for &r in self.ops.readers.of(v as usize) {
+                        let k = r as usize / LANES;
+                        if !marks[k] {
+                            marks[k] = true;
+                            chunks.push(k as u32);
+                        }
+                    }
+                    chunks.len() <= most
+                });
+            for &k in chunks.iter() {
+                marks[k as usize] = false;
+            }
+            if few {
+                let before = chunks_energy(&self.ops, &ws.x, &ws.rot, &ws.chunks);
+                for (v, slot) in constrained() {
+                    ws.x[v as usize] = target(slot, v);
+                }
+                let after = refit_chunks(&self.ops, &ws.x, &mut ws.rot, &ws.chunks);
+                return last - before + after + self.soft_energy(&ws.x, t);
+            }
+        }
+        for (x, p) in ws.x.iter_mut().zip(positions) {
+            *x = p.as_dvec3();
+        }
+        for (v, slot) in constrained() {
+            ws.x[v as usize] = target(slot, v);
+        }
+        std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
+        self.fit_and_measure(&ws.x, &ws.rot_prev, &mut ws.rot, t, par)
     }
 
     /// The first iteration of [`InitialGuess::PropagatedRotations`]: each connected region of

@@ -7,6 +7,7 @@ use glam::{DMat3, DVec3, Quat};
 use super::anderson::AndersonState;
 use super::lbfgs::LbfgsState;
 use super::{Acceleration, ArapParams};
+use crate::rotation::LANES;
 
 /// Per-instance buffers for [`ArapSolver::solve`](super::ArapSolver::solve): positions, rotations, right-hand sides, the
 /// solve's scratch, the acceleration history, and what the last solve reported per iteration.
@@ -29,6 +30,13 @@ pub struct ArapWorkspace {
     pub(super) accel: AccelState,
     pub(super) energies: Vec<f64>,
     pub(super) seconds: Vec<f64>,
+    /// The energy of `x` with the rotations `rot` (without the soft handles' penalty) when they
+    /// are the last solve's result, fitted to it: the next solve's start refits only what its
+    /// moved vertices reach.
+    pub(super) fitted: Option<f64>,
+    /// Those chunks of the local step (of `LANES` vertices), and a mark per chunk.
+    pub(super) chunks: Vec<u32>,
+    pub(super) chunk_marks: Vec<bool>,
 }
 
 impl std::fmt::Debug for ArapWorkspace {
@@ -76,6 +84,9 @@ impl ArapWorkspace {
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(recorded(params) + 1),
             seconds: Vec::with_capacity(recorded(params)),
+            fitted: None,
+            chunks: Vec::with_capacity(n.div_ceil(LANES)),
+            chunk_marks: vec![false; n.div_ceil(LANES)],
         }
     }
 
@@ -100,7 +111,16 @@ impl ArapWorkspace {
         }
         self.rot.copy_from_slice(&other.rot);
         self.rot_prev.copy_from_slice(&other.rot);
+        self.fitted = None;
         true
+    }
+
+    /// Makes the next solve fit every vertex's rotation, as a first solve does. Without it, a
+    /// solve that starts from the last one's result (its positions passed back unchanged, as
+    /// frame after frame does) refits only the rotations its moved handles reach, which gives
+    /// the same rotations and energy up to rounding; this is for measuring one against the other.
+    pub fn forget_fit(&mut self) {
+        self.fitted = None;
     }
 
     /// Energy before the first iteration and after each one, from the last solve.
@@ -130,6 +150,7 @@ impl ArapWorkspace {
         // five position buffers, four rotation buffers, the right-hand side, the solve scratch
         n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 3 * 8)
             + self.scratch.top.len() * 3 * 8
+            + self.chunk_marks.len() * (1 + 4)
             + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
             + self.accel.heap_bytes()
     }
