@@ -360,8 +360,8 @@ impl ArapSolver {
         }
         let lbfgs = matches!(ws.accel, AccelState::Lbfgs(_));
         if lbfgs && report.stop != StopReason::AtMinimum {
-            // gradient (over 2κ) at the start
-            self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
+            // gradient (over 2κ) at the start (`ws.f` the assembly's buffer, then the gradient)
+            self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.f, &mut ws.rhs, par);
             self.residual(&ws.x, &ws.rhs, &mut ws.f);
         }
         while report.stop != StopReason::AtMinimum && report.iterations < params.max_iterations {
@@ -392,8 +392,8 @@ impl ArapSolver {
             }
             if lbfgs && report.iterations < params.max_iterations {
                 // gradient at the new point, and the curvature pair
-                self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
                 std::mem::swap(&mut ws.f, &mut ws.g);
+                self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.f, &mut ws.rhs, par);
                 self.residual(&ws.x, &ws.rhs, &mut ws.f);
                 if let AccelState::Lbfgs(state) = &mut ws.accel {
                     state.push(flat(&ws.x), flat(&ws.cand), flat(&ws.f), flat(&ws.g));
@@ -746,7 +746,7 @@ impl ArapSolver {
     }
 
     /// The global step for rotations `rot` into `out`: the right-hand side assembled in the
-    /// scratch, solved, and scattered back by vertex.
+    /// scratch (by vertex in `out` first), solved, and scattered back by vertex.
     fn global_step(
         &self,
         rot: &[DMat3],
@@ -756,30 +756,37 @@ impl ArapSolver {
         scratch: &mut SolveScratch,
         par: Parallelism,
     ) {
-        self.assemble_rhs(rot, x, t, &mut scratch.three, par);
+        self.assemble_rhs(rot, x, t, out, &mut scratch.three, par);
         self.substitute(scratch, par);
         self.scatter(&scratch.three, out);
     }
 
     /// The global step's right-hand side for rotations `rot`: `b(R) + D t − L_fc x_c` on free
     /// rows, `x_c` on held rows, into `rhs` with its rows in the factor's order (three columns
-    /// interleaved, as the substitution reads them).
+    /// interleaved, as the substitution reads them). `b(R)` is assembled by vertex into
+    /// `by_vertex` first, reading the stencils and rotations in their own order, then gathered.
     fn assemble_rhs(
         &self,
         rot: &[DMat3],
         x: &[DVec3],
         t: &[Vec3],
+        by_vertex: &mut [DVec3],
         rhs: &mut [[f64; 3]],
         par: Parallelism,
     ) {
+        let term = |(i, b): (usize, &mut DVec3)| *b = self.rotation_term(rot, i);
         let perm = self.factor.permutation();
-        let row = |(k, y): (usize, &mut [f64; 3])| {
-            *y = self.rotation_term(rot, perm[k] as usize).to_array();
-        };
         if par.is_parallel() {
-            rhs.par_iter_mut().enumerate().for_each(row);
+            by_vertex.par_iter_mut().enumerate().for_each(term);
+            let by_vertex: &[DVec3] = by_vertex;
+            rhs.par_iter_mut()
+                .zip(perm)
+                .for_each(|(y, &p)| *y = by_vertex[p as usize].to_array());
         } else {
-            rhs.iter_mut().enumerate().for_each(row);
+            by_vertex.iter_mut().enumerate().for_each(term);
+            for (y, &p) in rhs.iter_mut().zip(perm) {
+                *y = by_vertex[p as usize].to_array();
+            }
         }
         let at = |v: u32| self.position[v as usize] as usize;
         for &(v, slot, d) in &self.soft {
