@@ -76,8 +76,9 @@ impl Engine {
         }
     }
 
-    /// Carries the previous engine's rotations over (ARAP warm start).
-    pub(super) fn warm_start_from(&mut self, old: &Engine) {
+    /// Takes the previous engine's last result and rotations over (ARAP warm start; the previous
+    /// engine is left with this one's buffers, to be dropped).
+    pub(super) fn warm_start_from(&mut self, old: &mut Engine) {
         if let (
             Engine::Arap { workspace, .. },
             Engine::Arap {
@@ -85,7 +86,7 @@ impl Engine {
             },
         ) = (self, old)
         {
-            workspace.warm_start_from(prev);
+            workspace.take_warm_start(prev);
         }
     }
 

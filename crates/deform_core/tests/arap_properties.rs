@@ -640,6 +640,75 @@ fn frame_after_frame_solves_refit_only_what_moved_and_agree_with_full_refits() {
     }
 }
 
+/// When the handle set changes, the new solver's workspace takes the last result over
+/// (`take_warm_start`): its first solve starts from it with the best rotations' energy, as one
+/// from a copied warm start does, and a fit is carried over only between solvers on the same
+/// operators.
+#[test]
+fn a_new_handle_sets_workspace_takes_the_last_result_over() {
+    let mesh = deform_core::shapes::box_bar_with_vertices(3000);
+    let (low, high) = ends(&mesh, 0.05);
+    let (middle, _) = ends(&mesh, 0.5);
+    let middle: Vec<u32> = middle
+        .into_iter()
+        .filter(|v| !low.contains(v))
+        .take(40)
+        .collect();
+    let spokes = ops(&mesh, ArapEnergy::Spokes);
+    let rims = ops(&mesh, ArapEnergy::SpokesAndRims);
+    let params = ArapParams {
+        max_iterations: 4,
+        tolerance: 0.0,
+        ..Default::default()
+    };
+    let two = [Handle::hard(low.clone()), Handle::hard(high.clone())];
+    let three = [two[0].clone(), two[1].clone(), Handle::hard(middle)];
+    let old = ArapSolver::new(spokes.clone(), &two, Parallelism::Sequential).unwrap();
+    let mut t = old.targets();
+    t.set_transform(1, &Affine3A::from_translation(Vec3::new(0.3, 0.0, 0.0)))
+        .unwrap();
+    for new_ops in [spokes, rims] {
+        // two old workspaces in step: one handed over, one copied
+        let (mut taken, mut copied) = (old.workspace(&params), old.workspace(&params));
+        let mut x = mesh.positions().to_vec();
+        for _ in 0..3 {
+            let mut y = x.clone();
+            old.solve(&t, &mut x, &mut taken, &params).unwrap();
+            old.solve(&t, &mut y, &mut copied, &params).unwrap();
+            assert_eq!(x, y);
+        }
+        let new = ArapSolver::new(new_ops.clone(), &three, Parallelism::Sequential).unwrap();
+        let mut nt = new.targets();
+        nt.set_positions(1, t.get(1).unwrap()).unwrap();
+        let mut start = x.clone();
+        for h in 0..3 {
+            for (&v, p) in new.handles()[h].vertices.iter().zip(nt.get(h).unwrap()) {
+                start[v as usize] = *p;
+            }
+        }
+        let (mut a, mut b) = (new.workspace(&params), new.workspace(&params));
+        assert!(a.take_warm_start(&mut taken));
+        assert!(b.warm_start_from(&copied));
+        let mut y = x.clone();
+        let ra = new.solve(&nt, &mut x, &mut a, &params).unwrap();
+        let rb = new.solve(&nt, &mut y, &mut b, &params).unwrap();
+        let best = new_ops.energy(&start).unwrap();
+        assert!(
+            (ra.initial_energy - best).abs() <= 1e-6 * best,
+            "{:?}: start energy {} against {best}",
+            new_ops.options().energy,
+            ra.initial_energy
+        );
+        assert!((ra.energy - rb.energy).abs() <= 1e-5 * rb.energy);
+        let apart = x
+            .iter()
+            .zip(&y)
+            .map(|(p, q)| p.distance(*q))
+            .fold(0.0, f32::max);
+        assert!(apart < 1e-4, "{apart}");
+    }
+}
+
 on_bundled_and_research_data! {
     fn handles_at_rest_give_the_rest_mesh_bundled / handles_at_rest_give_the_rest_mesh_research
         = handles_at_rest_give_the_rest_mesh;

@@ -358,8 +358,8 @@ fn collect_solver(
                 .solvers
                 .insert(active.key.clone(), active.engine.shared().downgrade());
             // keep the rotations: the first frames of the new solver are warm
-            if let Some(old) = &ready.active {
-                active.engine.warm_start_from(&old.engine);
+            if let Some(old) = &mut ready.active {
+                active.engine.warm_start_from(&mut old.engine);
             }
             ready.active = Some(active);
         }
@@ -408,8 +408,8 @@ fn start_solver(
     if let Some(shared) = cache.solvers.get(&key).and_then(|w| w.upgrade()) {
         // another instance with this mesh and handle layout: share its factor
         let mut engine = Engine::new(shared, params);
-        if let Some(old) = &ready.active {
-            engine.warm_start_from(&old.engine);
+        if let Some(old) = &mut ready.active {
+            engine.warm_start_from(&mut old.engine);
         }
         ready.active = Some(ActiveSolver {
             engine,

@@ -1,6 +1,7 @@
 //! Per-topology ARAP data.
 
 use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
 
 use glam::DVec3;
 
@@ -26,6 +27,8 @@ pub(crate) struct RhsTerm {
     pub o2: u32,
     pub g: DVec3,
 }
+
+static NEXT_OPERATORS_ID: AtomicU64 = AtomicU64::new(1);
 
 /// Compressed per-vertex lists.
 #[derive(Debug, Clone)]
@@ -72,6 +75,8 @@ impl<T> PerVertex<T> {
 /// Build once per mesh and share it (`Arc`) between solvers; see the [module docs](super).
 #[derive(Debug)]
 pub struct ArapOperators {
+    /// Unique per instance: workspaces of solvers on the same operators can hand over their fit.
+    pub(crate) id: u64,
     pub(crate) options: ArapOptions,
     pub(crate) rest: Vec<DVec3>,
     pub(crate) cov: PerVertex<CovTerm>,
@@ -208,6 +213,7 @@ impl ArapOperators {
             / n as f64;
         let symbolic = SymbolicCholesky::new(pattern)?;
         Ok(Self {
+            id: NEXT_OPERATORS_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             options,
             rest,
             cov,

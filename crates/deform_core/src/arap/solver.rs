@@ -253,6 +253,7 @@ impl ArapSolver {
     pub fn workspace(&self, params: &ArapParams) -> ArapWorkspace {
         ArapWorkspace::new(
             self.id,
+            self.ops.id,
             self.ops.vertex_count(),
             self.region_count,
             self.factor.top_rows(),

@@ -13,6 +13,8 @@ use crate::rotation::LANES;
 /// solve's scratch, the acceleration history, and what the last solve reported per iteration.
 pub struct ArapWorkspace {
     pub(super) solver_id: u64,
+    /// The solver's operators' id: a fit carries over between workspaces with the same one.
+    operators_id: u64,
     pub(super) x: Vec<DVec3>,
     pub(super) g: Vec<DVec3>,
     pub(super) cand: Vec<DVec3>,
@@ -49,6 +51,14 @@ impl std::fmt::Debug for ArapWorkspace {
     }
 }
 
+/// `n` copies of `value`, written: a zeroed allocation's pages would first be touched, one fault
+/// each, by the first solve, which for a workspace built off the frame is the frame's time.
+fn written<T: Clone>(n: usize, value: T) -> Vec<T> {
+    let mut v = Vec::with_capacity(n);
+    v.resize(n, value);
+    v
+}
+
 /// Iterations a workspace keeps records for: `max_iterations`, bounded as a solve bounds it.
 fn recorded(params: &ArapParams) -> usize {
     params.max_iterations.min(ArapParams::MAX_ITERATIONS)
@@ -59,6 +69,7 @@ impl ArapWorkspace {
     /// a factor whose halves share `top_rows` rows.
     pub(super) fn new(
         solver_id: u64,
+        operators_id: u64,
         n: usize,
         regions: usize,
         top_rows: usize,
@@ -66,20 +77,21 @@ impl ArapWorkspace {
     ) -> Self {
         Self {
             solver_id,
-            x: vec![DVec3::ZERO; n],
-            g: vec![DVec3::ZERO; n],
-            cand: vec![DVec3::ZERO; n],
-            f: vec![DVec3::ZERO; n],
-            rot: vec![DMat3::IDENTITY; n],
-            rot_prev: vec![DMat3::IDENTITY; n],
-            rot_cand: vec![DMat3::IDENTITY; n],
-            trial: vec![DVec3::ZERO; n],
-            rot_trial: vec![DMat3::IDENTITY; n],
+            operators_id,
+            x: written(n, DVec3::ZERO),
+            g: written(n, DVec3::ZERO),
+            cand: written(n, DVec3::ZERO),
+            f: written(n, DVec3::ZERO),
+            rot: written(n, DMat3::IDENTITY),
+            rot_prev: written(n, DMat3::IDENTITY),
+            rot_cand: written(n, DMat3::IDENTITY),
+            trial: written(n, DVec3::ZERO),
+            rot_trial: written(n, DMat3::IDENTITY),
             regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); regions],
-            rhs: vec![[0.0; 3]; n],
+            rhs: written(n, [0.0; 3]),
             scratch: SolveScratch {
-                three: vec![[0.0; 3]; n],
-                top: vec![[0.0; 3]; top_rows],
+                three: written(n, [0.0; 3]),
+                top: written(top_rows, [0.0; 3]),
             },
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(recorded(params) + 1),
@@ -112,6 +124,27 @@ impl ArapWorkspace {
         self.rot.copy_from_slice(&other.rot);
         self.rot_prev.copy_from_slice(&other.rot);
         self.fitted = None;
+        true
+    }
+
+    /// Takes `other`'s last result and rotations as this workspace's start, as
+    /// [`warm_start_from`](Self::warm_start_from) does, by exchanging the buffers rather than
+    /// copying them (`other` is left with this workspace's). For a solver that replaces `other`'s
+    /// on the same mesh, when a handle set changes: when both solvers share their
+    /// [`ArapOperators`](super::ArapOperators), the next solve from that result refits only the
+    /// rotations its moved handles reach. Returns false, changing nothing, when the vertex counts
+    /// differ.
+    pub fn take_warm_start(&mut self, other: &mut ArapWorkspace) -> bool {
+        if other.rot.len() != self.rot.len() {
+            return false;
+        }
+        std::mem::swap(&mut self.x, &mut other.x);
+        // (a solve's start fits from `rot`; `rot_prev` is refilled before it is read)
+        std::mem::swap(&mut self.rot, &mut other.rot);
+        self.fitted = other
+            .fitted
+            .take()
+            .filter(|_| self.operators_id == other.operators_id);
         true
     }
 
