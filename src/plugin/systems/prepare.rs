@@ -361,7 +361,7 @@ fn collect_solver(
             if let Some(old) = &mut ready.active {
                 active.engine.warm_start_from(&mut old.engine);
             }
-            retire(ready.active.replace(active));
+            ready.active = Some(active);
         }
         Err(error) => {
             cache.release(entity);
@@ -411,11 +411,11 @@ fn start_solver(
         if let Some(old) = &mut ready.active {
             engine.warm_start_from(&mut old.engine);
         }
-        retire(ready.active.replace(ActiveSolver {
+        ready.active = Some(ActiveSolver {
             engine,
             key,
             handles: placements,
-        }));
+        });
         return;
     }
     if cache.solver_pending_elsewhere(&key, entity) {
@@ -433,17 +433,6 @@ fn start_solver(
             handles: placements,
         })
     }));
-}
-
-/// Drops a replaced solver on the async pool rather than in the frame: freeing its workspace
-/// (and its factor, when no other instance shares it) hands tens of megabytes back to the system,
-/// measured at about 1.8 ms of the frame that takes a 50k-vertex mesh's new factor up.
-fn retire(old: Option<ActiveSolver>) {
-    if let Some(old) = old {
-        AsyncComputeTaskPool::get()
-            .spawn(async move { drop(old) })
-            .detach();
-    }
 }
 
 fn fail(commands: &mut Commands, entity: Entity, error: DeformError) {
