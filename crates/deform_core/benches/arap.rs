@@ -11,46 +11,10 @@ use std::time::Duration;
 
 mod common;
 
-use common::meshes;
+use common::{handles, meshes};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use deform_core::TriMesh;
-use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
-use deform_core::glam::{Affine3A, Quat, Vec3};
+use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver};
 use deform_core::linalg::Parallelism;
-
-/// Bottom 5 % pinned, top 5 % turned 90° about the long axis and pushed sideways.
-fn handles(mesh: &TriMesh) -> (Vec<Handle>, Affine3A) {
-    let (lo, hi) = mesh.bounding_box();
-    let ext = hi - lo;
-    let axis = if ext.x >= ext.y && ext.x >= ext.z {
-        0
-    } else if ext.y >= ext.z {
-        1
-    } else {
-        2
-    };
-    let (mut low, mut high) = (Vec::new(), Vec::new());
-    for (i, p) in mesh.positions().iter().enumerate() {
-        let s = (p[axis] - lo[axis]) / ext[axis];
-        if s <= 0.05 {
-            low.push(i as u32);
-        } else if s >= 0.95 {
-            high.push(i as u32);
-        }
-    }
-    let pivot = high
-        .iter()
-        .map(|&v| mesh.positions()[v as usize])
-        .sum::<Vec3>()
-        / high.len() as f32;
-    let mut dir = Vec3::ZERO;
-    dir[axis] = 1.0;
-    let side = Vec3::new(ext.length() * 0.2, 0.0, 0.0);
-    let motion = Affine3A::from_translation(pivot + side)
-        * Affine3A::from_quat(Quat::from_axis_angle(dir, std::f32::consts::FRAC_PI_2))
-        * Affine3A::from_translation(-pivot);
-    (vec![Handle::hard(low), Handle::hard(high)], motion)
-}
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("arap");

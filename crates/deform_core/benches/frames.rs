@@ -12,44 +12,12 @@ use std::time::Instant;
 
 mod common;
 
-use common::meshes;
-use deform_core::TriMesh;
-use deform_core::arap::{ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle};
-use deform_core::glam::{Affine3A, Quat, Vec3};
+use common::{handles, meshes};
+use deform_core::arap::{ArapOperators, ArapOptions, ArapParams, ArapSolver};
+use deform_core::glam::{Affine3A, Quat};
 use deform_core::linalg::Parallelism;
 
 const FRAMES: usize = 201;
-
-/// The bottom 5 % along the longest axis pinned, the top 5 % moving: at full sway turned 90°
-/// about that axis and pushed sideways by a fifth of the diagonal.
-fn handles(mesh: &TriMesh) -> (Vec<Handle>, Affine3A) {
-    let (lo, hi) = mesh.bounding_box();
-    let ext = hi - lo;
-    let axis = (0..3)
-        .max_by(|&a, &b| ext[a].total_cmp(&ext[b]))
-        .unwrap_or(0);
-    let (mut low, mut high) = (Vec::new(), Vec::new());
-    for (i, p) in mesh.positions().iter().enumerate() {
-        let s = (p[axis] - lo[axis]) / ext[axis];
-        if s <= 0.05 {
-            low.push(i as u32);
-        } else if s >= 0.95 {
-            high.push(i as u32);
-        }
-    }
-    let pivot = high
-        .iter()
-        .map(|&v| mesh.positions()[v as usize])
-        .sum::<Vec3>()
-        / high.len() as f32;
-    let mut dir = Vec3::ZERO;
-    dir[axis] = 1.0;
-    let side = Vec3::new(ext.length() * 0.2, 0.0, 0.0);
-    let motion = Affine3A::from_translation(pivot + side)
-        * Affine3A::from_quat(Quat::from_axis_angle(dir, std::f32::consts::FRAC_PI_2))
-        * Affine3A::from_translation(-pivot);
-    (vec![Handle::hard(low), Handle::hard(high)], motion)
-}
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
