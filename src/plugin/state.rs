@@ -337,6 +337,10 @@ pub(super) struct Ready {
     pub(super) steady: SolveEstimate,
     /// This frame's iterations under the frame budget (`None` without one).
     pub(super) allotment: Option<u32>,
+    /// Whether the active solver was taken up this frame: its first solve reads a factor and
+    /// buffers the frame's caches have not seen, so it is held to a steady frame's time, as the
+    /// frames during its build are.
+    pub(super) fresh: bool,
 }
 
 impl Ready {
@@ -365,6 +369,7 @@ impl Ready {
             estimate: SolveEstimate::default(),
             steady: SolveEstimate::default(),
             allotment: None,
+            fresh: false,
         }
     }
 

@@ -362,6 +362,7 @@ fn collect_solver(
                 active.engine.warm_start_from(&mut old.engine);
             }
             ready.active = Some(active);
+            ready.fresh = true;
         }
         Err(error) => {
             cache.release(entity);
@@ -416,6 +417,7 @@ fn start_solver(
             key,
             handles: placements,
         });
+        ready.fresh = true;
         return;
     }
     if cache.solver_pending_elsewhere(&key, entity) {

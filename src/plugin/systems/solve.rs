@@ -36,7 +36,8 @@ pub(crate) fn solve_deformers(
             let Phase::Ready(ready) = &mut state.phase else {
                 return;
             };
-            let building = ready.is_building();
+            // a frame beside a build, or the first of a new solver, is not a steady one
+            let unsteady = ready.is_building() || std::mem::take(&mut ready.fresh);
             let Some(active) = &mut ready.active else {
                 return;
             };
@@ -63,7 +64,7 @@ pub(crate) fn solve_deformers(
                         .estimate
                         .record(energies, seconds, solve_ms, report.iterations);
                     // what a solve costs with the cores to itself, for the frames during a build
-                    if !building {
+                    if !unsteady {
                         ready
                             .steady
                             .record(energies, seconds, solve_ms, report.iterations);

@@ -50,9 +50,10 @@ pub(crate) fn sync_handles(
         // thread so that the two do not fight over the cores (measured: frames 2.2x the median
         // otherwise), and the iterations stop where a frame's solve with both cores would have:
         // one thread takes longer per iteration, and the frame must not (the shape catches up
-        // once the new solver is in)
+        // once the new solver is in). So does the frame that takes a new solver up, whose first
+        // solve reads memory the caches have not seen (measured: up to 1.7x the median)
         let mut params = params_of(deformable, settings.parallel_local_step && !building);
-        if building
+        if (building || ready.fresh)
             && let Some(ms) = ready.steady.solve_ms(params.max_iterations as u32)
             && let Ok(steady) = Duration::try_from_secs_f32(ms / 1e3)
         {
