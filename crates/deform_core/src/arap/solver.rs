@@ -63,8 +63,6 @@ pub struct ArapSolver {
     vertex_region: Vec<u32>,
     region_count: usize,
     factor: CholeskyFactor,
-    /// Per vertex, its row in the factor's order (the inverse of the factor's permutation).
-    position: Vec<u32>,
     /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
     values: Vec<f64>,
 }
@@ -209,7 +207,6 @@ impl ArapSolver {
             pinned_count,
             vertex_region,
             region_count,
-            position: inverse(factor.permutation()),
             factor,
             values,
         })
@@ -361,8 +358,8 @@ impl ArapSolver {
         }
         let lbfgs = matches!(ws.accel, AccelState::Lbfgs(_));
         if lbfgs && report.stop != StopReason::AtMinimum {
-            // gradient (over 2κ) at the start (`ws.f` the assembly's buffer, then the gradient)
-            self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.f, &mut ws.rhs, par);
+            // gradient (over 2κ) at the start
+            self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
             self.residual(&ws.x, &ws.rhs, &mut ws.f);
         }
         while report.stop != StopReason::AtMinimum && report.iterations < params.max_iterations {
@@ -393,8 +390,8 @@ impl ArapSolver {
             }
             if lbfgs && report.iterations < params.max_iterations {
                 // gradient at the new point, and the curvature pair
+                self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.rhs, par);
                 std::mem::swap(&mut ws.f, &mut ws.g);
-                self.assemble_rhs(&ws.rot, &ws.x, t, &mut ws.f, &mut ws.rhs, par);
                 self.residual(&ws.x, &ws.rhs, &mut ws.f);
                 if let AccelState::Lbfgs(state) = &mut ws.accel {
                     state.push(flat(&ws.x), flat(&ws.cand), flat(&ws.f), flat(&ws.g));
@@ -512,24 +509,22 @@ impl ArapSolver {
         let boundary = |k: usize, v: u32| -> DVec3 {
             regions[self.vertex_region[v as usize] as usize].3.col(k)
         };
-        let at = |v: u32| self.position[v as usize] as usize;
         for k in 0..3 {
-            // column k of every rotation, rows in the factor's order
-            let rows = &mut ws.scratch.three;
-            rows.fill([0.0; 3]);
+            // column k of every rotation, by vertex in `ws.cand` (free until the global step)
+            let column = &mut ws.cand;
+            column.fill(DVec3::ZERO);
             for &(v, _, d) in &self.soft {
-                rows[at(v)] = (ws.rot[v as usize].col(k) * d).to_array();
+                column[v as usize] = ws.rot[v as usize].col(k) * d;
             }
             for &(i, c, l) in &self.couplings {
-                let y = &mut rows[at(i)];
-                *y = (DVec3::from_array(*y) - boundary(k, c) * l).to_array();
+                column[i as usize] -= boundary(k, c) * l;
             }
             for &(v, _) in &self.held {
-                rows[at(v)] = boundary(k, v).to_array();
+                column[v as usize] = boundary(k, v);
             }
-            self.substitute(&mut ws.scratch, par);
-            for (i, r) in ws.rot_cand.iter_mut().enumerate() {
-                *r.col_mut(k) = DVec3::from_array(ws.scratch.three[at(i as u32)]);
+            self.apply_inverse(column, &mut ws.scratch, par);
+            for (r, c) in ws.rot_cand.iter_mut().zip(column.iter()) {
+                *r.col_mut(k) = *c;
             }
         }
         let project = |r: &mut DMat3| *r = fit_rotation(*r).0;
@@ -666,25 +661,28 @@ impl ArapSolver {
         energy
     }
 
-    /// `r = A x − rhs` (the gradient over 2κ) on every row; zero on held rows. `rhs`: rows in
-    /// the factor's order, as [`assemble_rhs`](Self::assemble_rhs) leaves them.
-    fn residual(&self, x: &[DVec3], rhs: &[[f64; 3]], r: &mut [DVec3]) {
+    /// `r = A x − rhs` (the gradient over 2κ) on every row; zero on held rows.
+    fn residual(&self, x: &[DVec3], rhs: &[DVec3], r: &mut [DVec3]) {
         r.fill(DVec3::ZERO);
         let pattern = self.ops.symbolic.pattern();
         pattern.symmetric_mul_add(&self.values, flat3(x), flat3_mut(r));
-        for (ri, &k) in r.iter_mut().zip(&self.position) {
-            *ri -= DVec3::from_array(rhs[k as usize]);
+        for (ri, b) in r.iter_mut().zip(rhs) {
+            *ri -= *b;
         }
         for &(v, _) in &self.held {
             r[v as usize] = DVec3::ZERO;
         }
     }
 
-    /// `v ← A⁻¹ v`, through the scratch.
+    /// `v ← A⁻¹ v`: gathered into the scratch in the factor's order, substituted, scattered
+    /// back by vertex.
     fn apply_inverse(&self, v: &mut [DVec3], scratch: &mut SolveScratch, par: Parallelism) {
         let perm = self.factor.permutation();
-        for (y, &p) in scratch.three.iter_mut().zip(perm) {
-            *y = v[p as usize].to_array();
+        let gather = |(y, &p): (&mut [f64; 3], &u32)| *y = v[p as usize].to_array();
+        if par.is_parallel() {
+            scratch.three.par_iter_mut().zip(perm).for_each(gather);
+        } else {
+            scratch.three.iter_mut().zip(perm).for_each(gather);
         }
         self.substitute(scratch, par);
         self.scatter(&scratch.three, v);
@@ -746,8 +744,8 @@ impl ArapSolver {
         b
     }
 
-    /// The global step for rotations `rot` into `out`: the right-hand side assembled in the
-    /// scratch (by vertex in `out` first), solved, and scattered back by vertex.
+    /// The global step for rotations `rot` into `out`: the right-hand side assembled there,
+    /// then solved in place.
     fn global_step(
         &self,
         rot: &[DMat3],
@@ -757,62 +755,37 @@ impl ArapSolver {
         scratch: &mut SolveScratch,
         par: Parallelism,
     ) {
-        self.assemble_rhs(rot, x, t, out, &mut scratch.three, par);
-        self.substitute(scratch, par);
-        self.scatter(&scratch.three, out);
+        self.assemble_rhs(rot, x, t, out, par);
+        self.apply_inverse(out, scratch, par);
     }
 
-    /// The global step's right-hand side for rotations `rot`: `b(R) + D t − L_fc x_c` on free
-    /// rows, `x_c` on held rows, into `rhs` with its rows in the factor's order (three columns
-    /// interleaved, as the substitution reads them). `b(R)` is assembled by vertex into
-    /// `by_vertex` first, reading the stencils and rotations in their own order, then gathered.
+    /// The global step's right-hand side for rotations `rot`, by vertex into `rhs` (each
+    /// vertex's stencil and rotations read in their own order): `b(R) + D t − L_fc x_c` on free
+    /// rows, `x_c` on held rows.
     fn assemble_rhs(
         &self,
         rot: &[DMat3],
         x: &[DVec3],
         t: &[Vec3],
-        by_vertex: &mut [DVec3],
-        rhs: &mut [[f64; 3]],
+        rhs: &mut [DVec3],
         par: Parallelism,
     ) {
         let term = |(i, b): (usize, &mut DVec3)| *b = self.rotation_term(rot, i);
-        let perm = self.factor.permutation();
         if par.is_parallel() {
-            by_vertex.par_iter_mut().enumerate().for_each(term);
-            let by_vertex: &[DVec3] = by_vertex;
-            rhs.par_iter_mut()
-                .zip(perm)
-                .for_each(|(y, &p)| *y = by_vertex[p as usize].to_array());
+            rhs.par_iter_mut().enumerate().for_each(term);
         } else {
-            by_vertex.iter_mut().enumerate().for_each(term);
-            for (y, &p) in rhs.iter_mut().zip(perm) {
-                *y = by_vertex[p as usize].to_array();
-            }
+            rhs.iter_mut().enumerate().for_each(term);
         }
-        let at = |v: u32| self.position[v as usize] as usize;
         for &(v, slot, d) in &self.soft {
-            let tv = t[slot as usize].as_dvec3() * d;
-            let y = &mut rhs[at(v)];
-            (y[0], y[1], y[2]) = (y[0] + tv.x, y[1] + tv.y, y[2] + tv.z);
+            rhs[v as usize] += t[slot as usize].as_dvec3() * d;
         }
         for &(i, c, l) in &self.couplings {
-            let xc = x[c as usize] * l;
-            let y = &mut rhs[at(i)];
-            (y[0], y[1], y[2]) = (y[0] - xc.x, y[1] - xc.y, y[2] - xc.z);
+            rhs[i as usize] -= x[c as usize] * l;
         }
         for &(v, _) in &self.held {
-            rhs[at(v)] = x[v as usize].to_array();
+            rhs[v as usize] = x[v as usize];
         }
     }
-}
-
-/// `perm`'s inverse: `out[perm[k]] = k`.
-fn inverse(perm: &[u32]) -> Vec<u32> {
-    let mut out = vec![0; perm.len()];
-    for (k, &p) in perm.iter().enumerate() {
-        out[p as usize] = k as u32;
-    }
-    out
 }
 
 fn flat(v: &[DVec3]) -> &[f64] {

@@ -26,8 +26,8 @@ pub struct ArapWorkspace {
     pub(super) rot_trial: Vec<DMat3>,
     /// Per held region: target centroid, rest centroid, count, covariance then rotation.
     pub(super) regions: Vec<(DVec3, DVec3, f64, DMat3)>,
-    /// The L-BFGS gradient's right-hand side, rows in the factor's order.
-    pub(super) rhs: Vec<[f64; 3]>,
+    /// The L-BFGS gradient's right-hand side, by vertex.
+    pub(super) rhs: Vec<DVec3>,
     pub(super) scratch: SolveScratch,
     pub(super) accel: AccelState,
     pub(super) energies: Vec<f64>,
@@ -88,7 +88,7 @@ impl ArapWorkspace {
             trial: written(n, DVec3::ZERO),
             rot_trial: written(n, DMat3::IDENTITY),
             regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); regions],
-            rhs: written(n, [0.0; 3]),
+            rhs: written(n, DVec3::ZERO),
             scratch: SolveScratch {
                 three: written(n, [0.0; 3]),
                 top: written(top_rows, [0.0; 3]),
