@@ -3,9 +3,12 @@
 //! 1. a 20k-vertex mesh with two moving handles at 4 iterations per frame: frame time against
 //!    the core solver's time for those iterations (`DeformStats::solve_ms`); the difference is
 //!    the plugin's own cost (reading targets, writing positions and normals back);
-//! 2. adding a handle to a 50k-vertex mesh, three times: the longest frame while the
-//!    refactorization runs on the async compute pool (and the one that takes the new factor up)
-//!    against the median frame, beside the spread of the frames after it (the machine's own);
+//! 2. a handle added to a 50k-vertex mesh and taken away again, eight times: each time the
+//!    longest frame while the refactorization runs on the async compute pool (and the one that
+//!    takes the new factor up) against the median frame without one; and, as the machine's own
+//!    spread, how many frames over 1.25x the median there are with and without a refactorization,
+//!    with how many of them had the process's threads waiting for a core (Linux's scheduler
+//!    statistics) at least as long as the frame ran over the median;
 //!    `DEFORM_BENCH_FRAMES=1` prints each frame;
 //! 3. a skinned 20k-vertex mesh (two joints, handles glued to them): the plugin's per-frame time
 //!    (its system sets, timed from inside the schedule) with moving handles against the same
@@ -360,77 +363,128 @@ fn overhead() {
 
 /// 2. A handle added to a 50k-vertex mesh while it deforms.
 fn handle_added() {
-    // 2. adding a handle to a 50k-vertex mesh
+    // 2. a handle added to a 50k-vertex mesh and taken away again, eight times
     let mut app = headless_app();
     let (e, top) = spawn(&mut app, 50_000, 2);
-    let mut frames = Vec::new();
-    for k in 0..60 {
+    let trace = std::env::var_os("DEFORM_BENCH_FRAMES").is_some();
+    let mut frame = 0usize;
+    let mut run_frame = |app: &mut App| {
         app.world_mut()
             .get_mut::<Transform>(top)
             .unwrap()
             .translation
-            .x = 0.3 * (k as f32 / 30.0).sin();
+            .x = 0.3 * (frame as f32 / 30.0).sin();
+        frame += 1;
+        let waited = cpu_wait_ms();
         let clock = Instant::now();
         app.update();
-        frames.push(clock.elapsed().as_secs_f64() * 1e3);
-    }
-    let base = median(&mut frames.clone());
-    // three handles added one after the other, 40 frames apart: each time, the frames while the
-    // refactorization runs (and the one that takes the new factor up) against the median, and
-    // the frames after it as the machine's own spread
-    let (mut worst_ratios, mut steady) = (Vec::new(), Vec::new());
-    let mut frame = 60;
-    for (n, y) in [0.0f32, 0.5, -0.5].into_iter().enumerate() {
-        app.world_mut().spawn((
-            DeformHandle::sphere(Vec3::new(0.25, y, 0.0), 0.15),
-            Transform::from_xyz(0.25, y, 0.0),
-            HandleOf(e),
-        ));
-        let mut during = Vec::new();
-        let mut rebuilding = true;
-        for k in 0..40 {
-            app.world_mut()
-                .get_mut::<Transform>(top)
-                .unwrap()
-                .translation
-                .x = 0.3 * (frame as f32 / 30.0).sin();
-            frame += 1;
-            let clock = Instant::now();
-            app.update();
-            let ms = clock.elapsed().as_secs_f64() * 1e3;
-            if std::env::var_os("DEFORM_BENCH_FRAMES").is_some() && k < 12 {
-                let stats = app.world().get::<DeformStats>(e).unwrap();
-                eprintln!(
-                    "handle {n}, frame {k}: {ms:.1} ms, {} iterations, solve {:.1} ms",
-                    stats.iterations, stats.solve_ms
+        let ms = clock.elapsed().as_secs_f64() * 1e3;
+        // a thread that ended during the frame takes its wait with it
+        let waited = waited.zip(cpu_wait_ms()).map(|(a, b)| (b - a).max(0.0));
+        (ms, waited)
+    };
+    // the frames without a build (the machine's own spread), and per change of the handle set
+    // the frames while its refactorization ran and the one that took the new factor up
+    let mut steady: Vec<(f64, Option<f64>)> = (0..60).map(|_| run_frame(&mut app)).collect();
+    let mut changes: Vec<Vec<(f64, Option<f64>)>> = Vec::new();
+    let mut added = None;
+    for n in 0..8 {
+        match added.take() {
+            None => {
+                let y = [0.0f32, 0.5, -0.5, 0.25][n / 2 % 4];
+                added = Some(
+                    app.world_mut()
+                        .spawn((
+                            DeformHandle::sphere(Vec3::new(0.25, y, 0.0), 0.15),
+                            Transform::from_xyz(0.25, y, 0.0),
+                            HandleOf(e),
+                        ))
+                        .id(),
                 );
             }
-            if rebuilding {
-                // this frame ran while the factorization did, or took it up
-                during.push(ms);
-                rebuilding = app.world().get::<DeformerState>(e).unwrap().is_rebuilding();
-            } else {
-                steady.push(ms);
+            Some(handle) => {
+                app.world_mut().despawn(handle);
             }
         }
-        let worst = during.iter().copied().fold(0.0, f64::max);
-        println!(
-            "handle {n} added: {} frames until the new factor was taken up, the longest {worst:.2} ms ({:.2}x the median)",
-            during.len(),
-            worst / base
-        );
-        worst_ratios.push(worst / base);
+        let (mut during, mut rebuilding) = (Vec::new(), true);
+        for k in 0..40 {
+            let (ms, waited) = run_frame(&mut app);
+            if rebuilding {
+                // this frame ran beside the factorization, or took the new factor up
+                during.push((ms, waited));
+            } else if k >= during.len() + 2 {
+                // (the first two frames after it still catch the shape up)
+                steady.push((ms, waited));
+            }
+            if trace {
+                let stats = app.world().get::<DeformStats>(e).unwrap();
+                eprintln!(
+                    "change {n}, frame {k}: {ms:.1} ms, {} iterations, solve {:.1} ms, waited for a core {:.1} ms{}",
+                    stats.iterations,
+                    stats.solve_ms,
+                    waited.unwrap_or(f64::NAN),
+                    if rebuilding { " (during)" } else { "" }
+                );
+            }
+            rebuilding &= app.world().get::<DeformerState>(e).unwrap().is_rebuilding();
+        }
+        changes.push(during);
     }
-    steady.sort_by(f64::total_cmp);
+    let mut all: Vec<f64> = steady.iter().map(|f| f.0).collect();
+    let base = median(&mut all);
+    let during: Vec<(f64, Option<f64>)> = changes.iter().flatten().copied().collect();
+    // frames over 1.25x, and of them those whose threads waited for a core at least as long as
+    // the frame ran over the median: slowed by the cores being taken, not by the work
+    let over = |v: &[(f64, Option<f64>)]| {
+        let over: Vec<_> = v.iter().filter(|f| f.0 > 1.25 * base).collect();
+        let waited = over
+            .iter()
+            .filter(|f| f.1.is_some_and(|w| w >= f.0 - base))
+            .count();
+        if v.iter().any(|f| f.1.is_none()) {
+            // no scheduler statistics on this system
+            return format!("{} of {}", over.len(), v.len());
+        }
+        format!(
+            "{} of {} ({waited} of them waited for a core that long)",
+            over.len(),
+            v.len()
+        )
+    };
+    let worst: Vec<f64> = changes
+        .iter()
+        .map(|d| d.iter().map(|f| f.0).fold(0.0, f64::max) / base)
+        .collect();
+    let p95 = |v: &[(f64, Option<f64>)]| {
+        let mut v: Vec<f64> = v.iter().map(|f| f.0).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() * 95 / 100] / base
+    };
     println!(
-        "50k mesh, adding a handle: median frame {base:.2} ms; the longest frame while a refactorization runs {:.2?}x the median; the frames after it (the machine's spread): 95th percentile {:.2}x, longest {:.2}x",
-        worst_ratios,
-        steady[steady.len() * 95 / 100] / base,
-        steady[steady.len() - 1] / base
+        "50k mesh, a handle added and taken away, 8 times: median frame without a build {base:.2} ms; the longest frame of each refactorization {worst:.2?}x; frames over 1.25x: {} during a refactorization, {} without one; 95th percentile {:.2}x during, {:.2}x without",
+        over(&during),
+        over(&steady),
+        p95(&during),
+        p95(&steady)
     );
 }
 
-/// 3. A skinned mesh against the same mesh without a skin; then animated with its handles at rest.
+/// The time this process's threads have spent ready to run but waiting for a core (Linux's
+/// per-thread scheduler statistics), in ms: while they wait, the cores are taken, by other
+/// processes or by more of its own threads than there are cores. `None` where the statistics
+/// cannot be read.
+fn cpu_wait_ms() -> Option<f64> {
+    let mut ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()?.flatten() {
+        let Ok(stat) = std::fs::read_to_string(task.path().join("schedstat")) else {
+            // a thread that ended since the folder was listed
+            continue;
+        };
+        ns += stat.split_whitespace().nth(1)?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-6)
+}
+
 fn skinned() {
     // 3. skinned against unskinned, moving handles; then the skeleton animated, handles at rest
     let moving = |top: Entity| {
