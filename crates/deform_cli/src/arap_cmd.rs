@@ -148,7 +148,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             solver_vertex_count: welded.mesh().vertex_count(),
             constrained_vertex_count: cons.len(),
             pinned_vertex_count: solver.pinned_vertex_count(),
-            factor_nonzeros: solver.operators().factor_nnz(),
+            factor_nonzeros: solver.factor_nnz(),
             energy: match args.energy {
                 EnergyArg::Spokes => "spokes",
                 EnergyArg::SpokesAndRims => "spokes-and-rims",

@@ -26,9 +26,7 @@ use rstar::primitives::GeomWithData;
 use thiserror::Error;
 
 use crate::deformation_gradient::gradient_coefficients;
-use crate::linalg::{
-    HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
-};
+use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymmetricPattern, flat3, flat3_mut};
 use crate::mesh::TriMesh;
 
 /// What can go wrong while reading markers or computing or reading a correspondence.
@@ -352,7 +350,6 @@ impl Correspondence {
             add(&unknowns(t), gt, params.identity, &mut base);
         }
         // a triangle sharing no edge still needs its fourth vertex pinned down: E_I does it
-        let symbolic = SymbolicCholesky::new(pattern.clone())?;
         let mut held: Vec<u32> = markers.iter().map(|m| m[0]).collect();
         let mut held_values: Vec<DVec3> = markers.iter().map(|m| tgt[m[1] as usize]).collect();
         // vertices in no triangle have no equation: they stay where they are
@@ -405,7 +402,7 @@ impl Correspondence {
                     rhs[v] += c * wc;
                 }
             }
-            let system = HeldSystem::new(&symbolic, &values, &held, Parallelism::Sequential)?;
+            let system = HeldSystem::new(&pattern, &values, &held, Parallelism::Sequential)?;
             system.solve(
                 flat3_mut(&mut rhs),
                 flat3(&held_values),

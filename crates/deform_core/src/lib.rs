@@ -11,8 +11,8 @@
 //!
 //! | lifetime | type | holds |
 //! |---|---|---|
-//! | per topology | [`arap::ArapOperators`] | rest edges, weights, matrix pattern, symbolic factorization |
-//! | per handle set | [`arap::ArapSolver`] | which vertices are constrained, numeric factorization |
+//! | per topology | [`arap::ArapOperators`] | rest edges, weights, the Laplacian and its pattern |
+//! | per handle set | [`arap::ArapSolver`] | which vertices are constrained, the free vertices' factorization |
 //! | per frame | [`arap::ArapWorkspace`] + [`arap::ArapSolver::solve`] | rotations, right-hand sides, back-substitution into the caller's buffer |
 //!
 //! The gradient-domain tools follow the same split: [`poisson::PoissonOperator`] (per topology),

@@ -20,7 +20,7 @@ use crate::correspondence::{Correspondence, CorrespondenceError};
 use crate::deformation_gradient::{
     deformation_gradients, first_degenerate_triangle, gradient_coefficients,
 };
-use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern};
+use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymmetricPattern};
 use crate::linalg::{flat3, flat3_mut};
 use crate::mesh::{TriMesh, UnionFind};
 
@@ -176,8 +176,7 @@ impl DeformationTransfer {
                 anchor_of[c as usize] = v as u32;
             }
         }
-        let symbolic = SymbolicCholesky::new(pattern)?;
-        let system = HeldSystem::new(&symbolic, &values, &anchor_of, Parallelism::Sequential)?;
+        let system = HeldSystem::new(&pattern, &values, &anchor_of, Parallelism::Sequential)?;
         let anchors = anchor_of.iter().map(|&a| target[a as usize]).collect();
         Ok(Self {
             source_ref: source,

@@ -9,8 +9,8 @@
 //! # Lifetimes of data
 //!
 //! ```text
-//! ArapOperators::new(mesh, energy)     per topology  rest edges, weights, pattern, symbolic factor
-//!   └ ArapSolver::new(ops, handles)    per handle set  numeric factor, constraint couplings
+//! ArapOperators::new(mesh, energy)     per topology  rest edges, weights, Laplacian and its pattern
+//!   └ ArapSolver::new(ops, handles)    per handle set  the free vertices' factor, constraint couplings
 //!       ├ solver.targets()             per frame  handle targets (positions or rigid transforms)
 //!       └ solver.solve(&targets, positions, &mut workspace)
 //!                                      per frame  local/global iterations, no allocation
@@ -63,8 +63,9 @@
 //! A handle is a set of vertices that is either **hard** (the vertices are placed exactly at
 //! their targets) or **soft** (a penalty `λ_i ‖p'_i − t_i‖²` with `λ_i` proportional to the vertex's
 //! own stiffness: weight 1 pulls about as hard as the vertex's neighbours do). Hard constraints
-//! keep the matrix's sparsity pattern: constrained rows and columns are replaced by identity rows,
-//! so changing the handle set reuses the symbolic factorization and only refactorizes numerically.
+//! take their vertices out of the system: the factor is that of the free vertices' block alone,
+//! ordered for it (AMD), so a held vertex costs nothing in a solve, and the couplings to held
+//! vertices move to the right-hand side.
 //!
 //! **Components without a handle.** A connected component (through non-degenerate triangles)
 //! that holds no handle vertex keeps its rest shape at its rest position: its vertices are held

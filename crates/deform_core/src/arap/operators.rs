@@ -6,7 +6,7 @@ use std::sync::atomic::AtomicU64;
 use glam::DVec3;
 
 use super::{ArapEnergy, ArapError, ArapOptions};
-use crate::linalg::{SymbolicCholesky, SymmetricPattern};
+use crate::linalg::SymmetricPattern;
 use crate::mesh::{TriMesh, UnionFind, has_repeated_index};
 use crate::operators::cotangent_weights;
 
@@ -69,8 +69,8 @@ impl<T> PerVertex<T> {
 }
 
 /// Everything ARAP needs that depends only on the rest mesh and the energy: rest positions,
-/// covariance and right-hand-side stencils, the cotangent Laplacian's values, its sparsity
-/// pattern and symbolic Cholesky factorization, and the weighted connected components.
+/// covariance and right-hand-side stencils, the cotangent Laplacian's values and sparsity
+/// pattern, and the weighted connected components.
 ///
 /// Build once per mesh and share it (`Arc`) between solvers; see the [module docs](super).
 #[derive(Debug)]
@@ -93,7 +93,7 @@ pub struct ArapOperators {
     /// `α·A` for smooth rotations, else 0.
     pub(crate) smooth_weight: f64,
     pub(crate) laplacian: Vec<f64>,
-    pub(crate) symbolic: SymbolicCholesky,
+    pub(crate) pattern: Arc<SymmetricPattern>,
     /// Off-diagonal slots touching each vertex (its row and column), with the other vertex.
     pub(crate) vertex_slots: PerVertex<(u32, u32)>,
     pub(crate) component: Vec<u32>,
@@ -211,7 +211,6 @@ impl ArapOperators {
             .map(|i| laplacian[pattern.diagonal_slot(i)].abs())
             .sum::<f64>()
             / n as f64;
-        let symbolic = SymbolicCholesky::new(pattern)?;
         Ok(Self {
             id: NEXT_OPERATORS_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             options,
@@ -224,7 +223,7 @@ impl ArapOperators {
             smooth,
             smooth_weight,
             laplacian,
-            symbolic,
+            pattern,
             vertex_slots,
             component,
             component_count,
@@ -258,12 +257,7 @@ impl ArapOperators {
         &self.component
     }
 
-    /// Number of values in the Cholesky factor (fill), for memory estimates.
-    pub fn factor_nnz(&self) -> usize {
-        self.symbolic.factor_nnz()
-    }
-
-    /// Approximate heap bytes held by these operators (excluding the symbolic factor's indices).
+    /// Approximate heap bytes held by these operators (excluding the pattern's indices).
     pub fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         self.rest.len() * size_of::<DVec3>()

@@ -109,7 +109,7 @@ impl ArapSolver {
                 roles[v as usize] = match handle.constraint {
                     Constraint::Hard => Role::Hard { slot },
                     Constraint::Soft { weight } => {
-                        let diag = ops.laplacian[ops.symbolic.pattern().diagonal_slot(v as usize)];
+                        let diag = ops.laplacian[ops.pattern.diagonal_slot(v as usize)];
                         let stiffness = diag
                             .abs()
                             .max(1e-3 * ops.mean_diagonal)
@@ -141,7 +141,7 @@ impl ArapSolver {
         }
 
         // Matrix values: Laplacian, soft diagonal terms, identity rows for held vertices.
-        let pattern = ops.symbolic.pattern().clone();
+        let pattern = ops.pattern.clone();
         let mut values = ops.laplacian.clone();
         let mut couplings = Vec::new();
         let mut held = Vec::new();
@@ -195,7 +195,12 @@ impl ArapSolver {
             }
             vertex_region[v as usize] = region_of_root[root];
         }
-        let factor = CholeskyFactor::new(&ops.symbolic, &values, par)?;
+        // the held rows are identity rows: the factor is the free vertices' block alone
+        let free: Vec<bool> = roles
+            .iter()
+            .map(|r| matches!(r, Role::Free | Role::Soft { .. }))
+            .collect();
+        let factor = CholeskyFactor::of_principal(&pattern, &values, &free, par)?;
         Ok(Self {
             id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
             ops,
@@ -227,6 +232,11 @@ impl ArapSolver {
         self.pinned_count
     }
 
+    /// Number of values in the Cholesky factor of the free vertices' block (its fill).
+    pub fn factor_nnz(&self) -> usize {
+        self.factor.nnz()
+    }
+
     /// Bytes of the numeric factor (shared by every instance using this solver).
     pub fn factor_bytes(&self) -> usize {
         self.factor.value_bytes()
@@ -253,6 +263,7 @@ impl ArapSolver {
             self.ops.id,
             self.ops.vertex_count(),
             self.region_count,
+            self.factor.dim(),
             self.factor.top_rows(),
             params,
         )
@@ -664,7 +675,7 @@ impl ArapSolver {
     /// `r = A x − rhs` (the gradient over 2κ) on every row; zero on held rows.
     fn residual(&self, x: &[DVec3], rhs: &[DVec3], r: &mut [DVec3]) {
         r.fill(DVec3::ZERO);
-        let pattern = self.ops.symbolic.pattern();
+        let pattern = &self.ops.pattern;
         pattern.symmetric_mul_add(&self.values, flat3(x), flat3_mut(r));
         for (ri, b) in r.iter_mut().zip(rhs) {
             *ri -= *b;

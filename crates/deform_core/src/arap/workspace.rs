@@ -72,6 +72,7 @@ impl ArapWorkspace {
         operators_id: u64,
         n: usize,
         regions: usize,
+        factor_rows: usize,
         top_rows: usize,
         params: &ArapParams,
     ) -> Self {
@@ -90,7 +91,7 @@ impl ArapWorkspace {
             regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); regions],
             rhs: written(n, DVec3::ZERO),
             scratch: SolveScratch {
-                three: written(n, [0.0; 3]),
+                three: written(factor_rows, [0.0; 3]),
                 top: written(top_rows, [0.0; 3]),
             },
             accel: AccelState::new(params.acceleration, n),

@@ -4,7 +4,9 @@
 //! * [`SymmetricPattern`]: the lower triangle's structure, built once per topology;
 //! * [`SymbolicCholesky`]: the fill-reducing ordering and the factor's structure, once per pattern
 //!   (shared through an `Arc`, so every numeric factor of the same pattern reuses it);
-//! * [`CholeskyFactor`]: the numeric factor, once per set of matrix values (per handle set);
+//! * [`CholeskyFactor`]: the numeric factor, once per set of matrix values; for a system with
+//!   held unknowns ([`HeldSystem`], ARAP's handles), of the free unknowns' block alone
+//!   ([`CholeskyFactor::of_principal`], with an ordering of its own per held set);
 //! * [`CholeskyFactor::solve_in_place`]: back-substitution into the caller's right-hand sides with a
 //!   caller-owned scratch buffer, allocating nothing; on two threads by halves of the factor
 //!   ([`CholeskyFactor::solve_permuted_parallel`]; how the factor is kept and split is in
@@ -31,8 +33,8 @@ use layout::FactorLayout;
 /// A failure of the sparse linear algebra.
 #[derive(Debug, Clone, Error, PartialEq)]
 pub enum LinalgError {
-    /// The matrix is not positive definite: pivot `index` (in the original numbering) vanished or
-    /// went negative. For a Laplacian this means a connected component has no constraint.
+    /// The matrix is not positive definite: the pivot at position `index` of the elimination
+    /// order vanished or went negative. For a Laplacian this means a connected component has no constraint.
     #[error("the matrix is not positive definite (pivot at row {index} in elimination order)")]
     NotPositiveDefinite {
         /// Where elimination broke down.
@@ -41,6 +43,14 @@ pub enum LinalgError {
     /// faer could not allocate or index the factorization.
     #[error("sparse factorization failed: {0}")]
     Factorization(String),
+    /// A row selection does not match the pattern's dimension.
+    #[error("expected a choice for each of the {expected} rows, got {found}")]
+    RowCountMismatch {
+        /// The pattern's dimension.
+        expected: usize,
+        /// Number given.
+        found: usize,
+    },
     /// A value buffer does not match the pattern.
     #[error("expected {expected} matrix values, got {found}")]
     ValueCountMismatch {
@@ -354,12 +364,69 @@ impl CholeskyFactor {
         })
     }
 
+    /// Factorizes the principal submatrix of the rows (and columns) `keep` marks, of the matrix
+    /// whose lower triangle has `values` on `pattern`, with an ordering of its own: the rows left
+    /// out (unknowns held at given values, say) take no part in the factor, its fill or its
+    /// solves. The factor's [`permutation`](Self::permutation) names rows in `pattern`'s
+    /// numbering, so a solve through it reads and writes the kept rows only.
+    pub fn of_principal(
+        pattern: &SymmetricPattern,
+        values: &[f64],
+        keep: &[bool],
+        par: Parallelism,
+    ) -> Result<Self, LinalgError> {
+        if values.len() != pattern.nnz() {
+            return Err(LinalgError::ValueCountMismatch {
+                expected: pattern.nnz(),
+                found: values.len(),
+            });
+        }
+        if keep.len() != pattern.n {
+            return Err(LinalgError::RowCountMismatch {
+                expected: pattern.n,
+                found: keep.len(),
+            });
+        }
+        // the kept rows, renumbered in their order (so each column's rows stay sorted)
+        let kept: Vec<u32> = (0..pattern.n as u32)
+            .filter(|&i| keep[i as usize])
+            .collect();
+        let mut renumbered = vec![u32::MAX; pattern.n];
+        for (k, &i) in kept.iter().enumerate() {
+            renumbered[i as usize] = k as u32;
+        }
+        let mut col_ptr = Vec::with_capacity(kept.len() + 1);
+        col_ptr.push(0);
+        let (mut row_idx, mut sub_values) = (Vec::new(), Vec::new());
+        for &c in &kept {
+            for (r, s) in pattern.column(c as usize) {
+                if keep[r] {
+                    row_idx.push(renumbered[r] as usize);
+                    sub_values.push(values[s]);
+                }
+            }
+            col_ptr.push(row_idx.len());
+        }
+        let sub = SymmetricPattern {
+            n: kept.len(),
+            col_ptr,
+            row_idx,
+        };
+        let symbolic = SymbolicCholesky::new(Arc::new(sub))?;
+        let mut factor = Self::new(&symbolic, &sub_values, par)?;
+        for p in &mut factor.perm {
+            *p = kept[*p as usize];
+        }
+        Ok(factor)
+    }
+
     /// The symbolic factorization this factor was built on.
     pub fn symbolic(&self) -> &SymbolicCholesky {
         &self.symbolic
     }
 
-    /// Matrix dimension.
+    /// Rows of the factor (the matrix dimension, or for [`of_principal`](Self::of_principal) the
+    /// rows kept).
     pub fn dim(&self) -> usize {
         self.symbolic.pattern.n
     }
@@ -379,9 +446,12 @@ impl CholeskyFactor {
         &self.perm
     }
 
-    /// Solves `A X = B` for `N` interleaved right-hand sides (`rhs`: n rows of N, B on entry and X
-    /// on return), with `scratch` (n rows) for the permuted system. Allocates nothing.
+    /// Solves `A X = B` for `N` interleaved right-hand sides (`rhs`: a row of N per original row,
+    /// B on entry and X on return; for [`of_principal`](Self::of_principal), the rows not kept are
+    /// left as they are), with `scratch` ([`dim`](Self::dim) rows) for the permuted system.
+    /// Allocates nothing.
     pub fn solve_in_place<const N: usize>(&self, rhs: &mut [[f64; N]], scratch: &mut [[f64; N]]) {
+        let scratch = &mut scratch[..self.perm.len()];
         for (y, &p) in scratch.iter_mut().zip(&self.perm) {
             *y = rhs[p as usize];
         }
@@ -616,9 +686,9 @@ fn backward<T: Scalar, const N: usize>(
 }
 
 /// A symmetric positive (semi-)definite system in which some unknowns are held at values given per
-/// solve: their rows and columns become identity rows in the factorized matrix (so the sparsity
-/// pattern, and the symbolic factorization, never change), and their couplings to the free
-/// unknowns move to the right-hand side.
+/// solve: the factor is the free unknowns' block alone ([`CholeskyFactor::of_principal`], with an
+/// ordering of its own), and the held unknowns' couplings to the free ones move to the right-hand
+/// side.
 #[derive(Debug, Clone)]
 pub struct HeldSystem {
     held: Vec<u32>,
@@ -628,15 +698,14 @@ pub struct HeldSystem {
 }
 
 impl HeldSystem {
-    /// Factorizes the matrix with lower-triangle `values` (one per slot of `symbolic`'s pattern)
-    /// with the unknowns `held` (distinct, in range) held.
+    /// Factorizes the matrix with lower-triangle `values` (one per slot of `pattern`) with the
+    /// unknowns `held` (distinct, in range) held.
     pub fn new(
-        symbolic: &SymbolicCholesky,
+        pattern: &SymmetricPattern,
         values: &[f64],
         held: &[u32],
         par: Parallelism,
     ) -> Result<Self, LinalgError> {
-        let pattern = symbolic.pattern();
         if values.len() != pattern.nnz() {
             return Err(LinalgError::ValueCountMismatch {
                 expected: pattern.nnz(),
@@ -666,14 +735,16 @@ impl HeldSystem {
                 values[s] = 0.0;
             }
         }
+        let mut free = vec![true; n];
         for &v in held {
             values[pattern.diagonal_slot(v as usize)] = 1.0;
+            free[v as usize] = false;
         }
         couplings.sort_unstable_by_key(|c| c.0);
         Ok(Self {
             held: held.to_vec(),
             couplings,
-            factor: CholeskyFactor::new(symbolic, &values, par)?,
+            factor: CholeskyFactor::of_principal(pattern, &values, &free, par)?,
         })
     }
 
@@ -769,10 +840,8 @@ mod tests {
         }
     }
 
-    /// A 3D grid Laplacian (dense enough for faer's supernodal factorization) plus identity.
-    #[test]
-    fn supernodal_factor_solves_a_grid_laplacian() {
-        let m = 14usize;
+    /// A 3D grid Laplacian: its pattern, and its lower triangle plus `shift` on the diagonal.
+    fn grid_laplacian(m: usize, shift: f64) -> (Arc<SymmetricPattern>, Vec<f64>) {
         let id = |i: usize, j: usize, k: usize| ((i * m + j) * m + k) as u32;
         let mut pairs = Vec::new();
         for i in 0..m {
@@ -794,7 +863,7 @@ mod tests {
         let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
         let mut values = vec![0.0; pattern.nnz()];
         for i in 0..n {
-            values[pattern.diagonal_slot(i)] = 0.5;
+            values[pattern.diagonal_slot(i)] = shift;
         }
         for &(a, b) in &pairs {
             let (a, b) = (a as usize, b as usize);
@@ -802,6 +871,81 @@ mod tests {
             values[pattern.diagonal_slot(a)] += 1.0;
             values[pattern.diagonal_slot(b)] += 1.0;
         }
+        (pattern, values)
+    }
+
+    /// The factor of a principal block solves the full system in which the rows left out are
+    /// identity rows (their couplings moved to the right-hand side), leaves those rows as they
+    /// are, and is smaller than the full factor.
+    #[test]
+    fn a_principal_factor_solves_the_block_and_leaves_the_other_rows() {
+        let (pattern, values) = grid_laplacian(12, 0.0);
+        let n = pattern.dim();
+        // a slab of the grid held, as a handle holds a region
+        let keep: Vec<bool> = (0..n).map(|i| i % 144 >= 24).collect();
+        let mut identity = values.clone();
+        for c in 0..n {
+            for (r, s) in pattern.column(c) {
+                if !keep[r] || !keep[c] {
+                    identity[s] = if r == c { 1.0 } else { 0.0 };
+                }
+            }
+        }
+        let full = CholeskyFactor::new(
+            &SymbolicCholesky::new(pattern.clone()).unwrap(),
+            &identity,
+            Parallelism::Sequential,
+        )
+        .unwrap();
+        let block = CholeskyFactor::of_principal(&pattern, &values, &keep, Parallelism::Sequential)
+            .unwrap();
+        let kept = keep.iter().filter(|&&k| k).count();
+        assert_eq!(block.dim(), kept);
+        assert!(block.permutation().iter().all(|&p| keep[p as usize]));
+        assert!(block.nnz() < full.nnz());
+        let rhs: Vec<[f64; 3]> = (0..n)
+            .map(|i| [(i % 5) as f64, (i as f64 * 0.3).cos(), 1.0])
+            .collect();
+        let (mut a, mut b) = (rhs.clone(), rhs.clone());
+        // a scratch longer than the factor's rows is fine
+        let mut scratch = vec![[0.0; 3]; n];
+        full.solve_in_place(&mut a, &mut scratch);
+        block.solve_in_place(&mut b, &mut scratch);
+        for i in 0..n {
+            for k in 0..3 {
+                assert!((a[i][k] - b[i][k]).abs() < 1e-9, "row {i}");
+            }
+            if !keep[i] {
+                assert_eq!(b[i], rhs[i], "a row left out changed");
+            }
+        }
+        // nothing kept: an empty factor, and a solve that changes nothing
+        let none = CholeskyFactor::of_principal(
+            &pattern,
+            &values,
+            &vec![false; n],
+            Parallelism::Sequential,
+        )
+        .unwrap();
+        assert_eq!(none.dim(), 0);
+        let mut c = rhs.clone();
+        none.solve_in_place(&mut c, &mut scratch);
+        assert_eq!(c, rhs);
+        assert_eq!(
+            CholeskyFactor::of_principal(&pattern, &values, &keep[1..], Parallelism::Sequential)
+                .unwrap_err(),
+            LinalgError::RowCountMismatch {
+                expected: n,
+                found: n - 1
+            }
+        );
+    }
+
+    /// A 3D grid Laplacian (dense enough for faer's supernodal factorization) plus identity.
+    #[test]
+    fn supernodal_factor_solves_a_grid_laplacian() {
+        let (pattern, values) = grid_laplacian(14, 0.5);
+        let n = pattern.dim();
         let sym = SymbolicCholesky::new(pattern.clone()).unwrap();
         assert!(matches!(
             sym.symbolic.raw(),

@@ -12,8 +12,8 @@
 //! # Lifetimes of data
 //!
 //! ```text
-//! PoissonOperator::new(mesh)             per topology    gradients, Laplacian, symbolic factor
-//!   └ PoissonSystem::new(ops, fixed)     per fixed set   numeric factor, fixed-column couplings
+//! PoissonOperator::new(mesh)             per topology    gradients, Laplacian and its pattern
+//!   └ PoissonSystem::new(ops, fixed)     per fixed set   the free vertices' factor, fixed-column couplings
 //!       └ system.solve(rhs, values, scratch)
 //!                                        per solve       back-substitution in place, no allocation
 //! ```
@@ -40,9 +40,7 @@ use glam::DVec3;
 use thiserror::Error;
 
 use crate::gradient::{GradientOperator, LengthMismatch, check_length};
-use crate::linalg::{
-    HeldSystem, LinalgError, Parallelism, SymbolicCholesky, SymmetricPattern, flat3, flat3_mut,
-};
+use crate::linalg::{HeldSystem, LinalgError, Parallelism, SymmetricPattern, flat3, flat3_mut};
 use crate::mesh::{TriMesh, UnionFind};
 
 /// A failure of a Poisson solve or of one of the tools built on it.
@@ -106,12 +104,12 @@ pub enum PoissonError {
 }
 
 /// Everything a Poisson solve needs that depends only on the mesh: the gradient operator, the
-/// Laplacian `Gᵀ A G` on its sparsity pattern, the symbolic Cholesky factorization and the
+/// Laplacian `Gᵀ A G` on its sparsity pattern, and the
 /// connected components. Build once per mesh and share it (`Arc`).
 #[derive(Debug)]
 pub struct PoissonOperator {
     gradient: GradientOperator,
-    symbolic: SymbolicCholesky,
+    pattern: Arc<SymmetricPattern>,
     /// Lower-triangle values of the Laplacian, one per pattern slot.
     laplacian: Vec<f64>,
     component: Vec<u32>,
@@ -144,11 +142,10 @@ impl PoissonOperator {
                 laplacian[slot] += v;
             }
         });
-        let symbolic = SymbolicCholesky::new(pattern)?;
         let (component, component_count) = uf.labels();
         Ok(Self {
             gradient,
-            symbolic,
+            pattern,
             laplacian,
             component,
             component_count,
@@ -270,12 +267,12 @@ impl PoissonSystem {
                 vertex,
             });
         }
-        let pattern = ops.symbolic.pattern();
+        let pattern = &ops.pattern;
         let mut values = ops.laplacian.clone();
         for (v, &w) in screen.iter().enumerate() {
             values[pattern.diagonal_slot(v)] += w;
         }
-        let system = HeldSystem::new(&ops.symbolic, &values, fixed, par)?;
+        let system = HeldSystem::new(&ops.pattern, &values, fixed, par)?;
         Ok(Self { ops, system })
     }
 

@@ -49,8 +49,7 @@ use std::time::{Duration, Instant};
 use glam::{DMat3, DVec3};
 
 use crate::linalg::{
-    HeldSystem, LinalgError, Parallelism, SingleFactor, SymbolicCholesky, SymmetricPattern,
-    flat3_mut,
+    HeldSystem, LinalgError, Parallelism, SingleFactor, SymmetricPattern, flat3_mut,
 };
 use crate::mesh::TriMesh;
 use crate::rotation::fit_rotation_from;
@@ -358,7 +357,7 @@ impl DihedralModel {
             }
         }
         let preconditioner = HeldSystem::new(
-            &SymbolicCholesky::new(hinge_pattern)?,
+            &hinge_pattern,
             &hinge_values,
             &anchors,
             Parallelism::Sequential,
@@ -372,7 +371,6 @@ impl DihedralModel {
             v_count,
             edges.iter().map(|e| (e[0], e[1])),
         ));
-        let position_symbolic = SymbolicCholesky::new(position_pattern.clone())?;
         let mut position_values = vec![0.0; position_pattern.nnz()];
         for t in &triangles {
             for k in 0..3 {
@@ -398,7 +396,7 @@ impl DihedralModel {
             }
         }
         let positions = HeldSystem::new(
-            &position_symbolic,
+            &position_pattern,
             &position_values,
             &position_held,
             Parallelism::Sequential,
@@ -495,11 +493,13 @@ impl DihedralModel {
             ws.gauge.clone_from(&ws.rotations);
             ws.history.clear();
         }
+        // the preconditioner's rows: the triangles that are not anchors
+        let solved = self.preconditioner.dim();
         if params.parallelism.is_parallel() {
-            ws.gauge_left.resize(f_count, [0.0; 5]);
-            ws.gauge_right.resize(f_count, [0.0; 4]);
+            ws.gauge_left.resize(solved, [0.0; 5]);
+            ws.gauge_right.resize(solved, [0.0; 4]);
         } else {
-            ws.gauge_rhs.resize(f_count, [0.0; 9]);
+            ws.gauge_rhs.resize(solved, [0.0; 9]);
         }
         let mut report = if let Some(state) = resume {
             self.solve_frames(params, ws, Some(state))?
