@@ -461,7 +461,8 @@ fn handle_added() {
         v[v.len() * 95 / 100] / base
     };
     println!(
-        "50k mesh, a handle added and taken away, 8 times: median frame without a build {base:.2} ms; the longest frame of each refactorization {worst:.2?}x; frames over 1.25x: {} during a refactorization, {} without one; 95th percentile {:.2}x during, {:.2}x without",
+        "50k mesh, a handle added and taken away, 8 times: median frame without a build {base:.2} ms; frames until each new factor was taken up {:?}; the longest frame of each refactorization {worst:.2?}x; frames over 1.25x: {} during a refactorization, {} without one; 95th percentile {:.2}x during, {:.2}x without",
+        changes.iter().map(Vec::len).collect::<Vec<_>>(),
         over(&during),
         over(&steady),
         p95(&during),
