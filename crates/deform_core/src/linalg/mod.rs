@@ -43,6 +43,20 @@ pub enum LinalgError {
     /// faer could not allocate or index the factorization.
     #[error("sparse factorization failed: {0}")]
     Factorization(String),
+    /// A held row is not a row of the matrix.
+    #[error("row {row} is held, but the matrix has {dim} rows")]
+    RowOutOfRange {
+        /// The row given.
+        row: usize,
+        /// The matrix dimension.
+        dim: usize,
+    },
+    /// A row is held twice.
+    #[error("row {row} is held twice")]
+    HeldTwice {
+        /// The row given twice.
+        row: usize,
+    },
     /// A row selection does not match the pattern's dimension.
     #[error("expected a choice for each of the {expected} rows, got {found}")]
     RowCountMismatch {
@@ -699,7 +713,7 @@ pub struct HeldSystem {
 
 impl HeldSystem {
     /// Factorizes the matrix with lower-triangle `values` (one per slot of `pattern`) with the
-    /// unknowns `held` (distinct, in range) held.
+    /// unknowns `held` held (each once, each a row of the matrix: otherwise a typed error).
     pub fn new(
         pattern: &SymmetricPattern,
         values: &[f64],
@@ -715,36 +729,39 @@ impl HeldSystem {
         let n = pattern.dim();
         let mut index = vec![u32::MAX; n];
         for (k, &v) in held.iter().enumerate() {
-            index[v as usize] = k as u32;
+            match index.get_mut(v as usize) {
+                Some(slot) if *slot == u32::MAX => *slot = k as u32,
+                Some(_) => return Err(LinalgError::HeldTwice { row: v as usize }),
+                None => {
+                    return Err(LinalgError::RowOutOfRange {
+                        row: v as usize,
+                        dim: n,
+                    });
+                }
+            }
         }
-        let mut values = values.to_vec();
+        // the couplings of free rows to held ones move to the right-hand side
         let mut couplings = Vec::new();
         for c in 0..n {
             for (r, s) in pattern.column(c).skip(1) {
-                let (hc, hr) = (index[c], index[r]);
-                if hc == u32::MAX && hr == u32::MAX {
+                let (hc, hr, value) = (index[c], index[r], values[s]);
+                if value == 0.0 {
                     continue;
                 }
-                let value = values[s];
-                if hc != u32::MAX && hr == u32::MAX && value != 0.0 {
+                if hc != u32::MAX && hr == u32::MAX {
                     couplings.push((r as u32, hc, value));
                 }
-                if hr != u32::MAX && hc == u32::MAX && value != 0.0 {
+                if hr != u32::MAX && hc == u32::MAX {
                     couplings.push((c as u32, hr, value));
                 }
-                values[s] = 0.0;
             }
         }
-        let mut free = vec![true; n];
-        for &v in held {
-            values[pattern.diagonal_slot(v as usize)] = 1.0;
-            free[v as usize] = false;
-        }
         couplings.sort_unstable_by_key(|c| c.0);
+        let free: Vec<bool> = index.iter().map(|&k| k == u32::MAX).collect();
         Ok(Self {
             held: held.to_vec(),
             couplings,
-            factor: CholeskyFactor::of_principal(pattern, &values, &free, par)?,
+            factor: CholeskyFactor::of_principal(pattern, values, &free, par)?,
         })
     }
 
@@ -1021,5 +1038,22 @@ mod tests {
         let sym = SymbolicCholesky::new(pattern).unwrap();
         let e = CholeskyFactor::new(&sym, &values, Parallelism::Sequential).unwrap_err();
         assert!(matches!(e, LinalgError::NotPositiveDefinite { .. }));
+    }
+
+    #[test]
+    fn held_rows_out_of_range_or_twice_are_typed_errors() {
+        let (pattern, values) = grid_laplacian(3, 0.0);
+        let n = pattern.dim();
+        let held = |rows: &[u32]| HeldSystem::new(&pattern, &values, rows, Parallelism::Sequential);
+        assert_eq!(
+            held(&[0, n as u32]).unwrap_err(),
+            LinalgError::RowOutOfRange { row: n, dim: n }
+        );
+        assert_eq!(
+            held(&[4, 2, 4]).unwrap_err(),
+            LinalgError::HeldTwice { row: 4 }
+        );
+        let system = held(&[0, 26]).unwrap();
+        assert_eq!(system.factor().dim(), n - 2);
     }
 }
