@@ -159,6 +159,18 @@ impl SymmetricPattern {
         self.row_idx.len()
     }
 
+    /// A typed error unless `values` has one value per stored entry.
+    fn check_values(&self, values: &[f64]) -> Result<(), LinalgError> {
+        if values.len() == self.nnz() {
+            Ok(())
+        } else {
+            Err(LinalgError::ValueCountMismatch {
+                expected: self.nnz(),
+                found: values.len(),
+            })
+        }
+    }
+
     /// Storage slot of entry `(i, j)` (either order), if it is in the pattern.
     pub fn slot(&self, i: usize, j: usize) -> Option<usize> {
         let (c, r) = (i.min(j), i.max(j));
@@ -266,12 +278,7 @@ impl CholeskyFactor {
         par: Parallelism,
     ) -> Result<Self, LinalgError> {
         let pattern = &symbolic.pattern;
-        if values.len() != pattern.nnz() {
-            return Err(LinalgError::ValueCountMismatch {
-                expected: pattern.nnz(),
-                found: values.len(),
-            });
-        }
+        pattern.check_values(values)?;
         let n = pattern.n;
         let sym = &*symbolic.symbolic;
         let fpar = par.faer();
@@ -389,12 +396,7 @@ impl CholeskyFactor {
         keep: &[bool],
         par: Parallelism,
     ) -> Result<Self, LinalgError> {
-        if values.len() != pattern.nnz() {
-            return Err(LinalgError::ValueCountMismatch {
-                expected: pattern.nnz(),
-                found: values.len(),
-            });
-        }
+        pattern.check_values(values)?;
         if keep.len() != pattern.n {
             return Err(LinalgError::RowCountMismatch {
                 expected: pattern.n,
@@ -720,12 +722,7 @@ impl HeldSystem {
         held: &[u32],
         par: Parallelism,
     ) -> Result<Self, LinalgError> {
-        if values.len() != pattern.nnz() {
-            return Err(LinalgError::ValueCountMismatch {
-                expected: pattern.nnz(),
-                found: values.len(),
-            });
-        }
+        pattern.check_values(values)?;
         let n = pattern.dim();
         let mut index = vec![u32::MAX; n];
         for (k, &v) in held.iter().enumerate() {
