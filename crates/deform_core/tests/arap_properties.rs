@@ -360,6 +360,36 @@ fn every_awkward_mesh_is_solved_or_rejected_with_a_typed_error() {
     }
 }
 
+/// A handle set that holds every vertex leaves nothing to solve: the mesh goes exactly where the
+/// handles put it, with every acceleration.
+#[test]
+fn a_handle_holding_every_vertex_places_the_mesh_exactly() {
+    let mesh = deform_core::shapes::box_bar(3, 3);
+    let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::SpokesAndRims),
+        &[Handle::hard(all)],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    assert_eq!(solver.factor_nnz(), 0);
+    let motion = Affine3A::from_rotation_translation(Quat::from_rotation_z(0.7), Vec3::X);
+    for acceleration in [None, Some(Acceleration::DEFAULT)] {
+        let params = ArapParams {
+            acceleration,
+            ..Default::default()
+        };
+        let mut t = solver.targets();
+        t.set_transform(0, &motion).unwrap();
+        let mut ws = solver.workspace(&params);
+        let mut x = mesh.positions().to_vec();
+        solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+        for (p, q) in x.iter().zip(mesh.positions()) {
+            assert!((*p - motion.transform_point3(*q)).length() < 1e-5);
+        }
+    }
+}
+
 #[test]
 fn components_without_handles_keep_their_rest_shape() {
     let mesh = io::read_mesh(assets().join("meshes/platonic_shelf.obj")).unwrap();
