@@ -76,6 +76,14 @@ impl Engine {
         }
     }
 
+    /// Whether no other instance shares this engine's solver.
+    pub(super) fn owns_solver(&self) -> bool {
+        match self {
+            Engine::Arap { solver, .. } => Arc::strong_count(solver) == 1,
+            Engine::Poisson { deformer, .. } => Arc::strong_count(deformer) == 1,
+        }
+    }
+
     /// Takes the previous engine's last result and rotations over (ARAP warm start; the previous
     /// engine is left with this one's buffers, to be dropped).
     pub(super) fn warm_start_from(&mut self, old: &mut Engine) {

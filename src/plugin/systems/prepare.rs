@@ -358,11 +358,15 @@ fn collect_solver(
                 .solvers
                 .insert(active.key.clone(), active.engine.shared().downgrade());
             // keep the rotations: the first frames of the new solver are warm
-            if let Some(old) = &mut ready.active {
+            let mut old = ready.active.take();
+            if let Some(old) = &mut old {
                 active.engine.warm_start_from(&mut old.engine);
             }
             ready.active = Some(active);
             ready.fresh = true;
+            if let Some(old) = old {
+                retire(cache, old);
+            }
         }
         Err(error) => {
             cache.release(entity);
@@ -409,7 +413,8 @@ fn start_solver(
     if let Some(shared) = cache.solvers.get(&key).and_then(|w| w.upgrade()) {
         // another instance with this mesh and handle layout: share its factor
         let mut engine = Engine::new(shared, params);
-        if let Some(old) = &mut ready.active {
+        let mut old = ready.active.take();
+        if let Some(old) = &mut old {
             engine.warm_start_from(&mut old.engine);
         }
         ready.active = Some(ActiveSolver {
@@ -418,6 +423,9 @@ fn start_solver(
             handles: placements,
         });
         ready.fresh = true;
+        if let Some(old) = old {
+            retire(cache, old);
+        }
         return;
     }
     if cache.solver_pending_elsewhere(&key, entity) {
@@ -435,6 +443,19 @@ fn start_solver(
             handles: placements,
         })
     }));
+}
+
+/// 5. A solver taken out of use is freed on the async pool, off the frame: on a large mesh its
+///    factor and workspace are tens of megabytes, whose release would otherwise take a
+///    millisecond or more of the frame that takes the new solver up. The cache forgets it at once
+///    when no other instance shares it.
+fn retire(cache: &mut DeformCache, old: ActiveSolver) {
+    if old.engine.owns_solver() {
+        cache.solvers.remove(&old.key);
+    }
+    AsyncComputeTaskPool::get()
+        .spawn(async move { drop(old) })
+        .detach();
 }
 
 fn fail(commands: &mut Commands, entity: Entity, error: DeformError) {
