@@ -22,7 +22,7 @@ use deform_core::weld::WeldedMesh;
 
 use crate::components::*;
 use crate::plugin::DeformSettings;
-use crate::plugin::cache::{DeformCache, operators_key, solver_key};
+use crate::plugin::cache::{DeformCache, SolverKey, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
@@ -362,10 +362,11 @@ fn collect_solver(
             if let Some(old) = &mut old {
                 active.engine.warm_start_from(&mut old.engine);
             }
+            let key = active.key.clone();
             ready.active = Some(active);
             ready.fresh = true;
             if let Some(old) = old {
-                retire(cache, old);
+                retire(cache, old, &key);
             }
         }
         Err(error) => {
@@ -417,15 +418,15 @@ fn start_solver(
         if let Some(old) = &mut old {
             engine.warm_start_from(&mut old.engine);
         }
+        if let Some(old) = old {
+            retire(cache, old, &key);
+        }
         ready.active = Some(ActiveSolver {
             engine,
             key,
             handles: placements,
         });
         ready.fresh = true;
-        if let Some(old) = old {
-            retire(cache, old);
-        }
         return;
     }
     if cache.solver_pending_elsewhere(&key, entity) {
@@ -448,9 +449,9 @@ fn start_solver(
 /// 5. A solver taken out of use is freed on the async pool, off the frame: on a large mesh its
 ///    factor and workspace are tens of megabytes, whose release would otherwise take a
 ///    millisecond or more of the frame that takes the new solver up. The cache forgets it at once
-///    when no other instance shares it.
-fn retire(cache: &mut DeformCache, old: ActiveSolver) {
-    if old.engine.owns_solver() {
+///    when no other instance shares it (and the new solver, under `new_key`, is another layout's).
+fn retire(cache: &mut DeformCache, old: ActiveSolver, new_key: &SolverKey) {
+    if old.engine.owns_solver() && old.key != *new_key {
         cache.solvers.remove(&old.key);
     }
     AsyncComputeTaskPool::get()
