@@ -22,7 +22,7 @@ use deform_core::weld::WeldedMesh;
 
 use crate::components::*;
 use crate::plugin::DeformSettings;
-use crate::plugin::cache::{DeformCache, SolverKey, operators_key, solver_key};
+use crate::plugin::cache::{DeformCache, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
@@ -352,22 +352,12 @@ fn collect_solver(
     };
     ready.pending = None;
     match result {
-        Ok(mut active) => {
+        Ok(active) => {
             cache.pending_solvers.remove(&active.key);
             cache
                 .solvers
                 .insert(active.key.clone(), active.engine.shared().downgrade());
-            // keep the rotations: the first frames of the new solver are warm
-            let mut old = ready.active.take();
-            if let Some(old) = &mut old {
-                active.engine.warm_start_from(&mut old.engine);
-            }
-            let key = active.key.clone();
-            ready.active = Some(active);
-            ready.fresh = true;
-            if let Some(old) = old {
-                retire(cache, old, &key);
-            }
+            take_up(ready, cache, active);
         }
         Err(error) => {
             cache.release(entity);
@@ -413,20 +403,12 @@ fn start_solver(
     let key = solver_key(&ops, &core_handles);
     if let Some(shared) = cache.solvers.get(&key).and_then(|w| w.upgrade()) {
         // another instance with this mesh and handle layout: share its factor
-        let mut engine = Engine::new(shared, params);
-        let mut old = ready.active.take();
-        if let Some(old) = &mut old {
-            engine.warm_start_from(&mut old.engine);
-        }
-        if let Some(old) = old {
-            retire(cache, old, &key);
-        }
-        ready.active = Some(ActiveSolver {
-            engine,
+        let active = ActiveSolver {
+            engine: Engine::new(shared, params),
             key,
             handles: placements,
-        });
-        ready.fresh = true;
+        };
+        take_up(ready, cache, active);
         return;
     }
     if cache.solver_pending_elsewhere(&key, entity) {
@@ -446,17 +428,23 @@ fn start_solver(
     }));
 }
 
-/// 5. A solver taken out of use is freed on the async pool, off the frame: on a large mesh its
-///    factor and workspace are tens of megabytes, whose release would otherwise take a
-///    millisecond or more of the frame that takes the new solver up. The cache forgets it at once
-///    when no other instance shares it (and the new solver, under `new_key`, is another layout's).
-fn retire(cache: &mut DeformCache, old: ActiveSolver, new_key: &SolverKey) {
-    if old.engine.owns_solver() && old.key != *new_key {
-        cache.solvers.remove(&old.key);
+/// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
+///    frames start from the last result and rotations). The replaced one is freed on the async
+///    pool, off the frame: on a large mesh its factor and workspace are tens of megabytes, whose
+///    release would otherwise take a millisecond or more of this frame. The cache forgets it at
+///    once when no other instance shares it and the new solver is another layout's.
+fn take_up(ready: &mut Ready, cache: &mut DeformCache, mut active: ActiveSolver) {
+    if let Some(mut old) = ready.active.take() {
+        active.engine.warm_start_from(&mut old.engine);
+        if old.engine.owns_solver() && old.key != active.key {
+            cache.solvers.remove(&old.key);
+        }
+        AsyncComputeTaskPool::get()
+            .spawn(async move { drop(old) })
+            .detach();
     }
-    AsyncComputeTaskPool::get()
-        .spawn(async move { drop(old) })
-        .detach();
+    ready.active = Some(active);
+    ready.fresh = true;
 }
 
 fn fail(commands: &mut Commands, entity: Entity, error: DeformError) {

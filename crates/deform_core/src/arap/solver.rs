@@ -432,59 +432,73 @@ impl ArapSolver {
         ws: &mut ArapWorkspace,
         par: Parallelism,
     ) -> f64 {
-        let target = |slot: u32, v: u32| {
-            if slot == u32::MAX {
-                self.ops.rest[v as usize]
-            } else {
-                t[slot as usize].as_dvec3()
-            }
-        };
-        let constrained = || {
-            self.held
-                .iter()
-                .copied()
-                .chain(self.soft.iter().map(|&(v, slot, _)| (v, slot)))
-        };
         if let Some(last) = ws.fitted.take()
             && self.ops.smooth_weight == 0.0
             && positions.iter().zip(&ws.x).all(|(p, x)| *p == x.as_vec3())
+            && self.moved_chunks(t, ws)
         {
-            // the chunks of the fit whose covariances read a moved vertex, while they are few
-            let most = ws.rot.len().div_ceil(LANES) / 4;
-            ws.chunks.clear();
-            let (marks, chunks) = (&mut ws.chunk_marks, &mut ws.chunks);
-            let few = constrained()
-                .filter(|&(v, slot)| target(slot, v) != ws.x[v as usize])
-                .all(|(v, _)| {
-                    for &r in self.ops.readers.of(v as usize) {
-                        let k = r as usize / LANES;
-                        if !marks[k] {
-                            marks[k] = true;
-                            chunks.push(k as u32);
-                        }
-                    }
-                    chunks.len() <= most
-                });
-            for &k in chunks.iter() {
-                marks[k as usize] = false;
+            let before = chunks_energy(&self.ops, &ws.x, &ws.rot, &ws.chunks);
+            for (v, slot) in self.constrained() {
+                ws.x[v as usize] = self.target(t, slot, v);
             }
-            if few {
-                let before = chunks_energy(&self.ops, &ws.x, &ws.rot, &ws.chunks);
-                for (v, slot) in constrained() {
-                    ws.x[v as usize] = target(slot, v);
-                }
-                let after = refit_chunks(&self.ops, &ws.x, &mut ws.rot, &ws.chunks);
-                return last - before + after + self.soft_energy(&ws.x, t);
-            }
+            let after = refit_chunks(&self.ops, &ws.x, &mut ws.rot, &ws.chunks);
+            return last - before + after + self.soft_energy(&ws.x, t);
         }
         for (x, p) in ws.x.iter_mut().zip(positions) {
             *x = p.as_dvec3();
         }
-        for (v, slot) in constrained() {
-            ws.x[v as usize] = target(slot, v);
+        for (v, slot) in self.constrained() {
+            ws.x[v as usize] = self.target(t, slot, v);
         }
         std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
         self.fit_and_measure(&ws.x, &ws.rot_prev, &mut ws.rot, t, par)
+    }
+
+    /// The held and soft vertices with their target slots (`u32::MAX`: pinned at rest).
+    fn constrained(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.held
+            .iter()
+            .copied()
+            .chain(self.soft.iter().map(|&(v, slot, _)| (v, slot)))
+    }
+
+    /// Where constrained vertex `v` with target slot `slot` goes.
+    fn target(&self, t: &[Vec3], slot: u32, v: u32) -> DVec3 {
+        if slot == u32::MAX {
+            self.ops.rest[v as usize]
+        } else {
+            t[slot as usize].as_dvec3()
+        }
+    }
+
+    /// The chunks of the local step whose covariances read a constrained vertex that `t` moves
+    /// from `ws.x`, into `ws.chunks`; false, stopping early, once they are more than a quarter of
+    /// all (a full fit then costs about as much).
+    fn moved_chunks(&self, t: &[Vec3], ws: &mut ArapWorkspace) -> bool {
+        let most = ws.rot.len().div_ceil(LANES) / 4;
+        let (marks, chunks) = (&mut ws.chunk_marks, &mut ws.chunks);
+        chunks.clear();
+        let mut few = true;
+        for (v, slot) in self.constrained() {
+            if self.target(t, slot, v) == ws.x[v as usize] {
+                continue;
+            }
+            for &r in self.ops.readers.of(v as usize) {
+                let k = r as usize / LANES;
+                if !marks[k] {
+                    marks[k] = true;
+                    chunks.push(k as u32);
+                }
+            }
+            if chunks.len() > most {
+                few = false;
+                break;
+            }
+        }
+        for &k in chunks.iter() {
+            marks[k as usize] = false;
+        }
+        few
     }
 
     /// The first iteration of [`InitialGuess::PropagatedRotations`]: each connected region of

@@ -181,9 +181,10 @@ impl ArapWorkspace {
     pub fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         let n = self.x.len();
-        // five position buffers, four rotation buffers, the right-hand side, the solve scratch
-        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8 + 3 * 8)
-            + self.scratch.top.len() * 3 * 8
+        // five position buffers, four rotation buffers, the right-hand side; the solve scratch
+        // (the factor's rows, and the rows its halves share)
+        n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8)
+            + (self.scratch.three.len() + self.scratch.top.len()) * 3 * 8
             + self.chunk_marks.len() * (1 + 4)
             + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
             + self.accel.heap_bytes()
