@@ -296,6 +296,15 @@ pub(super) struct LayoutEntry {
     pub(super) handle: DeformHandle,
 }
 
+/// Drops `value` on the async compute pool, off the frame: a solver's factor and workspace, or
+/// a mesh's operators, are tens of megabytes on a large mesh, whose release would otherwise
+/// take a millisecond or more of the frame that lets them go.
+pub(super) fn drop_off_frame<T: Send + 'static>(value: T) {
+    AsyncComputeTaskPool::get()
+        .spawn(async move { drop(value) })
+        .detach();
+}
+
 /// The factorized solver of one handle layout, in use.
 pub(super) struct ActiveSolver {
     pub(super) engine: Engine,
@@ -386,14 +395,16 @@ impl Ready {
     /// factorized; otherwise the mesh starts from its new rest shape.
     pub(super) fn adopt(&mut self, built: Built) {
         let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
-        self.built = built;
+        drop_off_frame(std::mem::replace(&mut self.built, built));
         self.pending = None;
         self.layout_stale = true;
         self.dirty = true;
         self.failing = false;
         if !same_topology {
             self.positions = self.built.welded.mesh().positions().to_vec();
-            self.active = None;
+            if let Some(old) = self.active.take() {
+                drop_off_frame(old);
+            }
             self.needs_write = true;
         }
     }

@@ -1,5 +1,6 @@
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
+use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -125,6 +126,28 @@ fn removing_and_re_adding_handles() {
             .filter(|(_, r)| r.y > 0.9)
             .all(|(v, r)| v.x < r.x - 0.1)
     );
+}
+
+#[test]
+fn removing_every_handle_keeps_the_shape_and_lets_the_solver_go() {
+    let mut app = app();
+    let (e, bottom, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 10);
+    app.world_mut()
+        .get_mut::<Transform>(top)
+        .unwrap()
+        .translation
+        .x += 0.4;
+    settle(&mut app, 10);
+    let bent = positions(&app, e);
+    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    app.world_mut().entity_mut(top).despawn();
+    app.world_mut().entity_mut(bottom).despawn();
+    settle(&mut app, 10);
+    // nothing holds the mesh or pulls it: it stays as it was, and its factor is given up
+    assert_eq!(positions(&app, e), bent);
+    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 0);
+    assert_eq!(app.world().get::<DeformStats>(e).unwrap().iterations, 0);
 }
 
 #[test]

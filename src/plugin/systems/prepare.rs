@@ -22,11 +22,12 @@ use deform_core::weld::WeldedMesh;
 
 use crate::components::*;
 use crate::plugin::DeformSettings;
-use crate::plugin::cache::{DeformCache, operators_key, solver_key};
+use crate::plugin::cache::{DeformCache, SolverKey, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
     ActiveSolver, Build, BuildStep, DeformerState, LayoutEntry, Phase, Ready, Source,
+    drop_off_frame,
 };
 use crate::skinning::{BindSpace, check_skin};
 
@@ -386,7 +387,10 @@ fn start_solver(
     ready.dirty = false;
     let resolved = resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
     if resolved.is_empty() {
-        ready.active = None;
+        // the last handle went: the mesh keeps its shape, and the solver goes
+        if let Some(old) = ready.active.take() {
+            retire(cache, old, None);
+        }
         return;
     }
     // the last transforms start unset (NAN), so that the first frame sets every handle's
@@ -429,22 +433,23 @@ fn start_solver(
 }
 
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
-///    frames start from the last result and rotations). The replaced one is freed on the async
-///    pool, off the frame: on a large mesh its factor and workspace are tens of megabytes, whose
-///    release would otherwise take a millisecond or more of this frame. The cache forgets it at
-///    once when no other instance shares it and the new solver is another layout's.
+///    frames start from the last result and rotations); the replaced one is retired.
 fn take_up(ready: &mut Ready, cache: &mut DeformCache, mut active: ActiveSolver) {
     if let Some(mut old) = ready.active.take() {
         active.engine.warm_start_from(&mut old.engine);
-        if old.engine.owns_solver() && old.key != active.key {
-            cache.solvers.remove(&old.key);
-        }
-        AsyncComputeTaskPool::get()
-            .spawn(async move { drop(old) })
-            .detach();
+        retire(cache, old, Some(&active.key));
     }
     ready.active = Some(active);
     ready.fresh = true;
+}
+
+/// 5. A solver no longer in use is freed off the frame ([`drop_off_frame`]); the cache forgets
+///    it at once when no other instance shares it and it is not the layout taken up (`next`).
+fn retire(cache: &mut DeformCache, old: ActiveSolver, next: Option<&SolverKey>) {
+    if old.engine.owns_solver() && next != Some(&old.key) {
+        cache.solvers.remove(&old.key);
+    }
+    drop_off_frame(old);
 }
 
 fn fail(commands: &mut Commands, entity: Entity, error: DeformError) {
