@@ -10,11 +10,14 @@ events and the `record-tgid` option on, and the bench's frame markers
 put down to what the two kinds of lost core time during it were:
 
 - "other processes": tasks outside the bench ran on the cores (their names and milliseconds);
-- "a core idle while a bench thread waited": a core had nothing to run while one of the bench's
-  threads was ready to run and waiting behind another on the other core (the kernel placed two
-  on one core and did not move one over);
+- "a core idle while a bench thread waited": a core had nothing to run while one of the threads
+  the frame waits for (the bench's, but for the async compute pool's, where the factorization
+  runs) was ready to run and waiting behind another on the other core (the kernel placed two on
+  one core and did not move one over);
 - "slower work": neither covers half of the time the frame ran over, so the bench's own threads
-  ran longer (memory shared with the work on the other core, say).
+  ran longer (memory shared with the work on the other core, say); the time a core idled with
+  none of the bench's threads ready is given with it (one core's share of a two-thread solve
+  finishing after the other's).
 """
 import re
 import statistics
@@ -61,12 +64,17 @@ def main(trace_path, tgids_path):
     if bench is None or not frames:
         sys.exit("no frame markers in the trace: was DEFORM_BENCH_TRACE_MARKER set?")
     ours = lambda pid: pid != 0 and tgid_of.get(pid) == bench
+    # the threads a frame waits for: the bench's, but for the async compute pool's (where the
+    # factorization runs, beside the frames)
+    frame_thread = lambda pid: ours(pid) and not names.get(pid, "").startswith("Async Compute")
     base = statistics.median(f[3] for f in frames if f[4] == "steady")
     slow = [f for f in frames if f[3] > 1.25 * base]
 
     # replay the scheduler: what runs on each core, which threads wait ready to run
     running, ready, names = {}, set(), {}
-    lost = {}  # frame -> (other processes' ms by name, ms a core idled while one of ours waited)
+    # frame -> (other processes' time by name, [a core idle while one of ours waited, a core idle
+    # with nothing of ours ready])
+    lost = {}
     k = 0
     windows = sorted((start, end, n) for n, start, end, *_ in slow)
     last_t = events[0][0] if events else 0.0
@@ -81,11 +89,11 @@ def main(trace_path, tgids_path):
             lo, hi = max(last_t, start), min(t, end)
             if hi <= lo:
                 continue
-            others, idle = lost.setdefault(n, (defaultdict(float), [0.0]))
-            waiting = any(ours(p) for p in ready)
+            others, idle = lost.setdefault(n, (defaultdict(float), [0.0, 0.0]))
+            waiting = any(frame_thread(p) for p in ready)
             for c, p in running.items():
-                if p == 0 and waiting:
-                    idle[0] += hi - lo
+                if p == 0:
+                    idle[0 if waiting else 1] += hi - lo
                 elif p != 0 and not ours(p):
                     others[names.get(p, str(p))] += hi - lo
         last_t = t
@@ -109,7 +117,7 @@ def main(trace_path, tgids_path):
           f"{sum(1 for f in frames if f[4] == 'steady')} without one")
     causes = defaultdict(lambda: defaultdict(int))
     for n, _, _, ms, kind, solve in slow:
-        others, idle = lost.get(n, ({}, [0.0]))
+        others, idle = lost.get(n, ({}, [0.0, 0.0]))
         excess = ms - base
         other_ms = 1e3 * sum(others.values())
         idle_ms = 1e3 * idle[0]
@@ -122,7 +130,8 @@ def main(trace_path, tgids_path):
             detail = f"{idle_ms:.1f} ms"
         else:
             cause = "slower work"
-            detail = f"others {other_ms:.1f} ms, idle while waiting {idle_ms:.1f} ms"
+            detail = (f"others {other_ms:.1f} ms, a core idle while a thread waited {idle_ms:.1f} ms, "
+                      f"with nothing ready {1e3 * idle[1]:.1f} ms")
         group = "during" if kind in ("during", "took-up") else kind
         causes[group][cause] += 1
         print(f"  frame {n} ({kind}; {solve}): {ms:.1f} ms, {ms / base:.2f}x, {excess:.1f} ms over: "
