@@ -24,11 +24,13 @@ bench=$(cargo bench --manifest-path "$root/Cargo.toml" -p bevy_deform --bench pl
   sed -n 's/.*Executable .*(\(.*\))$/\1/p' | tail -1)
 [ -x "$bench" ] || { echo "could not build the plugin bench" >&2; exit 1; }
 
+buffer_kb=$(cat "$T/buffer_size_kb")
 restore() {
   echo 0 > "$T/tracing_on"
   echo 0 > "$T/events/sched/sched_switch/enable"
   echo 0 > "$T/events/sched/sched_wakeup/enable"
   echo 0 > "$T/options/record-tgid"
+  echo "$buffer_kb" > "$T/buffer_size_kb"
 }
 trap restore EXIT
 echo 1 > "$T/options/record-tgid"
