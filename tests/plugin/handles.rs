@@ -133,11 +133,7 @@ fn removing_every_handle_keeps_the_shape_and_lets_the_solver_go() {
     let mut app = app();
     let (e, bottom, top, _) = spawn_bar(&mut app);
     settle(&mut app, 10);
-    app.world_mut()
-        .get_mut::<Transform>(top)
-        .unwrap()
-        .translation
-        .x += 0.4;
+    nudge(&mut app, top, Vec3::new(0.4, 0.0, 0.0));
     settle(&mut app, 10);
     let bent = positions(&app, e);
     assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
