@@ -30,7 +30,7 @@ use crate::convert::{MeshConversionError, mesh_triangles};
 use crate::plugin::systems::prepare::prepare_deformers;
 use crate::plugin::systems::write_back::write_back;
 use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_bounds};
-use crate::plugin::{DeformSettings, DeformSystems, deform_schedule};
+use crate::plugin::{DeformSettings, DeformSystems, deform_schedule, drop_off_frame};
 
 /// [`PoseBlend`]s and [`PoseSet`] assets. Needs [`DeformPlugin`](crate::plugin::DeformPlugin)
 /// added before it (its system sets and schedule); [`DeformPlugins`](crate::plugin::DeformPlugins)
@@ -594,14 +594,14 @@ fn prepare_blends(
             BlendPhase::Ready(ready) if mesh3d.0 != ready.mesh => {
                 // another mesh: blend it from now on
                 state.source = None;
-                state.phase = BlendPhase::Waiting;
+                drop_off_frame(std::mem::take(&mut state.phase));
             }
             BlendPhase::Ready(ready)
                 if ready.poses != set
                     || (set.is_some() && ready.reference != blend.reference)
                     || set_edited =>
             {
-                state.phase = BlendPhase::Waiting;
+                drop_off_frame(std::mem::take(&mut state.phase));
             }
             BlendPhase::Failed if blend.is_changed() || mesh3d.is_changed() || set_edited => {
                 if mesh3d.is_changed() {

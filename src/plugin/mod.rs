@@ -32,6 +32,7 @@ use bevy::prelude::*;
 pub use cache::DeformCache;
 pub use events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 pub use state::DeformerState;
+pub(crate) use state::drop_off_frame;
 
 use crate::components::*;
 

@@ -296,10 +296,10 @@ pub(super) struct LayoutEntry {
     pub(super) handle: DeformHandle,
 }
 
-/// Drops `value` on the async compute pool, off the frame: a solver's factor and workspace, or
-/// a mesh's operators, are tens of megabytes on a large mesh, whose release would otherwise
-/// take a millisecond or more of the frame that lets them go.
-pub(super) fn drop_off_frame<T: Send + 'static>(value: T) {
+/// Drops `value` on the async compute pool, off the frame: a solver's factor and workspace, a
+/// mesh's operators or a pose blend's systems are tens of megabytes on a large mesh, whose
+/// release would otherwise take a millisecond or more of the frame that lets them go.
+pub(crate) fn drop_off_frame<T: Send + 'static>(value: T) {
     AsyncComputeTaskPool::get()
         .spawn(async move { drop(value) })
         .detach();
