@@ -9,7 +9,8 @@
 //! 3. `systems::solve`: runs the solves, in parallel across deformables;
 //! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes, and
 //!    on to the GPU as `upload` describes (with the `render` feature, `render` copies them into
-//!    the renderer's vertex buffers during extraction).
+//!    the renderer's vertex buffers during extraction); then `systems::prepare::start_queued`
+//!    starts the refactorizations the frame's changed handle sets asked for, after its solve.
 //!
 //! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
 //! per-method solver in `engine`.
@@ -191,7 +192,8 @@ pub enum DeformSystems {
     /// solve.
     Solve,
     /// Writes positions, normals and tangents into each deformable's mesh, in place, and blends
-    /// and writes every pose blend whose weights changed.
+    /// and writes every pose blend whose weights changed; then starts, on the async compute
+    /// pool, the refactorizations that this frame's changes of handle sets asked for.
     Writeback,
 }
 
@@ -247,6 +249,9 @@ impl Plugin for DeformPlugin {
                         .in_set(DeformSystems::Solve),
                     systems::write_back::write_back
                         .run_if(systems::write_back::any_write_due)
+                        .in_set(DeformSystems::Writeback),
+                    systems::prepare::start_queued
+                        .after(systems::write_back::write_back)
                         .in_set(DeformSystems::Writeback),
                 )
                     // an app with no deformable pays for none of the frame's systems

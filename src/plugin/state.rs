@@ -55,9 +55,7 @@ impl DeformerState {
     /// while the current shape goes on being deformed.
     pub fn is_rebuilding(&self) -> bool {
         match &self.phase {
-            Phase::Ready(r) => {
-                r.rebuild.is_some() || r.pending.is_some() || r.layout_stale || r.dirty
-            }
+            Phase::Ready(r) => r.is_building() || r.queued.is_some() || r.layout_stale || r.dirty,
             _ => false,
         }
     }
@@ -305,6 +303,9 @@ pub(crate) fn drop_off_frame<T: Send + 'static>(value: T) {
         .detach();
 }
 
+/// The factorization of a handle layout, to run on the async pool.
+pub(super) type SolverJob = Box<dyn FnOnce() -> Result<ActiveSolver, DeformError> + Send + Sync>;
+
 /// The factorized solver of one handle layout, in use.
 pub(super) struct ActiveSolver {
     pub(super) engine: Engine,
@@ -323,8 +324,12 @@ pub(super) struct Ready {
     pub(super) layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
-    /// A refactorization for a new handle layout.
+    /// A refactorization for a new handle layout, on the async pool.
     pub(super) pending: Option<Task<Result<ActiveSolver, DeformError>>>,
+    /// A refactorization asked for this frame, started once the frame's solve is over
+    /// ([`start_queued`](super::systems::prepare::start_queued)): started at once, it would run
+    /// beside that solve from its first, heaviest moments.
+    pub(super) queued: Option<SolverJob>,
     /// A rebuild of the operators (new settings, an edited or swapped mesh).
     pub(super) rebuild: Option<Build>,
     /// The operators a rebuild failed to make (not tried again until the settings change).
@@ -368,6 +373,7 @@ impl Ready {
             layout: Vec::new(),
             rest_placements: Default::default(),
             pending: None,
+            queued: None,
             rebuild: None,
             refused: None,
             layout_stale: true,
@@ -397,6 +403,7 @@ impl Ready {
         let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
         drop_off_frame(std::mem::replace(&mut self.built, built));
         self.pending = None;
+        self.queued = None;
         self.layout_stale = true;
         self.dirty = true;
         self.failing = false;

@@ -7,7 +7,8 @@
 //!    change, and [`collect_rebuild`] when it is done (the old solve runs until then);
 //! 4. [`track_layout`]: the handle layout, read again only when a handle changed;
 //! 5. [`collect_solver`] and [`start_solver`]: one factorized solver per handle layout, shared
-//!    between instances, refactorized on the async pool when the layout changes.
+//!    between instances, refactorized on the async pool when the layout changes, from the end
+//!    of the frame that changed it ([`start_queued`]).
 
 use std::collections::HashSet;
 
@@ -262,7 +263,7 @@ fn collect_rebuild(
     ready.refused = result.is_err().then_some(key);
     match result {
         Ok(built) => {
-            if ready.pending.is_some() {
+            if ready.pending.is_some() || ready.queued.is_some() {
                 cache.release(entity);
             }
             ready.adopt(built);
@@ -381,7 +382,7 @@ fn start_solver(
     settings: &DeformSettings,
     cache: &mut DeformCache,
 ) {
-    if !ready.dirty || ready.is_building() {
+    if !ready.dirty || ready.is_building() || ready.queued.is_some() {
         return;
     }
     ready.dirty = false;
@@ -422,14 +423,15 @@ fn start_solver(
     }
     cache.pending_solvers.insert(key.clone(), entity);
     let welded = ready.built.welded.clone();
-    ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move {
+    let job = move || {
         let shared = build_solver(&ops, &welded, &core_handles)?;
         Ok(ActiveSolver {
             engine: Engine::new(shared, params),
             key,
             handles: placements,
         })
-    }));
+    };
+    ready.queued = Some(Box::new(job));
 }
 
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
@@ -510,4 +512,19 @@ fn resolve_layout(
         out.push((entry.entity, handle));
     }
     out
+}
+
+/// 5. Starts the refactorizations queued this frame on the async pool, once the frame's solve
+///    is over (in [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)), so
+///    that a factorization's first moments, its ordering and its first allocations, do not run
+///    beside the solve of the frame that changed the handles: that frame solves as a steady one.
+pub(crate) fn start_queued(mut deformables: Query<&mut DeformerState>) {
+    for mut state in &mut deformables {
+        let Phase::Ready(ready) = &mut state.bypass_change_detection().phase else {
+            continue;
+        };
+        if let Some(job) = ready.queued.take() {
+            ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move { job() }));
+        }
+    }
 }
