@@ -64,14 +64,14 @@ def main(trace_path, tgids_path):
     if bench is None or not frames:
         sys.exit("no frame markers in the trace: was DEFORM_BENCH_TRACE_MARKER set?")
     ours = lambda pid: pid != 0 and tgid_of.get(pid) == bench
-    # the threads a frame waits for: the bench's, but for the async compute pool's (where the
-    # factorization runs, beside the frames)
-    frame_thread = lambda pid: ours(pid) and not names.get(pid, "").startswith("Async Compute")
     base = statistics.median(f[3] for f in frames if f[4] == "steady")
     slow = [f for f in frames if f[3] > 1.25 * base]
 
     # replay the scheduler: what runs on each core, which threads wait ready to run
     running, ready, names = {}, set(), {}
+    # the threads a frame waits for: the bench's, but for the async compute pool's (where the
+    # factorization runs, beside the frames)
+    frame_thread = lambda pid: ours(pid) and not names.get(pid, "").startswith("Async Compute")
     # frame -> (other processes' time by name, [a core idle while one of ours waited, a core idle
     # with nothing of ours ready])
     lost = {}

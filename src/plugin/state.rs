@@ -55,7 +55,9 @@ impl DeformerState {
     /// while the current shape goes on being deformed.
     pub fn is_rebuilding(&self) -> bool {
         match &self.phase {
-            Phase::Ready(r) => r.is_building() || r.queued.is_some() || r.layout_stale || r.dirty,
+            Phase::Ready(r) => {
+                r.pending.is_some() || r.rebuild.is_some() || r.layout_stale || r.dirty
+            }
             _ => false,
         }
     }
@@ -303,8 +305,14 @@ pub(crate) fn drop_off_frame<T: Send + 'static>(value: T) {
         .detach();
 }
 
-/// The factorization of a handle layout, to run on the async pool.
-pub(super) type SolverJob = Box<dyn FnOnce() -> Result<ActiveSolver, DeformError> + Send + Sync>;
+/// The refactorization for a new handle layout: asked for this frame and started once the
+/// frame's solve is over ([`start_queued`](super::systems::prepare::start_queued); started at
+/// once, it would run beside that solve from its first, heaviest moments), then running on the
+/// async pool.
+pub(super) enum Refactorization {
+    Queued(Box<dyn FnOnce() -> Result<ActiveSolver, DeformError> + Send + Sync>),
+    Running(Task<Result<ActiveSolver, DeformError>>),
+}
 
 /// The factorized solver of one handle layout, in use.
 pub(super) struct ActiveSolver {
@@ -324,12 +332,8 @@ pub(super) struct Ready {
     pub(super) layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
-    /// A refactorization for a new handle layout, on the async pool.
-    pub(super) pending: Option<Task<Result<ActiveSolver, DeformError>>>,
-    /// A refactorization asked for this frame, started once the frame's solve is over
-    /// ([`start_queued`](super::systems::prepare::start_queued)): started at once, it would run
-    /// beside that solve from its first, heaviest moments.
-    pub(super) queued: Option<SolverJob>,
+    /// A refactorization for a new handle layout.
+    pub(super) pending: Option<Refactorization>,
     /// A rebuild of the operators (new settings, an edited or swapped mesh).
     pub(super) rebuild: Option<Build>,
     /// The operators a rebuild failed to make (not tried again until the settings change).
@@ -361,7 +365,7 @@ impl Ready {
     /// Whether a refactorization or a rebuild of this deformable's solver runs on the async
     /// pool (while the current solver goes on deforming it).
     pub(super) fn is_building(&self) -> bool {
-        self.pending.is_some() || self.rebuild.is_some()
+        matches!(self.pending, Some(Refactorization::Running(_))) || self.rebuild.is_some()
     }
 
     pub(super) fn new(built: Built) -> Self {
@@ -373,7 +377,6 @@ impl Ready {
             layout: Vec::new(),
             rest_placements: Default::default(),
             pending: None,
-            queued: None,
             rebuild: None,
             refused: None,
             layout_stale: true,
@@ -403,7 +406,6 @@ impl Ready {
         let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
         drop_off_frame(std::mem::replace(&mut self.built, built));
         self.pending = None;
-        self.queued = None;
         self.layout_stale = true;
         self.dirty = true;
         self.failing = false;

@@ -27,8 +27,8 @@ use crate::plugin::cache::{DeformCache, SolverKey, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
-    ActiveSolver, Build, BuildStep, DeformerState, LayoutEntry, Phase, Ready, Source,
-    drop_off_frame,
+    ActiveSolver, Build, BuildStep, DeformerState, LayoutEntry, Phase, Ready, Refactorization,
+    Source, drop_off_frame,
 };
 use crate::skinning::{BindSpace, check_skin};
 
@@ -263,7 +263,7 @@ fn collect_rebuild(
     ready.refused = result.is_err().then_some(key);
     match result {
         Ok(built) => {
-            if ready.pending.is_some() || ready.queued.is_some() {
+            if ready.pending.is_some() {
                 cache.release(entity);
             }
             ready.adopt(built);
@@ -346,7 +346,7 @@ fn collect_solver(
     ready: &mut Ready,
     cache: &mut DeformCache,
 ) {
-    let Some(task) = &mut ready.pending else {
+    let Some(Refactorization::Running(task)) = &mut ready.pending else {
         return;
     };
     let Some(result) = check_ready(task) else {
@@ -382,7 +382,7 @@ fn start_solver(
     settings: &DeformSettings,
     cache: &mut DeformCache,
 ) {
-    if !ready.dirty || ready.is_building() || ready.queued.is_some() {
+    if !ready.dirty || ready.pending.is_some() || ready.rebuild.is_some() {
         return;
     }
     ready.dirty = false;
@@ -431,7 +431,7 @@ fn start_solver(
             handles: placements,
         })
     };
-    ready.queued = Some(Box::new(job));
+    ready.pending = Some(Refactorization::Queued(Box::new(job)));
 }
 
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
@@ -523,8 +523,14 @@ pub(crate) fn start_queued(mut deformables: Query<&mut DeformerState>) {
         let Phase::Ready(ready) = &mut state.bypass_change_detection().phase else {
             continue;
         };
-        if let Some(job) = ready.queued.take() {
-            ready.pending = Some(AsyncComputeTaskPool::get().spawn(async move { job() }));
-        }
+        ready.pending = ready
+            .pending
+            .take()
+            .map(|refactorization| match refactorization {
+                Refactorization::Queued(job) => Refactorization::Running(
+                    AsyncComputeTaskPool::get().spawn(async move { job() }),
+                ),
+                running => running,
+            });
     }
 }

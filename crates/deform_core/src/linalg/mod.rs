@@ -34,7 +34,8 @@ use layout::FactorLayout;
 #[derive(Debug, Clone, Error, PartialEq)]
 pub enum LinalgError {
     /// The matrix is not positive definite: the pivot at position `index` of the elimination
-    /// order vanished or went negative. For a Laplacian this means a connected component has no constraint.
+    /// order vanished or went negative. For a Laplacian this means a connected component has no
+    /// constraint.
     #[error("the matrix is not positive definite (pivot at row {index} in elimination order)")]
     NotPositiveDefinite {
         /// Where elimination broke down.

@@ -104,8 +104,8 @@ pub enum PoissonError {
 }
 
 /// Everything a Poisson solve needs that depends only on the mesh: the gradient operator, the
-/// Laplacian `Gᵀ A G` on its sparsity pattern, and the
-/// connected components. Build once per mesh and share it (`Arc`).
+/// Laplacian `Gᵀ A G` on its sparsity pattern, and the connected components. Build once per mesh
+/// and share it (`Arc`).
 #[derive(Debug)]
 pub struct PoissonOperator {
     gradient: GradientOperator,
@@ -272,7 +272,7 @@ impl PoissonSystem {
         for (v, &w) in screen.iter().enumerate() {
             values[pattern.diagonal_slot(v)] += w;
         }
-        let system = HeldSystem::new(&ops.pattern, &values, fixed, par)?;
+        let system = HeldSystem::new(pattern, &values, fixed, par)?;
         Ok(Self { ops, system })
     }
 
