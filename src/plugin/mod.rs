@@ -10,7 +10,7 @@
 //! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes, and
 //!    on to the GPU as `upload` describes (with the `render` feature, `render` copies them into
 //!    the renderer's vertex buffers during extraction); then `systems::prepare::start_queued`
-//!    starts the refactorizations the frame's changed handle sets asked for, after its solve.
+//!    starts the precomputations and refactorizations the frame asked for, after its solve.
 //!
 //! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
 //! per-method solver in `engine`.
@@ -180,9 +180,10 @@ fn insert_defaults(
 /// `Solve` runs, with no new shape no write-back, and with no pose blend none of its systems.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DeformSystems {
-    /// Starts precomputation for new deformables and pose blends (on the async compute pool),
-    /// collects finished precomputations and refactorizations, and restarts them when a
-    /// setting, the mesh or the handle set changed. Run systems that add or remove handles
+    /// Asks for the precomputation of new deformables (started on the async compute pool at the
+    /// end of `Writeback`) and starts that of pose blends, collects finished precomputations
+    /// and refactorizations, and asks for them again when a setting, the mesh or the handle set
+    /// changed. Run systems that add or remove handles
     /// before this.
     Prepare,
     /// Reads every handle's transform into its deformable's targets. Move handles before this.
@@ -193,7 +194,7 @@ pub enum DeformSystems {
     Solve,
     /// Writes positions, normals and tangents into each deformable's mesh, in place, and blends
     /// and writes every pose blend whose weights changed; then starts, on the async compute
-    /// pool, the refactorizations that this frame's changes of handle sets asked for.
+    /// pool, the precomputations and refactorizations that `Prepare` asked for this frame.
     Writeback,
 }
 

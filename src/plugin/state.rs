@@ -124,11 +124,23 @@ pub(super) enum BuildStep {
     Loading(Handle<Mesh>),
     /// Read, and waiting while another entity computes the same operators.
     Queued(Arc<Source>),
-    /// Computing on the async pool.
-    Running(Task<Result<Built, DeformError>>),
+    /// Computing on the async pool (from the end of the frame that asked for it).
+    Running(Job<Built>),
 }
 
 impl Build {
+    /// Whether its computation was asked for this frame and starts at the frame's end.
+    pub(super) fn is_queued(&self) -> bool {
+        matches!(&self.step, BuildStep::Running(job) if job.is_queued())
+    }
+
+    /// Starts its computation when it is queued ([`Job::start`]).
+    pub(super) fn start(&mut self) {
+        if let BuildStep::Running(job) = &mut self.step {
+            job.start();
+        }
+    }
+
     /// A build from the mesh in `mesh`.
     pub(super) fn load(mesh: Handle<Mesh>, deformable: &Deformable) -> Self {
         Self {
@@ -187,7 +199,7 @@ impl Build {
             }
             cache.pending_operators.insert(key, entity);
             let (source, d) = (source.clone(), self.deformable.clone());
-            self.step = BuildStep::Running(AsyncComputeTaskPool::get().spawn(async move {
+            self.step = BuildStep::Running(Job::queue(move || {
                 let welded =
                     WeldedMesh::new(&source.positions, &source.triangles, d.weld_tolerance)
                         .map_err(|e| DeformError::Mesh(e.into()))?;
@@ -200,10 +212,10 @@ impl Build {
                 })
             }));
         }
-        let BuildStep::Running(task) = &mut self.step else {
+        let BuildStep::Running(job) = &mut self.step else {
             return None;
         };
-        let result = check_ready(task)?;
+        let result = job.poll()?;
         cache.pending_operators.remove(&key);
         if let Ok(built) = &result {
             cache
@@ -305,13 +317,48 @@ pub(crate) fn drop_off_frame<T: Send + 'static>(value: T) {
         .detach();
 }
 
-/// The refactorization for a new handle layout: asked for this frame and started once the
-/// frame's solve is over ([`start_queued`](super::systems::prepare::start_queued); started at
-/// once, it would run beside that solve from its first, heaviest moments), then running on the
-/// async pool.
-pub(super) enum Refactorization {
-    Queued(Box<dyn FnOnce() -> Result<ActiveSolver, DeformError> + Send + Sync>),
-    Running(Task<Result<ActiveSolver, DeformError>>),
+/// Work for the async pool (a build of the operators, a refactorization for a new handle
+/// layout): asked for during [`DeformSystems::Prepare`](crate::plugin::DeformSystems::Prepare)
+/// and started once the frame's solve is over
+/// ([`start_queued`](super::systems::prepare::start_queued)); started at once, it would run
+/// beside that solve from its first, heaviest moments (its ordering, its first allocations).
+pub(super) enum Job<T> {
+    /// Asked for this frame (`None` only while it is being started).
+    Queued(Option<QueuedWork<T>>),
+    Running(Task<Result<T, DeformError>>),
+}
+
+/// The work of a [`Job`] not started yet.
+pub(super) type QueuedWork<T> = Box<dyn FnOnce() -> Result<T, DeformError> + Send + Sync>;
+
+impl<T: Send + 'static> Job<T> {
+    /// A job to start at the end of this frame.
+    pub(super) fn queue(
+        work: impl FnOnce() -> Result<T, DeformError> + Send + Sync + 'static,
+    ) -> Self {
+        Job::Queued(Some(Box::new(work)))
+    }
+
+    pub(super) fn is_queued(&self) -> bool {
+        matches!(self, Job::Queued(_))
+    }
+
+    /// Spawns a queued job on the async compute pool; a running one is left as it is.
+    pub(super) fn start(&mut self) {
+        if let Job::Queued(work) = self
+            && let Some(work) = work.take()
+        {
+            *self = Job::Running(AsyncComputeTaskPool::get().spawn(async move { work() }));
+        }
+    }
+
+    /// The result, once the job has run.
+    pub(super) fn poll(&mut self) -> Option<Result<T, DeformError>> {
+        match self {
+            Job::Running(task) => check_ready(task),
+            Job::Queued(_) => None,
+        }
+    }
 }
 
 /// The factorized solver of one handle layout, in use.
@@ -333,7 +380,7 @@ pub(super) struct Ready {
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
     /// A refactorization for a new handle layout.
-    pub(super) pending: Option<Refactorization>,
+    pub(super) pending: Option<Job<ActiveSolver>>,
     /// A rebuild of the operators (new settings, an edited or swapped mesh).
     pub(super) rebuild: Option<Build>,
     /// The operators a rebuild failed to make (not tried again until the settings change).
@@ -363,9 +410,14 @@ pub(super) struct Ready {
 
 impl Ready {
     /// Whether a refactorization or a rebuild of this deformable's solver runs on the async
-    /// pool (while the current solver goes on deforming it).
+    /// pool (while the current solver goes on deforming it), or waits for another instance's:
+    /// not one asked for this frame, which starts once the frame's solve is over.
     pub(super) fn is_building(&self) -> bool {
-        matches!(self.pending, Some(Refactorization::Running(_))) || self.rebuild.is_some()
+        self.pending.as_ref().is_some_and(|job| !job.is_queued())
+            || self
+                .rebuild
+                .as_ref()
+                .is_some_and(|build| !build.is_queued())
     }
 
     pub(super) fn new(built: Built) -> Self {

@@ -7,8 +7,10 @@
 //!    change, and [`collect_rebuild`] when it is done (the old solve runs until then);
 //! 4. [`track_layout`]: the handle layout, read again only when a handle changed;
 //! 5. [`collect_solver`] and [`start_solver`]: one factorized solver per handle layout, shared
-//!    between instances, refactorized on the async pool when the layout changes, from the end
-//!    of the frame that changed it ([`start_queued`]).
+//!    between instances, refactorized on the async pool when the layout changes.
+//!
+//! What steps 2, 3 and 5 ask of the async pool starts at the end of the frame that asked for
+//! it, once its solve is over ([`start_queued`]).
 
 use std::collections::HashSet;
 
@@ -16,8 +18,6 @@ use bevy::math::Affine3A;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
-use bevy::tasks::AsyncComputeTaskPool;
-use bevy::tasks::futures::check_ready;
 use deform_core::arap::Handle as CoreHandle;
 use deform_core::weld::WeldedMesh;
 
@@ -27,8 +27,8 @@ use crate::plugin::cache::{DeformCache, SolverKey, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
-    ActiveSolver, Build, BuildStep, DeformerState, LayoutEntry, Phase, Ready, Refactorization,
-    Source, drop_off_frame,
+    ActiveSolver, Build, BuildStep, DeformerState, Job, LayoutEntry, Phase, Ready, Source,
+    drop_off_frame,
 };
 use crate::skinning::{BindSpace, check_skin};
 
@@ -346,10 +346,7 @@ fn collect_solver(
     ready: &mut Ready,
     cache: &mut DeformCache,
 ) {
-    let Some(Refactorization::Running(task)) = &mut ready.pending else {
-        return;
-    };
-    let Some(result) = check_ready(task) else {
+    let Some(result) = ready.pending.as_mut().and_then(Job::poll) else {
         return;
     };
     ready.pending = None;
@@ -431,7 +428,7 @@ fn start_solver(
             handles: placements,
         })
     };
-    ready.pending = Some(Refactorization::Queued(Box::new(job)));
+    ready.pending = Some(Job::queue(job));
 }
 
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
@@ -514,23 +511,24 @@ fn resolve_layout(
     out
 }
 
-/// 5. Starts the refactorizations queued this frame on the async pool, once the frame's solve
-///    is over (in [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)), so
-///    that a factorization's first moments, its ordering and its first allocations, do not run
-///    beside the solve of the frame that changed the handles: that frame solves as a steady one.
+/// 2, 3 and 5. Starts the builds and refactorizations asked for this frame on the async pool,
+/// once the frame's solve is over (at the end of
+/// [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)), so that their first
+/// moments, an ordering and the first allocations, do not run beside the solve of the frame
+/// that asked for them: that frame solves as a steady one.
 pub(crate) fn start_queued(mut deformables: Query<&mut DeformerState>) {
     for mut state in &mut deformables {
-        let Phase::Ready(ready) = &mut state.bypass_change_detection().phase else {
-            continue;
-        };
-        ready.pending = ready
-            .pending
-            .take()
-            .map(|refactorization| match refactorization {
-                Refactorization::Queued(job) => Refactorization::Running(
-                    AsyncComputeTaskPool::get().spawn(async move { job() }),
-                ),
-                running => running,
-            });
+        match &mut state.bypass_change_detection().phase {
+            Phase::Starting(build) => build.start(),
+            Phase::Ready(ready) => {
+                if let Some(build) = &mut ready.rebuild {
+                    build.start();
+                }
+                if let Some(job) = &mut ready.pending {
+                    job.start();
+                }
+            }
+            Phase::New | Phase::Failed(_) => {}
+        }
     }
 }
