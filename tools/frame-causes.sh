@@ -24,7 +24,8 @@ bench=$(cargo bench --manifest-path "$root/Cargo.toml" -p bevy_deform --bench pl
   sed -n 's/.*Executable .*(\(.*\))$/\1/p' | tail -1)
 [ -x "$bench" ] || { echo "could not build the plugin bench" >&2; exit 1; }
 
-buffer_kb=$(cat "$T/buffer_size_kb")
+# a buffer not yet expanded reads "7 (expanded: 1408)": the size to restore is the expanded one
+buffer_kb=$(sed -n 's/.*expanded: \([0-9]*\).*/\1/p; t; s/^\([0-9]*\).*/\1/p' "$T/buffer_size_kb")
 restore() {
   echo 0 > "$T/tracing_on"
   echo 0 > "$T/events/sched/sched_switch/enable"
