@@ -183,8 +183,7 @@ pub enum DeformSystems {
     /// Asks for the precomputation of new deformables (started on the async compute pool at the
     /// end of `Writeback`) and starts that of pose blends, collects finished precomputations
     /// and refactorizations, and asks for them again when a setting, the mesh or the handle set
-    /// changed. Run systems that add or remove handles
-    /// before this.
+    /// changed. Run systems that add or remove handles before this.
     Prepare,
     /// Reads every handle's transform into its deformable's targets. Move handles before this.
     SyncHandles,
