@@ -8,7 +8,8 @@
 # Needs python3 with libigl and numpy (`pip install libigl`), the peers harness (the scripts that
 # run libigl, Open3D and CGAL on one problem) in $PEERS, the research meshes in
 # $DEFORM_RESEARCH_DATA (for the armadillo) and /usr/bin/time. Writes the table to stdout and keeps its
-# work files in $BENCH_OUT (default /tmp/deform-bench).
+# work files in $BENCH_OUT (default /tmp/deform-bench). $REPEAT (default 3) runs of each, libigl's and
+# ours in turns; the table keeps each one's fastest.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 PEERS="${PEERS:?set PEERS to the peers harness folder}"
@@ -33,17 +34,17 @@ for m in "${meshes[@]}"; do
     *) echo "unknown mesh $m" >&2; exit 2 ;;
   esac
   python3 "$PEERS/make_constraints.py" "$W/$m.obj" "$W/$m.txt" >/dev/null
-  # libigl, one thread
-  OMP_NUM_THREADS=1 taskset -c 0 /usr/bin/time -v -o "$W/$m.igl.time" \
-    python3 "$PEERS/run_igl.py" "$W/$m.obj" "$W/$m.txt" 10 "$W/$m.igl.obj" --repeat "$REPEAT" > "$W/$m.igl.json"
-  # ours: one thread, both cores, accelerated (one thread)
-  for variant in t1 t2 acc; do
-    case $variant in
-      t1) args=(--threads 1); pin=(taskset -c 0) ;;
-      t2) args=(--threads 2); pin=() ;;
-      acc) args=(--threads 1 --accelerate); pin=(taskset -c 0) ;;
-    esac
-    for r in $(seq "$REPEAT"); do
+  # libigl on one thread, then ours (one thread, both cores, accelerated on one thread), taken
+  # in turns, repeat after repeat, so that a noisy stretch of a shared machine falls on both
+  for r in $(seq "$REPEAT"); do
+    OMP_NUM_THREADS=1 taskset -c 0 /usr/bin/time -v -o "$W/$m.igl.time.$r" \
+      python3 "$PEERS/run_igl.py" "$W/$m.obj" "$W/$m.txt" 10 "$W/$m.igl.obj" > "$W/$m.igl.json.$r"
+    for variant in t1 t2 acc; do
+      case $variant in
+        t1) args=(--threads 1); pin=(taskset -c 0) ;;
+        t2) args=(--threads 2); pin=() ;;
+        acc) args=(--threads 1 --accelerate); pin=(taskset -c 0) ;;
+      esac
       "${pin[@]}" /usr/bin/time -v -o "$W/$m.$variant.time.$r" "$DEFORM" arap --mesh "$W/$m.obj" --constraints "$W/$m.txt" \
         --iterations 10 --weights cotangent "${args[@]}" -o "$W/$m.$variant.obj" --report "$W/$m.$variant.json.$r"
     done
@@ -55,9 +56,10 @@ def peak(path):
     for line in open(path):
         if "Maximum resident set size" in line:
             return int(line.split()[-1])
-igl = json.loads(open(f"{w}/{m}.igl.json").read().strip().splitlines()[-1])
-out = {"mesh": m, "vertices": igl["n_vertices"], "igl_pre": igl["precompute_s"], "igl_iter": igl["per_iteration_s"],
-       "igl_energy": igl["energy"], "igl_peak_kb": peak(f"{w}/{m}.igl.time")}
+igls = [json.loads(open(f"{w}/{m}.igl.json.{r}").read().strip().splitlines()[-1]) for r in range(1, repeat + 1)]
+out = {"mesh": m, "vertices": igls[0]["n_vertices"], "igl_pre": min(r["precompute_s"] for r in igls),
+       "igl_iter": min(r["per_iteration_s"] for r in igls), "igl_energy": igls[0]["energy"],
+       "igl_peak_kb": max(peak(f"{w}/{m}.igl.time.{r}") for r in range(1, repeat + 1))}
 for v in ("t1", "t2", "acc"):
     runs = [json.load(open(f"{w}/{m}.{v}.json.{r}")) for r in range(1, repeat + 1)]
     out[f"{v}_pre"] = min(r["precompute_seconds"] for r in runs)
