@@ -10,8 +10,6 @@ use bevy::camera::primitives::Aabb;
 use bevy::mesh::morph::{MAX_MORPH_WEIGHTS, MeshMorphWeights, MorphAttributes, MorphWeights};
 use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
 use bevy::prelude::*;
-use bevy::tasks::futures::check_ready;
-use bevy::tasks::{AsyncComputeTaskPool, Task};
 use std::sync::Arc;
 
 use deform_core::interpolation::{
@@ -30,7 +28,7 @@ use crate::convert::{MeshConversionError, mesh_triangles};
 use crate::plugin::systems::prepare::prepare_deformers;
 use crate::plugin::systems::write_back::write_back;
 use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_bounds};
-use crate::plugin::{DeformSettings, DeformSystems, deform_schedule, drop_off_frame};
+use crate::plugin::{DeformSettings, DeformSystems, Job, deform_schedule, drop_off_frame};
 
 /// [`PoseBlend`]s and [`PoseSet`] assets. Needs [`DeformPlugin`](crate::plugin::DeformPlugin)
 /// added before it (its system sets and schedule); [`DeformPlugins`](crate::plugin::DeformPlugins)
@@ -57,6 +55,7 @@ impl Plugin for PoseBlendPlugin {
                             .run_if(any_with_component::<crate::pose_driver::PoseDriver>),
                         follow_morph_weights,
                         apply_blends,
+                        start_blend_builds,
                     )
                         .chain()
                         .in_set(DeformSystems::Writeback)
@@ -469,7 +468,7 @@ enum BlendPhase {
     #[default]
     Waiting,
     /// Precomputing, with the entity's copy of the mesh to show once it is done.
-    Building(Task<Result<(Box<BlendReady>, Mesh), PoseBlendError>>),
+    Building(Job<(Box<BlendReady>, Mesh), PoseBlendError>),
     Ready(Box<BlendReady>),
     Failed,
 }
@@ -480,7 +479,7 @@ enum BlendPhase {
 enum ReducedPhase {
     #[default]
     None,
-    Building(Task<Result<ReducedInterpolator, InterpolationError>>),
+    Building(Job<ReducedInterpolator, InterpolationError>),
     Ready(Box<(ReducedInterpolator, ReducedWorkspace)>),
     Failed,
 }
@@ -531,12 +530,11 @@ impl BlendReady {
         match &mut self.reduced {
             ReducedPhase::None => {
                 let interp = self.interp.clone();
-                self.reduced =
-                    ReducedPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
-                        ReducedInterpolator::new(&interp, &ReducedOptions::default())
-                    }));
+                self.reduced = ReducedPhase::Building(Job::queue(move || {
+                    ReducedInterpolator::new(&interp, &ReducedOptions::default())
+                }));
             }
-            ReducedPhase::Building(task) => match check_ready(task) {
+            ReducedPhase::Building(job) => match job.poll() {
                 Some(Ok(model)) => {
                     let ws = model.workspace();
                     self.reduced = ReducedPhase::Ready(Box::new((model, ws)));
@@ -647,7 +645,7 @@ fn prepare_blends(
                     }
                 };
                 state.source = Some(handle);
-                state.phase = BlendPhase::Building(AsyncComputeTaskPool::get().spawn(async move {
+                state.phase = BlendPhase::Building(Job::queue(move || {
                     build(positions, triangles, poses, reference).map(|mut ready| {
                         ready.poses = set;
                         ready.morph_targets = set.is_none();
@@ -655,8 +653,8 @@ fn prepare_blends(
                     })
                 }));
             }
-            BlendPhase::Building(task) => {
-                let Some(result) = check_ready(task) else {
+            BlendPhase::Building(job) => {
+                let Some(result) = job.poll() else {
                     continue;
                 };
                 match result {
@@ -682,6 +680,24 @@ fn prepare_blends(
                 }
             }
             BlendPhase::Failed => {}
+        }
+    }
+}
+
+/// Starts the precomputations and reduced models asked for this frame on the async pool, once
+/// the frame's solves and blends are over (the last of
+/// [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)'s pose-blend systems),
+/// so that their first moments do not run beside them.
+fn start_blend_builds(mut blends: Query<&mut PoseBlendState>) {
+    for mut state in &mut blends {
+        match &mut state.bypass_change_detection().phase {
+            BlendPhase::Building(job) => job.start(),
+            BlendPhase::Ready(ready) => {
+                if let ReducedPhase::Building(job) = &mut ready.reduced {
+                    job.start();
+                }
+            }
+            BlendPhase::Waiting | BlendPhase::Failed => {}
         }
     }
 }

@@ -10,7 +10,8 @@
 //! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes, and
 //!    on to the GPU as `upload` describes (with the `render` feature, `render` copies them into
 //!    the renderer's vertex buffers during extraction); then `systems::prepare::start_queued`
-//!    starts the precomputations and refactorizations the frame asked for, after its solve.
+//!    starts the precomputations and refactorizations the frame asked for, after its solve (and
+//!    the pose-blend plugin's `start_blend_builds` those of pose blends, after their blends).
 //!
 //! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
 //! per-method solver in `engine`.
@@ -33,7 +34,7 @@ use bevy::prelude::*;
 pub use cache::DeformCache;
 pub use events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 pub use state::DeformerState;
-pub(crate) use state::drop_off_frame;
+pub(crate) use state::{Job, drop_off_frame};
 
 use crate::components::*;
 
@@ -180,9 +181,9 @@ fn insert_defaults(
 /// `Solve` runs, with no new shape no write-back, and with no pose blend none of its systems.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DeformSystems {
-    /// Asks for the precomputation of new deformables (started on the async compute pool at the
-    /// end of `Writeback`) and starts that of pose blends, collects finished precomputations
-    /// and refactorizations, and asks for them again when a setting, the mesh or the handle set
+    /// Asks for the precomputation of new deformables and pose blends (started on the async
+    /// compute pool at the end of `Writeback`), collects finished precomputations and
+    /// refactorizations, and asks for them again when a setting, the mesh or the handle set
     /// changed. Run systems that add or remove handles before this.
     Prepare,
     /// Reads every handle's transform into its deformable's targets. Move handles before this.

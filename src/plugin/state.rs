@@ -318,24 +318,25 @@ pub(crate) fn drop_off_frame<T: Send + 'static>(value: T) {
 }
 
 /// Work for the async pool (a build of the operators, a refactorization for a new handle
-/// layout): asked for during [`DeformSystems::Prepare`](crate::plugin::DeformSystems::Prepare)
-/// and started once the frame's solve is over
-/// ([`start_queued`](super::systems::prepare::start_queued)); started at once, it would run
-/// beside that solve from its first, heaviest moments (its ordering, its first allocations).
-pub(super) enum Job<T> {
+/// layout, a pose blend's precomputation or its reduced model): asked for during
+/// [`DeformSystems::Prepare`](crate::plugin::DeformSystems::Prepare) and started once the
+/// frame's solve and blends are over, at the end of
+/// [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)
+/// ([`start_queued`](super::systems::prepare::start_queued) and its pose-blend counterpart);
+/// started at once, it would run beside them from its first, heaviest moments (its ordering,
+/// its first allocations).
+pub(crate) enum Job<T, E = DeformError> {
     /// Asked for this frame (`None` only while it is being started).
-    Queued(Option<QueuedWork<T>>),
-    Running(Task<Result<T, DeformError>>),
+    Queued(Option<QueuedWork<T, E>>),
+    Running(Task<Result<T, E>>),
 }
 
 /// The work of a [`Job`] not started yet.
-pub(super) type QueuedWork<T> = Box<dyn FnOnce() -> Result<T, DeformError> + Send + Sync>;
+pub(crate) type QueuedWork<T, E> = Box<dyn FnOnce() -> Result<T, E> + Send + Sync>;
 
-impl<T: Send + 'static> Job<T> {
+impl<T: Send + 'static, E: Send + 'static> Job<T, E> {
     /// A job to start at the end of this frame.
-    pub(super) fn queue(
-        work: impl FnOnce() -> Result<T, DeformError> + Send + Sync + 'static,
-    ) -> Self {
+    pub(crate) fn queue(work: impl FnOnce() -> Result<T, E> + Send + Sync + 'static) -> Self {
         Job::Queued(Some(Box::new(work)))
     }
 
@@ -344,7 +345,7 @@ impl<T: Send + 'static> Job<T> {
     }
 
     /// Spawns a queued job on the async compute pool; a running one is left as it is.
-    pub(super) fn start(&mut self) {
+    pub(crate) fn start(&mut self) {
         if let Job::Queued(work) = self
             && let Some(work) = work.take()
         {
@@ -353,7 +354,7 @@ impl<T: Send + 'static> Job<T> {
     }
 
     /// The result, once the job has run.
-    pub(super) fn poll(&mut self) -> Option<Result<T, DeformError>> {
+    pub(crate) fn poll(&mut self) -> Option<Result<T, E>> {
         match self {
             Job::Running(task) => check_ready(task),
             Job::Queued(_) => None,
