@@ -122,8 +122,9 @@ pub(super) struct Build {
 pub(super) enum BuildStep {
     /// Waiting for the mesh asset to load.
     Loading(Handle<Mesh>),
-    /// Read, and waiting while another entity computes the same operators.
-    Queued(Arc<Source>),
+    /// Read: takes the operators another entity computed for the same mesh and settings, waits
+    /// while another computes them, or asks for them itself.
+    Read(Arc<Source>),
     /// Computing on the async pool (from the end of the frame that asked for it).
     Running(Job<Built>),
 }
@@ -155,7 +156,7 @@ impl Build {
         Self {
             source_id: source.source_id,
             deformable: deformable.clone(),
-            step: BuildStep::Queued(source),
+            step: BuildStep::Read(source),
         }
     }
 
@@ -183,9 +184,9 @@ impl Build {
             };
             meshes.insert(copy.id(), data).ok()?;
             cache.copies.insert(copy.id());
-            self.step = BuildStep::Queued(Arc::new(source));
+            self.step = BuildStep::Read(Arc::new(source));
         }
-        if let BuildStep::Queued(source) = &self.step {
+        if let BuildStep::Read(source) = &self.step {
             if let Some((welded, ops)) = cache.shared_operators(&key) {
                 return Some(Ok(Built {
                     source: source.clone(),
