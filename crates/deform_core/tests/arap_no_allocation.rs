@@ -129,7 +129,8 @@ fn solve_allocates_nothing() {
 }
 
 /// On two threads, with a factor large enough to be split into halves, a solve run inside the
-/// rayon pool allocates nothing on the thread that runs it.
+/// rayon pool allocates nothing on the thread that runs it, and neither does one with a handle
+/// added to the set after factorization.
 #[test]
 fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
     let mesh = deform_core::shapes::box_bar_with_vertices(20_000);
@@ -140,15 +141,22 @@ fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
             .collect()
     };
     let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
-    let solver = ArapSolver::new(
-        ops,
-        &[
-            Handle::hard(ends(|s| s < 0.05)),
-            Handle::hard(ends(|s| s > 0.95)),
-        ],
-        Parallelism::Sequential,
-    )
-    .unwrap();
+    let two = [
+        Handle::hard(ends(|s| s < 0.05)),
+        Handle::hard(ends(|s| s > 0.95)),
+    ];
+    let solver = ArapSolver::new(ops, &two, Parallelism::Sequential).unwrap();
+    // and a handle added to it, held through its factor with the correction
+    let mut middle: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
+    let off_middle =
+        |v: &u32| ((mesh.positions()[*v as usize].z - lo.z) / (hi.z - lo.z) - 0.5).abs();
+    middle.sort_by(|a, b| off_middle(a).total_cmp(&off_middle(b)));
+    middle.truncate(16);
+    let three = [two[0].clone(), two[1].clone(), Handle::hard(middle)];
+    let added = solver
+        .with_handles(&three, Parallelism::Sequential)
+        .unwrap();
+    assert!(added.shares_factor_with(&solver));
     let params = ArapParams {
         max_iterations: 3,
         tolerance: 0.0,
@@ -159,29 +167,31 @@ fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
         .num_threads(2)
         .build()
         .unwrap();
-    let (before, after) = pool.install(|| {
-        let mut ws = solver.workspace(&params);
-        let mut targets = solver.targets();
-        let mut x = mesh.positions().to_vec();
-        solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
-        COUNTED.with(|c| c.set(true));
-        let before = allocations();
-        for frame in 0..4 {
-            targets
-                .set_rigid(
-                    1,
-                    Quat::from_rotation_z(0.2 * frame as f32),
-                    Vec3::new(0.5, 0.5, hi.z),
-                    Vec3::ZERO,
-                )
-                .unwrap();
+    for solver in [&solver, &added] {
+        let (before, after) = pool.install(|| {
+            let mut ws = solver.workspace(&params);
+            let mut targets = solver.targets();
+            let mut x = mesh.positions().to_vec();
             solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
-        }
-        let after = allocations();
-        COUNTED.with(|c| c.set(false));
-        (before, after)
-    });
-    assert_eq!(after, before, "{} allocations in 4 frames", after - before);
+            COUNTED.with(|c| c.set(true));
+            let before = allocations();
+            for frame in 0..4 {
+                targets
+                    .set_rigid(
+                        1,
+                        Quat::from_rotation_z(0.2 * frame as f32),
+                        Vec3::new(0.5, 0.5, hi.z),
+                        Vec3::ZERO,
+                    )
+                    .unwrap();
+                solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
+            }
+            let after = allocations();
+            COUNTED.with(|c| c.set(false));
+            (before, after)
+        });
+        assert_eq!(after, before, "{} allocations in 4 frames", after - before);
+    }
 }
 
 /// A reduced pose blend, with and without refinement, allocates nothing once its workspace has

@@ -758,3 +758,129 @@ on_bundled_and_research_data! {
     fn bad_input_changes_nothing_bundled / bad_input_changes_nothing_research
         = bad_input_is_a_typed_error_and_changes_nothing;
 }
+
+/// A handle added to a solver's set (`with_handles`) is held through the factor the solver
+/// already has, and the solve is the one a fresh factorization gives, with every accelerator
+/// and start; taking it away again shares the factor too, and a set that frees a vertex the
+/// factor holds, or changes a soft handle, is factorized afresh.
+#[test]
+fn a_handle_added_to_a_set_solves_as_a_fresh_factorization_without_one() {
+    let mesh = deform_core::shapes::box_bar_with_vertices(3000);
+    let (low, high) = ends(&mesh, 0.05);
+    let (middle, _) = ends(&mesh, 0.5);
+    let middle: Vec<u32> = middle
+        .into_iter()
+        .filter(|v| !low.contains(v))
+        .rev()
+        .take(20)
+        .collect();
+    let (side, _) = ends(&mesh, 0.3);
+    let side: Vec<u32> = side
+        .into_iter()
+        .filter(|v| !low.contains(v) && !middle.contains(v))
+        .take(10)
+        .collect();
+    for energy in ENERGIES {
+        let ops = ops(&mesh, energy);
+        let two = [
+            Handle::hard(low.clone()),
+            Handle::hard(high.clone()),
+            Handle::soft(side.clone(), 2.0),
+        ];
+        let three = [
+            two[0].clone(),
+            Handle::hard(middle.clone()),
+            two[1].clone(),
+            two[2].clone(),
+        ];
+        let base = ArapSolver::new(ops.clone(), &two, Parallelism::Sequential).unwrap();
+        let added = base.with_handles(&three, Parallelism::Sequential).unwrap();
+        let fresh = ArapSolver::new(ops.clone(), &three, Parallelism::Sequential).unwrap();
+        assert!(added.shares_factor_with(&base));
+        assert_eq!(added.held_after_factorization(), middle.len());
+        assert!(!fresh.shares_factor_with(&base));
+        assert_eq!(fresh.held_after_factorization(), 0);
+        assert!(added.factor_bytes() > base.factor_bytes());
+        let params = [
+            ArapParams {
+                max_iterations: 12,
+                tolerance: 0.0,
+                ..Default::default()
+            },
+            ArapParams {
+                max_iterations: 12,
+                tolerance: 0.0,
+                acceleration: Some(Acceleration::Anderson { history: 5 }),
+                initial_guess: InitialGuess::PropagatedRotations,
+                ..Default::default()
+            },
+            ArapParams {
+                max_iterations: 12,
+                tolerance: 0.0,
+                acceleration: Some(Acceleration::DEFAULT),
+                ..Default::default()
+            },
+        ];
+        for params in params {
+            let solve = |solver: &ArapSolver| {
+                let mut t = solver.targets();
+                t.set_transform(1, &Affine3A::from_translation(Vec3::new(0.4, 0.2, 0.0)))
+                    .unwrap();
+                t.set_rigid(
+                    2,
+                    Quat::from_rotation_z(0.7),
+                    Vec3::new(0.5, 0.5, 4.0),
+                    Vec3::new(0.0, 0.3, 0.0),
+                )
+                .unwrap();
+                let mut x = mesh.positions().to_vec();
+                let mut ws = solver.workspace(&params);
+                let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
+                (x, report.energy)
+            };
+            let (a, ea) = solve(&added);
+            let (b, eb) = solve(&fresh);
+            assert!(
+                (ea - eb).abs() <= 1e-6 * eb,
+                "{energy:?}, {params:?}: energy {ea} against {eb}"
+            );
+            let apart = a
+                .iter()
+                .zip(&b)
+                .map(|(p, q)| p.distance(*q))
+                .fold(0.0, f32::max);
+            assert!(apart < 1e-4, "{energy:?}, {params:?}: {apart} apart");
+            for &v in &middle {
+                let rest = mesh.positions()[v as usize];
+                assert_eq!(a[v as usize], rest + Vec3::new(0.4, 0.2, 0.0));
+            }
+        }
+        // taken away again: the factor's own set, with no correction
+        let back = added.with_handles(&two, Parallelism::Sequential).unwrap();
+        assert!(back.shares_factor_with(&base));
+        assert_eq!(back.held_after_factorization(), 0);
+        // a vertex the factor holds set free, or a soft handle changed: a factorization
+        let freed = added
+            .with_handles(&three[1..], Parallelism::Sequential)
+            .unwrap();
+        assert!(!freed.shares_factor_with(&base));
+        let mut softer = three.clone();
+        softer[3] = Handle::soft(side.clone(), 3.0);
+        let softer = added
+            .with_handles(&softer, Parallelism::Sequential)
+            .unwrap();
+        assert!(!softer.shares_factor_with(&base));
+        // bad handles are the typed errors `new` gives
+        let n = mesh.vertex_count() as u32;
+        assert_eq!(
+            base.with_handles(&[Handle::hard(vec![0, n])], Parallelism::Sequential)
+                .unwrap_err(),
+            ArapSolver::new(
+                ops.clone(),
+                &[Handle::hard(vec![0, n])],
+                Parallelism::Sequential
+            )
+            .unwrap_err()
+        );
+    }
+}

@@ -18,7 +18,7 @@ use super::targets::HandleTargets;
 use super::workspace::{AccelState, ArapWorkspace, SolveScratch};
 use super::{ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::dot;
-use crate::linalg::{CholeskyFactor, Parallelism, flat3, flat3_mut};
+use crate::linalg::{CholeskyFactor, HeldRows, Parallelism, flat3, flat3_mut};
 use crate::rotation::{LANES, fit_rotation};
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
@@ -52,8 +52,6 @@ pub struct ArapSolver {
     ops: Arc<ArapOperators>,
     handles: Vec<Handle>,
     offsets: Vec<usize>,
-    /// `(free row i, held vertex c, L_ic)`: the coupling moved to the right-hand side.
-    couplings: Vec<(u32, u32, f64)>,
     /// Vertices held at their targets or rest positions, with their target slot (`u32::MAX` for pinned).
     held: Vec<(u32, u32)>,
     soft: Vec<(u32, u32, f64)>,
@@ -62,10 +60,37 @@ pub struct ArapSolver {
     /// `u32::MAX` for vertices that are not held.
     vertex_region: Vec<u32>,
     region_count: usize,
+    /// The factorized system: this handle set's own, or that of the solver it was made from
+    /// ([`with_handles`](Self::with_handles)), shared with it.
+    system: Arc<FactoredSystem>,
+    /// The vertices this handle set holds that `system`'s factor has free (none when the system
+    /// is this handle set's own).
+    held_after: HeldRows,
+}
+
+/// The constrained system a factor was computed for: one per factorization, shared by the
+/// solvers that hold more vertices through it ([`HeldRows`]).
+#[derive(Debug)]
+struct FactoredSystem {
+    /// Per vertex, how the factor's matrix treats it (the slots are those of the handle set it
+    /// was factorized for).
+    roles: Vec<Role>,
+    /// `(free row i, held vertex c, L_ic)`: the coupling moved to the right-hand side.
+    couplings: Vec<(u32, u32, f64)>,
     factor: CholeskyFactor,
     /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
     values: Vec<f64>,
+    /// Per vertex, its position in the factor (`u32::MAX` when it is not a row of it).
+    position: Vec<u32>,
 }
+
+/// At most this many vertices are held after factorization ([`ArapSolver::with_handles`]):
+/// the correction's setup grows with their square.
+const MOST_HELD_AFTER: usize = 256;
+
+/// The correction for vertices held after factorization may read at most this share of the
+/// factor's values per solve (`G`'s values, read twice, against the factor's, read twice).
+const HELD_AFTER_SHARE: usize = 8;
 
 impl ArapSolver {
     /// Validates `handles` against the operators' mesh and factorizes the constrained system.
@@ -75,105 +100,89 @@ impl ArapSolver {
         handles: &[Handle],
         par: Parallelism,
     ) -> Result<Self, ArapError> {
-        let n = ops.vertex_count();
-        let mut roles = vec![Role::Free; n];
-        let mut owner = vec![u32::MAX; n];
-        let mut offsets = Vec::with_capacity(handles.len() + 1);
-        offsets.push(0);
-        let mut slot = 0u32;
-        for (h, handle) in handles.iter().enumerate() {
-            if handle.vertices.is_empty() {
-                return Err(ArapError::EmptyHandle { handle: h });
-            }
-            if let Constraint::Soft { weight } = handle.constraint
-                && (!weight.is_finite() || weight <= 0.0)
-            {
-                return Err(ArapError::InvalidSoftWeight { handle: h, weight });
-            }
-            for &v in &handle.vertices {
-                if v as usize >= n {
-                    return Err(ArapError::HandleVertexOutOfRange {
-                        handle: h,
-                        vertex: v,
-                        vertex_count: n,
-                    });
-                }
-                if owner[v as usize] != u32::MAX {
-                    return Err(ArapError::OverlappingHandles {
-                        vertex: v,
-                        first: owner[v as usize] as usize,
-                        second: h,
-                    });
-                }
-                owner[v as usize] = h as u32;
-                roles[v as usize] = match handle.constraint {
-                    Constraint::Hard => Role::Hard { slot },
-                    Constraint::Soft { weight } => {
-                        let diag = ops.laplacian[ops.pattern.diagonal_slot(v as usize)];
-                        let stiffness = diag
-                            .abs()
-                            .max(1e-3 * ops.mean_diagonal)
-                            .max(f64::MIN_POSITIVE);
-                        Role::Soft {
-                            slot,
-                            d: weight * stiffness,
-                        }
-                    }
-                };
-                slot += 1;
-            }
-            offsets.push(slot as usize);
-        }
+        let (roles, offsets) = assign_roles(&ops, handles)?;
+        let system = Arc::new(FactoredSystem::new(&ops, roles.clone(), par)?);
+        Ok(Self::assemble(
+            ops,
+            handles,
+            offsets,
+            &roles,
+            system,
+            HeldRows::default(),
+        ))
+    }
 
-        // Components without any handle are pinned at rest.
-        let mut has_handle = vec![false; ops.component_count];
-        for (v, r) in roles.iter().enumerate() {
-            if *r != Role::Free {
-                has_handle[ops.component[v] as usize] = true;
+    /// A solver for another handle set on the same operators, built cheaply where it can be.
+    ///
+    /// When `handles` hold every vertex this solver's factor holds, and leave the soft handles on
+    /// the vertices they keep free as they are (adding a handle to a set, or taking away one
+    /// that was added this way), the new solver shares this one's factor: the vertices it holds
+    /// that the factor has free are taken up by an exact correction of each back-substitution
+    /// (the factor's Schur complement on them), with no factorization. That takes a fraction of
+    /// a millisecond where a refactorization of a 50k-vertex mesh takes tens, and each solve
+    /// then costs up to an eighth more; its result is that of [`new`](Self::new), up to
+    /// round-off. Otherwise, or when the vertices added are more than a few hundred or the
+    /// correction would cost more, this factorizes as [`new`](Self::new) does (with `par`).
+    pub fn with_handles(&self, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
+        let (roles, offsets) = assign_roles(&self.ops, handles)?;
+        let system = &self.system;
+        let held_after = system
+            .held_after(&roles)
+            .filter(|positions| positions.len() <= MOST_HELD_AFTER)
+            .and_then(|positions| {
+                let most = system.factor.nnz() / HELD_AFTER_SHARE;
+                // a correction that is declined, or that round-off makes fail, is a factorization
+                HeldRows::new(&system.factor, &positions, most)
+                    .ok()
+                    .flatten()
+            });
+        Ok(match held_after {
+            Some(held_after) => Self::assemble(
+                self.ops.clone(),
+                handles,
+                offsets,
+                &roles,
+                system.clone(),
+                held_after,
+            ),
+            None => {
+                let system = Arc::new(FactoredSystem::new(&self.ops, roles.clone(), par)?);
+                Self::assemble(
+                    self.ops.clone(),
+                    handles,
+                    offsets,
+                    &roles,
+                    system,
+                    HeldRows::default(),
+                )
             }
-        }
-        let mut pinned_count = 0;
-        for v in 0..n {
-            if !has_handle[ops.component[v] as usize] {
-                roles[v] = Role::Pinned;
-                pinned_count += 1;
-            }
-        }
+        })
+    }
 
-        // Matrix values: Laplacian, soft diagonal terms, identity rows for held vertices.
-        let pattern = ops.pattern.clone();
-        let mut values = ops.laplacian.clone();
-        let mut couplings = Vec::new();
+    /// The solver of a handle set whose vertices have `roles`, on `system`.
+    fn assemble(
+        ops: Arc<ArapOperators>,
+        handles: &[Handle],
+        offsets: Vec<usize>,
+        roles: &[Role],
+        system: Arc<FactoredSystem>,
+        held_after: HeldRows,
+    ) -> Self {
+        let n = roles.len();
         let mut held = Vec::new();
         let mut soft = Vec::new();
+        let mut pinned_count = 0;
         for (v, role) in roles.iter().enumerate() {
             match *role {
                 Role::Free => {}
-                Role::Soft { slot, d } => {
-                    values[pattern.diagonal_slot(v)] += d;
-                    soft.push((v as u32, slot, d));
-                }
-                Role::Hard { .. } | Role::Pinned => {
-                    let slot = if let Role::Hard { slot } = *role {
-                        slot
-                    } else {
-                        u32::MAX
-                    };
-                    held.push((v as u32, slot));
-                    for &(s, other) in ops.vertex_slots.of(v) {
-                        let lic = ops.laplacian[s as usize];
-                        if lic != 0.0
-                            && matches!(roles[other as usize], Role::Free | Role::Soft { .. })
-                        {
-                            couplings.push((other, v as u32, lic));
-                        }
-                        values[s as usize] = 0.0;
-                    }
-                    values[pattern.diagonal_slot(v)] = 1.0;
+                Role::Soft { slot, d } => soft.push((v as u32, slot, d)),
+                Role::Hard { slot } => held.push((v as u32, slot)),
+                Role::Pinned => {
+                    held.push((v as u32, u32::MAX));
+                    pinned_count += 1;
                 }
             }
         }
-        couplings.sort_unstable_by_key(|c| c.0);
         // regions of held vertices, for InitialGuess::PropagatedRotations
         let mut uf = crate::mesh::UnionFind::new(n);
         let is_held = |v: usize| matches!(roles[v], Role::Hard { .. } | Role::Pinned);
@@ -195,26 +204,19 @@ impl ArapSolver {
             }
             vertex_region[v as usize] = region_of_root[root];
         }
-        // the held rows are identity rows: the factor is the free vertices' block alone
-        let free: Vec<bool> = roles
-            .iter()
-            .map(|r| matches!(r, Role::Free | Role::Soft { .. }))
-            .collect();
-        let factor = CholeskyFactor::of_principal(&pattern, &values, &free, par)?;
-        Ok(Self {
+        Self {
             id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
             ops,
             handles: handles.to_vec(),
             offsets,
-            couplings,
             held,
             soft,
             pinned_count,
             vertex_region,
             region_count,
-            factor,
-            values,
-        })
+            system,
+            held_after,
+        }
     }
 
     /// The per-topology operators.
@@ -234,12 +236,27 @@ impl ArapSolver {
 
     /// Number of values in the Cholesky factor of the free vertices' block (its fill).
     pub fn factor_nnz(&self) -> usize {
-        self.factor.nnz()
+        self.system.factor.nnz()
     }
 
-    /// Bytes of the numeric factor (shared by every instance using this solver).
+    /// Bytes of the numeric factor (shared by every instance using this solver, and by the
+    /// solvers made from it by [`with_handles`](Self::with_handles)), with this handle set's
+    /// correction for the vertices it holds after factorization.
     pub fn factor_bytes(&self) -> usize {
-        self.factor.value_bytes()
+        self.system.factor.value_bytes() + self.held_after.bytes()
+    }
+
+    /// Vertices this solver holds through a correction of the factor it shares rather than in
+    /// the factor itself ([`with_handles`](Self::with_handles)); 0 for a solver with a factor of
+    /// its own.
+    pub fn held_after_factorization(&self) -> usize {
+        self.held_after.len()
+    }
+
+    /// Whether this solver and `other` solve through the same numeric factor (one was made from
+    /// the other, or both from a third, by [`with_handles`](Self::with_handles)).
+    pub fn shares_factor_with(&self, other: &ArapSolver) -> bool {
+        Arc::ptr_eq(&self.system, &other.system)
     }
 
     /// Targets at the handles' rest positions, to be moved each frame.
@@ -263,8 +280,9 @@ impl ArapSolver {
             self.ops.id,
             self.ops.vertex_count(),
             self.region_count,
-            self.factor.dim(),
-            self.factor.top_rows(),
+            self.system.factor.dim(),
+            self.system.factor.top_rows(),
+            self.held_after.len(),
             params,
         )
     }
@@ -541,7 +559,7 @@ impl ArapSolver {
             for &(v, _, d) in &self.soft {
                 column[v as usize] = ws.rot[v as usize].col(k) * d;
             }
-            for &(i, c, l) in &self.couplings {
+            for &(i, c, l) in &self.system.couplings {
                 column[i as usize] -= boundary(k, c) * l;
             }
             for &(v, _) in &self.held {
@@ -690,7 +708,7 @@ impl ArapSolver {
     fn residual(&self, x: &[DVec3], rhs: &[DVec3], r: &mut [DVec3]) {
         r.fill(DVec3::ZERO);
         let pattern = &self.ops.pattern;
-        pattern.symmetric_mul_add(&self.values, flat3(x), flat3_mut(r));
+        pattern.symmetric_mul_add(&self.system.values, flat3(x), flat3_mut(r));
         for (ri, b) in r.iter_mut().zip(rhs) {
             *ri -= *b;
         }
@@ -702,7 +720,7 @@ impl ArapSolver {
     /// `v ← A⁻¹ v`: gathered into the scratch in the factor's order, substituted, scattered
     /// back by vertex.
     fn apply_inverse(&self, v: &mut [DVec3], scratch: &mut SolveScratch, par: Parallelism) {
-        let perm = self.factor.permutation();
+        let perm = self.system.factor.permutation();
         let gather = |(y, &p): (&mut [f64; 3], &u32)| *y = v[p as usize].to_array();
         if par.is_parallel() {
             scratch.three.par_iter_mut().zip(perm).for_each(gather);
@@ -714,20 +732,22 @@ impl ArapSolver {
     }
 
     /// The back-substitution on the scratch's rows (in the factor's order, three columns
-    /// interleaved, solved in one pass over the factor); with parallelism, each half of the factor
-    /// on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
+    /// interleaved, solved in one pass over the factor, with the correction for the vertices held
+    /// after factorization between its forward and backward halves); with parallelism, each half
+    /// of the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
     fn substitute(&self, scratch: &mut SolveScratch, par: Parallelism) {
-        if par.is_parallel() {
-            self.factor
-                .solve_permuted_parallel(&mut scratch.three, &mut scratch.top);
-        } else {
-            self.factor.solve_permuted(&mut scratch.three);
-        }
+        self.held_after.solve_permuted(
+            &self.system.factor,
+            &mut scratch.three,
+            &mut scratch.top,
+            &mut scratch.held,
+            par.is_parallel(),
+        );
     }
 
     /// Rows in the factor's order into `out`, by vertex.
     fn scatter(&self, rows: &[[f64; 3]], out: &mut [DVec3]) {
-        for (y, &p) in rows.iter().zip(self.factor.permutation()) {
+        for (y, &p) in rows.iter().zip(self.system.factor.permutation()) {
             out[p as usize] = DVec3::from_array(*y);
         }
     }
@@ -804,12 +824,148 @@ impl ArapSolver {
         for &(v, slot, d) in &self.soft {
             rhs[v as usize] += t[slot as usize].as_dvec3() * d;
         }
-        for &(i, c, l) in &self.couplings {
+        for &(i, c, l) in &self.system.couplings {
             rhs[i as usize] -= x[c as usize] * l;
         }
         for &(v, _) in &self.held {
             rhs[v as usize] = x[v as usize];
         }
+    }
+}
+
+/// Each vertex's role under `handles` (validated against the operators' mesh), and where each
+/// handle's targets start.
+fn assign_roles(
+    ops: &ArapOperators,
+    handles: &[Handle],
+) -> Result<(Vec<Role>, Vec<usize>), ArapError> {
+    let n = ops.vertex_count();
+    let mut roles = vec![Role::Free; n];
+    let mut owner = vec![u32::MAX; n];
+    let mut offsets = Vec::with_capacity(handles.len() + 1);
+    offsets.push(0);
+    let mut slot = 0u32;
+    for (h, handle) in handles.iter().enumerate() {
+        if handle.vertices.is_empty() {
+            return Err(ArapError::EmptyHandle { handle: h });
+        }
+        if let Constraint::Soft { weight } = handle.constraint
+            && (!weight.is_finite() || weight <= 0.0)
+        {
+            return Err(ArapError::InvalidSoftWeight { handle: h, weight });
+        }
+        for &v in &handle.vertices {
+            if v as usize >= n {
+                return Err(ArapError::HandleVertexOutOfRange {
+                    handle: h,
+                    vertex: v,
+                    vertex_count: n,
+                });
+            }
+            if owner[v as usize] != u32::MAX {
+                return Err(ArapError::OverlappingHandles {
+                    vertex: v,
+                    first: owner[v as usize] as usize,
+                    second: h,
+                });
+            }
+            owner[v as usize] = h as u32;
+            roles[v as usize] = match handle.constraint {
+                Constraint::Hard => Role::Hard { slot },
+                Constraint::Soft { weight } => {
+                    let diag = ops.laplacian[ops.pattern.diagonal_slot(v as usize)];
+                    let stiffness = diag
+                        .abs()
+                        .max(1e-3 * ops.mean_diagonal)
+                        .max(f64::MIN_POSITIVE);
+                    Role::Soft {
+                        slot,
+                        d: weight * stiffness,
+                    }
+                }
+            };
+            slot += 1;
+        }
+        offsets.push(slot as usize);
+    }
+    // components without any handle are pinned at rest
+    let mut has_handle = vec![false; ops.component_count];
+    for (v, r) in roles.iter().enumerate() {
+        if *r != Role::Free {
+            has_handle[ops.component[v] as usize] = true;
+        }
+    }
+    for (v, role) in roles.iter_mut().enumerate() {
+        if !has_handle[ops.component[v] as usize] {
+            *role = Role::Pinned;
+        }
+    }
+    Ok((roles, offsets))
+}
+
+impl Role {
+    /// Whether the vertex is held (at a target or at rest), out of the factor.
+    fn is_held(self) -> bool {
+        matches!(self, Role::Hard { .. } | Role::Pinned)
+    }
+}
+
+impl FactoredSystem {
+    /// The matrix for `roles` (the Laplacian, the soft handles' diagonal terms, identity rows for
+    /// held vertices, whose couplings move to the right-hand side) and the factor of its free
+    /// vertices' block.
+    fn new(ops: &ArapOperators, roles: Vec<Role>, par: Parallelism) -> Result<Self, ArapError> {
+        let pattern = &ops.pattern;
+        let mut values = ops.laplacian.clone();
+        let mut couplings = Vec::new();
+        for (v, role) in roles.iter().enumerate() {
+            match *role {
+                Role::Free => {}
+                Role::Soft { d, .. } => values[pattern.diagonal_slot(v)] += d,
+                Role::Hard { .. } | Role::Pinned => {
+                    for &(s, other) in ops.vertex_slots.of(v) {
+                        let lic = ops.laplacian[s as usize];
+                        if lic != 0.0 && !roles[other as usize].is_held() {
+                            couplings.push((other, v as u32, lic));
+                        }
+                        values[s as usize] = 0.0;
+                    }
+                    values[pattern.diagonal_slot(v)] = 1.0;
+                }
+            }
+        }
+        couplings.sort_unstable_by_key(|c| c.0);
+        // the held rows are identity rows: the factor is the free vertices' block alone
+        let free: Vec<bool> = roles.iter().map(|r| !r.is_held()).collect();
+        let factor = CholeskyFactor::of_principal(pattern, &values, &free, par)?;
+        let mut position = vec![u32::MAX; roles.len()];
+        for (k, &p) in factor.permutation().iter().enumerate() {
+            position[p as usize] = k as u32;
+        }
+        Ok(Self {
+            roles,
+            couplings,
+            factor,
+            values,
+            position,
+        })
+    }
+
+    /// The factor's positions of the vertices `roles` hold and this system leaves free, when
+    /// this system's factor can solve for `roles`: it holds no vertex `roles` free, and its
+    /// matrix is theirs on the vertices they keep free (the same soft handles there).
+    fn held_after(&self, roles: &[Role]) -> Option<Vec<u32>> {
+        let mut positions = Vec::new();
+        for (v, (&factored, &wanted)) in self.roles.iter().zip(roles).enumerate() {
+            match (factored, wanted) {
+                (f, w) if f.is_held() && w.is_held() => {}
+                (f, w) if !f.is_held() && w.is_held() => positions.push(self.position[v]),
+                (Role::Free, Role::Free) => {}
+                (Role::Soft { d: a, .. }, Role::Soft { d: b, .. }) if a == b => {}
+                _ => return None,
+            }
+        }
+        Some(positions)
     }
 }
 

@@ -66,7 +66,9 @@ fn recorded(params: &ArapParams) -> usize {
 
 impl ArapWorkspace {
     /// Every buffer a solve of `n` vertices and `regions` held regions needs, for `params`, with
-    /// a factor whose halves share `top_rows` rows.
+    /// a factor whose halves share `top_rows` rows and `held_after` rows held after it was
+    /// factorized.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn new(
         solver_id: u64,
         operators_id: u64,
@@ -74,6 +76,7 @@ impl ArapWorkspace {
         regions: usize,
         factor_rows: usize,
         top_rows: usize,
+        held_after: usize,
         params: &ArapParams,
     ) -> Self {
         Self {
@@ -93,6 +96,7 @@ impl ArapWorkspace {
             scratch: SolveScratch {
                 three: written(factor_rows, [0.0; 3]),
                 top: written(top_rows, [0.0; 3]),
+                held: written(2 * held_after, [0.0; 3]),
             },
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(recorded(params) + 1),
@@ -184,7 +188,7 @@ impl ArapWorkspace {
         // five position buffers, four rotation buffers, the right-hand side; the solve scratch
         // (the factor's rows, and the rows its halves share)
         n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8)
-            + (self.scratch.three.len() + self.scratch.top.len()) * 3 * 8
+            + (self.scratch.three.len() + self.scratch.top.len() + self.scratch.held.len()) * 3 * 8
             + self.chunk_marks.len() * (1 + 4)
             + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
             + self.accel.heap_bytes()
@@ -257,4 +261,6 @@ pub(super) struct SolveScratch {
     pub(super) three: Vec<[f64; 3]>,
     /// The second half's updates of the rows both halves of a two-thread solve share.
     pub(super) top: Vec<[f64; 3]>,
+    /// The values and corrections of the rows held after factorization (two rows each).
+    pub(super) held: Vec<[f64; 3]>,
 }

@@ -76,6 +76,16 @@ impl FactorLayout {
         (self.col_ptr[j] as usize, self.run[j] as usize, own, top)
     }
 
+    /// Column `j`'s parent in the elimination tree (its first row below the diagonal), `None` for
+    /// a root.
+    pub fn parent(&self, j: usize) -> Option<usize> {
+        if self.run[j] > 0 {
+            Some(j + 1)
+        } else {
+            self.listed(j).iter().map(|&r| r as usize).min()
+        }
+    }
+
     /// Rows of the top, which both parts update.
     pub fn top_rows(&self) -> usize {
         self.run.len() - self.parts[1]
@@ -102,18 +112,7 @@ pub(super) fn split(layout: &FactorLayout) -> Option<Vec<u8>> {
         .map(|j| (layout.col_ptr[j + 1] - layout.col_ptr[j]) as usize)
         .collect();
     let parent: Vec<usize> = (0..n)
-        .map(|j| {
-            if layout.run[j] > 0 {
-                j + 1
-            } else {
-                layout
-                    .listed(j)
-                    .iter()
-                    .map(|&r| r as usize)
-                    .min()
-                    .unwrap_or(usize::MAX)
-            }
-        })
+        .map(|j| layout.parent(j).unwrap_or(usize::MAX))
         .collect();
     let mut subtree = cost.clone();
     let mut first_child = vec![usize::MAX; n];

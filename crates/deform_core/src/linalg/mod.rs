@@ -26,8 +26,10 @@ use faer::{Par, Side};
 use glam::DVec3;
 use thiserror::Error;
 
+mod held_rows;
 mod layout;
 
+pub(crate) use held_rows::HeldRows;
 use layout::FactorLayout;
 
 /// A failure of the sparse linear algebra.
@@ -480,7 +482,7 @@ impl CholeskyFactor {
 
     /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
     pub fn solve_permuted<const N: usize>(&self, y: &mut [[f64; N]]) {
-        substitute(&self.layout, &self.values, y);
+        substitute(&self.layout, &self.values, y, |_| {});
     }
 
     /// [`solve_permuted`](Self::solve_permuted) on two threads of the rayon pool, each
@@ -497,7 +499,7 @@ impl CholeskyFactor {
         y: &mut [[f64; N]],
         top: &mut [[f64; N]],
     ) {
-        substitute_parallel(&self.layout, &self.values, y, top);
+        substitute_parallel(&self.layout, &self.values, y, top, |_| {});
     }
 
     /// Rows that both halves of a [`solve_permuted_parallel`](Self::solve_permuted_parallel)
@@ -549,7 +551,7 @@ impl SingleFactor {
 
     /// Solves `L Lᵀ z = y` in place, `y` already permuted (`y[k]` is row `perm[k]`).
     pub fn solve_permuted<const N: usize>(&self, y: &mut [[f32; N]]) {
-        substitute(&self.layout, &self.values, y);
+        substitute(&self.layout, &self.values, y, |_| {});
     }
 }
 
@@ -574,31 +576,40 @@ impl Scalar for f64 {
 
 /// Forward and backward substitution with the factor `v` laid out by `layout` (per column the
 /// diagonal's reciprocal first, then its run of consecutive rows, then its listed rows) on `N`
-/// interleaved right-hand sides.
-fn substitute<T: Scalar, const N: usize>(layout: &FactorLayout, v: &[T], y: &mut [[T; N]]) {
+/// interleaved right-hand sides, with `between` run on the forward substitution's result before
+/// the backward one starts (a correction of it, such as [`HeldRows`]'; `|_| {}` for none).
+fn substitute<T: Scalar, const N: usize>(
+    layout: &FactorLayout,
+    v: &[T],
+    y: &mut [[T; N]],
+    between: impl FnOnce(&mut [[T; N]]),
+) {
     let n = layout.run.len();
     assert_eq!(y.len(), n, "right-hand side has the wrong length");
     let b = layout.parts[1];
     let (parts, top) = y.split_at_mut(b);
     forward(layout, v, 0..b, parts, 0, top);
     forward(layout, v, b..n, top, b, &mut []);
+    between(y);
+    let (parts, top) = y.split_at_mut(b);
     backward(layout, v, b..n, top, b, &[]);
     backward(layout, v, 0..b, parts, 0, top);
 }
 
 /// [`substitute`] with the layout's two parts on two threads: forward, both parts side by side
 /// (the second one's updates of top rows into `private`, added afterwards), then the top; backward,
-/// the top, then both parts side by side.
+/// the top, then both parts side by side; `between` as in [`substitute`].
 fn substitute_parallel<T: Scalar, const N: usize>(
     layout: &FactorLayout,
     v: &[T],
     y: &mut [[T; N]],
     private: &mut [[T; N]],
+    between: impl FnOnce(&mut [[T; N]]),
 ) {
     let n = layout.run.len();
     let [a, b] = layout.parts;
     if b == 0 {
-        return substitute(layout, v, y);
+        return substitute(layout, v, y, between);
     }
     assert_eq!(y.len(), n, "right-hand side has the wrong length");
     assert!(
@@ -619,6 +630,9 @@ fn substitute_parallel<T: Scalar, const N: usize>(
         }
     }
     forward(layout, v, b..n, top, b, &mut []);
+    between(y);
+    let (parts, top) = y.split_at_mut(b);
+    let (first, second) = parts.split_at_mut(a);
     backward(layout, v, b..n, top, b, &[]);
     let top: &[[T; N]] = top;
     rayon::join(
@@ -820,7 +834,7 @@ pub(crate) fn flat3_mut(v: &mut [DVec3]) -> &mut [[f64; 3]] {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     #[test]
@@ -856,7 +870,7 @@ mod tests {
     }
 
     /// A 3D grid Laplacian: its pattern, and its lower triangle plus `shift` on the diagonal.
-    fn grid_laplacian(m: usize, shift: f64) -> (Arc<SymmetricPattern>, Vec<f64>) {
+    pub(super) fn grid_laplacian(m: usize, shift: f64) -> (Arc<SymmetricPattern>, Vec<f64>) {
         let id = |i: usize, j: usize, k: usize| ((i * m + j) * m + k) as u32;
         let mut pairs = Vec::new();
         for i in 0..m {
