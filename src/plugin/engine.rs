@@ -259,6 +259,15 @@ impl Engine {
         }
     }
 
+    /// Vertices held through a correction of the factor in use rather than in it
+    /// ([`ArapSolver::with_handles`]).
+    pub(super) fn held_after_factorization(&self) -> usize {
+        match self {
+            Engine::Arap { solver, .. } => solver.held_after_factorization(),
+            Engine::Poisson { .. } => 0,
+        }
+    }
+
     /// Heap bytes of this instance's own per-frame data.
     pub(super) fn heap_bytes(&self) -> usize {
         match self {
@@ -346,18 +355,22 @@ pub(super) fn build_operators(
     })
 }
 
-/// Factorizes the solver of one handle layout (on the async pool).
+/// The solver of one handle layout (on the async pool): for ARAP, through the factor of the
+/// solver in use (`current`) where the layout holds every vertex it holds
+/// ([`ArapSolver::with_handles`], no factorization), otherwise factorized.
 pub(super) fn build_solver(
     ops: &Operators,
     welded: &WeldedMesh,
     handles: &[CoreHandle],
+    current: Option<&SharedSolver>,
 ) -> Result<SharedSolver, DeformError> {
     match ops {
-        Operators::Arap(ops) => Ok(SharedSolver::Arap(Arc::new(ArapSolver::new(
-            ops.clone(),
-            handles,
-            Parallelism::Sequential,
-        )?))),
+        Operators::Arap(ops) => Ok(SharedSolver::Arap(Arc::new(match current {
+            Some(SharedSolver::Arap(current)) if Arc::ptr_eq(current.operators(), ops) => {
+                current.with_handles(handles, Parallelism::Sequential)?
+            }
+            _ => ArapSolver::new(ops.clone(), handles, Parallelism::Sequential)?,
+        }))),
         Operators::Poisson(ops) => {
             let mut regions: Vec<Vec<u32>> = handles.iter().map(|h| h.vertices.clone()).collect();
             // components no handle reaches stay at rest, as with ARAP

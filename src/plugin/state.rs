@@ -87,6 +87,20 @@ impl DeformerState {
         }
     }
 
+    /// Vertices this instance's handles hold through a correction of the factor it solves with
+    /// rather than in the factor itself: a handle added on top of the set the factor was computed
+    /// for is taken up that way, with no new factorization (each solve then costs a little more).
+    /// 0 when the factor is the handle set's own.
+    pub fn held_after_factorization(&self) -> usize {
+        match &self.phase {
+            Phase::Ready(ready) => ready
+                .active
+                .as_ref()
+                .map_or(0, |a| a.engine.held_after_factorization()),
+            _ => 0,
+        }
+    }
+
     /// The failure, if the deformable failed before it was ever ready.
     pub fn error(&self) -> Option<&DeformError> {
         match &self.phase {

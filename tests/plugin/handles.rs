@@ -249,3 +249,90 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
     frames(&mut app, 1);
     assert!(app.world().resource::<Modified>().0.contains(&copy));
 }
+
+/// A handle added on top of a deformable's set is solved through the factor it already has
+/// (no new factorization: its shared factor is the larger one it had, plus the correction for
+/// the vertices added), and the mesh settles where it does for a deformable given the three
+/// handles from the start.
+#[test]
+fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
+    let mut app = app();
+    let spawn = |app: &mut App| -> (Entity, Entity) {
+        // a finer bar than `bar_mesh`, and an asset of its own, so that nothing is shared
+        let mesh = Cylinder::new(0.2, 2.0)
+            .mesh()
+            .resolution(48)
+            .segments(96)
+            .build();
+        let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+        let e = app
+            .world_mut()
+            .spawn((Mesh3d(mesh), Deformable::arap(ArapSettings::default())))
+            .id();
+        spawn_handle(app, e, Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, -1.0, 0.0));
+        let top = spawn_handle(app, e, Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 0.0));
+        (e, top)
+    };
+    // a few vertices on the side, half-way up
+    let middle = |app: &mut App, owner: Entity| {
+        app.world_mut()
+            .spawn((
+                DeformHandle::sphere(Vec3::new(0.2, 0.0, 0.0), 0.05),
+                Transform::from_xyz(0.2, 0.0, 0.0),
+                HandleOf(owner),
+            ))
+            .id()
+    };
+    let (added, added_top) = spawn(&mut app);
+    let (fresh, fresh_top) = spawn(&mut app);
+    let fresh_middle = middle(&mut app, fresh);
+    settle(&mut app, 2);
+    let added_middle = middle(&mut app, added);
+    settle(&mut app, 2);
+    // the top moved over, the middle pushed in
+    for (handle, by) in [
+        (added_top, 0.3),
+        (fresh_top, 0.3),
+        (added_middle, -0.1),
+        (fresh_middle, -0.1),
+    ] {
+        app.world_mut()
+            .get_mut::<Transform>(handle)
+            .unwrap()
+            .translation
+            .x += by;
+    }
+    settle(&mut app, 60);
+    let rest = mesh_positions(
+        &Cylinder::new(0.2, 2.0)
+            .mesh()
+            .resolution(48)
+            .segments(96)
+            .build(),
+    );
+    let in_middle = |r: &Vec3| r.distance(Vec3::new(0.2, 0.0, 0.0)) <= 0.05;
+    let state = |e: Entity| app.world().get::<DeformerState>(e).unwrap();
+    // the welded vertices of the middle handle (the mesh's seam runs through it: one for the
+    // two copies of each vertex on it, a round-off apart)
+    let held = rest
+        .iter()
+        .filter(|r| in_middle(r))
+        .map(|r| (*r * 1e4).round().to_array().map(|c| c as i32))
+        .collect::<std::collections::HashSet<_>>()
+        .len();
+    assert!(held > 0);
+    assert_eq!(state(added).held_after_factorization(), held);
+    assert_eq!(state(fresh).held_after_factorization(), 0);
+    let (a, b) = (positions(&app, added), positions(&app, fresh));
+    let apart = a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| p.distance(*q))
+        .fold(0.0, f32::max);
+    assert!(apart < 1e-3, "{apart} apart");
+    for (p, r) in a.iter().zip(&rest) {
+        if in_middle(r) {
+            assert!((p.x - (r.x - 0.1)).abs() < 1e-4, "{p} from {r}");
+        }
+    }
+}

@@ -371,7 +371,9 @@ fn collect_solver(
 }
 
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
-///    waited for while another instance factorizes it, or factorized on the async pool.
+///    waited for while another instance factorizes it, or built on the async pool: through the
+///    factor in use when the layout holds every vertex it holds (a handle added, or one taken
+///    away that was added so), otherwise factorized.
 fn start_solver(
     entity: Entity,
     ready: &mut Ready,
@@ -420,8 +422,10 @@ fn start_solver(
     }
     cache.pending_solvers.insert(key.clone(), entity);
     let welded = ready.built.welded.clone();
+    // the solver in use, whose factor a set that holds more can be solved through
+    let current = ready.active.as_ref().map(|a| a.engine.shared());
     let job = move || {
-        let shared = build_solver(&ops, &welded, &core_handles)?;
+        let shared = build_solver(&ops, &welded, &core_handles, current.as_ref())?;
         Ok(ActiveSolver {
             engine: Engine::new(shared, params),
             key,
