@@ -363,8 +363,16 @@ fn overhead() {
     );
 }
 
-/// 2. A handle added to a 50k-vertex mesh while it deforms.
+/// 2. A handle added to a 50k-vertex mesh while it deforms: one of about 1100 vertices, which
+/// is refactorized, then one of about 20, which is held through the factor in use
+/// (`ArapSolver::with_handles`).
 fn handle_added() {
+    for (radius, what) in [(0.15, "a handle of"), (0.02, "a small handle of")] {
+        handle_added_of(radius, what);
+    }
+}
+
+fn handle_added_of(radius: f32, what: &str) {
     // 2. a handle added to a 50k-vertex mesh and taken away again, eight times
     let mut app = headless_app();
     let (e, top) = spawn(&mut app, 50_000, 2);
@@ -403,6 +411,7 @@ fn handle_added() {
         (0..60).map(|_| run_frame(&mut app, "steady")).collect();
     let mut changes: Vec<Vec<(f64, Option<f64>)>> = Vec::new();
     let mut added = None;
+    let mut held = (0, 0);
     for n in 0..8 {
         match added.take() {
             None => {
@@ -410,7 +419,7 @@ fn handle_added() {
                 added = Some(
                     app.world_mut()
                         .spawn((
-                            DeformHandle::sphere(Vec3::new(0.25, y, 0.0), 0.15),
+                            DeformHandle::sphere(Vec3::new(0.25, y, 0.0), radius),
                             Transform::from_xyz(0.25, y, 0.0),
                             HandleOf(e),
                         ))
@@ -450,6 +459,11 @@ fn handle_added() {
             }
             rebuilding &= app.world().get::<DeformerState>(e).unwrap().is_rebuilding();
         }
+        if added.is_some() {
+            let state = app.world().get::<DeformerState>(e).unwrap();
+            held.0 += usize::from(state.held_after_factorization() > 0);
+            held.1 = held.1.max(state.held_after_factorization());
+        }
         changes.push(during);
     }
     let mut all: Vec<f64> = steady.iter().map(|f| f.0).collect();
@@ -483,7 +497,9 @@ fn handle_added() {
         v[v.len() * 95 / 100] / base
     };
     println!(
-        "50k mesh, a handle added and taken away, 8 times: median frame without a build {base:.2} ms; frames until each new factor was taken up {:?}; the longest frame of each refactorization {worst:.2?}x; frames over 1.25x: {} during a refactorization, {} without one; 95th percentile {:.2}x during, {:.2}x without",
+        "50k mesh, {what} radius {radius} added and taken away, 8 times ({} of 4 added held through the factor in use, up to {} vertices so): median frame without a build {base:.2} ms; frames until each new solver was taken up {:?}; the longest frame of each build {worst:.2?}x; frames over 1.25x: {} during a build, {} without one; 95th percentile {:.2}x during, {:.2}x without",
+        held.0,
+        held.1,
         changes.iter().map(Vec::len).collect::<Vec<_>>(),
         over(&during),
         over(&steady),
