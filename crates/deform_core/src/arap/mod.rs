@@ -11,6 +11,7 @@
 //! ```text
 //! ArapOperators::new(mesh, energy)     per topology  rest edges, weights, Laplacian and its pattern
 //!   └ ArapSolver::new(ops, handles)    per handle set  the free vertices' factor, constraint couplings
+//!     (or solver.with_handles(handles): a handle added, held through the factor `solver` has)
 //!       ├ solver.targets()             per frame  handle targets (positions or rigid transforms)
 //!       └ solver.solve(&targets, positions, &mut workspace)
 //!                                      per frame  local/global iterations, no allocation
@@ -66,6 +67,14 @@
 //! take their vertices out of the system: the factor is that of the free vertices' block alone,
 //! ordered for it (AMD), so a held vertex costs nothing in a solve, and the couplings to held
 //! vertices move to the right-hand side.
+//!
+//! **A handle added.** [`ArapSolver::with_handles`] makes the solver of another handle set from
+//! an existing one. When the new set holds every vertex the existing factor holds (a handle
+//! added, or one taken away again that was added so) and keeps its soft handles, the new solver
+//! shares that factor and holds the vertices added by an exact correction of each
+//! back-substitution (their Schur complement, factorized once): no factorization, a few
+//! milliseconds for a few hundred vertices where a 50k-vertex mesh's factorization takes a
+//! tenth of a second, and each iteration 3–8 % dearer. Larger additions are factorized.
 //!
 //! **Components without a handle.** A connected component (through non-degenerate triangles)
 //! that holds no handle vertex keeps its rest shape at its rest position: its vertices are held

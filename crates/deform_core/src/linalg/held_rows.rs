@@ -119,7 +119,7 @@ impl HeldRows {
                     s -= schur[a * k + c] * schur[b * k + c];
                 }
                 if a == b {
-                    if !(s > 0.0) || !s.is_finite() {
+                    if s.is_nan() || s <= 0.0 || s.is_infinite() {
                         return Err(LinalgError::NotPositiveDefinite { index: a });
                     }
                     schur[a * k + a] = s.sqrt();
