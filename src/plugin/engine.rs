@@ -98,6 +98,51 @@ impl Engine {
         }
     }
 
+    /// For an ARAP engine on `ops`: the solver of `handles` through this engine's factor, with no
+    /// factorization ([`ArapSolver::held_through`], up to `most` vertices added), if it can be.
+    pub(super) fn held_through(
+        &self,
+        ops: &Operators,
+        handles: &[CoreHandle],
+        most: usize,
+    ) -> Option<Arc<ArapSolver>> {
+        match (self, ops) {
+            (Engine::Arap { solver, .. }, Operators::Arap(ops))
+                if Arc::ptr_eq(solver.operators(), ops) =>
+            {
+                solver
+                    .held_through(handles, most)
+                    .ok()
+                    .flatten()
+                    .map(Arc::new)
+            }
+            _ => None,
+        }
+    }
+
+    /// Switches this ARAP engine to `new`, a solver on the same operators, keeping its own
+    /// workspace, whose last result and rotations `new`'s first solve starts from
+    /// ([`ArapSolver::adopt_workspace`]); the handles' targets start at rest. Returns the solver
+    /// it replaces, or `None`, changing nothing, when it cannot.
+    pub(super) fn rebind(&mut self, new: Arc<ArapSolver>) -> Option<Arc<ArapSolver>> {
+        let Engine::Arap {
+            solver,
+            targets,
+            workspace,
+            settled,
+            ..
+        } = self
+        else {
+            return None;
+        };
+        if !new.adopt_workspace(workspace) {
+            return None;
+        }
+        *targets = new.targets();
+        *settled = false;
+        Some(std::mem::replace(solver, new))
+    }
+
     pub(super) fn set_params(&mut self, new: ArapParams) {
         if let Engine::Arap { params, .. } = self {
             *params = new;

@@ -250,10 +250,9 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
     assert!(app.world().resource::<Modified>().0.contains(&copy));
 }
 
-/// A handle added on top of a deformable's set is solved through the factor it already has
-/// (no new factorization: its shared factor is the larger one it had, plus the correction for
-/// the vertices added), and the mesh settles where it does for a deformable given the three
-/// handles from the start.
+/// A handle of a few vertices added on top of a deformable's set is solved through the factor it
+/// already has, from the frame that adds it (no new factorization, no build on the async pool),
+/// and the mesh settles where it does for a deformable given the three handles from the start.
 #[test]
 fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
     let mut app = app();
@@ -283,11 +282,35 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
             ))
             .id()
     };
+    let rest = mesh_positions(
+        &Cylinder::new(0.2, 2.0)
+            .mesh()
+            .resolution(48)
+            .segments(96)
+            .build(),
+    );
+    let in_middle = |r: &Vec3| r.distance(Vec3::new(0.2, 0.0, 0.0)) <= 0.05;
+    // the welded vertices of the middle handle (the mesh's seam runs through it: one for the
+    // two copies of each vertex on it, a round-off apart)
+    let held = rest
+        .iter()
+        .filter(|r| in_middle(r))
+        .map(|r| (*r * 1e4).round().to_array().map(|c| c as i32))
+        .collect::<std::collections::HashSet<_>>()
+        .len();
+    assert!(held > 0);
     let (added, added_top) = spawn(&mut app);
     let (fresh, fresh_top) = spawn(&mut app);
     let fresh_middle = middle(&mut app, fresh);
     settle(&mut app, 2);
     let added_middle = middle(&mut app, added);
+    // in use in the frame that adds it: no build on the async pool
+    app.update();
+    let state = |app: &App, e: Entity| {
+        let state = app.world().get::<DeformerState>(e).unwrap();
+        (state.held_after_factorization(), state.is_rebuilding())
+    };
+    assert_eq!(state(&app, added), (held, false));
     settle(&mut app, 2);
     // the top moved over, the middle pushed in
     for (handle, by) in [
@@ -303,26 +326,8 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
             .x += by;
     }
     settle(&mut app, 60);
-    let rest = mesh_positions(
-        &Cylinder::new(0.2, 2.0)
-            .mesh()
-            .resolution(48)
-            .segments(96)
-            .build(),
-    );
-    let in_middle = |r: &Vec3| r.distance(Vec3::new(0.2, 0.0, 0.0)) <= 0.05;
-    let state = |e: Entity| app.world().get::<DeformerState>(e).unwrap();
-    // the welded vertices of the middle handle (the mesh's seam runs through it: one for the
-    // two copies of each vertex on it, a round-off apart)
-    let held = rest
-        .iter()
-        .filter(|r| in_middle(r))
-        .map(|r| (*r * 1e4).round().to_array().map(|c| c as i32))
-        .collect::<std::collections::HashSet<_>>()
-        .len();
-    assert!(held > 0);
-    assert_eq!(state(added).held_after_factorization(), held);
-    assert_eq!(state(fresh).held_after_factorization(), 0);
+    assert_eq!(state(&app, added), (held, false));
+    assert_eq!(state(&app, fresh), (0, false));
     let (a, b) = (positions(&app, added), positions(&app, fresh));
     let apart = a
         .iter()

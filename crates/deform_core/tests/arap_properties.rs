@@ -855,6 +855,33 @@ fn a_handle_added_to_a_set_solves_as_a_fresh_factorization_without_one() {
                 assert_eq!(a[v as usize], rest + Vec3::new(0.4, 0.2, 0.0));
             }
         }
+        // a workspace of the solver it was made from, adopted, goes on from that solver's last
+        // result as a new workspace handed it over does
+        let params = ArapParams {
+            max_iterations: 3,
+            tolerance: 0.0,
+            ..Default::default()
+        };
+        let (mut adopted, mut handed) = (base.workspace(&params), base.workspace(&params));
+        let mut t = base.targets();
+        t.set_transform(1, &Affine3A::from_translation(Vec3::new(0.2, 0.0, 0.0)))
+            .unwrap();
+        let mut x = mesh.positions().to_vec();
+        let mut y = x.clone();
+        base.solve(&t, &mut x, &mut adopted, &params).unwrap();
+        base.solve(&t, &mut y, &mut handed, &params).unwrap();
+        assert!(added.adopt_workspace(&mut adopted));
+        let mut fresh_ws = added.workspace(&params);
+        assert!(fresh_ws.take_warm_start(&mut handed));
+        let mut nt = added.targets();
+        nt.set_positions(2, t.get(1).unwrap()).unwrap();
+        let ra = added.solve(&nt, &mut x, &mut adopted, &params).unwrap();
+        let rb = added.solve(&nt, &mut y, &mut fresh_ws, &params).unwrap();
+        assert_eq!(x, y);
+        assert_eq!(ra.initial_energy, rb.initial_energy);
+        let other = self::ops(&mesh, ArapEnergy::SpokesAndRims);
+        let elsewhere = ArapSolver::new(other, &two, Parallelism::Sequential).unwrap();
+        assert!(!elsewhere.adopt_workspace(&mut adopted));
         // taken away again: the factor's own set, with no correction
         let back = added.with_handles(&two, Parallelism::Sequential).unwrap();
         assert!(back.shares_factor_with(&base));

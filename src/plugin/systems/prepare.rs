@@ -13,6 +13,7 @@
 //! it, once its solve is over ([`start_queued`]).
 
 use std::collections::HashSet;
+use std::sync::Arc;
 
 use bevy::math::Affine3A;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
@@ -370,10 +371,16 @@ fn collect_solver(
     }
 }
 
+/// At most this many vertices added to the factor's held set are taken up in the frame that adds
+/// them ([`start_solver`]); more go to the async pool. On a 50k-vertex mesh the solver for a few
+/// takes about a millisecond, most of it the mesh's own passes.
+const MOST_HELD_IN_FRAME: usize = 32;
+
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
-///    waited for while another instance factorizes it, or built on the async pool: through the
-///    factor in use when the layout holds every vertex it holds (a handle added, or one taken
-///    away that was added so), otherwise factorized.
+///    waited for while another instance factorizes it, made in the frame through the factor in
+///    use when the layout adds at most [`MOST_HELD_IN_FRAME`] held vertices to those it holds (a
+///    handle added, or one taken away that was added so), or built on the async pool: through
+///    that factor for up to a few hundred vertices added, otherwise factorized.
 fn start_solver(
     entity: Entity,
     ready: &mut Ready,
@@ -418,6 +425,26 @@ fn start_solver(
     if cache.solver_pending_elsewhere(&key, entity) {
         // the same factorization is being computed for another instance
         ready.dirty = true;
+        return;
+    }
+    // a few vertices held on top of the factor in use (a handle added to grab or pin, or taken
+    // away again): through that factor, in this frame and in the engine's own workspace
+    if let Some(active) = ready.active.as_mut()
+        && let Some(solver) = active
+            .engine
+            .held_through(&ops, &core_handles, MOST_HELD_IN_FRAME)
+        && let Some(replaced) = active.engine.rebind(solver)
+    {
+        if Arc::strong_count(&replaced) == 1 {
+            cache.solvers.remove(&active.key);
+        }
+        cache
+            .solvers
+            .insert(key.clone(), active.engine.shared().downgrade());
+        active.key = key;
+        active.handles = placements;
+        drop_off_frame(replaced);
+        ready.fresh = true;
         return;
     }
     cache.pending_solvers.insert(key.clone(), entity);

@@ -118,45 +118,65 @@ impl ArapSolver {
     /// the vertices they keep free as they are (adding a handle to a set, or taking away one
     /// that was added this way), the new solver shares this one's factor: the vertices it holds
     /// that the factor has free are taken up by an exact correction of each back-substitution
-    /// (the factor's Schur complement on them), with no factorization. That takes a fraction of
-    /// a millisecond where a refactorization of a 50k-vertex mesh takes tens, and each solve
-    /// then costs up to an eighth more; its result is that of [`new`](Self::new), up to
-    /// round-off. Otherwise, or when the vertices added are more than a few hundred or the
-    /// correction would cost more, this factorizes as [`new`](Self::new) does (with `par`).
+    /// (the factor's Schur complement on them), with no factorization
+    /// ([`held_through`](Self::held_through), with up to 256 vertices so). That takes a few
+    /// milliseconds where a refactorization of a 50k-vertex mesh takes a tenth of a second, and
+    /// each solve then costs up to an eighth more; its result is that of [`new`](Self::new), up
+    /// to round-off. Otherwise this factorizes as [`new`](Self::new) does (with `par`).
     pub fn with_handles(&self, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
+        match self.held_through(handles, MOST_HELD_AFTER)? {
+            Some(solver) => Ok(solver),
+            None => Self::new(self.ops.clone(), handles, par),
+        }
+    }
+
+    /// The solver for `handles` through this solver's factor, with no factorization, as
+    /// [`with_handles`](Self::with_handles) makes it where it can; `None` where it cannot: when
+    /// `handles` free a vertex the factor holds or change a soft handle on one it keeps free,
+    /// when they hold more than `most` vertices (at most 256) that the factor has free, or when
+    /// the correction for them would read more than an eighth of the factor's values per solve.
+    /// Its setup grows with the square of the vertices added (0.3 ms for a few on a 50k-vertex
+    /// mesh, past the mesh's own passes; 24 ms for 196).
+    pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
         let system = &self.system;
         let held_after = system
             .held_after(&roles)
-            .filter(|positions| positions.len() <= MOST_HELD_AFTER)
+            .filter(|positions| positions.len() <= most.min(MOST_HELD_AFTER))
             .and_then(|positions| {
-                let most = system.factor.nnz() / HELD_AFTER_SHARE;
+                let most_values = system.factor.nnz() / HELD_AFTER_SHARE;
                 // a correction that is declined, or that round-off makes fail, is a factorization
-                HeldRows::new(&system.factor, &positions, most)
+                HeldRows::new(&system.factor, &positions, most_values)
                     .ok()
                     .flatten()
             });
-        Ok(match held_after {
-            Some(held_after) => Self::assemble(
+        Ok(held_after.map(|held_after| {
+            Self::assemble(
                 self.ops.clone(),
                 handles,
                 offsets,
                 &roles,
                 system.clone(),
                 held_after,
-            ),
-            None => {
-                let system = Arc::new(FactoredSystem::new(&self.ops, roles.clone(), par)?);
-                Self::assemble(
-                    self.ops.clone(),
-                    handles,
-                    offsets,
-                    &roles,
-                    system,
-                    HeldRows::default(),
-                )
-            }
-        })
+            )
+        }))
+    }
+
+    /// Makes `ws`, a workspace of another solver on the same operators (the one this solver was
+    /// made from by [`held_through`](Self::held_through), say), this solver's: its last result,
+    /// rotations and fit carry over, as [`ArapWorkspace::take_warm_start`] would carry them to a
+    /// new workspace, without writing a new one's buffers. Allocates only where this solver
+    /// needs more room (its held regions, the rows of its correction, a factor of another
+    /// size). Returns false, changing nothing, for a workspace of other operators.
+    pub fn adopt_workspace(&self, ws: &mut ArapWorkspace) -> bool {
+        ws.adopt(
+            self.id,
+            self.ops.id,
+            self.region_count,
+            self.system.factor.dim(),
+            self.system.factor.top_rows(),
+            self.held_after.len(),
+        )
     }
 
     /// The solver of a handle set whose vertices have `roles`, on `system`.

@@ -153,6 +153,30 @@ impl ArapWorkspace {
         true
     }
 
+    /// This workspace made a workspace of the solver `solver_id` on the same operators, its
+    /// buffers resized to the solver's (see [`ArapSolver::adopt_workspace`](super::ArapSolver::adopt_workspace)).
+    pub(super) fn adopt(
+        &mut self,
+        solver_id: u64,
+        operators_id: u64,
+        regions: usize,
+        factor_rows: usize,
+        top_rows: usize,
+        held_after: usize,
+    ) -> bool {
+        if operators_id != self.operators_id {
+            return false;
+        }
+        self.solver_id = solver_id;
+        self.regions
+            .resize(regions, (DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO));
+        let scratch = &mut self.scratch;
+        scratch.three.resize(factor_rows, [0.0; 3]);
+        scratch.top.resize(top_rows, [0.0; 3]);
+        scratch.held.resize(2 * held_after, [0.0; 3]);
+        true
+    }
+
     /// Makes the next solve fit every vertex's rotation, as a first solve does. Without it, a
     /// solve that starts from the last one's result (its positions passed back unchanged, as
     /// frame after frame does) refits only the rotations its moved handles reach, which gives
