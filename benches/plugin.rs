@@ -364,7 +364,7 @@ fn overhead() {
 }
 
 /// Case 2, a handle added to a 50k-vertex mesh while it deforms: one of about 1100 vertices,
-/// which is refactorized, then one of about 20, which is held through the factor in use
+/// which is refactorized, then one of 16, which is held through the factor in use
 /// (`ArapSolver::with_handles`).
 fn handle_added() {
     for (radius, what) in [(0.15, "a handle of"), (0.02, "a small handle of")] {

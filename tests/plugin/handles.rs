@@ -251,8 +251,9 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
 }
 
 /// A handle of a few vertices added on top of a deformable's set is solved through the factor it
-/// already has, from the frame that adds it (no new factorization, no build on the async pool),
-/// and the mesh settles where it does for a deformable given the three handles from the start.
+/// already has (no new factorization), and the mesh settles where it does for a deformable given
+/// the three handles from the start; taking it away again goes back to that factor in the frame
+/// that does it, with no build on the async pool.
 #[test]
 fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
     let mut app = app();
@@ -304,14 +305,12 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
     let fresh_middle = middle(&mut app, fresh);
     settle(&mut app, 2);
     let added_middle = middle(&mut app, added);
-    // in use in the frame that adds it: no build on the async pool
-    app.update();
+    settle(&mut app, 2);
     let state = |app: &App, e: Entity| {
         let state = app.world().get::<DeformerState>(e).unwrap();
         (state.held_after_factorization(), state.is_rebuilding())
     };
     assert_eq!(state(&app, added), (held, false));
-    settle(&mut app, 2);
     // the top moved over, the middle pushed in
     for (handle, by) in [
         (added_top, 0.3),
@@ -340,4 +339,16 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
             assert!((p.x - (r.x - 0.1)).abs() < 1e-4, "{p} from {r}");
         }
     }
+    // taken away: the factor's own set again, in use in the frame that takes it away
+    app.world_mut().entity_mut(added_middle).despawn();
+    app.update();
+    assert_eq!(state(&app, added), (0, false));
+    let relaxed = positions(&app, added);
+    assert!(
+        relaxed
+            .iter()
+            .zip(&rest)
+            .any(|(p, r)| in_middle(r) && p.x > r.x - 0.1 + 1e-3),
+        "the middle still held"
+    );
 }

@@ -371,16 +371,11 @@ fn collect_solver(
     }
 }
 
-/// At most this many vertices added to the factor's held set are taken up in the frame that adds
-/// them ([`start_solver`]); more go to the async pool. On a 50k-vertex mesh the solver for a few
-/// takes about a millisecond, most of it the mesh's own passes.
-const MOST_HELD_IN_FRAME: usize = 32;
-
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
 ///    waited for while another instance factorizes it, made in the frame through the factor in
-///    use when the layout adds at most [`MOST_HELD_IN_FRAME`] held vertices to those it holds (a
-///    handle added, or one taken away that was added so), or built on the async pool: through
-///    that factor for up to a few hundred vertices added, otherwise factorized.
+///    use when the layout holds what that factor was computed for and nothing it leaves free (a
+///    handle taken away that was held through it), or built on the async pool: through that
+///    factor for up to a few hundred vertices added, otherwise factorized.
 fn start_solver(
     entity: Entity,
     ready: &mut Ready,
@@ -427,12 +422,12 @@ fn start_solver(
         ready.dirty = true;
         return;
     }
-    // a few vertices held on top of the factor in use (a handle added to grab or pin, or taken
-    // away again): through that factor, in this frame and in the engine's own workspace
+    // back to the set the factor in use was computed for (a handle held through it taken away):
+    // nothing to compute but the mesh's passes (about a millisecond on a 50k-vertex mesh), so in
+    // this frame and in the engine's own workspace. Vertices added need their correction's
+    // setup (milliseconds), which goes to the async pool below.
     if let Some(active) = ready.active.as_mut()
-        && let Some(solver) = active
-            .engine
-            .held_through(&ops, &core_handles, MOST_HELD_IN_FRAME)
+        && let Some(solver) = active.engine.held_through(&ops, &core_handles, 0)
         && let Some(replaced) = active.engine.rebind(solver)
     {
         if Arc::strong_count(&replaced) == 1 {

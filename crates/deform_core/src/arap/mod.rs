@@ -72,9 +72,10 @@
 //! an existing one. When the new set holds every vertex the existing factor holds (a handle
 //! added, or one taken away again that was added so) and keeps its soft handles, the new solver
 //! shares that factor and holds the vertices added by an exact correction of each
-//! back-substitution (their Schur complement, factorized once): no factorization, a few
-//! milliseconds for a few hundred vertices where a 50k-vertex mesh's factorization takes a
-//! tenth of a second, and each iteration 3–8 % dearer. Larger additions are factorized.
+//! back-substitution (their Schur complement, factorized once): no factorization. On a
+//! 50k-vertex bar the setup takes 1.3 ms for 22 vertices and 12 ms for 196, where the
+//! factorization takes 73–115 ms, and an iteration costs about what it costs with a factor of
+//! its own. Larger additions are factorized.
 //!
 //! **Components without a handle.** A connected component (through non-degenerate triangles)
 //! that holds no handle vertex keeps its rest shape at its rest position: its vertices are held

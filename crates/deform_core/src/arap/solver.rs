@@ -119,7 +119,7 @@ impl ArapSolver {
     /// that was added this way), the new solver shares this one's factor: the vertices it holds
     /// that the factor has free are taken up by an exact correction of each back-substitution
     /// (the factor's Schur complement on them), with no factorization
-    /// ([`held_through`](Self::held_through), with up to 256 vertices so). That takes a few
+    /// ([`held_through`](Self::held_through), with up to 256 vertices so). That takes
     /// milliseconds where a refactorization of a 50k-vertex mesh takes a tenth of a second, and
     /// each solve then costs up to an eighth more; its result is that of [`new`](Self::new), up
     /// to round-off. Otherwise this factorizes as [`new`](Self::new) does (with `par`).
@@ -135,8 +135,9 @@ impl ArapSolver {
     /// `handles` free a vertex the factor holds or change a soft handle on one it keeps free,
     /// when they hold more than `most` vertices (at most 256) that the factor has free, or when
     /// the correction for them would read more than an eighth of the factor's values per solve.
-    /// Its setup grows with the square of the vertices added (0.3 ms for a few on a 50k-vertex
-    /// mesh, past the mesh's own passes; 24 ms for 196).
+    /// Past the mesh's own passes (about a millisecond on 50k vertices), its setup is one pass
+    /// over the factor's columns on the added vertices' paths to the root of the elimination
+    /// tree, per vertex added: 1.3 ms in all for 22 vertices on a 50k-vertex bar, 12 ms for 196.
     pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
         let system = &self.system;

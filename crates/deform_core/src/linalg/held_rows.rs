@@ -12,7 +12,9 @@
 //!
 //! Rows outside `P` then satisfy `A x = c` exactly as before, and the rows of `P` are at `u`: the
 //! principal block of the rows left free is solved through the factor of the larger one. A solve
-//! costs one back-substitution plus two passes over `G` and two triangular solves with `S`.
+//! costs one back-substitution plus two passes over `G` and two triangular solves with `S`. `G`
+//! is kept on the union of the held rows' paths, which near the root they share, `k` values a
+//! row, and computed in one pass over the factor's columns on it.
 
 use super::{CholeskyFactor, LinalgError};
 
@@ -22,11 +24,11 @@ use super::{CholeskyFactor, LinalgError};
 pub(crate) struct HeldRows {
     /// The held rows' positions in the factor.
     positions: Vec<u32>,
-    /// Column `k` of `G` in `g_rows[g_ptr[k]..g_ptr[k + 1]]` (positions) and the same range of
-    /// `g_values`.
-    g_ptr: Vec<u32>,
-    g_rows: Vec<u32>,
-    g_values: Vec<f64>,
+    /// The rows where `G` has values: the union of the held rows' paths to the root, ascending.
+    rows: Vec<u32>,
+    /// `G` on those rows, row by row, one value per held row (`rows.len() × k`): every path is
+    /// computed in one pass over the factor's columns on them, `k` columns side by side.
+    g: Vec<f64>,
     /// The lower Cholesky factor of `S = Gᵀ G`, `k × k` row-major, the diagonal's reciprocal on
     /// the diagonal.
     schur: Vec<f64>,
@@ -34,8 +36,8 @@ pub(crate) struct HeldRows {
 
 impl HeldRows {
     /// Holds the factor's rows at `positions` (each a position in the factor, each once), unless
-    /// `G` would have more than `max_values` values: `Ok(None)` then, as a correction that large
-    /// would cost more per solve than it saves.
+    /// `G` would have more than `max_values` values (rows on the paths times held rows):
+    /// `Ok(None)` then, as a correction that large would cost more per solve than it saves.
     pub(crate) fn new(
         factor: &CholeskyFactor,
         positions: &[u32],
@@ -44,74 +46,79 @@ impl HeldRows {
         let layout = &factor.layout;
         let v = &factor.values;
         let n = factor.perm.len();
-        let mut seen = vec![false; n];
-        for &p in positions {
-            match seen.get_mut(p as usize) {
-                Some(s) if !*s => *s = true,
-                Some(_) => return Err(LinalgError::HeldTwice { row: p as usize }),
-                None => {
-                    return Err(LinalgError::RowOutOfRange {
-                        row: p as usize,
-                        dim: n,
-                    });
-                }
-            }
-        }
-        // step 1's columns: each row's unit vector substituted along its path to the root
         let k = positions.len();
-        let mut held = Self {
-            positions: positions.to_vec(),
-            g_ptr: Vec::with_capacity(k + 1),
-            ..Self::default()
-        };
-        held.g_ptr.push(0);
-        let mut w = vec![0.0f64; n];
+        // the rows on the held rows' paths to the root (each path ends where it meets one seen)
+        let mut local = vec![u32::MAX; n];
+        let mut rows = Vec::new();
         for &p in positions {
+            let Some(start) = local.get(p as usize) else {
+                return Err(LinalgError::RowOutOfRange {
+                    row: p as usize,
+                    dim: n,
+                });
+            };
+            if *start == 0 {
+                return Err(LinalgError::HeldTwice { row: p as usize });
+            }
             let mut j = p as usize;
-            w[j] = 1.0;
-            loop {
-                let (s, d, _, _) = layout.column(j);
-                let zj = w[j] * v[s];
-                w[j] = 0.0;
-                held.g_rows.push(j as u32);
-                held.g_values.push(zj);
-                let below = &v[s + 1..layout.col_ptr[j + 1] as usize];
-                for (wr, &l) in w[j + 1..j + 1 + d].iter_mut().zip(&below[..d]) {
-                    *wr -= l * zj;
-                }
-                for (&r, &l) in layout.listed(j).iter().zip(&below[d..]) {
-                    w[r as usize] -= l * zj;
+            while local[j] == u32::MAX {
+                local[j] = 1;
+                rows.push(j as u32);
+                if rows.len().saturating_mul(k) > max_values {
+                    return Ok(None);
                 }
                 match layout.parent(j) {
                     Some(next) => j = next,
                     None => break,
                 }
             }
-            if held.g_values.len() > max_values {
-                return Ok(None);
-            }
-            held.g_ptr.push(held.g_values.len() as u32);
+            // a held row's own mark, to find one held twice
+            local[p as usize] = 0;
         }
-        // step 2's matrix S = Gᵀ G, lower triangle, through one column of G scattered at a time
+        rows.sort_unstable();
+        for (i, &r) in rows.iter().enumerate() {
+            local[r as usize] = i as u32;
+        }
+        // step 1's columns, side by side: the unit vectors of the held rows, substituted
+        let mut g = vec![0.0f64; rows.len() * k];
+        for (a, &p) in positions.iter().enumerate() {
+            g[local[p as usize] as usize * k + a] = 1.0;
+        }
+        for (i, &j) in rows.iter().enumerate() {
+            let j = j as usize;
+            let (s, d, _, _) = layout.column(j);
+            let (done, later) = g.split_at_mut((i + 1) * k);
+            let zj = &mut done[i * k..];
+            for z in zj.iter_mut() {
+                *z *= v[s];
+            }
+            let below = &v[s + 1..layout.col_ptr[j + 1] as usize];
+            let run = (j + 1..j + 1 + d).zip(&below[..d]);
+            let listed = layout
+                .listed(j)
+                .iter()
+                .map(|&r| r as usize)
+                .zip(&below[d..]);
+            for (r, &l) in run.chain(listed) {
+                // every row below a column on a path is on that path
+                let at = (local[r] as usize - i - 1) * k;
+                for (w, z) in later[at..at + k].iter_mut().zip(zj.iter()) {
+                    *w -= l * z;
+                }
+            }
+        }
+        // step 2's matrix S = Gᵀ G, lower triangle, then its Cholesky factor in place
         let mut schur = vec![0.0f64; k * k];
-        for a in 0..k {
-            let (rows, values) = held.column(a);
-            for (&r, &g) in rows.iter().zip(values) {
-                w[r as usize] = g;
-            }
-            for b in 0..=a {
-                let (rows_b, values_b) = held.column(b);
-                schur[a * k + b] = rows_b
-                    .iter()
-                    .zip(values_b)
-                    .map(|(&r, &g)| w[r as usize] * g)
-                    .sum();
-            }
-            for &r in rows {
-                w[r as usize] = 0.0;
+        for row in g.chunks_exact(k.max(1)) {
+            for a in 0..k {
+                let ga = row[a];
+                if ga != 0.0 {
+                    for (s, &gb) in schur[a * k..a * k + a + 1].iter_mut().zip(row) {
+                        *s += ga * gb;
+                    }
+                }
             }
         }
-        // and its Cholesky factor, in place
         for a in 0..k {
             for b in 0..=a {
                 let mut s = schur[a * k + b];
@@ -131,8 +138,12 @@ impl HeldRows {
         for a in 0..k {
             schur[a * k + a] = 1.0 / schur[a * k + a];
         }
-        held.schur = schur;
-        Ok(Some(held))
+        Ok(Some(Self {
+            positions: positions.to_vec(),
+            rows,
+            g,
+            schur,
+        }))
     }
 
     /// Number of rows held.
@@ -140,17 +151,9 @@ impl HeldRows {
         self.positions.len()
     }
 
-    /// Bytes held (the columns of `G` and the factor of `S`).
+    /// Bytes held (`G` on its rows, and the factor of `S`).
     pub(crate) fn bytes(&self) -> usize {
-        self.g_values.len() * 12
-            + self.g_ptr.len() * 4
-            + self.schur.len() * 8
-            + self.positions.len() * 4
-    }
-
-    fn column(&self, k: usize) -> (&[u32], &[f64]) {
-        let range = self.g_ptr[k] as usize..self.g_ptr[k + 1] as usize;
-        (&self.g_rows[range.clone()], &self.g_values[range])
+        (self.g.len() + self.schur.len()) * 8 + (self.rows.len() + self.positions.len()) * 4
     }
 
     /// Solves `A x = c` with the held rows at the values `y` has in them on entry (`y`: `c`,
@@ -179,11 +182,10 @@ impl HeldRows {
         }
         let between = |z: &mut [[f64; N]]| {
             // λ = u − Gᵀ z, then S⁻¹ λ through its factor, then z += G λ
-            for (a, l) in lambda.iter_mut().enumerate() {
-                *l = held[a];
-                let (rows, values) = self.column(a);
-                for (&r, &g) in rows.iter().zip(values) {
-                    let zr = &z[r as usize];
+            lambda.copy_from_slice(held);
+            for (&r, row) in self.rows.iter().zip(self.g.chunks_exact(k)) {
+                let zr = z[r as usize];
+                for (l, &g) in lambda.iter_mut().zip(row) {
                     for c in 0..N {
                         l[c] -= g * zr[c];
                     }
@@ -217,10 +219,9 @@ impl HeldRows {
                 }
                 lambda[a] = s;
             }
-            for (a, l) in lambda.iter().enumerate() {
-                let (rows, values) = self.column(a);
-                for (&r, &g) in rows.iter().zip(values) {
-                    let zr = &mut z[r as usize];
+            for (&r, row) in self.rows.iter().zip(self.g.chunks_exact(k)) {
+                let zr = &mut z[r as usize];
+                for (l, &g) in lambda.iter().zip(row) {
                     for c in 0..N {
                         zr[c] += g * l[c];
                     }
