@@ -153,8 +153,9 @@ impl ArapWorkspace {
         true
     }
 
-    /// This workspace made a workspace of the solver `solver_id` on the same operators, its
-    /// buffers resized to the solver's (see [`ArapSolver::adopt_workspace`](super::ArapSolver::adopt_workspace)).
+    /// Makes this workspace one of the solver `solver_id`, on the same operators, with its
+    /// buffers resized to that solver's; false, changing nothing, for other operators (see
+    /// [`ArapSolver::adopt_workspace`](super::ArapSolver::adopt_workspace)).
     pub(super) fn adopt(
         &mut self,
         solver_id: u64,
@@ -210,7 +211,7 @@ impl ArapWorkspace {
         use std::mem::size_of;
         let n = self.x.len();
         // five position buffers, four rotation buffers, the right-hand side; the solve scratch
-        // (the factor's rows, and the rows its halves share)
+        // (the factor's rows, the rows its halves share, the rows held after factorization)
         n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8)
             + (self.scratch.three.len() + self.scratch.top.len() + self.scratch.held.len()) * 3 * 8
             + self.chunk_marks.len() * (1 + 4)

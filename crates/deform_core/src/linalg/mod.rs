@@ -10,7 +10,11 @@
 //! * [`CholeskyFactor::solve_in_place`]: back-substitution into the caller's right-hand sides with a
 //!   caller-owned scratch buffer, allocating nothing; on two threads by halves of the factor
 //!   ([`CholeskyFactor::solve_permuted_parallel`]; how the factor is kept and split is in
-//!   `layout.rs`).
+//!   `layout.rs`);
+//! * rows held after factorization, once per held set that only adds some (`held_rows.rs`): a
+//!   factor solves the system with more of its rows held, through an exact correction between
+//!   its forward and backward substitutions (the Schur complement of its inverse on those rows),
+//!   with no new factorization.
 
 use std::sync::Arc;
 
