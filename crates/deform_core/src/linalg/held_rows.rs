@@ -328,23 +328,7 @@ mod tests {
     #[test]
     fn rows_held_after_a_split_factor_solve_on_two_threads() {
         let mesh = crate::shapes::box_bar_with_vertices(20_000);
-        let n = mesh.positions().len();
-        let pairs: Vec<(u32, u32)> = mesh
-            .triangles()
-            .iter()
-            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
-            .collect();
-        let pattern = SymmetricPattern::from_pairs(n, pairs.iter().copied());
-        let mut values = vec![0.0; pattern.nnz()];
-        for &(a, b) in &pairs {
-            let (a, b) = (a as usize, b as usize);
-            let s = pattern.slot(a, b).unwrap();
-            if values[s] == 0.0 {
-                values[s] = -1.0;
-                values[pattern.diagonal_slot(a)] += 1.0;
-                values[pattern.diagonal_slot(b)] += 1.0;
-            }
-        }
+        let (pattern, values) = super::super::tests::mesh_laplacian(&mesh, 0.0);
         let z: Vec<f32> = mesh.positions().iter().map(|p| p.z).collect();
         let (lo, hi) = (
             z.iter().cloned().fold(f32::MAX, f32::min),

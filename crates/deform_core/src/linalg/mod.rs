@@ -907,6 +907,35 @@ pub(super) mod tests {
         (pattern, values)
     }
 
+    /// A mesh's graph Laplacian (each edge weighted 1): its pattern, and its lower triangle plus
+    /// `shift` on the diagonal.
+    pub(super) fn mesh_laplacian(
+        mesh: &crate::TriMesh,
+        shift: f64,
+    ) -> (Arc<SymmetricPattern>, Vec<f64>) {
+        let n = mesh.positions().len();
+        let pairs: Vec<(u32, u32)> = mesh
+            .triangles()
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .collect();
+        let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
+        let mut values = vec![0.0; pattern.nnz()];
+        for i in 0..n {
+            values[pattern.diagonal_slot(i)] = shift;
+        }
+        for &(a, b) in &pairs {
+            let (a, b) = (a as usize, b as usize);
+            let s = pattern.slot(a, b).unwrap();
+            if values[s] == 0.0 {
+                values[s] = -1.0;
+                values[pattern.diagonal_slot(a)] += 1.0;
+                values[pattern.diagonal_slot(b)] += 1.0;
+            }
+        }
+        (pattern, values)
+    }
+
     /// The factor of a principal block solves the full system in which the rows left out are
     /// identity rows (their couplings moved to the right-hand side), leaves those rows as they
     /// are, and is smaller than the full factor.
@@ -1004,26 +1033,8 @@ pub(super) mod tests {
     #[test]
     fn split_factor_solves_on_two_threads_as_on_one() {
         let mesh = crate::shapes::box_bar_with_vertices(20_000);
-        let n = mesh.positions().len();
-        let pairs: Vec<(u32, u32)> = mesh
-            .triangles()
-            .iter()
-            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
-            .collect();
-        let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
-        let mut values = vec![0.0; pattern.nnz()];
-        for i in 0..n {
-            values[pattern.diagonal_slot(i)] = 0.25;
-        }
-        for &(a, b) in &pairs {
-            let (a, b) = (a as usize, b as usize);
-            let s = pattern.slot(a, b).unwrap();
-            if values[s] == 0.0 {
-                values[s] = -1.0;
-                values[pattern.diagonal_slot(a)] += 1.0;
-                values[pattern.diagonal_slot(b)] += 1.0;
-            }
-        }
+        let (pattern, values) = mesh_laplacian(&mesh, 0.25);
+        let n = pattern.dim();
         let sym = SymbolicCholesky::new(pattern.clone()).unwrap();
         let f = CholeskyFactor::new(&sym, &values, Parallelism::Sequential).unwrap();
         assert!(f.is_split(), "a 20k-vertex bar's factor has two halves");
