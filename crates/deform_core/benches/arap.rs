@@ -3,7 +3,8 @@
 //! `10 iterations` benchmark divided by 10 (it also pays one extra local step).
 //!
 //! `cargo bench -p deform_core --bench arap`; the side-by-side table against libigl comes from
-//! `tools/peers.sh`.
+//! `tools/peers.sh`. `handle_added_50k` times a handle added through the factor in use
+//! (`ArapSolver::with_handles`) against a factorization.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -111,5 +112,81 @@ fn rotation_fit(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench, rotation_fit);
+/// A handle added to a 50k-vertex bar held at both ends (a patch on its side, 22, 86 and 196
+/// vertices): the new solver made through the factor in use (`with_handles`) against a
+/// factorization of the new set, and ten one-thread iterations with the correction against ten
+/// with the new set's own factor.
+fn handle_added(c: &mut Criterion) {
+    use deform_core::arap::Handle;
+    use deform_core::glam::{Affine3A, Vec3};
+    let mesh = deform_core::shapes::box_bar_with_vertices(50_000);
+    let (lo, hi) = mesh.bounding_box();
+    let p = mesh.positions();
+    let along = |v: u32| (p[v as usize].z - lo.z) / (hi.z - lo.z);
+    let all = 0..mesh.vertex_count() as u32;
+    let two = [
+        Handle::hard(all.clone().filter(|&v| along(v) < 0.05).collect::<Vec<_>>()),
+        Handle::hard(all.clone().filter(|&v| along(v) > 0.95).collect::<Vec<_>>()),
+    ];
+    let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+    let base = ArapSolver::new(ops.clone(), &two, Parallelism::Sequential).unwrap();
+    let side = Vec3::new(hi.x, 0.5 * (lo.y + hi.y), 0.5 * (lo.z + hi.z));
+    let mut group = c.benchmark_group("handle_added_50k");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(6))
+        .warm_up_time(Duration::from_secs(1));
+    for radius in [0.05f32, 0.1, 0.15] {
+        let patch: Vec<u32> = all
+            .clone()
+            .filter(|&v| p[v as usize].distance(side) <= radius)
+            .collect();
+        let k = patch.len();
+        let three = [two[0].clone(), two[1].clone(), Handle::hard(patch)];
+        group.bench_function(BenchmarkId::new("factorization", k), |b| {
+            b.iter(|| {
+                black_box(ArapSolver::new(
+                    ops.clone(),
+                    &three,
+                    Parallelism::Sequential,
+                ))
+            })
+        });
+        group.bench_function(BenchmarkId::new("with_handles", k), |b| {
+            b.iter(|| black_box(base.with_handles(&three, Parallelism::Sequential)))
+        });
+        let params = ArapParams {
+            max_iterations: 10,
+            tolerance: 0.0,
+            ..Default::default()
+        };
+        let added = base.with_handles(&three, Parallelism::Sequential).unwrap();
+        assert_eq!(
+            added.held_after_factorization(),
+            k,
+            "held through the factor"
+        );
+        let own = ArapSolver::new(ops.clone(), &three, Parallelism::Sequential).unwrap();
+        for (label, solver) in [
+            ("10_iterations_own_factor", &own),
+            ("10_iterations_held_after", &added),
+        ] {
+            let mut targets = solver.targets();
+            targets
+                .set_transform(1, &Affine3A::from_translation(Vec3::new(0.5, 0.0, 0.0)))
+                .unwrap();
+            let mut ws = solver.workspace(&params);
+            let mut x = mesh.positions().to_vec();
+            group.bench_function(BenchmarkId::new(label, k), |b| {
+                b.iter(|| {
+                    x.copy_from_slice(mesh.positions());
+                    black_box(solver.solve(&targets, &mut x, &mut ws, &params).unwrap())
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench, rotation_fit, handle_added);
 criterion_main!(benches);

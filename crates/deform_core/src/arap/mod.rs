@@ -73,9 +73,10 @@
 //! added, or one taken away again that was added so) and keeps its soft handles, the new solver
 //! shares that factor and holds the vertices added by an exact correction of each
 //! back-substitution (their Schur complement, factorized once): no factorization. On a
-//! 50k-vertex bar the setup takes 1.3 ms for 22 vertices and 12 ms for 196, where the
-//! factorization takes 73–115 ms, and an iteration costs about what it costs with a factor of
-//! its own. Larger additions are factorized.
+//! 50k-vertex bar the setup takes 1.3–1.9 ms for 22 vertices and 7–12 ms for 196, where the
+//! factorization takes 50–92 ms, and an iteration costs about what it costs with a factor of
+//! its own (`cargo bench -p deform_core --bench arap -- handle_added`). Larger additions are
+//! factorized.
 //!
 //! **Components without a handle.** A connected component (through non-degenerate triangles)
 //! that holds no handle vertex keeps its rest shape at its rest position: its vertices are held

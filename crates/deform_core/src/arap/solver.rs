@@ -137,7 +137,8 @@ impl ArapSolver {
     /// the correction for them would read more than an eighth of the factor's values per solve.
     /// Past the mesh's own passes (about a millisecond on 50k vertices), its setup is one pass
     /// over the factor's columns on the added vertices' paths to the root of the elimination
-    /// tree, per vertex added: 1.3 ms in all for 22 vertices on a 50k-vertex bar, 12 ms for 196.
+    /// tree, per vertex added: 1.3–1.9 ms in all for 22 vertices on a 50k-vertex bar, 7–12 ms for
+    /// 196.
     pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
         let system = &self.system;
