@@ -257,14 +257,20 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
 #[test]
 fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
     let mut app = app();
-    let spawn = |app: &mut App| -> (Entity, Entity) {
-        // a finer bar than `bar_mesh`, and an asset of its own, so that nothing is shared
-        let mesh = Cylinder::new(0.2, 2.0)
+    // a finer bar than `bar_mesh`
+    let fine_bar = || {
+        Cylinder::new(0.2, 2.0)
             .mesh()
             .resolution(48)
             .segments(96)
-            .build();
-        let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+            .build()
+    };
+    let spawn = |app: &mut App| -> (Entity, Entity) {
+        // an asset of its own for each, so that nothing is shared
+        let mesh = app
+            .world_mut()
+            .resource_mut::<Assets<Mesh>>()
+            .add(fine_bar());
         let e = app
             .world_mut()
             .spawn((Mesh3d(mesh), Deformable::arap(ArapSettings::default())))
@@ -283,13 +289,7 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
             ))
             .id()
     };
-    let rest = mesh_positions(
-        &Cylinder::new(0.2, 2.0)
-            .mesh()
-            .resolution(48)
-            .segments(96)
-            .build(),
-    );
+    let rest = mesh_positions(&fine_bar());
     let in_middle = |r: &Vec3| r.distance(Vec3::new(0.2, 0.0, 0.0)) <= 0.05;
     // the welded vertices of the middle handle (the mesh's seam runs through it: one for the
     // two copies of each vertex on it, a round-off apart)

@@ -101,15 +101,7 @@ impl ArapSolver {
         par: Parallelism,
     ) -> Result<Self, ArapError> {
         let (roles, offsets) = assign_roles(&ops, handles)?;
-        let system = Arc::new(FactoredSystem::new(&ops, roles.clone(), par)?);
-        Ok(Self::assemble(
-            ops,
-            handles,
-            offsets,
-            &roles,
-            system,
-            HeldRows::default(),
-        ))
+        Self::factorized(ops, handles, roles, offsets, par)
     }
 
     /// A solver for another handle set on the same operators, built cheaply where it can be.
@@ -124,10 +116,11 @@ impl ArapSolver {
     /// each solve then costs up to an eighth more; its result is that of [`new`](Self::new), up
     /// to round-off. Otherwise this factorizes as [`new`](Self::new) does (with `par`).
     pub fn with_handles(&self, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
-        match self.held_through(handles, MOST_HELD_AFTER)? {
-            Some(solver) => Ok(solver),
-            None => Self::new(self.ops.clone(), handles, par),
-        }
+        let (roles, offsets) = assign_roles(&self.ops, handles)?;
+        Ok(match self.system.held_rows(&roles, MOST_HELD_AFTER) {
+            Some(held_after) => self.through_factor(handles, offsets, &roles, held_after),
+            None => Self::factorized(self.ops.clone(), handles, roles, offsets, par)?,
+        })
     }
 
     /// The solver for `handles` through this solver's factor, with no factorization, as
@@ -141,27 +134,49 @@ impl ArapSolver {
     /// 196.
     pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
-        let system = &self.system;
-        let held_after = system
-            .held_after(&roles)
-            .filter(|positions| positions.len() <= most.min(MOST_HELD_AFTER))
-            .and_then(|positions| {
-                let most_values = system.factor.nnz() / HELD_AFTER_SHARE;
-                // a correction that is declined, or that round-off makes fail, is a factorization
-                HeldRows::new(&system.factor, &positions, most_values)
-                    .ok()
-                    .flatten()
-            });
-        Ok(held_after.map(|held_after| {
-            Self::assemble(
-                self.ops.clone(),
-                handles,
-                offsets,
-                &roles,
-                system.clone(),
-                held_after,
-            )
-        }))
+        Ok(self
+            .system
+            .held_rows(&roles, most)
+            .map(|held_after| self.through_factor(handles, offsets, &roles, held_after)))
+    }
+
+    /// The solver of a handle set whose vertices have `roles`, factorized for it.
+    fn factorized(
+        ops: Arc<ArapOperators>,
+        handles: &[Handle],
+        roles: Vec<Role>,
+        offsets: Vec<usize>,
+        par: Parallelism,
+    ) -> Result<Self, ArapError> {
+        let system = Arc::new(FactoredSystem::new(&ops, roles, par)?);
+        let factored = system.clone();
+        Ok(Self::assemble(
+            ops,
+            handles,
+            offsets,
+            &factored.roles,
+            system,
+            HeldRows::default(),
+        ))
+    }
+
+    /// The solver of a handle set whose vertices have `roles`, through this solver's factor with
+    /// `held_after` (from `FactoredSystem::held_rows`).
+    fn through_factor(
+        &self,
+        handles: &[Handle],
+        offsets: Vec<usize>,
+        roles: &[Role],
+        held_after: HeldRows,
+    ) -> Self {
+        Self::assemble(
+            self.ops.clone(),
+            handles,
+            offsets,
+            roles,
+            self.system.clone(),
+            held_after,
+        )
     }
 
     /// Makes `ws`, a workspace of another solver on the same operators (the one this solver was
@@ -973,10 +988,12 @@ impl FactoredSystem {
         })
     }
 
-    /// The factor's positions of the vertices `roles` hold and this system leaves free, when
-    /// this system's factor can solve for `roles`: it holds no vertex `roles` free, and its
-    /// matrix is theirs on the vertices they keep free (the same soft handles there).
-    fn held_after(&self, roles: &[Role]) -> Option<Vec<u32>> {
+    /// The correction with which this system's factor solves for `roles`, when it can: `roles`
+    /// free no vertex the factor holds, keep its matrix on the vertices they leave free (the
+    /// same soft handles there), and hold at most `most` (and at most `MOST_HELD_AFTER`)
+    /// vertices it has free, whose correction reads at most a `HELD_AFTER_SHARE`th of the
+    /// factor's values. A correction that round-off makes fail is `None` too: a factorization.
+    fn held_rows(&self, roles: &[Role], most: usize) -> Option<HeldRows> {
         let mut positions = Vec::new();
         for (v, (&factored, &wanted)) in self.roles.iter().zip(roles).enumerate() {
             match (factored, wanted) {
@@ -987,7 +1004,13 @@ impl FactoredSystem {
                 _ => return None,
             }
         }
-        Some(positions)
+        if positions.len() > most.min(MOST_HELD_AFTER) {
+            return None;
+        }
+        let most_values = self.factor.nnz() / HELD_AFTER_SHARE;
+        HeldRows::new(&self.factor, &positions, most_values)
+            .ok()
+            .flatten()
     }
 }
 

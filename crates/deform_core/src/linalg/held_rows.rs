@@ -16,7 +16,7 @@
 //! is kept on the union of the held rows' paths, which near the root they share, `k` values a
 //! row, and computed in one pass over the factor's columns on it.
 
-use super::{CholeskyFactor, LinalgError};
+use super::{CholeskyFactor, LinalgError, cholesky_in_place, cholesky_solve_in_place};
 
 /// Rows of a factor's system held at values given per solve (see the [module docs](self)), for the
 /// factor they were built on.
@@ -29,8 +29,7 @@ pub(crate) struct HeldRows {
     /// `G` on those rows, row by row, one value per held row (`rows.len() × k`): every path is
     /// computed in one pass over the factor's columns on them, `k` columns side by side.
     g: Vec<f64>,
-    /// The lower Cholesky factor of `S = Gᵀ G`, `k × k` row-major, the diagonal's reciprocal on
-    /// the diagonal.
+    /// The lower Cholesky factor of `S = Gᵀ G`, `k × k` row-major ([`cholesky_in_place`]).
     schur: Vec<f64>,
 }
 
@@ -119,25 +118,8 @@ impl HeldRows {
                 }
             }
         }
-        for a in 0..k {
-            for b in 0..=a {
-                let mut s = schur[a * k + b];
-                for c in 0..b {
-                    s -= schur[a * k + c] * schur[b * k + c];
-                }
-                if a == b {
-                    if s.is_nan() || s <= 0.0 || s.is_infinite() {
-                        return Err(LinalgError::NotPositiveDefinite { index: a });
-                    }
-                    schur[a * k + a] = s.sqrt();
-                } else {
-                    schur[a * k + b] = s / schur[b * k + b];
-                }
-            }
-        }
-        for a in 0..k {
-            schur[a * k + a] = 1.0 / schur[a * k + a];
-        }
+        cholesky_in_place(&mut schur, k)
+            .map_err(|index| LinalgError::NotPositiveDefinite { index })?;
         Ok(Some(Self {
             positions: positions.to_vec(),
             rows,
@@ -191,34 +173,7 @@ impl HeldRows {
                     }
                 }
             }
-            for a in 0..k {
-                let row = &self.schur[a * k..a * k + a];
-                let mut s = lambda[a];
-                for (&l, previous) in row.iter().zip(&lambda[..a]) {
-                    for c in 0..N {
-                        s[c] -= l * previous[c];
-                    }
-                }
-                let inv = self.schur[a * k + a];
-                for c in 0..N {
-                    s[c] *= inv;
-                }
-                lambda[a] = s;
-            }
-            for a in (0..k).rev() {
-                let mut s = lambda[a];
-                for b in a + 1..k {
-                    let l = self.schur[b * k + a];
-                    for c in 0..N {
-                        s[c] -= l * lambda[b][c];
-                    }
-                }
-                let inv = self.schur[a * k + a];
-                for c in 0..N {
-                    s[c] *= inv;
-                }
-                lambda[a] = s;
-            }
+            cholesky_solve_in_place(&self.schur, k, lambda);
             for (&r, row) in self.rows.iter().zip(self.g.chunks_exact(k)) {
                 let zr = &mut z[r as usize];
                 for (l, &g) in lambda.iter().zip(row) {

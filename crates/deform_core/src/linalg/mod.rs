@@ -30,9 +30,11 @@ use faer::{Par, Side};
 use glam::DVec3;
 use thiserror::Error;
 
+mod dense;
 mod held_rows;
 mod layout;
 
+pub(crate) use dense::{cholesky_in_place, cholesky_solve_in_place};
 pub(crate) use held_rows::HeldRows;
 use layout::FactorLayout;
 
@@ -892,19 +894,7 @@ pub(super) mod tests {
                 }
             }
         }
-        let n = m * m * m;
-        let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
-        let mut values = vec![0.0; pattern.nnz()];
-        for i in 0..n {
-            values[pattern.diagonal_slot(i)] = shift;
-        }
-        for &(a, b) in &pairs {
-            let (a, b) = (a as usize, b as usize);
-            values[pattern.slot(a, b).unwrap()] -= 1.0;
-            values[pattern.diagonal_slot(a)] += 1.0;
-            values[pattern.diagonal_slot(b)] += 1.0;
-        }
-        (pattern, values)
+        graph_laplacian(m * m * m, &pairs, shift)
     }
 
     /// A mesh's graph Laplacian (each edge weighted 1): its pattern, and its lower triangle plus
@@ -913,18 +903,27 @@ pub(super) mod tests {
         mesh: &crate::TriMesh,
         shift: f64,
     ) -> (Arc<SymmetricPattern>, Vec<f64>) {
-        let n = mesh.positions().len();
         let pairs: Vec<(u32, u32)> = mesh
             .triangles()
             .iter()
             .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
             .collect();
+        graph_laplacian(mesh.positions().len(), &pairs, shift)
+    }
+
+    /// The Laplacian of the graph with edges `pairs` (an edge listed twice counts once, weighted
+    /// 1): its pattern, and its lower triangle plus `shift` on the diagonal.
+    fn graph_laplacian(
+        n: usize,
+        pairs: &[(u32, u32)],
+        shift: f64,
+    ) -> (Arc<SymmetricPattern>, Vec<f64>) {
         let pattern = Arc::new(SymmetricPattern::from_pairs(n, pairs.iter().copied()));
         let mut values = vec![0.0; pattern.nnz()];
         for i in 0..n {
             values[pattern.diagonal_slot(i)] = shift;
         }
-        for &(a, b) in &pairs {
+        for &(a, b) in pairs {
             let (a, b) = (a as usize, b as usize);
             let s = pattern.slot(a, b).unwrap();
             if values[s] == 0.0 {

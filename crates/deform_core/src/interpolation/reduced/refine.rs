@@ -7,6 +7,7 @@ use glam::DVec3;
 use super::elements::{edge_length, hinge_angle};
 use super::{ReducedInterpolator, ReducedParams, ReducedWorkspace};
 use crate::interpolation::dihedral::hinges::wrap_pi;
+use crate::linalg::{cholesky_in_place, cholesky_solve_in_place};
 
 /// `values[item · K ..]` blended with `weights`, the remainder going to the reference.
 fn blended(values: &[f64], item: usize, k: usize, reference: usize, weights: &[f64]) -> f64 {
@@ -74,10 +75,11 @@ impl ReducedInterpolator {
                     ws.factor[i * r + i] += damping * ws.normal[i * r + i] + 1e-12 * trace;
                     ws.step[i] = -ws.gradient[i];
                 }
-                if !cholesky_solve(&mut ws.factor, &mut ws.step, r) {
+                if cholesky_in_place(&mut ws.factor, r).is_err() {
                     damping *= 10.0;
                     continue;
                 }
+                cholesky_solve_in_place(&ws.factor, r, ws.step.as_chunks_mut::<1>().0);
                 for ((t, q), d) in ws.trial.iter_mut().zip(&ws.q).zip(&ws.step) {
                     *t = q + d;
                 }
@@ -207,41 +209,4 @@ fn pull(prior: f64, q: &[f64], guess: &[f64]) -> f64 {
             .zip(guess)
             .map(|(a, b)| (a - b) * (a - b))
             .sum::<f64>()
-}
-/// Solves `A x = b` in place (`a`: `n × n`, row-major, symmetric; overwritten by its Cholesky
-/// factor; `b` by `x`). `false` when `A` is not numerically positive definite.
-fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= a[j * n + k] * a[j * n + k];
-        }
-        if d <= 0.0 || !d.is_finite() {
-            return false;
-        }
-        let d = d.sqrt();
-        a[j * n + j] = d;
-        for i in j + 1..n {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = s / d;
-        }
-    }
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= a[i * n + k] * b[k];
-        }
-        b[i] = s / a[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= a[k * n + i] * b[k];
-        }
-        b[i] = s / a[i * n + i];
-    }
-    true
 }
