@@ -99,7 +99,8 @@ impl Engine {
     }
 
     /// For an ARAP engine on `ops`: the solver of `handles` through this engine's factor, with no
-    /// factorization ([`ArapSolver::held_through`], up to `most` vertices added), if it can be.
+    /// factorization ([`ArapSolver::held_through`], up to `most` vertices held or freed against
+    /// its set), if it can be.
     pub(super) fn held_through(
         &self,
         ops: &Operators,
@@ -309,6 +310,15 @@ impl Engine {
     pub(super) fn held_after_factorization(&self) -> usize {
         match self {
             Engine::Arap { solver, .. } => solver.held_after_factorization(),
+            Engine::Poisson { .. } => 0,
+        }
+    }
+
+    /// Vertices freed through a correction of the factor in use, which holds them
+    /// ([`ArapSolver::with_handles`]).
+    pub(super) fn freed_after_factorization(&self) -> usize {
+        match self {
+            Engine::Arap { solver, .. } => solver.freed_after_factorization(),
             Engine::Poisson { .. } => 0,
         }
     }

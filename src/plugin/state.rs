@@ -81,10 +81,7 @@ impl DeformerState {
     /// Bytes of the numeric factor this instance uses (shared with every instance of the same
     /// mesh and handle layout).
     pub fn shared_factor_bytes(&self) -> usize {
-        match &self.phase {
-            Phase::Ready(ready) => ready.active.as_ref().map_or(0, |a| a.engine.factor_bytes()),
-            _ => 0,
-        }
+        self.active_engine().map_or(0, Engine::factor_bytes)
     }
 
     /// Vertices this instance's handles hold through a correction of the factor it solves with
@@ -92,12 +89,24 @@ impl DeformerState {
     /// for is taken up that way, with no new factorization (each solve then costs a little more).
     /// 0 when the factor is the handle set's own.
     pub fn held_after_factorization(&self) -> usize {
+        self.active_engine()
+            .map_or(0, Engine::held_after_factorization)
+    }
+
+    /// Vertices this instance leaves free that the factor it solves with holds: a handle taken
+    /// away from the set the factor was computed for is freed that way, with no new
+    /// factorization (each solve then costs a little more). 0 when the factor is the handle
+    /// set's own.
+    pub fn freed_after_factorization(&self) -> usize {
+        self.active_engine()
+            .map_or(0, Engine::freed_after_factorization)
+    }
+
+    /// The engine this instance solves with, once it has one.
+    fn active_engine(&self) -> Option<&Engine> {
         match &self.phase {
-            Phase::Ready(ready) => ready
-                .active
-                .as_ref()
-                .map_or(0, |a| a.engine.held_after_factorization()),
-            _ => 0,
+            Phase::Ready(ready) => ready.active.as_ref().map(|a| &a.engine),
+            _ => None,
         }
     }
 

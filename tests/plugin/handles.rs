@@ -253,9 +253,10 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
 /// A handle of a few vertices added on top of a deformable's set is solved through the factor it
 /// already has (no new factorization), and the mesh settles where it does for a deformable given
 /// the three handles from the start; taking it away again goes back to that factor in the frame
-/// that does it, with no build on the async pool.
+/// that does it, with no build on the async pool. Taken away from the deformable that had it
+/// from the start, its vertices are freed through that one's factor, and the two settle alike.
 #[test]
-fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
+fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     let mut app = app();
     // a finer bar than `bar_mesh`
     let fine_bar = || {
@@ -308,9 +309,13 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
     settle(&mut app, 2);
     let state = |app: &App, e: Entity| {
         let state = app.world().get::<DeformerState>(e).unwrap();
-        (state.held_after_factorization(), state.is_rebuilding())
+        (
+            state.held_after_factorization(),
+            state.freed_after_factorization(),
+            state.is_rebuilding(),
+        )
     };
-    assert_eq!(state(&app, added), (held, false));
+    assert_eq!(state(&app, added), (held, 0, false));
     // the top moved over, the middle pushed in
     for (handle, by) in [
         (added_top, 0.3),
@@ -325,15 +330,17 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
             .x += by;
     }
     settle(&mut app, 60);
-    assert_eq!(state(&app, added), (held, false));
-    assert_eq!(state(&app, fresh), (0, false));
-    let (a, b) = (positions(&app, added), positions(&app, fresh));
-    let apart = a
-        .iter()
-        .zip(&b)
-        .map(|(p, q)| p.distance(*q))
-        .fold(0.0, f32::max);
-    assert!(apart < 1e-3, "{apart} apart");
+    assert_eq!(state(&app, added), (held, 0, false));
+    assert_eq!(state(&app, fresh), (0, 0, false));
+    let apart = |app: &App| {
+        let (a, b) = (positions(app, added), positions(app, fresh));
+        a.iter()
+            .zip(&b)
+            .map(|(p, q)| p.distance(*q))
+            .fold(0.0, f32::max)
+    };
+    assert!(apart(&app) < 1e-3, "{} apart", apart(&app));
+    let a = positions(&app, added);
     for (p, r) in a.iter().zip(&rest) {
         if in_middle(r) {
             assert!((p.x - (r.x - 0.1)).abs() < 1e-4, "{p} from {r}");
@@ -342,7 +349,7 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
     // taken away: the factor's own set again, in use in the frame that takes it away
     app.world_mut().entity_mut(added_middle).despawn();
     app.update();
-    assert_eq!(state(&app, added), (0, false));
+    assert_eq!(state(&app, added), (0, 0, false));
     let relaxed = positions(&app, added);
     assert!(
         relaxed
@@ -351,4 +358,9 @@ fn a_handle_added_to_the_set_is_held_through_the_factor_in_use() {
             .any(|(p, r)| in_middle(r) && p.x > r.x - 0.1 + 1e-3),
         "the middle still held"
     );
+    // taken away from the one that had it from the start: freed through its factor
+    app.world_mut().entity_mut(fresh_middle).despawn();
+    settle(&mut app, 60);
+    assert_eq!(state(&app, fresh), (0, held, false));
+    assert!(apart(&app) < 1e-3, "{} apart", apart(&app));
 }

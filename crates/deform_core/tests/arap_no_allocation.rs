@@ -130,7 +130,7 @@ fn solve_allocates_nothing() {
 
 /// On two threads, with a factor large enough to be split into halves, a solve run inside the
 /// rayon pool allocates nothing on the thread that runs it, and neither does one with a handle
-/// added to the set after factorization.
+/// added to the set after factorization, or one taken away.
 #[test]
 fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
     let mesh = deform_core::shapes::box_bar_with_vertices(20_000);
@@ -157,6 +157,11 @@ fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
         .with_handles(&three, Parallelism::Sequential)
         .unwrap();
     assert!(added.shares_factor_with(&solver));
+    // and the handle taken away from a factor that holds it, freed through the correction
+    let own = ArapSolver::new(solver.operators().clone(), &three, Parallelism::Sequential).unwrap();
+    let freed = own.with_handles(&two, Parallelism::Sequential).unwrap();
+    assert!(freed.shares_factor_with(&own));
+    assert_eq!(freed.freed_after_factorization(), 16);
     let params = ArapParams {
         max_iterations: 3,
         tolerance: 0.0,
@@ -167,7 +172,7 @@ fn a_two_thread_solve_with_a_split_factor_allocates_nothing() {
         .num_threads(2)
         .build()
         .unwrap();
-    for solver in [&solver, &added] {
+    for solver in [&solver, &added, &freed] {
         let (before, after) = pool.install(|| {
             let mut ws = solver.workspace(&params);
             let mut targets = solver.targets();

@@ -9,7 +9,7 @@ use common::*;
 use deform_core::TriMesh;
 use deform_core::arap::{
     Acceleration, ArapEnergy, ArapError, ArapOperators, ArapOptions, ArapParams, ArapSolver,
-    Handle, InitialGuess, StopReason,
+    Constraint, Handle, InitialGuess, StopReason,
 };
 use deform_core::glam::{Affine3A, Quat, Vec3};
 use deform_core::io;
@@ -759,27 +759,70 @@ on_bundled_and_research_data! {
         = bad_input_is_a_typed_error_and_changes_nothing;
 }
 
-/// A handle added to a solver's set (`with_handles`) is held through the factor the solver
-/// already has, and the solve is the one a fresh factorization gives, with every accelerator
-/// and start; taking it away again shares the factor too, and a set that frees a vertex the
-/// factor holds, or changes a soft handle, is factorized afresh.
+/// A handle set that differs from a solver's by a few vertices held or freed (`with_handles`: a
+/// handle added, one taken away, both, or a hard one made soft) is solved through the factor the
+/// solver already has, and the solve is the one a fresh factorization gives, with every
+/// accelerator and start; going back to the factor's own set shares the factor with no
+/// correction, and a set that changes a soft handle the factor has, or frees more vertices than
+/// a correction takes, is factorized afresh.
 #[test]
-fn a_handle_added_to_a_set_solves_as_a_fresh_factorization_without_one() {
+fn a_handle_added_or_taken_away_solves_as_a_fresh_factorization_without_one() {
     let mesh = deform_core::shapes::box_bar_with_vertices(3000);
     let (low, high) = ends(&mesh, 0.05);
-    let (middle, _) = ends(&mesh, 0.5);
-    let middle: Vec<u32> = middle
-        .into_iter()
-        .filter(|v| !low.contains(v))
-        .rev()
-        .take(20)
-        .collect();
-    let (side, _) = ends(&mesh, 0.3);
-    let side: Vec<u32> = side
-        .into_iter()
-        .filter(|v| !low.contains(v) && !middle.contains(v))
-        .take(10)
-        .collect();
+    let band = |at: f32, taken: &[&[u32]], count: usize| -> Vec<u32> {
+        let (near, _) = ends(&mesh, at);
+        near.into_iter()
+            .rev()
+            .filter(|v| taken.iter().all(|t| !t.contains(v)))
+            .take(count)
+            .collect()
+    };
+    let middle = band(0.5, &[&low], 8);
+    let side = band(0.3, &[&low, &middle], 10);
+    let other = band(0.7, &[&low, &middle, &side], 6);
+    assert!(!middle.is_empty() && !side.is_empty() && !other.is_empty());
+    let params = [
+        ArapParams {
+            max_iterations: 12,
+            tolerance: 0.0,
+            ..Default::default()
+        },
+        ArapParams {
+            max_iterations: 12,
+            tolerance: 0.0,
+            acceleration: Some(Acceleration::Anderson { history: 5 }),
+            initial_guess: InitialGuess::PropagatedRotations,
+            ..Default::default()
+        },
+        ArapParams {
+            max_iterations: 12,
+            tolerance: 0.0,
+            acceleration: Some(Acceleration::DEFAULT),
+            ..Default::default()
+        },
+    ];
+    // every handle but the first moved (a turn and a shift of its own), the hard ones exactly
+    // at their targets
+    let solve = |solver: &ArapSolver, params: &ArapParams| {
+        let mut t = solver.targets();
+        for h in 1..solver.handles().len() {
+            let turn = Quat::from_rotation_z(0.2 * h as f32);
+            let shift = Vec3::new(0.4, 0.1 * h as f32, 0.0);
+            t.set_transform(h, &Affine3A::from_rotation_translation(turn, shift))
+                .unwrap();
+        }
+        let mut x = mesh.positions().to_vec();
+        let mut ws = solver.workspace(params);
+        let report = solver.solve(&t, &mut x, &mut ws, params).unwrap();
+        for (h, handle) in solver.handles().iter().enumerate() {
+            if handle.constraint == Constraint::Hard {
+                for (&v, &target) in handle.vertices.iter().zip(t.get(h).unwrap()) {
+                    assert_eq!(x[v as usize], target, "a hard handle off its target");
+                }
+            }
+        }
+        (x, report.energy)
+    };
     for energy in ENERGIES {
         let ops = ops(&mesh, energy);
         let two = [
@@ -794,67 +837,66 @@ fn a_handle_added_to_a_set_solves_as_a_fresh_factorization_without_one() {
             two[2].clone(),
         ];
         let base = ArapSolver::new(ops.clone(), &two, Parallelism::Sequential).unwrap();
-        let added = base.with_handles(&three, Parallelism::Sequential).unwrap();
-        let fresh = ArapSolver::new(ops.clone(), &three, Parallelism::Sequential).unwrap();
-        assert!(added.shares_factor_with(&base));
-        assert_eq!(added.held_after_factorization(), middle.len());
-        assert!(!fresh.shares_factor_with(&base));
-        assert_eq!(fresh.held_after_factorization(), 0);
-        assert!(added.factor_bytes() > base.factor_bytes());
-        let params = [
-            ArapParams {
-                max_iterations: 12,
-                tolerance: 0.0,
-                ..Default::default()
-            },
-            ArapParams {
-                max_iterations: 12,
-                tolerance: 0.0,
-                acceleration: Some(Acceleration::Anderson { history: 5 }),
-                initial_guess: InitialGuess::PropagatedRotations,
-                ..Default::default()
-            },
-            ArapParams {
-                max_iterations: 12,
-                tolerance: 0.0,
-                acceleration: Some(Acceleration::DEFAULT),
-                ..Default::default()
-            },
+        let own = ArapSolver::new(ops.clone(), &three, Parallelism::Sequential).unwrap();
+        let mut swapped = two.clone();
+        swapped[1] = Handle::hard(other.clone());
+        swapped[2] = Handle::hard(high.clone());
+        let mut softened = three.clone();
+        softened[1] = Handle::soft(middle.clone(), 4.0);
+        // (from, to, vertices held after factorization, vertices freed after it)
+        let cases: [(&ArapSolver, &[Handle], usize, usize); 4] = [
+            (&base, &three, middle.len(), 0),
+            (&own, &two, 0, middle.len()),
+            (
+                &own,
+                &[
+                    three[0].clone(),
+                    swapped[1].clone(),
+                    swapped[2].clone(),
+                    two[2].clone(),
+                ],
+                other.len(),
+                middle.len(),
+            ),
+            (&own, &softened, 0, middle.len()),
         ];
-        for params in params {
-            let solve = |solver: &ArapSolver| {
-                let mut t = solver.targets();
-                t.set_transform(1, &Affine3A::from_translation(Vec3::new(0.4, 0.2, 0.0)))
-                    .unwrap();
-                t.set_rigid(
-                    2,
-                    Quat::from_rotation_z(0.7),
-                    Vec3::new(0.5, 0.5, 4.0),
-                    Vec3::new(0.0, 0.3, 0.0),
-                )
-                .unwrap();
-                let mut x = mesh.positions().to_vec();
-                let mut ws = solver.workspace(&params);
-                let report = solver.solve(&t, &mut x, &mut ws, &params).unwrap();
-                (x, report.energy)
-            };
-            let (a, ea) = solve(&added);
-            let (b, eb) = solve(&fresh);
+        for (from, to, held, freed) in cases {
+            let changed = from.with_handles(to, Parallelism::Sequential).unwrap();
+            let fresh = ArapSolver::new(ops.clone(), to, Parallelism::Sequential).unwrap();
             assert!(
-                (ea - eb).abs() <= 1e-6 * eb,
-                "{energy:?}, {params:?}: energy {ea} against {eb}"
+                changed.shares_factor_with(from),
+                "{held} held, {freed} freed"
             );
-            let apart = a
-                .iter()
-                .zip(&b)
-                .map(|(p, q)| p.distance(*q))
-                .fold(0.0, f32::max);
-            assert!(apart < 1e-4, "{energy:?}, {params:?}: {apart} apart");
-            for &v in &middle {
-                let rest = mesh.positions()[v as usize];
-                assert_eq!(a[v as usize], rest + Vec3::new(0.4, 0.2, 0.0));
+            assert_eq!(
+                (
+                    changed.held_after_factorization(),
+                    changed.freed_after_factorization()
+                ),
+                (held, freed)
+            );
+            assert!(!fresh.shares_factor_with(from));
+            assert_eq!(fresh.held_after_factorization(), 0);
+            assert_eq!(fresh.freed_after_factorization(), 0);
+            assert!(changed.factor_bytes() > from.factor_bytes());
+            for params in &params {
+                let (a, ea) = solve(&changed, params);
+                let (b, eb) = solve(&fresh, params);
+                assert!(
+                    (ea - eb).abs() <= 1e-6 * eb,
+                    "{energy:?}, {params:?}, {held} held, {freed} freed: energy {ea} against {eb}"
+                );
+                let apart = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(p, q)| p.distance(*q))
+                    .fold(0.0, f32::max);
+                assert!(
+                    apart < 1e-4,
+                    "{energy:?}, {params:?}, {held} held, {freed} freed: {apart} apart"
+                );
             }
         }
+        let added = base.with_handles(&three, Parallelism::Sequential).unwrap();
         // a workspace of the solver it was made from, adopted, goes on from that solver's last
         // result as a new workspace handed it over does
         let params = ArapParams {
@@ -886,7 +928,9 @@ fn a_handle_added_to_a_set_solves_as_a_fresh_factorization_without_one() {
         let back = added.with_handles(&two, Parallelism::Sequential).unwrap();
         assert!(back.shares_factor_with(&base));
         assert_eq!(back.held_after_factorization(), 0);
-        // a vertex the factor holds set free, or a soft handle changed: a factorization
+        // more vertices freed than a correction takes (the low end), or a soft handle the
+        // factor has changed: a factorization
+        assert!(low.len() > 256);
         let freed = added
             .with_handles(&three[1..], Parallelism::Sequential)
             .unwrap();

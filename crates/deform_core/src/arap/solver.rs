@@ -15,10 +15,10 @@ use rayon::prelude::*;
 use super::local_step::{chunks_energy, local_step, refit_chunks};
 use super::operators::ArapOperators;
 use super::targets::HandleTargets;
-use super::workspace::{AccelState, ArapWorkspace, SolveScratch};
+use super::workspace::{AccelState, ArapWorkspace, ScratchRows, SolveScratch};
 use super::{ArapError, ArapParams, Constraint, Handle, InitialGuess};
 use crate::linalg::dot;
-use crate::linalg::{CholeskyFactor, HeldRows, Parallelism, flat3, flat3_mut};
+use crate::linalg::{ChangedRows, CholeskyFactor, FreedRows, Parallelism, flat3, flat3_mut};
 use crate::rotation::{LANES, fit_rotation};
 
 static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
@@ -63,20 +63,37 @@ pub struct ArapSolver {
     /// The factorized system: this handle set's own, or that of the solver it was made from
     /// ([`with_handles`](Self::with_handles)), shared with it.
     system: Arc<FactoredSystem>,
-    /// The vertices this handle set holds that `system`'s factor has free (none when the system
-    /// is this handle set's own).
-    held_after: HeldRows,
+    /// How this handle set differs from the one `system` was factorized for (not at all when
+    /// the system is its own).
+    changes: Changes,
+}
+
+/// The vertices a handle set holds that its factor has free, and those it frees that its
+/// factor holds, taken up by a correction of each solve ([`ChangedRows`]); and what the
+/// right-hand side and the gradient need for the freed ones.
+#[derive(Debug)]
+struct Changes {
+    rows: ChangedRows,
+    /// The freed vertices, in `rows`' order of freed rows.
+    freed: Vec<u32>,
+    /// `(free row i, held vertex c, L_ic)`: the couplings moved to the right-hand side under
+    /// this handle set (the factor's own, less those of the freed vertices, plus those of the
+    /// freed vertices to the vertices still held).
+    couplings: Arc<[(u32, u32, f64)]>,
+    /// `(row, column, value)`: the matrix's entries in the freed vertices' rows and columns that
+    /// the factor's matrix has as identity rows (for the L-BFGS gradient).
+    freed_entries: Vec<(u32, u32, f64)>,
 }
 
 /// The constrained system a factor was computed for: one per factorization, shared by the
-/// solvers that hold more vertices through it ([`HeldRows`]).
+/// solvers that hold or free a few more vertices through it ([`ChangedRows`]).
 #[derive(Debug)]
 struct FactoredSystem {
     /// Per vertex, how the factor's matrix treats it (the slots are those of the handle set it
     /// was factorized for).
     roles: Vec<Role>,
     /// `(free row i, held vertex c, L_ic)`: the coupling moved to the right-hand side.
-    couplings: Vec<(u32, u32, f64)>,
+    couplings: Arc<[(u32, u32, f64)]>,
     factor: CholeskyFactor,
     /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
     values: Vec<f64>,
@@ -84,13 +101,13 @@ struct FactoredSystem {
     position: Vec<u32>,
 }
 
-/// At most this many vertices are held after factorization ([`ArapSolver::with_handles`]):
-/// the correction's setup grows with their square.
-const MOST_HELD_AFTER: usize = 256;
+/// At most this many vertices are held or freed after factorization
+/// ([`ArapSolver::with_handles`]): the correction's setup grows with their square.
+const MOST_CHANGED: usize = 256;
 
-/// The correction for vertices held after factorization may read at most this share of the
-/// factor's values per solve (`G`'s values, read twice, against the factor's, read twice).
-const HELD_AFTER_SHARE: usize = 8;
+/// The correction for vertices held or freed after factorization may read at most this share
+/// of the factor's values per solve (its values, read twice, against the factor's, read twice).
+const CHANGED_SHARE: usize = 8;
 
 impl ArapSolver {
     /// Validates `handles` against the operators' mesh and factorizes the constrained system.
@@ -106,38 +123,39 @@ impl ArapSolver {
 
     /// A solver for another handle set on the same operators, built cheaply where it can be.
     ///
-    /// When `handles` hold every vertex this solver's factor holds, and leave the soft handles on
-    /// the vertices they keep free as they are (adding a handle to a set, or taking away one
-    /// that was added this way), the new solver shares this one's factor: the vertices it holds
-    /// that the factor has free are taken up by an exact correction of each back-substitution
-    /// (the factor's Schur complement on them), with no factorization
+    /// When `handles` differ from the set this solver's factor was computed for by a few
+    /// vertices held or freed (a handle added to the set, or one taken away, or both), and
+    /// leave the soft handles on the vertices both keep free as they are, the new solver shares
+    /// this one's factor: the vertices it holds that the factor has free, and those it frees
+    /// that the factor holds, are taken up by an exact correction of each back-substitution (the
+    /// Schur complements of the bordered system on them), with no factorization
     /// ([`held_through`](Self::held_through), with up to 256 vertices so). That takes
     /// milliseconds where a refactorization of a 50k-vertex mesh takes a tenth of a second, and
     /// each solve then costs up to an eighth more; its result is that of [`new`](Self::new), up
     /// to round-off. Otherwise this factorizes as [`new`](Self::new) does (with `par`).
     pub fn with_handles(&self, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
-        Ok(match self.system.held_rows(&roles, MOST_HELD_AFTER) {
-            Some(held_after) => self.through_factor(handles, offsets, &roles, held_after),
+        Ok(match self.system.changes(&self.ops, &roles, MOST_CHANGED) {
+            Some(changes) => self.through_factor(handles, offsets, &roles, changes),
             None => Self::factorized(self.ops.clone(), handles, roles, offsets, par)?,
         })
     }
 
     /// The solver for `handles` through this solver's factor, with no factorization, as
     /// [`with_handles`](Self::with_handles) makes it where it can; `None` where it cannot: when
-    /// `handles` free a vertex the factor holds or change a soft handle on one it keeps free,
-    /// when they hold more than `most` vertices (at most 256) that the factor has free, or when
-    /// the correction for them would read more than an eighth of the factor's values per solve.
-    /// Past the mesh's own passes (about a millisecond on 50k vertices), its setup is one pass
-    /// over the factor's columns on the added vertices' paths to the root of the elimination
-    /// tree, per vertex added: 1.3–1.9 ms in all for 22 vertices on a 50k-vertex bar, 7–12 ms for
-    /// 196.
+    /// `handles` change a soft handle on a vertex the factor keeps free, when they hold or free
+    /// more than `most` vertices (at most 256) against the factor's set, or when the correction
+    /// for them would read more than an eighth of the factor's values per solve (or round-off
+    /// makes it fail). Past the mesh's own passes (about a millisecond on 50k vertices), its
+    /// setup is one pass over the factor's columns on the paths to the root of the elimination
+    /// tree of the vertices held and of the freed vertices' neighbours: 1.3–1.9 ms in all for 22
+    /// vertices added on a 50k-vertex bar, 7–12 ms for 196.
     pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
         Ok(self
             .system
-            .held_rows(&roles, most)
-            .map(|held_after| self.through_factor(handles, offsets, &roles, held_after)))
+            .changes(&self.ops, &roles, most)
+            .map(|changes| self.through_factor(handles, offsets, &roles, changes)))
     }
 
     /// The solver of a handle set whose vertices have `roles`, factorized for it.
@@ -150,24 +168,30 @@ impl ArapSolver {
     ) -> Result<Self, ArapError> {
         let system = Arc::new(FactoredSystem::new(&ops, roles, par)?);
         let factored = system.clone();
+        let changes = Changes {
+            rows: ChangedRows::default(),
+            freed: Vec::new(),
+            couplings: system.couplings.clone(),
+            freed_entries: Vec::new(),
+        };
         Ok(Self::assemble(
             ops,
             handles,
             offsets,
             &factored.roles,
             system,
-            HeldRows::default(),
+            changes,
         ))
     }
 
     /// The solver of a handle set whose vertices have `roles`, through this solver's factor with
-    /// `held_after` (from `FactoredSystem::held_rows`).
+    /// `changes` (from `FactoredSystem::changes`).
     fn through_factor(
         &self,
         handles: &[Handle],
         offsets: Vec<usize>,
         roles: &[Role],
-        held_after: HeldRows,
+        changes: Changes,
     ) -> Self {
         Self::assemble(
             self.ops.clone(),
@@ -175,7 +199,7 @@ impl ArapSolver {
             offsets,
             roles,
             self.system.clone(),
-            held_after,
+            changes,
         )
     }
 
@@ -186,14 +210,18 @@ impl ArapSolver {
     /// needs more room (its held regions, the rows of its correction, a factor of another
     /// size). Returns false, changing nothing, for a workspace of other operators.
     pub fn adopt_workspace(&self, ws: &mut ArapWorkspace) -> bool {
-        ws.adopt(
-            self.id,
-            self.ops.id,
-            self.region_count,
-            self.system.factor.dim(),
-            self.system.factor.top_rows(),
-            self.held_after.len(),
-        )
+        ws.adopt(self.id, self.ops.id, self.region_count, self.scratch_rows())
+    }
+
+    /// The rows of a solve's scratch: the factor's, those its halves share, and the
+    /// correction's, with the freed vertices'.
+    fn scratch_rows(&self) -> ScratchRows {
+        ScratchRows {
+            factor: self.system.factor.dim(),
+            top: self.system.factor.top_rows(),
+            changed: self.changes.rows.scratch_rows(),
+            freed: self.changes.freed.len(),
+        }
     }
 
     /// The solver of a handle set whose vertices have `roles`, on `system`.
@@ -203,7 +231,7 @@ impl ArapSolver {
         offsets: Vec<usize>,
         roles: &[Role],
         system: Arc<FactoredSystem>,
-        held_after: HeldRows,
+        changes: Changes,
     ) -> Self {
         let n = roles.len();
         let mut held = Vec::new();
@@ -252,7 +280,7 @@ impl ArapSolver {
             vertex_region,
             region_count,
             system,
-            held_after,
+            changes,
         }
     }
 
@@ -278,16 +306,23 @@ impl ArapSolver {
 
     /// Bytes of the numeric factor (shared by every instance using this solver, and by the
     /// solvers made from it by [`with_handles`](Self::with_handles)), with this handle set's
-    /// correction for the vertices it holds after factorization.
+    /// correction for the vertices it holds or frees after factorization.
     pub fn factor_bytes(&self) -> usize {
-        self.system.factor.value_bytes() + self.held_after.bytes()
+        self.system.factor.value_bytes() + self.changes.rows.bytes()
     }
 
     /// Vertices this solver holds through a correction of the factor it shares rather than in
     /// the factor itself ([`with_handles`](Self::with_handles)); 0 for a solver with a factor of
     /// its own.
     pub fn held_after_factorization(&self) -> usize {
-        self.held_after.len()
+        self.changes.rows.held()
+    }
+
+    /// Vertices this solver leaves free that the factor it shares holds, taken up through a
+    /// correction of it ([`with_handles`](Self::with_handles)); 0 for a solver with a factor of
+    /// its own.
+    pub fn freed_after_factorization(&self) -> usize {
+        self.changes.rows.freed()
     }
 
     /// Whether this solver and `other` solve through the same numeric factor (one was made from
@@ -317,9 +352,7 @@ impl ArapSolver {
             self.ops.id,
             self.ops.vertex_count(),
             self.region_count,
-            self.system.factor.dim(),
-            self.system.factor.top_rows(),
-            self.held_after.len(),
+            self.scratch_rows(),
             params,
         )
     }
@@ -596,7 +629,7 @@ impl ArapSolver {
             for &(v, _, d) in &self.soft {
                 column[v as usize] = ws.rot[v as usize].col(k) * d;
             }
-            for &(i, c, l) in &self.system.couplings {
+            for &(i, c, l) in self.changes.couplings.iter() {
                 column[i as usize] -= boundary(k, c) * l;
             }
             for &(v, _) in &self.held {
@@ -746,6 +779,13 @@ impl ArapSolver {
         r.fill(DVec3::ZERO);
         let pattern = &self.ops.pattern;
         pattern.symmetric_mul_add(&self.system.values, flat3(x), flat3_mut(r));
+        // the freed vertices' rows and columns, identity rows in the factor's matrix
+        for &v in &self.changes.freed {
+            r[v as usize] = DVec3::ZERO;
+        }
+        for &(i, j, l) in &self.changes.freed_entries {
+            r[i as usize] += x[j as usize] * l;
+        }
         for (ri, b) in r.iter_mut().zip(rhs) {
             *ri -= *b;
         }
@@ -754,8 +794,8 @@ impl ArapSolver {
         }
     }
 
-    /// `v ← A⁻¹ v`: gathered into the scratch in the factor's order, substituted, scattered
-    /// back by vertex.
+    /// `v ← A⁻¹ v`: gathered into the scratch in the factor's order (the freed vertices beside
+    /// it), substituted, scattered back by vertex.
     fn apply_inverse(&self, v: &mut [DVec3], scratch: &mut SolveScratch, par: Parallelism) {
         let perm = self.system.factor.permutation();
         let gather = |(y, &p): (&mut [f64; 3], &u32)| *y = v[p as usize].to_array();
@@ -764,20 +804,29 @@ impl ArapSolver {
         } else {
             scratch.three.iter_mut().zip(perm).for_each(gather);
         }
+        scratch
+            .freed
+            .iter_mut()
+            .zip(&self.changes.freed)
+            .for_each(gather);
         self.substitute(scratch, par);
         self.scatter(&scratch.three, v);
+        for (y, &p) in scratch.freed.iter().zip(&self.changes.freed) {
+            v[p as usize] = DVec3::from_array(*y);
+        }
     }
 
     /// The back-substitution on the scratch's rows (in the factor's order, three columns
     /// interleaved, solved in one pass over the factor, with the correction for the vertices held
-    /// after factorization between its forward and backward halves); with parallelism, each half
-    /// of the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
+    /// or freed after factorization between its forward and backward halves); with parallelism,
+    /// each half of the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
     fn substitute(&self, scratch: &mut SolveScratch, par: Parallelism) {
-        self.held_after.solve_permuted(
+        self.changes.rows.solve_permuted(
             &self.system.factor,
             &mut scratch.three,
+            &mut scratch.freed,
             &mut scratch.top,
-            &mut scratch.held,
+            &mut scratch.changed,
             par.is_parallel(),
         );
     }
@@ -861,7 +910,7 @@ impl ArapSolver {
         for &(v, slot, d) in &self.soft {
             rhs[v as usize] += t[slot as usize].as_dvec3() * d;
         }
-        for &(i, c, l) in &self.system.couplings {
+        for &(i, c, l) in self.changes.couplings.iter() {
             rhs[i as usize] -= x[c as usize] * l;
         }
         for &(v, _) in &self.held {
@@ -972,6 +1021,7 @@ impl FactoredSystem {
             }
         }
         couplings.sort_unstable_by_key(|c| c.0);
+        let couplings = couplings.into();
         // the held rows are identity rows: the factor is the free vertices' block alone
         let free: Vec<bool> = roles.iter().map(|r| !r.is_held()).collect();
         let factor = CholeskyFactor::of_principal(pattern, &values, &free, par)?;
@@ -989,28 +1039,87 @@ impl FactoredSystem {
     }
 
     /// The correction with which this system's factor solves for `roles`, when it can: `roles`
-    /// free no vertex the factor holds, keep its matrix on the vertices they leave free (the
-    /// same soft handles there), and hold at most `most` (and at most `MOST_HELD_AFTER`)
-    /// vertices it has free, whose correction reads at most a `HELD_AFTER_SHARE`th of the
-    /// factor's values. A correction that round-off makes fail is `None` too: a factorization.
-    fn held_rows(&self, roles: &[Role], most: usize) -> Option<HeldRows> {
+    /// keep its matrix on the vertices both leave free (the same soft handles there), and hold
+    /// or free at most `most` (and at most `MOST_CHANGED`) vertices against its own, whose
+    /// correction reads at most a `CHANGED_SHARE`th of the factor's values. A correction that
+    /// round-off makes fail is `None` too: a factorization.
+    fn changes(&self, ops: &ArapOperators, roles: &[Role], most: usize) -> Option<Changes> {
         let mut positions = Vec::new();
+        // the freed vertices, with the soft diagonal term they take
+        let mut freed: Vec<(u32, f64)> = Vec::new();
         for (v, (&factored, &wanted)) in self.roles.iter().zip(roles).enumerate() {
             match (factored, wanted) {
                 (f, w) if f.is_held() && w.is_held() => {}
                 (f, w) if !f.is_held() && w.is_held() => positions.push(self.position[v]),
+                (f, Role::Free) if f.is_held() => freed.push((v as u32, 0.0)),
+                (f, Role::Soft { d, .. }) if f.is_held() => freed.push((v as u32, d)),
                 (Role::Free, Role::Free) => {}
                 (Role::Soft { d: a, .. }, Role::Soft { d: b, .. }) if a == b => {}
                 _ => return None,
             }
         }
-        if positions.len() > most.min(MOST_HELD_AFTER) {
+        if positions.len() + freed.len() > most.min(MOST_CHANGED) {
             return None;
         }
-        let most_values = self.factor.nnz() / HELD_AFTER_SHARE;
-        HeldRows::new(&self.factor, &positions, most_values)
+        let kr = freed.len();
+        let (mut block, mut linked) = (vec![0.0; kr * kr], Vec::new());
+        let mut changes = Changes {
+            rows: ChangedRows::default(),
+            freed: freed.iter().map(|f| f.0).collect(),
+            couplings: self.couplings.clone(),
+            freed_entries: Vec::new(),
+        };
+        if kr > 0 {
+            let mut index = vec![u32::MAX; roles.len()];
+            for (b, &(v, _)) in freed.iter().enumerate() {
+                index[v as usize] = b as u32;
+            }
+            // the couplings of the vertices still held to those freed no longer move over
+            let mut couplings: Vec<_> = self
+                .couplings
+                .iter()
+                .filter(|c| index[c.1 as usize] == u32::MAX)
+                .copied()
+                .collect();
+            let entries = &mut changes.freed_entries;
+            for (b, &(r, d)) in freed.iter().enumerate() {
+                let diagonal = ops.laplacian[ops.pattern.diagonal_slot(r as usize)] + d;
+                block[b * kr + b] = diagonal;
+                entries.push((r, r, diagonal));
+                for &(s, j) in ops.vertex_slots.of(r as usize) {
+                    let l = ops.laplacian[s as usize];
+                    if l == 0.0 {
+                        continue;
+                    }
+                    if roles[j as usize].is_held() && self.roles[j as usize].is_held() {
+                        // still held: its coupling to the freed vertex moves over
+                        couplings.push((r, j, l));
+                        continue;
+                    }
+                    entries.push((r, j, l));
+                    match index[j as usize] {
+                        u32::MAX => {
+                            // a row of the factor
+                            linked.push((b as u32, self.position[j as usize], l));
+                            entries.push((j, r, l));
+                        }
+                        other => block[b * kr + other as usize] = l,
+                    }
+                }
+            }
+            couplings.sort_unstable_by_key(|c| c.0);
+            changes.couplings = couplings.into();
+        }
+        let freed = FreedRows {
+            count: kr,
+            couplings: &linked,
+            block: &block,
+        };
+        let most_values = self.factor.nnz() / CHANGED_SHARE;
+        changes.rows = ChangedRows::new(&self.factor, &positions, freed, most_values)
             .ok()
-            .flatten()
+            .flatten()?;
+        Some(changes)
     }
 }
 

@@ -66,17 +66,13 @@ fn recorded(params: &ArapParams) -> usize {
 
 impl ArapWorkspace {
     /// Every buffer a solve of `n` vertices and `regions` held regions needs, for `params`, with
-    /// a factor whose halves share `top_rows` rows and `held_after` rows held after it was
-    /// factorized.
-    #[allow(clippy::too_many_arguments)]
+    /// the back-substitution's scratch of `rows`.
     pub(super) fn new(
         solver_id: u64,
         operators_id: u64,
         n: usize,
         regions: usize,
-        factor_rows: usize,
-        top_rows: usize,
-        held_after: usize,
+        rows: ScratchRows,
         params: &ArapParams,
     ) -> Self {
         Self {
@@ -94,9 +90,10 @@ impl ArapWorkspace {
             regions: vec![(DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO); regions],
             rhs: written(n, DVec3::ZERO),
             scratch: SolveScratch {
-                three: written(factor_rows, [0.0; 3]),
-                top: written(top_rows, [0.0; 3]),
-                held: written(2 * held_after, [0.0; 3]),
+                three: written(rows.factor, [0.0; 3]),
+                top: written(rows.top, [0.0; 3]),
+                changed: written(rows.changed, [0.0; 3]),
+                freed: written(rows.freed, [0.0; 3]),
             },
             accel: AccelState::new(params.acceleration, n),
             energies: Vec::with_capacity(recorded(params) + 1),
@@ -161,9 +158,7 @@ impl ArapWorkspace {
         solver_id: u64,
         operators_id: u64,
         regions: usize,
-        factor_rows: usize,
-        top_rows: usize,
-        held_after: usize,
+        rows: ScratchRows,
     ) -> bool {
         if operators_id != self.operators_id {
             return false;
@@ -172,9 +167,10 @@ impl ArapWorkspace {
         self.regions
             .resize(regions, (DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO));
         let scratch = &mut self.scratch;
-        scratch.three.resize(factor_rows, [0.0; 3]);
-        scratch.top.resize(top_rows, [0.0; 3]);
-        scratch.held.resize(2 * held_after, [0.0; 3]);
+        scratch.three.resize(rows.factor, [0.0; 3]);
+        scratch.top.resize(rows.top, [0.0; 3]);
+        scratch.changed.resize(rows.changed, [0.0; 3]);
+        scratch.freed.resize(rows.freed, [0.0; 3]);
         true
     }
 
@@ -211,9 +207,14 @@ impl ArapWorkspace {
         use std::mem::size_of;
         let n = self.x.len();
         // five position buffers, four rotation buffers, the right-hand side; the solve scratch
-        // (the factor's rows, the rows its halves share, the rows held after factorization)
+        // (the factor's rows, the rows its halves share, the rows changed after factorization)
         n * (5 * size_of::<DVec3>() + 4 * size_of::<DMat3>() + 3 * 8)
-            + (self.scratch.three.len() + self.scratch.top.len() + self.scratch.held.len()) * 3 * 8
+            + (self.scratch.three.len()
+                + self.scratch.top.len()
+                + self.scratch.changed.len()
+                + self.scratch.freed.len())
+                * 3
+                * 8
             + self.chunk_marks.len() * (1 + 4)
             + self.regions.len() * size_of::<(DVec3, DVec3, f64, DMat3)>()
             + self.accel.heap_bytes()
@@ -286,6 +287,22 @@ pub(super) struct SolveScratch {
     pub(super) three: Vec<[f64; 3]>,
     /// The second half's updates of the rows both halves of a two-thread solve share.
     pub(super) top: Vec<[f64; 3]>,
-    /// The values and corrections of the rows held after factorization (two rows each).
-    pub(super) held: Vec<[f64; 3]>,
+    /// The correction's own rows for the vertices held or freed after factorization (two per
+    /// vertex held, one per vertex freed).
+    pub(super) changed: Vec<[f64; 3]>,
+    /// The freed vertices' right-hand sides, then their solution.
+    pub(super) freed: Vec<[f64; 3]>,
+}
+
+/// How many rows each buffer of a [`SolveScratch`] takes.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ScratchRows {
+    /// The factor's rows.
+    pub(super) factor: usize,
+    /// The rows the factor's halves share.
+    pub(super) top: usize,
+    /// The correction's ([`ChangedRows::scratch_rows`](crate::linalg::ChangedRows::scratch_rows)).
+    pub(super) changed: usize,
+    /// The vertices freed after factorization.
+    pub(super) freed: usize,
 }

@@ -11,10 +11,11 @@
 //!   caller-owned scratch buffer, allocating nothing; on two threads by halves of the factor
 //!   ([`CholeskyFactor::solve_permuted_parallel`]; how the factor is kept and split is in
 //!   `layout.rs`);
-//! * rows held after factorization, once per held set that only adds some (`held_rows.rs`): a
-//!   factor solves the system with more of its rows held, through an exact correction between
-//!   its forward and backward substitutions (the Schur complement of its inverse on those rows),
-//!   with no new factorization.
+//! * rows changed after factorization, once per held set that adds or frees a few
+//!   (`changed_rows.rs`): a factor solves the system with more of its rows held, or with rows it
+//!   does not have freed into it, through an exact correction between its forward and backward
+//!   substitutions (the Schur complements of the bordered system on those rows), with no new
+//!   factorization.
 
 use std::sync::Arc;
 
@@ -30,12 +31,12 @@ use faer::{Par, Side};
 use glam::DVec3;
 use thiserror::Error;
 
+mod changed_rows;
 mod dense;
-mod held_rows;
 mod layout;
 
+pub(crate) use changed_rows::{ChangedRows, FreedRows};
 pub(crate) use dense::{cholesky_in_place, cholesky_solve_in_place};
-pub(crate) use held_rows::HeldRows;
 use layout::FactorLayout;
 
 /// A failure of the sparse linear algebra.
@@ -52,8 +53,8 @@ pub enum LinalgError {
     /// faer could not allocate or index the factorization.
     #[error("sparse factorization failed: {0}")]
     Factorization(String),
-    /// A held row is not a row of the matrix.
-    #[error("row {row} is held, but the matrix has {dim} rows")]
+    /// A row given (held, say) is not a row of the matrix.
+    #[error("row {row} is out of range: the matrix has {dim} rows")]
     RowOutOfRange {
         /// The row given.
         row: usize,
@@ -583,7 +584,7 @@ impl Scalar for f64 {
 /// Forward and backward substitution with the factor `v` laid out by `layout` (per column the
 /// diagonal's reciprocal first, then its run of consecutive rows, then its listed rows) on `N`
 /// interleaved right-hand sides, with `between` run on the forward substitution's result before
-/// the backward one starts (a correction of it, such as [`HeldRows`]'; `|_| {}` for none).
+/// the backward one starts (a correction of it, such as [`ChangedRows`]'; `|_| {}` for none).
 fn substitute<T: Scalar, const N: usize>(
     layout: &FactorLayout,
     v: &[T],
