@@ -3,9 +3,11 @@
 //! 1. a 20k-vertex mesh with two moving handles at 4 iterations per frame: frame time against
 //!    the core solver's time for those iterations (`DeformStats::solve_ms`); the difference is
 //!    the plugin's own cost (reading targets, writing positions and normals back);
-//! 2. a handle added to a 50k-vertex mesh and taken away again, eight times: each time the
-//!    longest frame while the refactorization runs on the async compute pool (and the one that
-//!    takes the new factor up) against the median frame without one; and, as the machine's own
+//! 2. a handle added to a 50k-vertex mesh and taken away again, eight times (one of about 1100
+//!    vertices, refactorized; one of 16, held through the factor in use; and that one in the
+//!    set from the start, taken away and put back, freed through the factor in use): each time
+//!    the longest frame while the new solver is built on the async compute pool (and the one
+//!    that takes it up) against the median frame without one; and, as the machine's own
 //!    spread, how many frames over 1.25x the median there are with and without a refactorization,
 //!    with how many of them had the process's threads waiting for a core (Linux's scheduler
 //!    statistics) at least as long as the frame ran over the median;
@@ -75,6 +77,13 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
+    let (e, top) = spawn_unready(app, vertices, iterations);
+    wait_solving(app, e, top);
+    (e, top)
+}
+
+/// [`spawn`] without waiting for it to be ready.
+fn spawn_unready(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
     let mesh = app
         .world_mut()
         .resource_mut::<Assets<Mesh>>()
@@ -103,7 +112,6 @@ fn spawn(app: &mut App, vertices: u32, iterations: u32) -> (Entity, Entity) {
             HandleOf(e),
         ))
         .id();
-    wait_solving(app, e, top);
     (e, top)
 }
 
@@ -363,19 +371,36 @@ fn overhead() {
     );
 }
 
-/// Case 2, a handle added to a 50k-vertex mesh while it deforms: one of about 1100 vertices,
-/// which is refactorized, then one of 16, which is held through the factor in use
-/// (`ArapSolver::with_handles`).
+/// Case 2, a handle added to a 50k-vertex mesh while it deforms and taken away again: one of
+/// about 1100 vertices, which is refactorized, then one of 16, which is held through the factor
+/// in use (`ArapSolver::with_handles`); and that small one in the set from the start, taken away
+/// (freed through the factor in use) and put back.
 fn handle_added() {
-    for (radius, what) in [(0.15, "a handle of"), (0.02, "a small handle of")] {
-        handle_added_of(radius, what);
+    for (radius, what, from_start) in [
+        (0.15, "a handle of", false),
+        (0.02, "a small handle of", false),
+        (0.02, "a small handle of the starting set,", true),
+    ] {
+        handle_added_of(radius, what, from_start);
     }
 }
 
-fn handle_added_of(radius: f32, what: &str) {
+fn handle_added_of(radius: f32, what: &str, from_start: bool) {
     // 2. a handle added to a 50k-vertex mesh and taken away again, eight times
     let mut app = headless_app();
-    let (e, top) = spawn(&mut app, 50_000, 2);
+    let (e, top) = spawn_unready(&mut app, 50_000, 2);
+    let small = |app: &mut App, y: f32| {
+        app.world_mut()
+            .spawn((
+                DeformHandle::sphere(Vec3::new(0.25, y, 0.0), radius),
+                Transform::from_xyz(0.25, y, 0.0),
+                HandleOf(e),
+            ))
+            .id()
+    };
+    // (in the set the first factorization is computed for)
+    let mut added = from_start.then(|| small(&mut app, 0.0));
+    wait_solving(&mut app, e, top);
     let trace = std::env::var_os("DEFORM_BENCH_FRAMES").is_some();
     let mut marker = TraceMarker::from_env();
     let mut frame = 0usize;
@@ -410,21 +435,18 @@ fn handle_added_of(radius: f32, what: &str) {
     let mut steady: Vec<(f64, Option<f64>)> =
         (0..60).map(|_| run_frame(&mut app, "steady")).collect();
     let mut changes: Vec<Vec<(f64, Option<f64>)>> = Vec::new();
-    let mut added = None;
-    let mut held = (0, 0);
+    // changes taken up through the factor in use with a correction, and the most vertices so
+    let mut corrected = (0, 0);
     for n in 0..8 {
         match added.take() {
             None => {
-                let y = [0.0f32, 0.5, -0.5, 0.25][n / 2 % 4];
-                added = Some(
-                    app.world_mut()
-                        .spawn((
-                            DeformHandle::sphere(Vec3::new(0.25, y, 0.0), radius),
-                            Transform::from_xyz(0.25, y, 0.0),
-                            HandleOf(e),
-                        ))
-                        .id(),
-                );
+                // (put back where it was when it was in the set from the start)
+                let y = if from_start {
+                    0.0
+                } else {
+                    [0.0f32, 0.5, -0.5, 0.25][n / 2 % 4]
+                };
+                added = Some(small(&mut app, y));
             }
             Some(handle) => {
                 app.world_mut().despawn(handle);
@@ -459,11 +481,10 @@ fn handle_added_of(radius: f32, what: &str) {
             }
             rebuilding &= app.world().get::<DeformerState>(e).unwrap().is_rebuilding();
         }
-        if added.is_some() {
-            let state = app.world().get::<DeformerState>(e).unwrap();
-            held.0 += usize::from(state.held_after_factorization() > 0);
-            held.1 = held.1.max(state.held_after_factorization());
-        }
+        let state = app.world().get::<DeformerState>(e).unwrap();
+        let through = state.held_after_factorization() + state.freed_after_factorization();
+        corrected.0 += usize::from(through > 0);
+        corrected.1 = corrected.1.max(through);
         changes.push(during);
     }
     let mut all: Vec<f64> = steady.iter().map(|f| f.0).collect();
@@ -497,9 +518,14 @@ fn handle_added_of(radius: f32, what: &str) {
         v[v.len() * 95 / 100] / base
     };
     println!(
-        "50k mesh, {what} radius {radius} added and taken away, 8 times ({} of 4 added held through the factor in use, up to {} vertices so): median frame without a build {base:.2} ms; frames until each new solver was taken up {:?}; the longest frame of each build {worst:.2?}x; frames over 1.25x: {} during a build, {} without one; 95th percentile {:.2}x during, {:.2}x without",
-        held.0,
-        held.1,
+        "50k mesh, {what} radius {radius} {}, 8 times ({} of 8 changes taken up through the factor in use with a correction, up to {} vertices so): median frame without a build {base:.2} ms; frames until each new solver was taken up {:?}; the longest frame of each build {worst:.2?}x; frames over 1.25x: {} during a build, {} without one; 95th percentile {:.2}x during, {:.2}x without",
+        if from_start {
+            "taken away and put back"
+        } else {
+            "added and taken away"
+        },
+        corrected.0,
+        corrected.1,
         changes.iter().map(Vec::len).collect::<Vec<_>>(),
         over(&during),
         over(&steady),

@@ -3,8 +3,8 @@
 //! `10 iterations` benchmark divided by 10 (it also pays one extra local step).
 //!
 //! `cargo bench -p deform_core --bench arap`; the side-by-side table against libigl comes from
-//! `tools/peers.sh`. `handle_added_50k` times a handle added through the factor in use
-//! (`ArapSolver::with_handles`) against a factorization.
+//! `tools/peers.sh`. `handle_set_changed_50k` times a handle added through the factor in use, and
+//! one taken away through it (`ArapSolver::with_handles`), against a factorization.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -13,7 +13,8 @@ use std::time::Duration;
 mod common;
 
 use common::{handles, meshes};
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::measurement::WallTime;
+use criterion::{BenchmarkGroup, BenchmarkId, Criterion, criterion_group, criterion_main};
 use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver};
 use deform_core::linalg::Parallelism;
 
@@ -113,10 +114,10 @@ fn rotation_fit(c: &mut Criterion) {
 }
 
 /// A handle added to a 50k-vertex bar held at both ends (a patch on its side, 22, 86 and 196
-/// vertices): the new solver made through the factor in use (`with_handles`) against a
-/// factorization of the new set, and ten one-thread iterations with the correction against ten
-/// with the new set's own factor.
-fn handle_added(c: &mut Criterion) {
+/// vertices), and taken away again from a bar factorized with it: the new solver made through
+/// the factor in use (`with_handles`) against a factorization of the new set, and ten one-thread
+/// iterations with the correction against ten with the new set's own factor.
+fn handle_set_changed(c: &mut Criterion) {
     use deform_core::arap::Handle;
     use deform_core::glam::{Affine3A, Vec3};
     let mesh = deform_core::shapes::box_bar_with_vertices(50_000);
@@ -131,46 +132,18 @@ fn handle_added(c: &mut Criterion) {
     let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
     let base = ArapSolver::new(ops.clone(), &two, Parallelism::Sequential).unwrap();
     let side = Vec3::new(hi.x, 0.5 * (lo.y + hi.y), 0.5 * (lo.z + hi.z));
-    let mut group = c.benchmark_group("handle_added_50k");
+    let mut group = c.benchmark_group("handle_set_changed_50k");
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(6))
         .warm_up_time(Duration::from_secs(1));
-    for radius in [0.05f32, 0.1, 0.15] {
-        let patch: Vec<u32> = all
-            .clone()
-            .filter(|&v| p[v as usize].distance(side) <= radius)
-            .collect();
-        let k = patch.len();
-        let three = [two[0].clone(), two[1].clone(), Handle::hard(patch)];
-        group.bench_function(BenchmarkId::new("factorization", k), |b| {
-            b.iter(|| {
-                black_box(ArapSolver::new(
-                    ops.clone(),
-                    &three,
-                    Parallelism::Sequential,
-                ))
-            })
-        });
-        group.bench_function(BenchmarkId::new("with_handles", k), |b| {
-            b.iter(|| black_box(base.with_handles(&three, Parallelism::Sequential)))
-        });
-        let params = ArapParams {
-            max_iterations: 10,
-            tolerance: 0.0,
-            ..Default::default()
-        };
-        let added = base.with_handles(&three, Parallelism::Sequential).unwrap();
-        assert_eq!(
-            added.held_after_factorization(),
-            k,
-            "held through the factor"
-        );
-        let own = ArapSolver::new(ops.clone(), &three, Parallelism::Sequential).unwrap();
-        for (label, solver) in [
-            ("10_iterations_own_factor", &own),
-            ("10_iterations_held_after", &added),
-        ] {
+    let params = ArapParams {
+        max_iterations: 10,
+        tolerance: 0.0,
+        ..Default::default()
+    };
+    let iterations =
+        |group: &mut BenchmarkGroup<'_, WallTime>, label: &str, k: usize, solver: &ArapSolver| {
             let mut targets = solver.targets();
             targets
                 .set_transform(1, &Affine3A::from_translation(Vec3::new(0.5, 0.0, 0.0)))
@@ -183,10 +156,54 @@ fn handle_added(c: &mut Criterion) {
                     black_box(solver.solve(&targets, &mut x, &mut ws, &params).unwrap())
                 })
             });
+        };
+    // the set of the two ends alone, which taking the patch away goes back to
+    iterations(&mut group, "10_iterations_own_factor", 0, &base);
+    group.bench_function(BenchmarkId::new("factorization", 0), |b| {
+        b.iter(|| black_box(ArapSolver::new(ops.clone(), &two, Parallelism::Sequential)))
+    });
+    for radius in [0.05f32, 0.1, 0.15] {
+        let patch: Vec<u32> = all
+            .clone()
+            .filter(|&v| p[v as usize].distance(side) <= radius)
+            .collect();
+        let k = patch.len();
+        let three = [two[0].clone(), two[1].clone(), Handle::hard(patch)];
+        let own = ArapSolver::new(ops.clone(), &three, Parallelism::Sequential).unwrap();
+        group.bench_function(BenchmarkId::new("factorization", k), |b| {
+            b.iter(|| {
+                black_box(ArapSolver::new(
+                    ops.clone(),
+                    &three,
+                    Parallelism::Sequential,
+                ))
+            })
+        });
+        group.bench_function(BenchmarkId::new("added", k), |b| {
+            b.iter(|| black_box(base.with_handles(&three, Parallelism::Sequential)))
+        });
+        group.bench_function(BenchmarkId::new("taken_away", k), |b| {
+            b.iter(|| black_box(own.with_handles(&two, Parallelism::Sequential)))
+        });
+        let added = base.with_handles(&three, Parallelism::Sequential).unwrap();
+        assert_eq!(
+            added.held_after_factorization(),
+            k,
+            "held through the factor"
+        );
+        let taken_away = own.with_handles(&two, Parallelism::Sequential).unwrap();
+        iterations(&mut group, "10_iterations_own_factor", k, &own);
+        iterations(&mut group, "10_iterations_added", k, &added);
+        if taken_away.shares_factor_with(&own) {
+            assert_eq!(taken_away.freed_after_factorization(), k);
+            iterations(&mut group, "10_iterations_taken_away", k, &taken_away);
+        } else {
+            // the correction would read more than its share of the factor per solve
+            eprintln!("{k} vertices taken away: factorized (`taken_away/{k}` is a factorization)");
         }
     }
     group.finish();
 }
 
-criterion_group!(benches, bench, rotation_fit, handle_added);
+criterion_group!(benches, bench, rotation_fit, handle_set_changed);
 criterion_main!(benches);

@@ -68,15 +68,18 @@
 //! ordered for it (AMD), so a held vertex costs nothing in a solve, and the couplings to held
 //! vertices move to the right-hand side.
 //!
-//! **A handle added.** [`ArapSolver::with_handles`] makes the solver of another handle set from
-//! an existing one. When the new set holds every vertex the existing factor holds (a handle
-//! added, or one taken away again that was added so) and keeps its soft handles, the new solver
-//! shares that factor and holds the vertices added by an exact correction of each
-//! back-substitution (their Schur complement, factorized once): no factorization. On a
-//! 50k-vertex bar the setup takes 1.3–1.9 ms for 22 vertices and 7–12 ms for 196, where the
-//! factorization takes 50–92 ms, and an iteration costs about what it costs with a factor of
-//! its own (`cargo bench -p deform_core --bench arap -- handle_added`). Larger additions are
-//! factorized.
+//! **A handle added or taken away.** [`ArapSolver::with_handles`] makes the solver of another
+//! handle set from an existing one. When the new set differs from the one the existing factor
+//! was computed for by up to a few hundred vertices held or freed (a handle added, one taken
+//! away, or both) and keeps the soft handles on the vertices both leave free, the new solver
+//! shares that factor: the vertices it holds that the factor has free, and those it frees that
+//! the factor holds, are taken up by an exact correction of each back-substitution (the bordered
+//! system's Schur complements on them, factorized once): no factorization. On a 50k-vertex bar
+//! the setup takes 1.3–2.1 ms for 22 vertices added and 2.2–2.8 ms for 22 taken away, 6.4–12.4
+//! ms for 196 added, where the factorization takes 50–90 ms, and an iteration costs about what it costs
+//! with a factor of its own (`cargo bench -p deform_core --bench arap -- handle_set_changed`).
+//! Larger changes, and those whose correction would read more than an eighth of the factor per
+//! solve, are factorized.
 //!
 //! **Components without a handle.** A connected component (through non-degenerate triangles)
 //! that holds no handle vertex keeps its rest shape at its rest position: its vertices are held
