@@ -98,24 +98,19 @@ impl Engine {
         }
     }
 
-    /// For an ARAP engine on `ops`: the solver of `handles` through this engine's factor, with no
-    /// factorization ([`ArapSolver::held_through`], up to `most` vertices held or freed against
-    /// its set), if it can be.
-    pub(super) fn held_through(
+    /// For an ARAP engine on `ops`, when `handles` are the set its factor was computed for
+    /// ([`ArapSolver::is_factored_for`], which reads the handles alone): their solver through
+    /// that factor, with no correction and no factorization ([`ArapSolver::held_through`]).
+    pub(super) fn factor_own_set(
         &self,
         ops: &Operators,
         handles: &[CoreHandle],
-        most: usize,
     ) -> Option<Arc<ArapSolver>> {
         match (self, ops) {
             (Engine::Arap { solver, .. }, Operators::Arap(ops))
-                if Arc::ptr_eq(solver.operators(), ops) =>
+                if Arc::ptr_eq(solver.operators(), ops) && solver.is_factored_for(handles) =>
             {
-                solver
-                    .held_through(handles, most)
-                    .ok()
-                    .flatten()
-                    .map(Arc::new)
+                solver.held_through(handles, 0).ok().flatten().map(Arc::new)
             }
             _ => None,
         }

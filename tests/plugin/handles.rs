@@ -254,7 +254,8 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
 /// already has (no new factorization), and the mesh settles where it does for a deformable given
 /// the three handles from the start; taking it away again goes back to that factor in the frame
 /// that does it, with no build on the async pool. Taken away from the deformable that had it
-/// from the start, its vertices are freed through that one's factor, and the two settle alike.
+/// from the start, its vertices are freed through that one's factor, and the two settle alike;
+/// put back, it is that factor's own set again at once.
 #[test]
 fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     let mut app = app();
@@ -363,4 +364,8 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     settle(&mut app, 60);
     assert_eq!(state(&app, fresh), (0, held, false));
     assert!(apart(&app) < 1e-3, "{} apart", apart(&app));
+    // put back: that factor's own set again, in use in the frame that does it
+    middle(&mut app, fresh);
+    app.update();
+    assert_eq!(state(&app, fresh), (0, 0, false));
 }

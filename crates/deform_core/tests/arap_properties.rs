@@ -924,10 +924,17 @@ fn a_handle_added_or_taken_away_solves_as_a_fresh_factorization_without_one() {
         let other = self::ops(&mesh, ArapEnergy::SpokesAndRims);
         let elsewhere = ArapSolver::new(other, &two, Parallelism::Sequential).unwrap();
         assert!(!elsewhere.adopt_workspace(&mut adopted));
-        // taken away again: the factor's own set, with no correction
-        let back = added.with_handles(&two, Parallelism::Sequential).unwrap();
+        // taken away again: the factor's own set, with no correction, which the handles alone
+        // tell in any order
+        assert!(added.is_factored_for(&two) && !added.is_factored_for(&three));
+        let reordered = [two[2].clone(), two[0].clone(), two[1].clone()];
+        assert!(added.is_factored_for(&reordered));
+        let back = added
+            .with_handles(&reordered, Parallelism::Sequential)
+            .unwrap();
         assert!(back.shares_factor_with(&base));
         assert_eq!(back.held_after_factorization(), 0);
+        assert!(back.is_factored_for(&two));
         // more vertices freed than a correction takes (the low end), or a soft handle the
         // factor has changed: a factorization
         assert!(low.len() > 256);

@@ -373,9 +373,9 @@ fn collect_solver(
 
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
 ///    waited for while another instance factorizes it, made in the frame through the factor in
-///    use when the layout holds what that factor was computed for and nothing it leaves free (a
-///    handle taken away that was held through it), or built on the async pool: through that
-///    factor for up to a few hundred vertices added, otherwise factorized.
+///    use when the layout is the one that factor was computed for (a handle taken away that was
+///    held through it, or one put back that was freed through it), or built on the async pool:
+///    through that factor for up to a few hundred vertices held or freed, otherwise factorized.
 fn start_solver(
     entity: Entity,
     ready: &mut Ready,
@@ -422,12 +422,13 @@ fn start_solver(
         ready.dirty = true;
         return;
     }
-    // back to the set the factor in use was computed for (a handle held through it taken away):
-    // nothing to compute but the mesh's passes (about a millisecond on a 50k-vertex mesh), so in
-    // this frame and in the engine's own workspace. Vertices added need their correction's
+    // back to the set the factor in use was computed for (a handle held through it taken away,
+    // or one freed through it put back), which the handles alone tell: nothing to compute but
+    // the mesh's passes (about a millisecond on a 50k-vertex mesh), so in this frame and in the
+    // engine's own workspace. Vertices held or freed against that set need their correction's
     // setup (milliseconds), which goes to the async pool below.
     if let Some(active) = ready.active.as_mut()
-        && let Some(solver) = active.engine.held_through(&ops, &core_handles, 0)
+        && let Some(solver) = active.engine.factor_own_set(&ops, &core_handles)
         && let Some(replaced) = active.engine.rebind(solver)
     {
         if Arc::strong_count(&replaced) == 1 {

@@ -99,6 +99,9 @@ struct FactoredSystem {
     values: Vec<f64>,
     /// Per vertex, its position in the factor (`u32::MAX` when it is not a row of it).
     position: Vec<u32>,
+    /// The handle set the factor was computed for, as `(vertex, constraint)` sorted by vertex
+    /// ([`handle_set`]).
+    handle_set: Vec<(u32, u64)>,
 }
 
 /// At most this many vertices are held or freed after factorization
@@ -166,7 +169,7 @@ impl ArapSolver {
         offsets: Vec<usize>,
         par: Parallelism,
     ) -> Result<Self, ArapError> {
-        let system = Arc::new(FactoredSystem::new(&ops, roles, par)?);
+        let system = Arc::new(FactoredSystem::new(&ops, roles, handle_set(handles), par)?);
         let factored = system.clone();
         let changes = Changes {
             rows: ChangedRows::default(),
@@ -323,6 +326,15 @@ impl ArapSolver {
     /// its own.
     pub fn freed_after_factorization(&self) -> usize {
         self.changes.rows.freed()
+    }
+
+    /// Whether `handles` are, as a set of vertices each with its constraint (in any order, split
+    /// into handles in any way), the handle set this solver's factor was computed for, so that
+    /// [`held_through`](Self::held_through) makes their solver with no correction at all. Reads
+    /// the handles alone, not the mesh.
+    pub fn is_factored_for(&self, handles: &[Handle]) -> bool {
+        let count: usize = handles.iter().map(|h| h.vertices.len()).sum();
+        count == self.system.handle_set.len() && handle_set(handles) == self.system.handle_set
     }
 
     /// Whether this solver and `other` solve through the same numeric factor (one was made from
@@ -989,6 +1001,23 @@ fn assign_roles(
     Ok((roles, offsets))
 }
 
+/// `handles` as a set of vertices each with its constraint (`u64::MAX` for hard, the soft
+/// weight's bits otherwise), sorted by vertex.
+fn handle_set(handles: &[Handle]) -> Vec<(u32, u64)> {
+    let mut set: Vec<(u32, u64)> = handles
+        .iter()
+        .flat_map(|h| {
+            let constraint = match h.constraint {
+                Constraint::Hard => u64::MAX,
+                Constraint::Soft { weight } => weight.to_bits(),
+            };
+            h.vertices.iter().map(move |&v| (v, constraint))
+        })
+        .collect();
+    set.sort_unstable();
+    set
+}
+
 impl Role {
     /// Whether the vertex is held (at a target or at rest), out of the factor.
     fn is_held(self) -> bool {
@@ -1000,7 +1029,12 @@ impl FactoredSystem {
     /// The matrix for `roles` (the Laplacian, the soft handles' diagonal terms, identity rows for
     /// held vertices, whose couplings move to the right-hand side) and the factor of its free
     /// vertices' block.
-    fn new(ops: &ArapOperators, roles: Vec<Role>, par: Parallelism) -> Result<Self, ArapError> {
+    fn new(
+        ops: &ArapOperators,
+        roles: Vec<Role>,
+        handle_set: Vec<(u32, u64)>,
+        par: Parallelism,
+    ) -> Result<Self, ArapError> {
         let pattern = &ops.pattern;
         let mut values = ops.laplacian.clone();
         let mut couplings = Vec::new();
@@ -1035,6 +1069,7 @@ impl FactoredSystem {
             factor,
             values,
             position,
+            handle_set,
         })
     }
 
