@@ -331,7 +331,7 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let cases: [fn(); 5] = [overhead, handle_added, skinned, crowd, render];
+    let cases: [fn(); 5] = [overhead, handle_set_changed, skinned, crowd, render];
     for (k, case) in cases.iter().enumerate() {
         if chosen.is_empty() || chosen.iter().any(|c| *c == (k + 1).to_string()) {
             case();
@@ -375,17 +375,17 @@ fn overhead() {
 /// about 1100 vertices, which is refactorized, then one of 16, which is held through the factor
 /// in use (`ArapSolver::with_handles`); and that small one in the set from the start, taken away
 /// (freed through the factor in use) and put back.
-fn handle_added() {
+fn handle_set_changed() {
     for (radius, what, from_start) in [
         (0.15, "a handle of", false),
         (0.02, "a small handle of", false),
         (0.02, "a small handle of the starting set,", true),
     ] {
-        handle_added_of(radius, what, from_start);
+        handle_set_changed_with(radius, what, from_start);
     }
 }
 
-fn handle_added_of(radius: f32, what: &str, from_start: bool) {
+fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
     // 2. a handle added to a 50k-vertex mesh and taken away again, eight times
     let mut app = headless_app();
     let (e, top) = spawn_unready(&mut app, 50_000, 2);
