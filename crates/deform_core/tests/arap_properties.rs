@@ -935,6 +935,11 @@ fn a_handle_added_or_taken_away_solves_as_a_fresh_factorization_without_one() {
         assert!(back.shares_factor_with(&base));
         assert_eq!(back.held_after_factorization(), 0);
         assert!(back.is_factored_for(&two));
+        // in the factor's own order, its own layout: the same solver again
+        let own_order = added.held_through(&two, 0).unwrap().unwrap();
+        assert!(own_order.shares_factor_with(&base));
+        assert_eq!(own_order.handles(), base.handles());
+        assert_eq!(own_order.held_after_factorization(), 0);
         // more vertices freed than a correction takes (the low end), or a soft handle the
         // factor has changed: a factorization
         assert!(low.len() > 256);

@@ -50,6 +50,21 @@ enum Role {
 pub struct ArapSolver {
     id: u64,
     ops: Arc<ArapOperators>,
+    /// The handle set, as the solve reads it (shared with the factor's own solver when it is the
+    /// set the factor was computed for).
+    layout: Arc<HandleLayout>,
+    /// The factorized system: this handle set's own, or that of the solver it was made from
+    /// ([`with_handles`](Self::with_handles)), shared with it.
+    system: Arc<FactoredSystem>,
+    /// How this handle set differs from the one `system` was factorized for (not at all when
+    /// the system is its own).
+    changes: Changes,
+}
+
+/// A handle set as the solve reads it: which vertices are held or soft, with their target slots,
+/// and the regions of held vertices.
+#[derive(Debug)]
+struct HandleLayout {
     handles: Vec<Handle>,
     offsets: Vec<usize>,
     /// Vertices held at their targets or rest positions, with their target slot (`u32::MAX` for pinned).
@@ -60,12 +75,6 @@ pub struct ArapSolver {
     /// `u32::MAX` for vertices that are not held.
     vertex_region: Vec<u32>,
     region_count: usize,
-    /// The factorized system: this handle set's own, or that of the solver it was made from
-    /// ([`with_handles`](Self::with_handles)), shared with it.
-    system: Arc<FactoredSystem>,
-    /// How this handle set differs from the one `system` was factorized for (not at all when
-    /// the system is its own).
-    changes: Changes,
 }
 
 /// The vertices a handle set holds that its factor has free, and those it frees that its
@@ -102,6 +111,8 @@ struct FactoredSystem {
     /// The handle set the factor was computed for, as `(vertex, constraint)` sorted by vertex
     /// ([`handle_set`]).
     handle_set: Vec<(u32, u64)>,
+    /// That handle set's layout, in the order it was given.
+    layout: Arc<HandleLayout>,
 }
 
 /// At most this many vertices are held or freed after factorization
@@ -137,6 +148,9 @@ impl ArapSolver {
     /// each solve then costs up to an eighth more; its result is that of [`new`](Self::new), up
     /// to round-off. Otherwise this factorizes as [`new`](Self::new) does (with `par`).
     pub fn with_handles(&self, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
+        if let Some(own) = self.factor_own(handles) {
+            return Ok(own);
+        }
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
         Ok(match self.system.changes(&self.ops, &roles, MOST_CHANGED) {
             Some(changes) => self.through_factor(handles, offsets, &roles, changes),
@@ -152,8 +166,12 @@ impl ArapSolver {
     /// makes it fail). Past the mesh's own passes (about a millisecond on 50k vertices), its
     /// setup is one pass over the factor's columns on the paths to the root of the elimination
     /// tree of the vertices held and of the freed vertices' neighbours: 1.3–1.9 ms in all for 22
-    /// vertices added on a 50k-vertex bar, 7–12 ms for 196.
+    /// vertices added on a 50k-vertex bar, 7–12 ms for 196. The set the factor was computed for,
+    /// in the order it was given, takes none of that: its layout is the factor's own.
     pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
+        if let Some(own) = self.factor_own(handles) {
+            return Ok(Some(own));
+        }
         let (roles, offsets) = assign_roles(&self.ops, handles)?;
         Ok(self
             .system
@@ -169,22 +187,39 @@ impl ArapSolver {
         offsets: Vec<usize>,
         par: Parallelism,
     ) -> Result<Self, ArapError> {
-        let system = Arc::new(FactoredSystem::new(&ops, roles, handle_set(handles), par)?);
-        let factored = system.clone();
+        let layout = Arc::new(HandleLayout::new(&ops, handles, offsets, &roles));
+        let set = handle_set(handles);
+        let system = Arc::new(FactoredSystem::new(&ops, roles, set, layout.clone(), par)?);
+        Ok(Self::on(ops, layout, system))
+    }
+
+    /// The solver of `layout` on `system`, its own: with no correction.
+    fn on(ops: Arc<ArapOperators>, layout: Arc<HandleLayout>, system: Arc<FactoredSystem>) -> Self {
         let changes = Changes {
             rows: ChangedRows::default(),
             freed: Vec::new(),
             couplings: system.couplings.clone(),
             freed_entries: Vec::new(),
         };
-        Ok(Self::assemble(
+        Self {
+            id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
             ops,
-            handles,
-            offsets,
-            &factored.roles,
+            layout,
             system,
             changes,
-        ))
+        }
+    }
+
+    /// When `handles` are the set this solver's factor was computed for, in the order it was
+    /// given: their solver on that factor, with its own layout (no pass over the mesh).
+    fn factor_own(&self, handles: &[Handle]) -> Option<Self> {
+        (handles == self.system.layout.handles.as_slice()).then(|| {
+            Self::on(
+                self.ops.clone(),
+                self.system.layout.clone(),
+                self.system.clone(),
+            )
+        })
     }
 
     /// The solver of a handle set whose vertices have `roles`, through this solver's factor with
@@ -196,14 +231,13 @@ impl ArapSolver {
         roles: &[Role],
         changes: Changes,
     ) -> Self {
-        Self::assemble(
-            self.ops.clone(),
-            handles,
-            offsets,
-            roles,
-            self.system.clone(),
+        Self {
+            id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
+            ops: self.ops.clone(),
+            layout: Arc::new(HandleLayout::new(&self.ops, handles, offsets, roles)),
+            system: self.system.clone(),
             changes,
-        )
+        }
     }
 
     /// Makes `ws`, a workspace of another solver on the same operators (the one this solver was
@@ -213,7 +247,12 @@ impl ArapSolver {
     /// needs more room (its held regions, the rows of its correction, a factor of another
     /// size). Returns false, changing nothing, for a workspace of other operators.
     pub fn adopt_workspace(&self, ws: &mut ArapWorkspace) -> bool {
-        ws.adopt(self.id, self.ops.id, self.region_count, self.scratch_rows())
+        ws.adopt(
+            self.id,
+            self.ops.id,
+            self.layout.region_count,
+            self.scratch_rows(),
+        )
     }
 
     /// The rows of a solve's scratch: the factor's, those its halves share, and the
@@ -227,66 +266,6 @@ impl ArapSolver {
         }
     }
 
-    /// The solver of a handle set whose vertices have `roles`, on `system`.
-    fn assemble(
-        ops: Arc<ArapOperators>,
-        handles: &[Handle],
-        offsets: Vec<usize>,
-        roles: &[Role],
-        system: Arc<FactoredSystem>,
-        changes: Changes,
-    ) -> Self {
-        let n = roles.len();
-        let mut held = Vec::new();
-        let mut soft = Vec::new();
-        let mut pinned_count = 0;
-        for (v, role) in roles.iter().enumerate() {
-            match *role {
-                Role::Free => {}
-                Role::Soft { slot, d } => soft.push((v as u32, slot, d)),
-                Role::Hard { slot } => held.push((v as u32, slot)),
-                Role::Pinned => {
-                    held.push((v as u32, u32::MAX));
-                    pinned_count += 1;
-                }
-            }
-        }
-        // regions of held vertices, for InitialGuess::PropagatedRotations
-        let mut uf = crate::mesh::UnionFind::new(n);
-        let is_held = |v: usize| matches!(roles[v], Role::Hard { .. } | Role::Pinned);
-        for &(v, _) in &held {
-            for &(_, other) in ops.vertex_slots.of(v as usize) {
-                if is_held(other as usize) {
-                    uf.union(v as usize, other as usize);
-                }
-            }
-        }
-        let mut region_of_root = vec![u32::MAX; n];
-        let mut region_count = 0usize;
-        let mut vertex_region = vec![u32::MAX; n];
-        for &(v, _) in &held {
-            let root = uf.find(v as usize);
-            if region_of_root[root] == u32::MAX {
-                region_of_root[root] = region_count as u32;
-                region_count += 1;
-            }
-            vertex_region[v as usize] = region_of_root[root];
-        }
-        Self {
-            id: NEXT_SOLVER_ID.fetch_add(1, Ordering::Relaxed),
-            ops,
-            handles: handles.to_vec(),
-            offsets,
-            held,
-            soft,
-            pinned_count,
-            vertex_region,
-            region_count,
-            system,
-            changes,
-        }
-    }
-
     /// The per-topology operators.
     pub fn operators(&self) -> &Arc<ArapOperators> {
         &self.ops
@@ -294,12 +273,12 @@ impl ArapSolver {
 
     /// The handles this solver was built with.
     pub fn handles(&self) -> &[Handle] {
-        &self.handles
+        &self.layout.handles
     }
 
     /// Number of vertices held at rest because their component has no handle.
     pub fn pinned_vertex_count(&self) -> usize {
-        self.pinned_count
+        self.layout.pinned_count
     }
 
     /// Number of values in the Cholesky factor of the free vertices' block (its fill).
@@ -346,6 +325,7 @@ impl ArapSolver {
     /// Targets at the handles' rest positions, to be moved each frame.
     pub fn targets(&self) -> HandleTargets {
         let rest: Vec<Vec3> = self
+            .layout
             .handles
             .iter()
             .flat_map(|h| {
@@ -354,7 +334,7 @@ impl ArapSolver {
                     .map(|&v| self.ops.rest[v as usize].as_vec3())
             })
             .collect();
-        HandleTargets::new(self.id, self.offsets.clone(), rest)
+        HandleTargets::new(self.id, self.layout.offsets.clone(), rest)
     }
 
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.
@@ -363,7 +343,7 @@ impl ArapSolver {
             self.id,
             self.ops.id,
             self.ops.vertex_count(),
-            self.region_count,
+            self.layout.region_count,
             self.scratch_rows(),
             params,
         )
@@ -424,8 +404,8 @@ impl ArapSolver {
         if let Some(vertex) = positions.iter().position(|p| !p.is_finite()) {
             return Err(ArapError::NonFinitePosition { vertex });
         }
-        for (h, handle) in self.handles.iter().enumerate() {
-            let t = &targets.targets[self.offsets[h]..self.offsets[h + 1]];
+        for (h, handle) in self.layout.handles.iter().enumerate() {
+            let t = &targets.targets[self.layout.offsets[h]..self.layout.offsets[h + 1]];
             if let Some(k) = t.iter().position(|p| !p.is_finite()) {
                 return Err(ArapError::NonFiniteTarget {
                     handle: h,
@@ -459,7 +439,7 @@ impl ArapSolver {
         if params.initial_guess == InitialGuess::PropagatedRotations
             && report.stop != StopReason::AtMinimum
             && params.max_iterations > 0
-            && !self.held.is_empty()
+            && !self.layout.held.is_empty()
         {
             let clock = Instant::now();
             energy = self.propagated_iteration(ws, t, par);
@@ -556,10 +536,11 @@ impl ArapSolver {
 
     /// The held and soft vertices with their target slots (`u32::MAX`: pinned at rest).
     fn constrained(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        self.held
+        self.layout
+            .held
             .iter()
             .copied()
-            .chain(self.soft.iter().map(|&(v, slot, _)| (v, slot)))
+            .chain(self.layout.soft.iter().map(|&(v, slot, _)| (v, slot)))
     }
 
     /// Where constrained vertex `v` with target slot `slot` goes.
@@ -612,8 +593,8 @@ impl ArapSolver {
         // per-region Kabsch fit: centroids, then covariance
         let regions = &mut ws.regions;
         regions.fill((DVec3::ZERO, DVec3::ZERO, 0.0, DMat3::ZERO));
-        for &(v, _) in &self.held {
-            let e = &mut regions[self.vertex_region[v as usize] as usize];
+        for &(v, _) in &self.layout.held {
+            let e = &mut regions[self.layout.vertex_region[v as usize] as usize];
             e.0 += ws.x[v as usize];
             e.1 += rest[v as usize];
             e.2 += 1.0;
@@ -622,8 +603,8 @@ impl ArapSolver {
             e.0 /= e.2;
             e.1 /= e.2;
         }
-        for &(v, _) in &self.held {
-            let e = &mut regions[self.vertex_region[v as usize] as usize];
+        for &(v, _) in &self.layout.held {
+            let e = &mut regions[self.layout.vertex_region[v as usize] as usize];
             let d = ws.x[v as usize] - e.0;
             let p = rest[v as usize] - e.1;
             e.3 += DMat3::from_cols(d * p.x, d * p.y, d * p.z);
@@ -632,19 +613,21 @@ impl ArapSolver {
             e.3 = fit_rotation(e.3).0;
         }
         let boundary = |k: usize, v: u32| -> DVec3 {
-            regions[self.vertex_region[v as usize] as usize].3.col(k)
+            regions[self.layout.vertex_region[v as usize] as usize]
+                .3
+                .col(k)
         };
         for k in 0..3 {
             // column k of every rotation, by vertex in `ws.cand` (free until the global step)
             let column = &mut ws.cand;
             column.fill(DVec3::ZERO);
-            for &(v, _, d) in &self.soft {
+            for &(v, _, d) in &self.layout.soft {
                 column[v as usize] = ws.rot[v as usize].col(k) * d;
             }
             for &(i, c, l) in self.changes.couplings.iter() {
                 column[i as usize] -= boundary(k, c) * l;
             }
-            for &(v, _) in &self.held {
+            for &(v, _) in &self.layout.held {
                 column[v as usize] = boundary(k, v);
             }
             self.apply_inverse(column, &mut ws.scratch, par);
@@ -693,7 +676,7 @@ impl ArapSolver {
             }
             aa.push(flat(&ws.f), flat(&ws.g));
             if aa.extrapolate(flat(&ws.f), flat(&ws.g), flat_mut(&mut ws.cand)) {
-                for &(v, _) in &self.held {
+                for &(v, _) in &self.layout.held {
                     ws.cand[v as usize] = ws.g[v as usize];
                 }
                 let e = self.fit_and_measure(&ws.cand, &ws.rot, &mut ws.rot_cand, t, par);
@@ -801,7 +784,7 @@ impl ArapSolver {
         for (ri, b) in r.iter_mut().zip(rhs) {
             *ri -= *b;
         }
-        for &(v, _) in &self.held {
+        for &(v, _) in &self.layout.held {
             r[v as usize] = DVec3::ZERO;
         }
     }
@@ -865,7 +848,8 @@ impl ArapSolver {
 
     /// `Σ_soft κ d ‖x − t‖²`.
     fn soft_energy(&self, x: &[DVec3], t: &[Vec3]) -> f64 {
-        self.soft
+        self.layout
+            .soft
             .iter()
             .map(|&(v, slot, d)| {
                 self.ops.kappa * d * (x[v as usize] - t[slot as usize].as_dvec3()).length_squared()
@@ -919,13 +903,13 @@ impl ArapSolver {
         } else {
             rhs.iter_mut().enumerate().for_each(term);
         }
-        for &(v, slot, d) in &self.soft {
+        for &(v, slot, d) in &self.layout.soft {
             rhs[v as usize] += t[slot as usize].as_dvec3() * d;
         }
         for &(i, c, l) in self.changes.couplings.iter() {
             rhs[i as usize] -= x[c as usize] * l;
         }
-        for &(v, _) in &self.held {
+        for &(v, _) in &self.layout.held {
             rhs[v as usize] = x[v as usize];
         }
     }
@@ -1018,6 +1002,57 @@ fn handle_set(handles: &[Handle]) -> Vec<(u32, u64)> {
     set
 }
 
+impl HandleLayout {
+    /// The layout of `handles`, whose vertices have `roles` (targets starting at `offsets`).
+    fn new(ops: &ArapOperators, handles: &[Handle], offsets: Vec<usize>, roles: &[Role]) -> Self {
+        let n = roles.len();
+        let mut held = Vec::new();
+        let mut soft = Vec::new();
+        let mut pinned_count = 0;
+        for (v, role) in roles.iter().enumerate() {
+            match *role {
+                Role::Free => {}
+                Role::Soft { slot, d } => soft.push((v as u32, slot, d)),
+                Role::Hard { slot } => held.push((v as u32, slot)),
+                Role::Pinned => {
+                    held.push((v as u32, u32::MAX));
+                    pinned_count += 1;
+                }
+            }
+        }
+        // regions of held vertices, for InitialGuess::PropagatedRotations
+        let mut uf = crate::mesh::UnionFind::new(n);
+        let is_held = |v: usize| matches!(roles[v], Role::Hard { .. } | Role::Pinned);
+        for &(v, _) in &held {
+            for &(_, other) in ops.vertex_slots.of(v as usize) {
+                if is_held(other as usize) {
+                    uf.union(v as usize, other as usize);
+                }
+            }
+        }
+        let mut region_of_root = vec![u32::MAX; n];
+        let mut region_count = 0usize;
+        let mut vertex_region = vec![u32::MAX; n];
+        for &(v, _) in &held {
+            let root = uf.find(v as usize);
+            if region_of_root[root] == u32::MAX {
+                region_of_root[root] = region_count as u32;
+                region_count += 1;
+            }
+            vertex_region[v as usize] = region_of_root[root];
+        }
+        Self {
+            handles: handles.to_vec(),
+            offsets,
+            held,
+            soft,
+            pinned_count,
+            vertex_region,
+            region_count,
+        }
+    }
+}
+
 impl Role {
     /// Whether the vertex is held (at a target or at rest), out of the factor.
     fn is_held(self) -> bool {
@@ -1033,6 +1068,7 @@ impl FactoredSystem {
         ops: &ArapOperators,
         roles: Vec<Role>,
         handle_set: Vec<(u32, u64)>,
+        layout: Arc<HandleLayout>,
         par: Parallelism,
     ) -> Result<Self, ArapError> {
         let pattern = &ops.pattern;
@@ -1070,6 +1106,7 @@ impl FactoredSystem {
             values,
             position,
             handle_set,
+            layout,
         })
     }
 
