@@ -423,10 +423,11 @@ fn start_solver(
         return;
     }
     // back to the set the factor in use was computed for (a handle held through it taken away,
-    // or one freed through it put back), which the handles alone tell: nothing to compute but
-    // the mesh's passes (about a millisecond on a 50k-vertex mesh), so in this frame and in the
-    // engine's own workspace. Vertices held or freed against that set need their correction's
-    // setup (milliseconds), which goes to the async pool below.
+    // or one freed through it put back), which the handles alone tell: nothing to compute (the
+    // factor keeps its own set's layout; 0.2-0.4 ms in all on a 50k-vertex mesh, a pass over the
+    // mesh when the handles come in another order), so in this frame and in the engine's own
+    // workspace. Vertices held or freed against that set need their correction's setup
+    // (milliseconds), which goes to the async pool below.
     if let Some(active) = ready.active.as_mut()
         && let Some(solver) = active.engine.factor_own_set(&ops, &core_handles)
         && let Some(replaced) = active.engine.rebind(solver)
