@@ -967,3 +967,107 @@ fn a_handle_added_or_taken_away_solves_as_a_fresh_factorization_without_one() {
         );
     }
 }
+
+/// Handle sets changed at random against a factor's own (patches held, freed, made soft, on a
+/// second component that the factor pins at rest, next to each other): every solver
+/// `with_handles` makes, through the factor or not, solves as a fresh factorization does.
+#[test]
+fn random_handle_set_changes_solve_as_fresh_factorizations() {
+    let bar = deform_core::shapes::box_bar_with_vertices(1500);
+    let knob = deform_core::shapes::box_bar(2, 2);
+    let offset = bar.vertex_count() as u32;
+    let mut positions = bar.positions().to_vec();
+    positions.extend(
+        knob.positions()
+            .iter()
+            .map(|p| *p + Vec3::new(3.0, 0.0, 0.0)),
+    );
+    let mut triangles = bar.triangles().to_vec();
+    triangles.extend(knob.triangles().iter().map(|t| t.map(|v| v + offset)));
+    let mesh = TriMesh::new(positions, triangles).unwrap();
+    let p = mesh.positions();
+    let n = mesh.vertex_count() as u32;
+    let (low, _) = ends(&bar, 0.05);
+    let ops = ops(&mesh, ArapEnergy::Spokes);
+    let seed = std::cell::Cell::new(0x2545_f491_4f6c_dd1d_u64);
+    let next = |m: u32| {
+        let mut s = seed.get();
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        seed.set(s);
+        (s % m as u64) as u32
+    };
+    // a patch around a random vertex, of the vertices no other handle holds
+    let patch = |taken: &[Handle]| -> Vec<u32> {
+        let centre = p[next(n) as usize];
+        let radius = 0.07 + 0.03 * next(3) as f32;
+        (0..n)
+            .filter(|&v| p[v as usize].distance(centre) <= radius)
+            .filter(|v| taken.iter().all(|h| !h.vertices.contains(v)))
+            .collect()
+    };
+    let params = ArapParams {
+        max_iterations: 8,
+        tolerance: 0.0,
+        ..Default::default()
+    };
+    let solve = |solver: &ArapSolver| {
+        let mut t = solver.targets();
+        for h in 1..solver.handles().len() {
+            let shift = Vec3::new(0.1 * h as f32, 0.05, -0.05 * h as f32);
+            t.set_transform(h, &Affine3A::from_translation(shift))
+                .unwrap();
+        }
+        let mut x = mesh.positions().to_vec();
+        let mut ws = solver.workspace(&params);
+        let e = solver.solve(&t, &mut x, &mut ws, &params).unwrap().energy;
+        (x, e)
+    };
+    let mut through = 0;
+    for trial in 0..16 {
+        let mut start = vec![Handle::hard(low.clone())];
+        for _ in 0..3 {
+            let v = patch(&start);
+            if !v.is_empty() {
+                start.push(Handle::hard(v));
+            }
+        }
+        let base = ArapSolver::new(ops.clone(), &start, Parallelism::Sequential).unwrap();
+        // drop some of the patches, make one soft, add new ones
+        let mut changed: Vec<Handle> = start
+            .iter()
+            .enumerate()
+            .filter(|&(h, _)| h == 0 || next(3) > 0)
+            .map(|(_, handle)| handle.clone())
+            .collect();
+        if changed.len() > 1 && next(2) == 0 {
+            let last = changed.len() - 1;
+            changed[last] = Handle::soft(changed[last].vertices.clone(), 3.0);
+        }
+        for _ in 0..next(3) {
+            let v = patch(&changed);
+            if !v.is_empty() {
+                changed.push(Handle::hard(v));
+            }
+        }
+        let made = base
+            .with_handles(&changed, Parallelism::Sequential)
+            .unwrap();
+        let fresh = ArapSolver::new(ops.clone(), &changed, Parallelism::Sequential).unwrap();
+        through += usize::from(made.shares_factor_with(&base));
+        let ((a, ea), (b, eb)) = (solve(&made), solve(&fresh));
+        assert!(
+            (ea - eb).abs() <= 1e-6 * eb.max(1e-12),
+            "trial {trial}: energy {ea} against {eb}"
+        );
+        let apart = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| p.distance(*q))
+            .fold(0.0, f32::max);
+        assert!(apart < 1e-4, "trial {trial}: {apart} apart");
+    }
+    // most changes go through the factor (the rest are over its limits)
+    assert!(through >= 8, "{through} of 16 through the factor");
+}
