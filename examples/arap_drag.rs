@@ -476,6 +476,7 @@ fn panel(
     mut editor: ResMut<Editor>,
     mut commands: Commands,
     stats: Query<&DeformStats>,
+    states: Query<&DeformerState>,
     handles: Query<Entity, With<DeformHandle>>,
     mut deformables: Query<&mut Deformable>,
 ) -> Result {
@@ -564,6 +565,17 @@ fn panel(
         ui.monospace(format!("energy     {:10.4e}", s.energy));
         ui.monospace(format!("vertices   {:7}", s.solver_vertices));
         ui.monospace(format!("handles    {:7}", handles.iter().count()));
+        // a handle pinned or removed is taken up through the factor in use, with no
+        // refactorization, while it changes the factor's set by a few hundred vertices at most
+        // (and its correction reads at most an eighth of the factor; on a small mesh a
+        // refactorization is as quick)
+        if let Some(state) = editor.mesh.and_then(|m| states.get(m).ok()) {
+            ui.monospace(format!(
+                "after factor {:3} held, {:3} freed",
+                state.held_after_factorization(),
+                state.freed_after_factorization()
+            ));
+        }
         ui.label("energy, last 240 frames");
         let (response, painter) = ui.allocate_painter(egui::vec2(ui.available_width(), 80.0), egui::Sense::hover());
         let rect = response.rect;
