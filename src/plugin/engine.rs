@@ -106,14 +106,13 @@ impl Engine {
         ops: &Operators,
         handles: &[CoreHandle],
     ) -> Option<Arc<ArapSolver>> {
-        match (self, ops) {
-            (Engine::Arap { solver, .. }, Operators::Arap(ops))
-                if Arc::ptr_eq(solver.operators(), ops) && solver.is_factored_for(handles) =>
-            {
-                solver.held_through(handles, 0).ok().flatten().map(Arc::new)
-            }
-            _ => None,
+        let (Some(solver), Operators::Arap(ops)) = (self.arap_solver(), ops) else {
+            return None;
+        };
+        if !Arc::ptr_eq(solver.operators(), ops) || !solver.is_factored_for(handles) {
+            return None;
         }
+        solver.held_through(handles, 0).ok().flatten().map(Arc::new)
     }
 
     /// Switches this ARAP engine to `new`, a solver on the same operators, keeping its own
@@ -300,21 +299,11 @@ impl Engine {
         }
     }
 
-    /// Vertices held through a correction of the factor in use rather than in it
-    /// ([`ArapSolver::with_handles`]).
-    pub(super) fn held_after_factorization(&self) -> usize {
+    /// The ARAP solver in use; `None` for the Poisson method.
+    pub(super) fn arap_solver(&self) -> Option<&ArapSolver> {
         match self {
-            Engine::Arap { solver, .. } => solver.held_after_factorization(),
-            Engine::Poisson { .. } => 0,
-        }
-    }
-
-    /// Vertices freed through a correction of the factor in use, which holds them
-    /// ([`ArapSolver::with_handles`]).
-    pub(super) fn freed_after_factorization(&self) -> usize {
-        match self {
-            Engine::Arap { solver, .. } => solver.freed_after_factorization(),
-            Engine::Poisson { .. } => 0,
+            Engine::Arap { solver, .. } => Some(solver),
+            Engine::Poisson { .. } => None,
         }
     }
 
@@ -406,8 +395,9 @@ pub(super) fn build_operators(
 }
 
 /// The solver of one handle layout (on the async pool): for ARAP, through the factor of the
-/// solver in use (`current`) where the layout holds every vertex it holds
-/// ([`ArapSolver::with_handles`], no factorization), otherwise factorized.
+/// solver in use (`current`) where the layout holds or frees a few vertices against the set that
+/// factor was computed for ([`ArapSolver::with_handles`], no factorization), otherwise
+/// factorized.
 pub(super) fn build_solver(
     ops: &Operators,
     welded: &WeldedMesh,

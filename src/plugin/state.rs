@@ -10,6 +10,7 @@ use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task};
+use deform_core::arap::ArapSolver;
 use deform_core::weld::WeldedMesh;
 
 use super::budget::SolveEstimate;
@@ -90,7 +91,8 @@ impl DeformerState {
     /// 0 when the factor is the handle set's own.
     pub fn held_after_factorization(&self) -> usize {
         self.active_engine()
-            .map_or(0, Engine::held_after_factorization)
+            .and_then(Engine::arap_solver)
+            .map_or(0, ArapSolver::held_after_factorization)
     }
 
     /// Vertices this instance leaves free that the factor it solves with holds: a handle taken
@@ -99,7 +101,8 @@ impl DeformerState {
     /// set's own.
     pub fn freed_after_factorization(&self) -> usize {
         self.active_engine()
-            .map_or(0, Engine::freed_after_factorization)
+            .and_then(Engine::arap_solver)
+            .map_or(0, ArapSolver::freed_after_factorization)
     }
 
     /// The engine this instance solves with, once it has one.

@@ -131,19 +131,24 @@ pub fn spawn_handle(app: &mut App, owner: Entity, center: Vec3, placement: Vec3)
 /// A deformable bar (8 ARAP iterations a frame) with a handle at each end: (bar, bottom, top,
 /// the mesh asset).
 pub fn spawn_bar(app: &mut App) -> (Entity, Entity, Entity, Handle<Mesh>) {
-    let mesh = app
-        .world_mut()
-        .resource_mut::<Assets<Mesh>>()
-        .add(bar_mesh());
+    let settings = ArapSettings {
+        iterations_per_frame: 8,
+        ..default()
+    };
+    spawn_bar_of(app, bar_mesh(), settings)
+}
+
+/// [`spawn_bar`] for another mesh of the same bar (2 long, upright, centred) and other settings,
+/// with an asset of its own.
+pub fn spawn_bar_of(
+    app: &mut App,
+    mesh: Mesh,
+    settings: ArapSettings,
+) -> (Entity, Entity, Entity, Handle<Mesh>) {
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
     let e = app
         .world_mut()
-        .spawn((
-            Mesh3d(mesh.clone()),
-            Deformable::arap(ArapSettings {
-                iterations_per_frame: 8,
-                ..default()
-            }),
-        ))
+        .spawn((Mesh3d(mesh.clone()), Deformable::arap(settings)))
         .id();
     let bottom = spawn_handle(app, e, Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, -1.0, 0.0));
     let top = spawn_handle(app, e, Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 0.0));

@@ -267,18 +267,9 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
             .segments(96)
             .build()
     };
+    // an asset of its own for each, so that nothing is shared
     let spawn = |app: &mut App| -> (Entity, Entity) {
-        // an asset of its own for each, so that nothing is shared
-        let mesh = app
-            .world_mut()
-            .resource_mut::<Assets<Mesh>>()
-            .add(fine_bar());
-        let e = app
-            .world_mut()
-            .spawn((Mesh3d(mesh), Deformable::arap(ArapSettings::default())))
-            .id();
-        spawn_handle(app, e, Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, -1.0, 0.0));
-        let top = spawn_handle(app, e, Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 0.0));
+        let (e, _, top, _) = spawn_bar_of(app, fine_bar(), ArapSettings::default());
         (e, top)
     };
     // a few vertices on the side, half-way up
@@ -333,13 +324,7 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     settle(&mut app, 60);
     assert_eq!(state(&app, added), (held, 0, false));
     assert_eq!(state(&app, fresh), (0, 0, false));
-    let apart = |app: &App| {
-        let (a, b) = (positions(app, added), positions(app, fresh));
-        a.iter()
-            .zip(&b)
-            .map(|(p, q)| p.distance(*q))
-            .fold(0.0, f32::max)
-    };
+    let apart = |app: &App| max_distance(&positions(app, added), &positions(app, fresh));
     assert!(apart(&app) < 1e-3, "{} apart", apart(&app));
     let a = positions(&app, added);
     for (p, r) in a.iter().zip(&rest) {

@@ -656,11 +656,7 @@ fn frame_after_frame_solves_refit_only_what_moved_and_agree_with_full_refits() {
                     report.energy,
                     reference.energy
                 );
-                let apart = x
-                    .iter()
-                    .zip(&y)
-                    .map(|(a, b)| a.distance(*b))
-                    .fold(0.0, f32::max);
+                let apart = max_distance(&x, &y);
                 assert!(
                     apart < 1e-4,
                     "{energy:?} {acceleration:?} frame {frame}: {apart}"
@@ -730,11 +726,7 @@ fn a_new_handle_sets_workspace_takes_the_last_result_over() {
             ra.initial_energy
         );
         assert!((ra.energy - rb.energy).abs() <= 1e-5 * rb.energy);
-        let apart = x
-            .iter()
-            .zip(&y)
-            .map(|(p, q)| p.distance(*q))
-            .fold(0.0, f32::max);
+        let apart = max_distance(&x, &y);
         assert!(apart < 1e-4, "{apart}");
     }
 }
@@ -885,11 +877,7 @@ fn a_handle_added_or_taken_away_solves_as_a_fresh_factorization_without_one() {
                     (ea - eb).abs() <= 1e-6 * eb,
                     "{energy:?}, {params:?}, {held} held, {freed} freed: energy {ea} against {eb}"
                 );
-                let apart = a
-                    .iter()
-                    .zip(&b)
-                    .map(|(p, q)| p.distance(*q))
-                    .fold(0.0, f32::max);
+                let apart = max_distance(&a, &b);
                 assert!(
                     apart < 1e-4,
                     "{energy:?}, {params:?}, {held} held, {freed} freed: {apart} apart"
@@ -1061,11 +1049,7 @@ fn random_handle_set_changes_solve_as_fresh_factorizations() {
             (ea - eb).abs() <= 1e-6 * eb.max(1e-12),
             "trial {trial}: energy {ea} against {eb}"
         );
-        let apart = a
-            .iter()
-            .zip(&b)
-            .map(|(p, q)| p.distance(*q))
-            .fold(0.0, f32::max);
+        let apart = max_distance(&a, &b);
         assert!(apart < 1e-4, "trial {trial}: {apart} apart");
     }
     // most changes go through the factor (the rest are over its limits)

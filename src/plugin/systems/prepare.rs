@@ -446,7 +446,7 @@ fn start_solver(
     }
     cache.pending_solvers.insert(key.clone(), entity);
     let welded = ready.built.welded.clone();
-    // the solver in use, whose factor a set that holds more can be solved through
+    // the solver in use, whose factor a set that holds or frees a few vertices is solved through
     let current = ready.active.as_ref().map(|a| a.engine.shared());
     let job = move || {
         let shared = build_solver(&ops, &welded, &core_handles, current.as_ref())?;

@@ -108,10 +108,7 @@ struct FactoredSystem {
     values: Vec<f64>,
     /// Per vertex, its position in the factor (`u32::MAX` when it is not a row of it).
     position: Vec<u32>,
-    /// The handle set the factor was computed for, as `(vertex, constraint)` sorted by vertex
-    /// ([`handle_set`]).
-    handle_set: Vec<(u32, u64)>,
-    /// That handle set's layout, in the order it was given.
+    /// The layout of the handle set the factor was computed for, in the order it was given.
     layout: Arc<HandleLayout>,
 }
 
@@ -188,8 +185,7 @@ impl ArapSolver {
         par: Parallelism,
     ) -> Result<Self, ArapError> {
         let layout = Arc::new(HandleLayout::new(&ops, handles, offsets, &roles));
-        let set = handle_set(handles);
-        let system = Arc::new(FactoredSystem::new(&ops, roles, set, layout.clone(), par)?);
+        let system = Arc::new(FactoredSystem::new(&ops, roles, layout.clone(), par)?);
         Ok(Self::on(ops, layout, system))
     }
 
@@ -313,7 +309,9 @@ impl ArapSolver {
     /// the handles alone, not the mesh.
     pub fn is_factored_for(&self, handles: &[Handle]) -> bool {
         let count: usize = handles.iter().map(|h| h.vertices.len()).sum();
-        count == self.system.handle_set.len() && handle_set(handles) == self.system.handle_set
+        let own = &self.system.layout.handles;
+        count == own.iter().map(|h| h.vertices.len()).sum::<usize>()
+            && handle_set(handles) == handle_set(own)
     }
 
     /// Whether this solver and `other` solve through the same numeric factor (one was made from
@@ -1067,7 +1065,6 @@ impl FactoredSystem {
     fn new(
         ops: &ArapOperators,
         roles: Vec<Role>,
-        handle_set: Vec<(u32, u64)>,
         layout: Arc<HandleLayout>,
         par: Parallelism,
     ) -> Result<Self, ArapError> {
@@ -1105,7 +1102,6 @@ impl FactoredSystem {
             factor,
             values,
             position,
-            handle_set,
             layout,
         })
     }

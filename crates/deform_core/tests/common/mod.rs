@@ -125,6 +125,15 @@ pub fn read_f32_positions(path: &std::path::Path) -> Vec<Vec3> {
         .collect()
 }
 
+/// The largest distance between corresponding points of `a` and `b`.
+pub fn max_distance(a: &[Vec3], b: &[Vec3]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| p.distance(*q))
+        .fold(0.0, f32::max)
+}
+
 /// Largest distance between corresponding points, over the bounding-box diagonal of `reference`.
 pub fn max_relative_distance(a: &[Vec3], b: &[Vec3], reference: &[Vec3]) -> f64 {
     let (lo, hi) = deform_core::mesh::bounding_box(reference);
