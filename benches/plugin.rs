@@ -11,6 +11,9 @@
 //!    spread, how many frames over 1.25x the median there are with and without a refactorization,
 //!    with how many of them had the process's threads waiting for a core (Linux's scheduler
 //!    statistics) at least as long as the frame ran over the median;
+//!    and twelve small handles added one after another, with and without their corrections
+//!    refactorized (`DeformSettings::refactorize_correction_at`): the frames until each is in
+//!    use, and through what;
 //!    `DEFORM_BENCH_FRAMES=1` prints each frame, and `DEFORM_BENCH_TRACE_MARKER=<path>` writes
 //!    each frame's start and end to that file, the kernel's `trace_marker` (see
 //!    `tools/frame-causes.sh`, which names what each slow frame waited for);
@@ -383,6 +386,103 @@ fn handle_set_changed() {
     ] {
         handle_set_changed_with(radius, what, from_start);
     }
+    for at in [None, Some(0.5)] {
+        patches_added_in_turn(at);
+    }
+}
+
+/// 2, fourth run: twelve small handles added to a 50k-vertex mesh one after another, 40 frames
+/// apart, none taken away, with the corrections refactorized at `at`
+/// ([`DeformSettings::refactorize_correction_at`]): how many frames each takes to be in use, and
+/// through what.
+fn patches_added_in_turn(at: Option<f32>) {
+    let mut app = headless_app();
+    let (e, top) = spawn_unready(&mut app, 50_000, 2);
+    wait_solving(&mut app, e, top);
+    app.world_mut()
+        .resource_mut::<DeformSettings>()
+        .refactorize_correction_at = at;
+    let mut frame = 0usize;
+    let mut run_frame = |app: &mut App| {
+        app.world_mut()
+            .get_mut::<Transform>(top)
+            .unwrap()
+            .translation
+            .x = 0.3 * (frame as f32 / 30.0).sin();
+        frame += 1;
+        let clock = Instant::now();
+        app.update();
+        clock.elapsed().as_secs_f64() * 1e3
+    };
+    for _ in 0..60 {
+        run_frame(&mut app);
+    }
+    let trace = std::env::var_os("DEFORM_BENCH_FRAMES").is_some();
+    let (mut in_use, mut how) = (Vec::new(), Vec::new());
+    let (mut steady, mut building) = (Vec::new(), Vec::new());
+    for n in 0..12 {
+        // around the side and up the bar
+        let angle = n as f32 * 2.4;
+        let at = Vec3::new(
+            0.25 * angle.cos(),
+            -0.6 + 0.1 * n as f32,
+            0.25 * angle.sin(),
+        );
+        let patch = app
+            .world_mut()
+            .spawn((
+                DeformHandle::sphere(at, 0.02),
+                Transform::from_translation(at),
+                HandleOf(e),
+            ))
+            .id();
+        let mut frames = None;
+        for k in 1..=40 {
+            let ms = run_frame(&mut app);
+            let state = app.world().get::<DeformerState>(e).unwrap();
+            if state.is_rebuilding() {
+                building.push(ms);
+            } else {
+                steady.push(ms);
+            }
+            if trace {
+                let stats = app.world().get::<DeformStats>(e).unwrap();
+                eprintln!(
+                    "patch {n}, frame {k}: {ms:.1} ms, {} iterations, solve {:.1} ms{}",
+                    stats.iterations,
+                    stats.solve_ms,
+                    if state.is_rebuilding() {
+                        " (building)"
+                    } else {
+                        ""
+                    }
+                );
+            }
+            if frames.is_none() && state.is_handle_in_use(patch) {
+                frames = Some(k);
+                let through = state.held_after_factorization() > 0;
+                how.push(if through {
+                    format!("held, load {:.2}", state.correction_load())
+                } else {
+                    "factorized".to_string()
+                });
+            }
+        }
+        in_use.push(frames);
+    }
+    let base = median(&mut steady.clone());
+    let over = |v: &[f64]| v.iter().filter(|&&ms| ms > 1.25 * base).count();
+    let longest = building.iter().copied().fold(0.0, f64::max) / base;
+    println!(
+        "50k mesh, twelve small handles (radius 0.02) added one after another, 40 frames apart, \
+         corrections refactorized at {at:?}: median frame without a build {base:.2} ms; frames \
+         until each is in use {in_use:?}; through {how:?}; frames over 1.25x: {} of {} while a \
+         solver is built (the longest {longest:.2}x), {} of {} without one",
+        over(&building),
+        building.len(),
+        over(&steady),
+        steady.len()
+    );
 }
 
 fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {

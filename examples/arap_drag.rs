@@ -568,12 +568,14 @@ fn panel(
         // a handle pinned or removed is taken up through the factor in use, with no
         // refactorization, while it changes the factor's set by a few hundred vertices at most
         // (and its correction reads at most an eighth of the factor; on a small mesh a
-        // refactorization is as quick)
+        // refactorization is as quick); once the correction is half full, the set is factorized
+        // for itself in the background
         if let Some(state) = editor.mesh.and_then(|m| states.get(m).ok()) {
             ui.monospace(format!(
-                "after factor {:3} held, {:3} freed",
+                "after factor {:3} held, {:3} freed, {:3.0} % full",
                 state.held_after_factorization(),
-                state.freed_after_factorization()
+                state.freed_after_factorization(),
+                100.0 * state.correction_load()
             ));
         }
         ui.label("energy, last 240 frames");

@@ -148,6 +148,18 @@ pub struct DeformSettings {
     /// `DynamicSkinnedMeshBounds`). Turn it off for a system that reacts to the mesh's change
     /// events.
     pub direct_upload: bool,
+    /// How full a handle set's correction may get before that set is factorized for itself
+    /// (default `Some(0.5)`; `None`: never). A handle added to or taken away from the set a
+    /// factor was computed for is solved through that factor, by a correction of each solve,
+    /// with no factorization, up to a limit ([`ArapSolver::correction_load`] is 1 there); a
+    /// change past it is factorized before it is in use (5 to 11 frames on a 50k-vertex mesh,
+    /// against 2 or 3). Once a correction in use is this full, its set is factorized on the
+    /// async pool, as a changed set is, and taken up when done (the same shape, up to
+    /// round-off), so that the changes after it are small again against the new factor. A change
+    /// made meanwhile waits for it, then goes through the new factor.
+    ///
+    /// [`ArapSolver::correction_load`]: deform_core::arap::ArapSolver::correction_load
+    pub refactorize_correction_at: Option<f32>,
 }
 
 /// The schedule the crate's systems run in, chosen by [`DeformPlugin::in_schedule`].
@@ -215,6 +227,7 @@ impl Plugin for DeformPlugin {
                 frame_budget_ms: self.frame_budget_ms,
                 defaults: self.defaults.clone(),
                 direct_upload: true,
+                refactorize_correction_at: Some(0.5),
             })
             .init_resource::<upload::VertexUploads>()
             .insert_resource(DeformSchedule(self.schedule))

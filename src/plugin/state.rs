@@ -52,8 +52,9 @@ impl DeformerState {
     }
 
     /// Whether a rebuild (new settings, an edited or swapped mesh) or a refactorization (a new
-    /// handle set) is running on the async pool, or a changed handle set is yet to be taken up,
-    /// while the current shape goes on being deformed.
+    /// handle set, or the one in use when its correction is full) is running on the async pool,
+    /// or a changed handle set is yet to be taken up, while the current shape goes on being
+    /// deformed.
     pub fn is_rebuilding(&self) -> bool {
         match &self.phase {
             Phase::Ready(r) => {
@@ -103,6 +104,29 @@ impl DeformerState {
         self.active_engine()
             .and_then(Engine::arap_solver)
             .map_or(0, ArapSolver::freed_after_factorization)
+    }
+
+    /// Whether the solver in use holds `handle`'s vertices: a handle just added is not in use
+    /// until its set's solver is taken up (2 or 3 frames later when it is held through the
+    /// factor in use, more when its set is factorized), and one taken away stays in use, where
+    /// it last was, until the solver without it is (in the same frame when that set is the one
+    /// the factor was computed for).
+    pub fn is_handle_in_use(&self, handle: Entity) -> bool {
+        matches!(&self.phase, Phase::Ready(ready) if ready
+            .active
+            .as_ref()
+            .is_some_and(|a| a.handles.iter().any(|h| h.0 == handle)))
+    }
+
+    /// How full the correction of the factor this instance solves with is, from 0 (the factor
+    /// is the handle set's own, or the method is Poisson) to 1, where the next change is
+    /// factorized ([`ArapSolver::correction_load`];
+    /// [`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings) says when
+    /// the set is factorized for itself).
+    pub fn correction_load(&self) -> f64 {
+        self.active_engine()
+            .and_then(Engine::arap_solver)
+            .map_or(0.0, ArapSolver::correction_load)
     }
 
     /// The engine this instance solves with, once it has one.
@@ -407,8 +431,11 @@ pub(super) struct Ready {
     pub(super) layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
-    /// A refactorization for a new handle layout.
+    /// A refactorization for a new handle layout, or of the one in use.
     pub(super) pending: Option<Job<ActiveSolver>>,
+    /// Whether `pending` factorizes the layout in use for itself, its correction being full
+    /// ([`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)).
+    pub(super) refactorizing: bool,
     /// A rebuild of the operators (new settings, an edited or swapped mesh).
     pub(super) rebuild: Option<Build>,
     /// The operators a rebuild failed to make (not tried again until the settings change).
@@ -457,6 +484,7 @@ impl Ready {
             layout: Vec::new(),
             rest_placements: Default::default(),
             pending: None,
+            refactorizing: false,
             rebuild: None,
             refused: None,
             layout_stale: true,
@@ -486,6 +514,7 @@ impl Ready {
         let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
         drop_off_frame(std::mem::replace(&mut self.built, built));
         self.pending = None;
+        self.refactorizing = false;
         self.layout_stale = true;
         self.dirty = true;
         self.failing = false;

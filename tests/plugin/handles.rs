@@ -259,29 +259,13 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
 #[test]
 fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     let mut app = app();
-    // a finer bar than `bar_mesh`
-    let fine_bar = || {
-        Cylinder::new(0.2, 2.0)
-            .mesh()
-            .resolution(48)
-            .segments(96)
-            .build()
-    };
     // an asset of its own for each, so that nothing is shared
     let spawn = |app: &mut App| -> (Entity, Entity) {
         let (e, _, top, _) = spawn_bar_of(app, fine_bar(), ArapSettings::default());
         (e, top)
     };
     // a few vertices on the side, half-way up
-    let middle = |app: &mut App, owner: Entity| {
-        app.world_mut()
-            .spawn((
-                DeformHandle::sphere(Vec3::new(0.2, 0.0, 0.0), 0.05),
-                Transform::from_xyz(0.2, 0.0, 0.0),
-                HandleOf(owner),
-            ))
-            .id()
-    };
+    let middle = |app: &mut App, owner: Entity| patch(app, owner, Vec3::new(0.2, 0.0, 0.0));
     let rest = mesh_positions(&fine_bar());
     let in_middle = |r: &Vec3| r.distance(Vec3::new(0.2, 0.0, 0.0)) <= 0.05;
     // the welded vertices of the middle handle (the mesh's seam runs through it: one for the
@@ -353,4 +337,101 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     middle(&mut app, fresh);
     app.update();
     assert_eq!(state(&app, fresh), (0, 0, false));
+}
+
+/// A finer bar than `bar_mesh`.
+fn fine_bar() -> Mesh {
+    Cylinder::new(0.2, 2.0)
+        .mesh()
+        .resolution(48)
+        .segments(96)
+        .build()
+}
+
+/// A handle on the few vertices within 0.05 of `at`.
+fn patch(app: &mut App, owner: Entity, at: Vec3) -> Entity {
+    app.world_mut()
+        .spawn((
+            DeformHandle::sphere(at, 0.05),
+            Transform::from_translation(at),
+            HandleOf(owner),
+        ))
+        .id()
+}
+
+/// A handle set whose correction is fuller than `refactorize_correction_at` is factorized for
+/// itself in the background, and taken up with the same shape; the next change is then small
+/// against the new factor. With the setting off, the correction stays.
+#[test]
+fn a_full_correction_is_factorized_for_its_handle_set() {
+    let mut app = app();
+    let set = |app: &mut App, at: Option<f32>| {
+        app.world_mut()
+            .resource_mut::<DeformSettings>()
+            .refactorize_correction_at = at;
+    };
+    let state = |app: &App, e: Entity| {
+        let state = app.world().get::<DeformerState>(e).unwrap();
+        (
+            state.held_after_factorization(),
+            state.freed_after_factorization(),
+            state.correction_load(),
+        )
+    };
+    let (kept, _, kept_top, _) = spawn_bar_of(&mut app, fine_bar(), ArapSettings::default());
+    let (refactorized, _, top, _) = spawn_bar_of(&mut app, fine_bar(), ArapSettings::default());
+    settle(&mut app, 2);
+    set(&mut app, None);
+    let side = Vec3::new(0.2, 0.0, 0.0);
+    let kept_side = patch(&mut app, kept, side);
+    settle(&mut app, 2);
+    let (held, freed, load) = state(&app, kept);
+    assert!(
+        held > 0 && freed == 0 && load > 0.0,
+        "{held} held, load {load}"
+    );
+    // fuller than the setting: held through the factor at first, then factorized for itself
+    set(&mut app, Some(load as f32 / 2.0));
+    let refactorized_side = patch(&mut app, refactorized, side);
+    app.update();
+    let in_use = |world: &World| {
+        let state = world.get::<DeformerState>(refactorized).unwrap();
+        state.is_handle_in_use(refactorized_side)
+    };
+    assert!(!in_use(app.world()), "in use before its solver is made");
+    until(&mut app, "the patch in use", |world| in_use(world));
+    assert_eq!(state(&app, refactorized), (held, 0, load));
+    settle(&mut app, 2);
+    assert_eq!(state(&app, refactorized), (0, 0, 0.0));
+    assert_eq!(state(&app, kept), (held, 0, load));
+    // the same handle set, the same shape
+    for (handle, by) in [
+        (kept_top, 0.3),
+        (top, 0.3),
+        (kept_side, -0.1),
+        (refactorized_side, -0.1),
+    ] {
+        app.world_mut()
+            .get_mut::<Transform>(handle)
+            .unwrap()
+            .translation
+            .x += by;
+    }
+    settle(&mut app, 60);
+    let apart = max_distance(&positions(&app, kept), &positions(&app, refactorized));
+    assert!(apart < 1e-3, "{apart} apart");
+    // a second patch: against the new factor it is the patch alone, held through it; against
+    // the old one the two patches are past the correction's limits, so the set is factorized
+    // before it is in use
+    set(&mut app, None);
+    let other = Vec3::new(-0.2, 0.5, 0.0);
+    patch(&mut app, kept, other);
+    patch(&mut app, refactorized, other);
+    settle(&mut app, 2);
+    let (alone, freed, load) = state(&app, refactorized);
+    assert!(
+        alone > 0 && freed == 0 && load < 1.0,
+        "{alone} held, load {load}"
+    );
+    assert_eq!(state(&app, kept), (0, 0, 0.0));
 }

@@ -1044,6 +1044,16 @@ fn random_handle_set_changes_solve_as_fresh_factorizations() {
             .unwrap();
         let fresh = ArapSolver::new(ops.clone(), &changed, Parallelism::Sequential).unwrap();
         through += usize::from(made.shares_factor_with(&base));
+        // the room its correction takes: none on a factor of its own, at most all of it
+        let changed = made.held_after_factorization() + made.freed_after_factorization();
+        let load = made.correction_load();
+        assert_eq!(load > 0.0, changed > 0, "trial {trial}: load {load}");
+        assert!(load <= 1.0, "trial {trial}: load {load}");
+        assert!(load >= changed as f64 / 256.0, "trial {trial}: load {load}");
+        assert_eq!(
+            (base.correction_load(), fresh.correction_load()),
+            (0.0, 0.0)
+        );
         let ((a, ea), (b, eb)) = (solve(&made), solve(&fresh));
         assert!(
             (ea - eb).abs() <= 1e-6 * eb.max(1e-12),

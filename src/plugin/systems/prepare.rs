@@ -145,7 +145,9 @@ pub(crate) fn prepare_deformers(
                 );
                 let space = BindSpace::new(global, skin.as_deref(), &bindposes);
                 track_layout(ready, handle_list.as_ref(), &handles, &space, &globals);
-                collect_solver(&mut commands, entity, ready, &mut cache);
+                if collect_solver(&mut commands, entity, ready, &mut cache) {
+                    refactorize_if_full(ready, &deformable, &settings);
+                }
                 start_solver(entity, ready, &deformable, &settings, &mut cache);
             }
             Phase::New | Phase::Failed(_) => {}
@@ -340,24 +342,35 @@ fn track_layout(
 }
 
 /// 5. A finished refactorization becomes the active solver (warm-started from the old one); a
-///    rejected handle set leaves the old one.
+///    rejected handle set leaves the old one. Returns whether a solver for a changed layout was
+///    taken up.
 fn collect_solver(
     commands: &mut Commands,
     entity: Entity,
     ready: &mut Ready,
     cache: &mut DeformCache,
-) {
+) -> bool {
     let Some(result) = ready.pending.as_mut().and_then(Job::poll) else {
-        return;
+        return false;
     };
     ready.pending = None;
+    let refactorized = std::mem::take(&mut ready.refactorizing);
     match result {
         Ok(active) => {
-            cache.pending_solvers.remove(&active.key);
+            if !refactorized {
+                cache.pending_solvers.remove(&active.key);
+            }
             cache
                 .solvers
                 .insert(active.key.clone(), active.engine.shared().downgrade());
             take_up(ready, cache, active);
+            return !refactorized;
+        }
+        Err(error) if refactorized => {
+            // the set is solved through the correction as before
+            warn!(
+                "deformable {entity}: its handle set could not be factorized for itself: {error}"
+            );
         }
         Err(error) => {
             cache.release(entity);
@@ -369,6 +382,45 @@ fn collect_solver(
             });
         }
     }
+    false
+}
+
+/// 5. When the solver just taken up holds or frees vertices through a correction fuller than
+///    [`DeformSettings::refactorize_correction_at`], its layout factorized for itself on the
+///    async pool and taken up when done, as a changed layout's solver is: the layout's next
+///    changes are small against the new factor. A change of the layout made meanwhile waits for
+///    it. (A solver shared from another instance is left to that instance.)
+fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &DeformSettings) {
+    let (Some(at), Some(active)) = (settings.refactorize_correction_at, &ready.active) else {
+        return;
+    };
+    let Some(solver) = active.engine.arap_solver() else {
+        return;
+    };
+    // a change made while it was built goes first (through its factor, or factorized)
+    if ready.dirty || ready.rebuild.is_some() || solver.correction_load() < f64::from(at) {
+        return;
+    }
+    let ops = ready.built.ops.clone();
+    let welded = ready.built.welded.clone();
+    let handles = solver.handles().to_vec();
+    let key = active.key.clone();
+    let params = params_of(deformable, settings.parallel_local_step);
+    // as for a new layout: each handle's target is set again in the first frame
+    let placements: Vec<_> = active
+        .handles
+        .iter()
+        .map(|&(e, rest, _)| (e, rest, Affine3A::NAN))
+        .collect();
+    ready.refactorizing = true;
+    ready.pending = Some(Job::queue(move || {
+        let shared = build_solver(&ops, &welded, &handles, None)?;
+        Ok(ActiveSolver {
+            engine: Engine::new(shared, params),
+            key,
+            handles: placements,
+        })
+    }));
 }
 
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,

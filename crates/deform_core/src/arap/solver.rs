@@ -303,6 +303,19 @@ impl ArapSolver {
         self.changes.rows.freed()
     }
 
+    /// How much of the room a correction may take this solver's takes, from 0 (a solver on its
+    /// own factor) to 1: the larger of its vertices held and freed against the 256 a correction
+    /// takes at most, and of the values it reads per solve against the eighth of the factor's it
+    /// may read. A change of handles whose correction would go past 1 is factorized
+    /// ([`with_handles`](Self::with_handles)), so a solver near 1 leaves little room for the
+    /// next: factorizing its handle set for itself ([`new`](Self::new)) gives it back.
+    pub fn correction_load(&self) -> f64 {
+        let rows = &self.changes.rows;
+        let changed = (rows.held() + rows.freed()) as f64 / MOST_CHANGED as f64;
+        let most_values = (self.system.factor.nnz() / CHANGED_SHARE).max(1);
+        changed.max(rows.values() as f64 / most_values as f64)
+    }
+
     /// Whether `handles` are, as a set of vertices each with its constraint (in any order, split
     /// into handles in any way), the handle set this solver's factor was computed for, so that
     /// [`held_through`](Self::held_through) makes their solver with no correction at all. Reads

@@ -226,6 +226,12 @@ impl ChangedRows {
         self.freed
     }
 
+    /// Values of `B` (rows on the paths times rows changed), each read twice per solve: what
+    /// [`new`](Self::new)'s `max_values` bounds.
+    pub(crate) fn values(&self) -> usize {
+        self.b.len()
+    }
+
     /// Rows of scratch a solve takes: two per row held, one per row freed.
     pub(crate) fn scratch_rows(&self) -> usize {
         2 * self.held() + self.freed
