@@ -156,7 +156,9 @@ pub struct DeformSettings {
     /// against 2 or 3). Once a correction in use is this full, its set is factorized on the
     /// async pool, as a changed set is, and taken up when done (the same shape, up to
     /// round-off), so that the changes after it are small again against the new factor. A change
-    /// made meanwhile waits for it, then goes through the new factor.
+    /// made meanwhile that goes back to the set the factor in use was computed for (a handle
+    /// just added taken away again) is in use in its frame, as ever, and that factorization is
+    /// dropped; another waits for it, then goes through the new factor.
     ///
     /// [`ArapSolver::correction_load`]: deform_core::arap::ArapSolver::correction_load
     pub refactorize_correction_at: Option<f32>,

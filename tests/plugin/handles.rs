@@ -394,16 +394,39 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     set(&mut app, Some(load as f32 / 2.0));
     let refactorized_side = patch(&mut app, refactorized, side);
     app.update();
-    let in_use = |world: &World| {
+    let in_use = |world: &World, handle: Entity| {
         let state = world.get::<DeformerState>(refactorized).unwrap();
-        state.is_handle_in_use(refactorized_side)
+        state.is_handle_in_use(handle)
     };
-    assert!(!in_use(app.world()), "in use before its solver is made");
-    until(&mut app, "the patch in use", |world| in_use(world));
+    assert!(
+        !in_use(app.world(), refactorized_side),
+        "in use before its solver is made"
+    );
+    until(&mut app, "the patch in use", |world| {
+        in_use(world, refactorized_side)
+    });
     assert_eq!(state(&app, refactorized), (held, 0, load));
     settle(&mut app, 2);
     assert_eq!(state(&app, refactorized), (0, 0, 0.0));
     assert_eq!(state(&app, kept), (held, 0, load));
+    // a patch added, and taken away while its set is factorized for itself: back to the
+    // factor's own set in the frame that takes it away, that factorization dropped
+    set(&mut app, Some(1e-6));
+    let third = patch(&mut app, refactorized, Vec3::new(0.0, -0.5, 0.2));
+    until(&mut app, "the third patch in use", |world| {
+        in_use(world, third)
+    });
+    let rebuilding = |app: &App| {
+        let state = app.world().get::<DeformerState>(refactorized).unwrap();
+        state.is_rebuilding()
+    };
+    assert!(state(&app, refactorized).0 > 0 && rebuilding(&app));
+    app.update();
+    assert!(rebuilding(&app), "factorized for itself in a frame");
+    app.world_mut().entity_mut(third).despawn();
+    app.update();
+    assert_eq!(state(&app, refactorized), (0, 0, 0.0));
+    assert!(!in_use(app.world(), third) && !rebuilding(&app));
     // the same handle set, the same shape
     for (handle, by) in [
         (kept_top, 0.3),

@@ -388,8 +388,10 @@ fn collect_solver(
 /// 5. When the solver just taken up holds or frees vertices through a correction fuller than
 ///    [`DeformSettings::refactorize_correction_at`], its layout factorized for itself on the
 ///    async pool and taken up when done, as a changed layout's solver is: the layout's next
-///    changes are small against the new factor. A change of the layout made meanwhile waits for
-///    it. (A solver shared from another instance is left to that instance.)
+///    changes are small against the new factor. A change of the layout made meanwhile drops it
+///    where the change is made in the frame or the factorization has not started, and waits
+///    for it otherwise ([`start_solver`]). (A solver shared from another instance is left to
+///    that instance.)
 fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &DeformSettings) {
     let (Some(at), Some(active)) = (settings.refactorize_correction_at, &ready.active) else {
         return;
@@ -435,13 +437,18 @@ fn start_solver(
     settings: &DeformSettings,
     cache: &mut DeformCache,
 ) {
-    if !ready.dirty || ready.pending.is_some() || ready.rebuild.is_some() {
+    // a changed layout's own build is waited for; the layout in use factorized for itself only
+    // where the change needs the pool and that factorization has started
+    if !ready.dirty || (ready.pending.is_some() && !ready.refactorizing) || ready.rebuild.is_some()
+    {
         return;
     }
+    let refactorizing = ready.pending.as_ref().is_some_and(|job| !job.is_queued());
     ready.dirty = false;
     let resolved = resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
     if resolved.is_empty() {
         // the last handle went: the mesh keeps its shape, and the solver goes
+        drop_refactorization(ready);
         if let Some(old) = ready.active.take() {
             retire(cache, old, None);
         }
@@ -466,6 +473,7 @@ fn start_solver(
             key,
             handles: placements,
         };
+        drop_refactorization(ready);
         take_up(ready, cache, active);
         return;
     }
@@ -494,8 +502,16 @@ fn start_solver(
         active.handles = placements;
         drop_off_frame(replaced);
         ready.fresh = true;
+        drop_refactorization(ready);
         return;
     }
+    if refactorizing {
+        // the layout in use is being factorized for itself: the change goes through that factor
+        // once it is in
+        ready.dirty = true;
+        return;
+    }
+    drop_refactorization(ready);
     cache.pending_solvers.insert(key.clone(), entity);
     let welded = ready.built.welded.clone();
     // the solver in use, whose factor a set that holds or frees a few vertices is solved through
@@ -509,6 +525,14 @@ fn start_solver(
         })
     };
     ready.pending = Some(Job::queue(job));
+}
+
+/// 5. The factorization of the layout in use for itself ([`refactorize_if_full`]), out of date
+///    once the layout changed: dropped, its result unused.
+fn drop_refactorization(ready: &mut Ready) {
+    if std::mem::take(&mut ready.refactorizing) {
+        ready.pending = None;
+    }
 }
 
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first

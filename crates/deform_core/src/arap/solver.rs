@@ -303,10 +303,11 @@ impl ArapSolver {
         self.changes.rows.freed()
     }
 
-    /// How much of the room a correction may take this solver's takes, from 0 (a solver on its
-    /// own factor) to 1: the larger of its vertices held and freed against the 256 a correction
-    /// takes at most, and of the values it reads per solve against the eighth of the factor's it
-    /// may read. A change of handles whose correction would go past 1 is factorized
+    /// How full this solver's correction is, from 0 (a solver on its own factor) to 1 (its
+    /// limits): the larger of the vertices it holds and frees through the correction over the
+    /// 256 a correction takes at most, and of the values the correction reads per solve over the
+    /// eighth of the factor's values it may read. A change of handles whose correction would go
+    /// past 1 is factorized
     /// ([`with_handles`](Self::with_handles)), so a solver near 1 leaves little room for the
     /// next: factorizing its handle set for itself ([`new`](Self::new)) gives it back.
     pub fn correction_load(&self) -> f64 {
