@@ -572,9 +572,12 @@ fn panel(
         // for itself in the background
         if let Some(state) = editor.mesh.and_then(|m| states.get(m).ok()) {
             ui.monospace(format!(
-                "after factor {:3} held, {:3} freed, {:3.0} % full",
+                "after factor {:3} held, {:3} freed",
                 state.held_after_factorization(),
-                state.freed_after_factorization(),
+                state.freed_after_factorization()
+            ));
+            ui.monospace(format!(
+                "correction {:8.0} % full",
                 100.0 * state.correction_load()
             ));
         }

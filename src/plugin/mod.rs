@@ -149,7 +149,7 @@ pub struct DeformSettings {
     /// events.
     pub direct_upload: bool,
     /// How full a handle set's correction may get before that set is factorized for itself
-    /// (default `Some(0.5)`; `None`: never). A handle added to or taken away from the set a
+    /// (default `Some(0.5)`; `None`, or a value over 1 or NaN: never; 0: any correction). A handle added to or taken away from the set a
     /// factor was computed for is solved through that factor, by a correction of each solve,
     /// with no factorization, up to a limit ([`ArapSolver::correction_load`] is 1 there); a
     /// change past it is factorized before it is in use (5 to 11 frames on a 50k-vertex mesh,

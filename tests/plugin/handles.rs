@@ -381,7 +381,8 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     let (kept, _, kept_top, _) = spawn_bar_of(&mut app, fine_bar(), ArapSettings::default());
     let (refactorized, _, top, _) = spawn_bar_of(&mut app, fine_bar(), ArapSettings::default());
     settle(&mut app, 2);
-    set(&mut app, None);
+    // off (a NaN setting is never reached, as `None`)
+    set(&mut app, Some(f32::NAN));
     let side = Vec3::new(0.2, 0.0, 0.0);
     let kept_side = patch(&mut app, kept, side);
     settle(&mut app, 2);

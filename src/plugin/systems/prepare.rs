@@ -399,8 +399,11 @@ fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &De
     let Some(solver) = active.engine.arap_solver() else {
         return;
     };
+    // (a NaN setting is never reached)
+    let load = solver.correction_load();
+    let full = load > 0.0 && load >= f64::from(at);
     // a change made while it was built goes first (through its factor, or factorized)
-    if ready.dirty || ready.rebuild.is_some() || solver.correction_load() < f64::from(at) {
+    if !full || ready.dirty || ready.rebuild.is_some() {
         return;
     }
     let ops = ready.built.ops.clone();
