@@ -284,9 +284,20 @@ impl ArapSolver {
 
     /// Bytes of the numeric factor (shared by every instance using this solver, and by the
     /// solvers made from it by [`with_handles`](Self::with_handles)), with this handle set's
-    /// correction for the vertices it holds or frees after factorization.
+    /// correction for the vertices it holds or frees after factorization (its arrays, and its
+    /// own right-hand-side couplings and matrix entries where it frees vertices).
     pub fn factor_bytes(&self) -> usize {
-        self.system.factor.value_bytes() + self.changes.rows.bytes()
+        let changes = &self.changes;
+        let own_couplings = if Arc::ptr_eq(&changes.couplings, &self.system.couplings) {
+            0
+        } else {
+            changes.couplings.len()
+        };
+        let entry = std::mem::size_of::<(u32, u32, f64)>();
+        self.system.factor.value_bytes()
+            + changes.rows.bytes()
+            + (own_couplings + changes.freed_entries.len()) * entry
+            + changes.freed.len() * 4
     }
 
     /// Vertices this solver holds through a correction of the factor it shares rather than in
