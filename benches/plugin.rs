@@ -378,6 +378,12 @@ fn overhead() {
 /// about 1100 vertices, which is refactorized, then one of 16, which is held through the factor
 /// in use (`ArapSolver::with_handles`); and that small one in the set from the start, taken away
 /// (freed through the factor in use) and put back.
+/// Case 2's top handle, swaying across in frame `frame`.
+fn sway_top(app: &mut App, top: Entity, frame: usize) {
+    let mut transform = app.world_mut().get_mut::<Transform>(top).unwrap();
+    transform.translation.x = 0.3 * (frame as f32 / 30.0).sin();
+}
+
 fn handle_set_changed() {
     for (radius, what, from_start) in [
         (0.15, "a handle of", false),
@@ -404,11 +410,7 @@ fn patches_added_in_turn(at: Option<f32>) {
         .refactorize_correction_at = at;
     let mut frame = 0usize;
     let mut run_frame = |app: &mut App| {
-        app.world_mut()
-            .get_mut::<Transform>(top)
-            .unwrap()
-            .translation
-            .x = 0.3 * (frame as f32 / 30.0).sin();
+        sway_top(app, top, frame);
         frame += 1;
         let clock = Instant::now();
         app.update();
@@ -505,11 +507,7 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
     let mut marker = TraceMarker::from_env();
     let mut frame = 0usize;
     let mut run_frame = |app: &mut App, kind: &str| {
-        app.world_mut()
-            .get_mut::<Transform>(top)
-            .unwrap()
-            .translation
-            .x = 0.3 * (frame as f32 / 30.0).sin();
+        sway_top(app, top, frame);
         frame += 1;
         let waited = cpu_wait_ms();
         marker.write(format_args!("deform-bench frame {frame} start"));

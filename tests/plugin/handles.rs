@@ -293,18 +293,15 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     };
     assert_eq!(state(&app, added), (held, 0, false));
     // the top moved over, the middle pushed in
-    for (handle, by) in [
-        (added_top, 0.3),
-        (fresh_top, 0.3),
-        (added_middle, -0.1),
-        (fresh_middle, -0.1),
-    ] {
-        app.world_mut()
-            .get_mut::<Transform>(handle)
-            .unwrap()
-            .translation
-            .x += by;
-    }
+    shift_x(
+        &mut app,
+        [
+            (added_top, 0.3),
+            (fresh_top, 0.3),
+            (added_middle, -0.1),
+            (fresh_middle, -0.1),
+        ],
+    );
     settle(&mut app, 60);
     assert_eq!(state(&app, added), (held, 0, false));
     assert_eq!(state(&app, fresh), (0, 0, false));
@@ -346,6 +343,14 @@ fn fine_bar() -> Mesh {
         .resolution(48)
         .segments(96)
         .build()
+}
+
+/// Moves each handle by its distance along x.
+fn shift_x(app: &mut App, moves: impl IntoIterator<Item = (Entity, f32)>) {
+    for (handle, by) in moves {
+        let mut transform = app.world_mut().get_mut::<Transform>(handle).unwrap();
+        transform.translation.x += by;
+    }
 }
 
 /// A handle on the few vertices within 0.05 of `at`.
@@ -429,18 +434,15 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     assert_eq!(state(&app, refactorized), (0, 0, 0.0));
     assert!(!in_use(app.world(), third) && !rebuilding(&app));
     // the same handle set, the same shape
-    for (handle, by) in [
-        (kept_top, 0.3),
-        (top, 0.3),
-        (kept_side, -0.1),
-        (refactorized_side, -0.1),
-    ] {
-        app.world_mut()
-            .get_mut::<Transform>(handle)
-            .unwrap()
-            .translation
-            .x += by;
-    }
+    shift_x(
+        &mut app,
+        [
+            (kept_top, 0.3),
+            (top, 0.3),
+            (kept_side, -0.1),
+            (refactorized_side, -0.1),
+        ],
+    );
     settle(&mut app, 60);
     let apart = max_distance(&positions(&app, kept), &positions(&app, refactorized));
     assert!(apart < 1e-3, "{apart} apart");
