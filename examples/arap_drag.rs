@@ -443,9 +443,14 @@ fn draw_handles(
     mut gizmos: Gizmos,
     editor: Res<Editor>,
     handles: Query<(Entity, &GlobalTransform), With<DeformHandle>>,
+    states: Query<&DeformerState>,
 ) {
+    let state = editor.mesh.and_then(|m| states.get(m).ok());
     for (e, g) in &handles {
-        let color = if editor.selected == Some(e) {
+        // grey until the solver takes the pin up (a few frames after the click)
+        let color = if !state.is_some_and(|s| s.is_handle_in_use(e)) {
+            Color::srgb(0.55, 0.55, 0.55)
+        } else if editor.selected == Some(e) {
             Color::srgb(1.0, 0.85, 0.1)
         } else {
             Color::srgb(0.2, 0.8, 1.0)
