@@ -235,3 +235,47 @@ pub fn record_modified(app: &mut App) {
         },
     );
 }
+
+/// Every thread of the async compute pool kept busy until this is dropped, so that what the
+/// plugin starts there meanwhile waits in the pool's queue: a test's way to catch a job while it
+/// is pending, whatever the machine's speed.
+pub struct AsyncPoolHold {
+    release: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    _tasks: Vec<bevy::tasks::Task<()>>,
+}
+
+impl AsyncPoolHold {
+    /// Occupies every thread of the pool, and returns once each runs one of the holding tasks.
+    pub fn new() -> Self {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        let pool = bevy::tasks::AsyncComputeTaskPool::get();
+        let release = Arc::new(AtomicBool::new(false));
+        let holding = Arc::new(AtomicUsize::new(0));
+        let tasks = (0..pool.thread_num())
+            .map(|_| {
+                let (release, holding) = (release.clone(), holding.clone());
+                pool.spawn(async move {
+                    holding.fetch_add(1, Ordering::SeqCst);
+                    while !release.load(Ordering::SeqCst) {
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                })
+            })
+            .collect();
+        while holding.load(Ordering::SeqCst) < pool.thread_num() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Self {
+            release,
+            _tasks: tasks,
+        }
+    }
+}
+
+impl Drop for AsyncPoolHold {
+    fn drop(&mut self) {
+        self.release
+            .store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+}

@@ -364,6 +364,26 @@ fn patch(app: &mut App, owner: Entity, at: Vec3) -> Entity {
         .id()
 }
 
+/// Holds the async pool ([`AsyncPoolHold`]) from the frame `handle` is in use on `deformable`.
+#[derive(Resource)]
+struct HoldPoolOnceInUse {
+    deformable: Entity,
+    handle: Entity,
+    hold: Option<AsyncPoolHold>,
+}
+
+fn hold_pool_once_in_use(hold: Option<ResMut<HoldPoolOnceInUse>>, states: Query<&DeformerState>) {
+    let Some(mut hold) = hold else {
+        return;
+    };
+    let in_use = states
+        .get(hold.deformable)
+        .is_ok_and(|s| s.is_handle_in_use(hold.handle));
+    if in_use && hold.hold.is_none() {
+        hold.hold = Some(AsyncPoolHold::new());
+    }
+}
+
 /// A handle set whose correction is fuller than `refactorize_correction_at` is factorized for
 /// itself in the background, and taken up with the same shape; the next change is then small
 /// against the new factor. With the setting off, the correction stays.
@@ -416,9 +436,22 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     assert_eq!(state(&app, refactorized), (0, 0, 0.0));
     assert_eq!(state(&app, kept), (held, 0, load));
     // a patch added, and taken away while its set is factorized for itself: back to the
-    // factor's own set in the frame that takes it away, that factorization dropped
+    // factor's own set in the frame that takes it away, that factorization dropped (the async
+    // pool is held from the frame the patch is taken up in, before that factorization starts,
+    // so that it is still pending then)
     set(&mut app, Some(1e-6));
     let third = patch(&mut app, refactorized, Vec3::new(0.0, -0.5, 0.2));
+    app.insert_resource(HoldPoolOnceInUse {
+        deformable: refactorized,
+        handle: third,
+        hold: None,
+    });
+    app.add_systems(
+        PostUpdate,
+        hold_pool_once_in_use
+            .after(DeformSystems::Prepare)
+            .before(DeformSystems::Writeback),
+    );
     until(&mut app, "the third patch in use", |world| {
         in_use(world, third)
     });
@@ -428,11 +461,12 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     };
     assert!(state(&app, refactorized).0 > 0 && rebuilding(&app));
     app.update();
-    assert!(rebuilding(&app), "factorized for itself in a frame");
+    assert!(rebuilding(&app), "the pool held, the factorization pending");
     app.world_mut().entity_mut(third).despawn();
     app.update();
     assert_eq!(state(&app, refactorized), (0, 0, 0.0));
     assert!(!in_use(app.world(), third) && !rebuilding(&app));
+    app.world_mut().remove_resource::<HoldPoolOnceInUse>();
     // the same handle set, the same shape
     shift_x(
         &mut app,
