@@ -26,6 +26,10 @@ pub struct DeformCache {
     /// Computations in flight, with the entity computing them.
     pub(super) pending_operators: HashMap<OperatorsKey, Entity>,
     pub(super) pending_solvers: HashMap<SolverKey, Entity>,
+    /// How many handle sets have been factorized for themselves since the start (a correction
+    /// full, [`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)): the
+    /// instances that share such a set's solver move to the new factor when it changes.
+    pub(super) refactorized: u64,
     /// The private mesh copies the plugin made (their edits are the plugin's own, not a user's
     /// edit of a source mesh).
     pub(crate) copies: HashSet<AssetId<Mesh>>,

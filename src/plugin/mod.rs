@@ -158,7 +158,8 @@ pub struct DeformSettings {
     /// round-off), so that the changes after it are small again against the new factor. A change
     /// made meanwhile that goes back to the set the factor in use was computed for (a handle
     /// just added taken away again) is in use in its frame, as ever, and that factorization is
-    /// dropped; another waits for it, then goes through the new factor.
+    /// dropped; another waits for it, then goes through the new factor. Instances that share the
+    /// corrected solver move to the new factor in the frame it is in.
     ///
     /// [`ArapSolver::correction_load`]: deform_core::arap::ArapSolver::correction_load
     pub refactorize_correction_at: Option<f32>,

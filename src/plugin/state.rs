@@ -436,6 +436,9 @@ pub(super) struct Ready {
     /// Whether `pending` factorizes the layout in use for itself, its correction being full
     /// ([`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)).
     pub(super) refactorizing: bool,
+    /// [`DeformCache::refactorized`](super::cache::DeformCache) when this instance last looked
+    /// for a refactorization of the solver it shares.
+    pub(super) refactorized_seen: u64,
     /// A rebuild of the operators (new settings, an edited or swapped mesh).
     pub(super) rebuild: Option<Build>,
     /// The operators a rebuild failed to make (not tried again until the settings change).
@@ -485,6 +488,7 @@ impl Ready {
             rest_placements: Default::default(),
             pending: None,
             refactorizing: false,
+            refactorized_seen: 0,
             rebuild: None,
             refused: None,
             layout_stale: true,

@@ -155,6 +155,27 @@ pub fn spawn_bar_of(
     (e, bottom, top, mesh)
 }
 
+/// A finer bar than `bar_mesh` (4,656 vertices), for handle sets held or freed through a
+/// factor.
+pub fn fine_bar() -> Mesh {
+    Cylinder::new(0.2, 2.0)
+        .mesh()
+        .resolution(48)
+        .segments(96)
+        .build()
+}
+
+/// A handle on the few vertices within 0.05 of `at`.
+pub fn patch(app: &mut App, owner: Entity, at: Vec3) -> Entity {
+    app.world_mut()
+        .spawn((
+            DeformHandle::sphere(at, 0.05),
+            Transform::from_translation(at),
+            HandleOf(owner),
+        ))
+        .id()
+}
+
 /// The bar's rest positions and the bar twisted by `angle` about its axis (y), growing with
 /// height.
 pub fn bar_poses(mesh: &Mesh, angle: f32) -> (Vec<Vec3>, Vec<Vec3>) {
@@ -277,5 +298,43 @@ impl Drop for AsyncPoolHold {
     fn drop(&mut self) {
         self.release
             .store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+/// Holds the async pool ([`AsyncPoolHold`]) from the frame the first of `pairs` (deformable,
+/// handle) has its handle in use, before what that frame asks of the pool starts
+/// ([`DeformSystems::Writeback`]), until [`release_pool`].
+pub fn hold_pool_once_in_use(app: &mut App, pairs: Vec<(Entity, Entity)>) {
+    app.insert_resource(HoldPoolOnceInUse { pairs, hold: None });
+    app.add_systems(
+        PostUpdate,
+        hold_once_in_use
+            .after(DeformSystems::Prepare)
+            .before(DeformSystems::Writeback),
+    );
+}
+
+/// Lets the pool held by [`hold_pool_once_in_use`] go.
+pub fn release_pool(app: &mut App) {
+    app.world_mut().remove_resource::<HoldPoolOnceInUse>();
+}
+
+#[derive(Resource)]
+struct HoldPoolOnceInUse {
+    pairs: Vec<(Entity, Entity)>,
+    hold: Option<AsyncPoolHold>,
+}
+
+fn hold_once_in_use(hold: Option<ResMut<HoldPoolOnceInUse>>, states: Query<&DeformerState>) {
+    let Some(mut hold) = hold else {
+        return;
+    };
+    let in_use = hold.pairs.iter().any(|&(deformable, handle)| {
+        states
+            .get(deformable)
+            .is_ok_and(|s| s.is_handle_in_use(handle))
+    });
+    if in_use && hold.hold.is_none() {
+        hold.hold = Some(AsyncPoolHold::new());
     }
 }

@@ -336,51 +336,11 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     assert_eq!(state(&app, fresh), (0, 0, false));
 }
 
-/// A finer bar than `bar_mesh`.
-fn fine_bar() -> Mesh {
-    Cylinder::new(0.2, 2.0)
-        .mesh()
-        .resolution(48)
-        .segments(96)
-        .build()
-}
-
 /// Moves each handle by its distance along x.
 fn shift_x(app: &mut App, moves: impl IntoIterator<Item = (Entity, f32)>) {
     for (handle, by) in moves {
         let mut transform = app.world_mut().get_mut::<Transform>(handle).unwrap();
         transform.translation.x += by;
-    }
-}
-
-/// A handle on the few vertices within 0.05 of `at`.
-fn patch(app: &mut App, owner: Entity, at: Vec3) -> Entity {
-    app.world_mut()
-        .spawn((
-            DeformHandle::sphere(at, 0.05),
-            Transform::from_translation(at),
-            HandleOf(owner),
-        ))
-        .id()
-}
-
-/// Holds the async pool ([`AsyncPoolHold`]) from the frame `handle` is in use on `deformable`.
-#[derive(Resource)]
-struct HoldPoolOnceInUse {
-    deformable: Entity,
-    handle: Entity,
-    hold: Option<AsyncPoolHold>,
-}
-
-fn hold_pool_once_in_use(hold: Option<ResMut<HoldPoolOnceInUse>>, states: Query<&DeformerState>) {
-    let Some(mut hold) = hold else {
-        return;
-    };
-    let in_use = states
-        .get(hold.deformable)
-        .is_ok_and(|s| s.is_handle_in_use(hold.handle));
-    if in_use && hold.hold.is_none() {
-        hold.hold = Some(AsyncPoolHold::new());
     }
 }
 
@@ -441,17 +401,7 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     // so that it is still pending then)
     set(&mut app, Some(1e-6));
     let third = patch(&mut app, refactorized, Vec3::new(0.0, -0.5, 0.2));
-    app.insert_resource(HoldPoolOnceInUse {
-        deformable: refactorized,
-        handle: third,
-        hold: None,
-    });
-    app.add_systems(
-        PostUpdate,
-        hold_pool_once_in_use
-            .after(DeformSystems::Prepare)
-            .before(DeformSystems::Writeback),
-    );
+    hold_pool_once_in_use(&mut app, vec![(refactorized, third)]);
     until(&mut app, "the third patch in use", |world| {
         in_use(world, third)
     });
@@ -466,7 +416,7 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     app.update();
     assert_eq!(state(&app, refactorized), (0, 0, 0.0));
     assert!(!in_use(app.world(), third) && !rebuilding(&app));
-    app.world_mut().remove_resource::<HoldPoolOnceInUse>();
+    release_pool(&mut app);
     // the same handle set, the same shape
     shift_x(
         &mut app,

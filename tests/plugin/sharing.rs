@@ -101,3 +101,67 @@ fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
         assert_eq!(moved, k == 2, "instance {k}");
     }
 }
+
+/// Instances sharing a solver with a correction move to the factor one of them computed for
+/// that handle set once the correction was full (`refactorize_correction_at`), in the frame they
+/// learn of it: one factor for all again, and the corrected one gone.
+#[test]
+fn instances_sharing_a_correction_follow_its_refactorization() {
+    let mut app = app();
+    app.world_mut()
+        .resource_mut::<DeformSettings>()
+        .refactorize_correction_at = Some(1e-6);
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(fine_bar());
+    let deformables: Vec<Entity> = (0..3)
+        .map(|_| {
+            let e = app
+                .world_mut()
+                .spawn((Mesh3d(mesh.clone()), Deformable::default()))
+                .id();
+            for y in [-1.0, 1.0] {
+                spawn_handle(&mut app, e, Vec3::new(0.0, y, 0.0), Vec3::new(0.0, y, 0.0));
+            }
+            e
+        })
+        .collect();
+    settle(&mut app, 2);
+    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    // the same patch on each, in the same frame: one of them makes its solver, the others share
+    // it; its refactorization is held back until they do (the async pool held from the frame it
+    // is asked for)
+    let pairs = deformables
+        .iter()
+        .map(|&e| (e, patch(&mut app, e, Vec3::new(0.2, 0.0, 0.0))))
+        .collect();
+    hold_pool_once_in_use(&mut app, pairs);
+    let sharing = |app: &App| {
+        deformables
+            .iter()
+            .map(|&e| {
+                let state = app.world().get::<DeformerState>(e).unwrap();
+                (state.held_after_factorization(), state.correction_load())
+            })
+            .collect::<Vec<_>>()
+    };
+    until(&mut app, "the patch in use on all three", |world| {
+        deformables.iter().all(|&e| {
+            let state = world.get::<DeformerState>(e).unwrap();
+            state.held_after_factorization() > 0
+        })
+    });
+    release_pool(&mut app);
+    settle(&mut app, 2);
+    assert_eq!(sharing(&app), vec![(0, 0.0); 3]);
+    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    let bytes: Vec<usize> = deformables
+        .iter()
+        .map(|&e| {
+            let state = app.world().get::<DeformerState>(e).unwrap();
+            state.shared_factor_bytes()
+        })
+        .collect();
+    assert!(bytes.iter().all(|&b| b == bytes[0]), "{bytes:?}");
+}

@@ -24,7 +24,7 @@ use deform_core::weld::WeldedMesh;
 
 use crate::components::*;
 use crate::plugin::DeformSettings;
-use crate::plugin::cache::{DeformCache, SolverKey, operators_key, solver_key};
+use crate::plugin::cache::{DeformCache, SharedSolver, SolverKey, operators_key, solver_key};
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
@@ -148,6 +148,7 @@ pub(crate) fn prepare_deformers(
                 if collect_solver(&mut commands, entity, ready, &mut cache) {
                     refactorize_if_full(ready, &deformable, &settings);
                 }
+                follow_refactorization(ready, &cache);
                 start_solver(entity, ready, &deformable, &settings, &mut cache);
             }
             Phase::New | Phase::Failed(_) => {}
@@ -363,6 +364,10 @@ fn collect_solver(
             cache
                 .solvers
                 .insert(active.key.clone(), active.engine.shared().downgrade());
+            if refactorized {
+                cache.refactorized += 1;
+                ready.refactorized_seen = cache.refactorized;
+            }
             take_up(ready, cache, active);
             return !refactorized;
         }
@@ -426,6 +431,40 @@ fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &De
             handles: placements,
         })
     }));
+}
+
+/// 5. An instance sharing a solver with a correction whose set another instance has since
+///    factorized for itself ([`refactorize_if_full`]) moves to that factor in the frame it
+///    learns of it, keeping its workspace (nothing to compute), so that the old factor goes
+///    once no one holds it.
+fn follow_refactorization(ready: &mut Ready, cache: &DeformCache) {
+    if ready.dirty
+        || ready.pending.is_some()
+        || std::mem::replace(&mut ready.refactorized_seen, cache.refactorized) == cache.refactorized
+    {
+        return;
+    }
+    let Some(active) = ready.active.as_mut() else {
+        return;
+    };
+    let Some(solver) = active.engine.arap_solver() else {
+        return;
+    };
+    let Some(SharedSolver::Arap(own)) = cache.solvers.get(&active.key).and_then(|w| w.upgrade())
+    else {
+        return;
+    };
+    if solver.correction_load() == 0.0 || own.correction_load() > 0.0 {
+        return;
+    }
+    if let Some(replaced) = active.engine.rebind(own) {
+        // each handle's target is set again in the next solve
+        for handle in &mut active.handles {
+            handle.2 = Affine3A::NAN;
+        }
+        drop_off_frame(replaced);
+        ready.fresh = true;
+    }
 }
 
 /// 5. A solver for a changed layout: shared with another instance of the same mesh and layout,
