@@ -7,7 +7,9 @@
 //!    change, and [`collect_rebuild`] when it is done (the old solve runs until then);
 //! 4. [`track_layout`]: the handle layout, read again only when a handle changed;
 //! 5. [`collect_solver`] and [`start_solver`]: one factorized solver per handle layout, shared
-//!    between instances, refactorized on the async pool when the layout changes.
+//!    between instances, refactorized on the async pool when the layout changes (or solved
+//!    through the factor in use); [`refactorize_if_full`] and [`follow_refactorization`]: a
+//!    layout whose correction is full factorized for itself, and its sharers moved to it.
 //!
 //! What steps 2, 3 and 5 ask of the async pool starts at the end of the frame that asked for
 //! it, once its solve is over ([`start_queued`]).
@@ -358,16 +360,15 @@ fn collect_solver(
     let refactorized = std::mem::take(&mut ready.refactorizing);
     match result {
         Ok(active) => {
-            if !refactorized {
+            if refactorized {
+                cache.refactorized += 1;
+                ready.refactorized_seen = cache.refactorized;
+            } else {
                 cache.pending_solvers.remove(&active.key);
             }
             cache
                 .solvers
                 .insert(active.key.clone(), active.engine.shared().downgrade());
-            if refactorized {
-                cache.refactorized += 1;
-                ready.refactorized_seen = cache.refactorized;
-            }
             take_up(ready, cache, active);
             return !refactorized;
         }
