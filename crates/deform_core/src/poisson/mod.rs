@@ -23,7 +23,7 @@
 //! component for callers that only want to pin the translation.
 //!
 //! The tools: [`BoundaryDeformer`] (a handle's transform propagated over the mesh by geodesic
-//! weights, applied to the gradients) and [`denoise`] (bilateral filtering of the face normals,
+//! weights, applied to the gradients) and [`denoise()`] (bilateral filtering of the face normals,
 //! gradients rotated onto them).
 
 mod boundary;

@@ -5,7 +5,7 @@
 //! scene), with node transforms applied, into one vertex list in traversal order; points and
 //! lines are skipped. The file is parsed by the `gltf` crate without its validation, and every
 //! index, byte range and count is then checked here before anything is read or allocated
-//! ([`read`]), so a malformed or hostile file is an [`IoError`], never a panic or an allocation
+//! ([`read()`]), so a malformed or hostile file is an [`IoError`], never a panic or an allocation
 //! its bytes do not justify. Writing ([`write_with_targets`], [`to_bytes`]) produces one mesh
 //! with positions, normals, 32-bit indices and optional named morph targets.
 //!
