@@ -13,7 +13,8 @@
 //!    statistics) at least as long as the frame ran over the median;
 //!    and twelve small handles added one after another, with and without their corrections
 //!    refactorized (`DeformSettings::refactorize_correction_at`): the frames until each is in
-//!    use, and through what;
+//!    use, and through what; and, as the machine's own spread, the core's solve of a 50k-vertex
+//!    bar alone, with no Bevy and no change (how many of its frames take over 1.25x the median);
 //!    `DEFORM_BENCH_FRAMES=1` prints each frame, and `DEFORM_BENCH_TRACE_MARKER=<path>` writes
 //!    each frame's start and end to that file, the kernel's `trace_marker` (see
 //!    `tools/frame-causes.sh`, which names what each slow frame waited for);
@@ -374,16 +375,17 @@ fn overhead() {
     );
 }
 
-/// Case 2, a handle added to a 50k-vertex mesh while it deforms and taken away again: one of
-/// about 1100 vertices, which is refactorized, then one of 16, which is held through the factor
-/// in use (`ArapSolver::with_handles`); and that small one in the set from the start, taken away
-/// (freed through the factor in use) and put back.
 /// Case 2's top handle, swaying across in frame `frame`.
 fn sway_top(app: &mut App, top: Entity, frame: usize) {
     let mut transform = app.world_mut().get_mut::<Transform>(top).unwrap();
     transform.translation.x = 0.3 * (frame as f32 / 30.0).sin();
 }
 
+/// Case 2, a handle added to a 50k-vertex mesh while it deforms and taken away again: one of
+/// about 1100 vertices, which is refactorized, then one of 16, which is held through the factor
+/// in use (`ArapSolver::with_handles`); and that small one in the set from the start, taken away
+/// (freed through the factor in use) and put back. Then small handles added in turn, and the
+/// core's solve alone as the machine's own spread.
 fn handle_set_changed() {
     for (radius, what, from_start) in [
         (0.15, "a handle of", false),
@@ -395,6 +397,61 @@ fn handle_set_changed() {
     for at in [None, Some(0.5)] {
         patches_added_in_turn(at);
     }
+    core_solve_spread();
+}
+
+/// 2, last: the machine's own spread, with no Bevy, no handle change and nothing beside it:
+/// `deform_core`'s solve of a 50k-vertex bar, 2 iterations a frame on every core as the case's
+/// frames run them, 600 frames after 60 to warm up; how many take over 1.25x their median.
+fn core_solve_spread() {
+    use bevy_deform::deform_core::arap::{
+        ArapOperators, ArapOptions, ArapParams, ArapSolver, Handle as CoreHandle,
+    };
+    use bevy_deform::deform_core::glam::{Affine3A as CoreAffine, Vec3 as CoreVec3};
+    use bevy_deform::deform_core::linalg::Parallelism;
+    use std::sync::Arc;
+    let mesh = bevy_deform::deform_core::shapes::box_bar_with_vertices(50_000);
+    let (lo, hi) = mesh.bounding_box();
+    let p = mesh.positions();
+    let end = |near: f32| -> Vec<u32> {
+        (0..p.len() as u32)
+            .filter(|&v| (p[v as usize].z - near).abs() < 0.1)
+            .collect()
+    };
+    let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+    let handles = [CoreHandle::hard(end(lo.z)), CoreHandle::hard(end(hi.z))];
+    let solver = ArapSolver::new(ops, &handles, Parallelism::Sequential).unwrap();
+    let params = ArapParams {
+        max_iterations: 2,
+        tolerance: 0.0,
+        parallelism: Parallelism::available(),
+        ..Default::default()
+    };
+    let (mut workspace, mut targets) = (solver.workspace(&params), solver.targets());
+    let mut x = mesh.positions().to_vec();
+    let mut ms = Vec::new();
+    for frame in 0..660 {
+        let shift = CoreVec3::new(0.3 * (frame as f32 / 30.0).sin(), 0.0, 0.0);
+        targets
+            .set_transform(1, &CoreAffine::from_translation(shift))
+            .unwrap();
+        let clock = Instant::now();
+        solver
+            .solve(&targets, &mut x, &mut workspace, &params)
+            .unwrap();
+        if frame >= 60 {
+            ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let base = median(&mut ms.clone());
+    let over = ms.iter().filter(|&&m| m > 1.25 * base).count();
+    let longest = ms.iter().copied().fold(0.0, f64::max) / base;
+    println!(
+        "the core's solve alone (50k-vertex bar, 2 iterations a frame, no Bevy, no change): \
+         median {base:.2} ms; {over} of {} over 1.25x ({:.1} %), the longest {longest:.2}x",
+        ms.len(),
+        100.0 * over as f64 / ms.len() as f64
+    );
 }
 
 /// 2, fourth run: twelve small handles added to a 50k-vertex mesh one after another, 40 frames
