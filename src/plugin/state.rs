@@ -10,7 +10,7 @@ use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task};
-use deform_core::arap::ArapSolver;
+use deform_core::arap::{ArapSolver, Handle as CoreHandle};
 use deform_core::weld::WeldedMesh;
 
 use super::budget::SolveEstimate;
@@ -83,7 +83,7 @@ impl DeformerState {
     /// Bytes of the numeric factor this instance uses (shared with every instance of the same
     /// mesh and handle layout).
     pub fn shared_factor_bytes(&self) -> usize {
-        self.active_engine().map_or(0, Engine::factor_bytes)
+        self.active().map_or(0, |a| a.engine.factor_bytes())
     }
 
     /// Vertices this instance's handles hold through a correction of the factor it solves with
@@ -91,8 +91,7 @@ impl DeformerState {
     /// for is taken up that way, with no new factorization (each solve then costs a little more).
     /// 0 when the factor is the handle set's own.
     pub fn held_after_factorization(&self) -> usize {
-        self.active_engine()
-            .and_then(Engine::arap_solver)
+        self.arap_solver()
             .map_or(0, ArapSolver::held_after_factorization)
     }
 
@@ -101,8 +100,7 @@ impl DeformerState {
     /// factorization (each solve then costs a little more). 0 when the factor is the handle
     /// set's own.
     pub fn freed_after_factorization(&self) -> usize {
-        self.active_engine()
-            .and_then(Engine::arap_solver)
+        self.arap_solver()
             .map_or(0, ArapSolver::freed_after_factorization)
     }
 
@@ -112,10 +110,8 @@ impl DeformerState {
     /// it last was, until the solver without it is (in the same frame when that set is the one
     /// the factor was computed for).
     pub fn is_handle_in_use(&self, handle: Entity) -> bool {
-        matches!(&self.phase, Phase::Ready(ready) if ready
-            .active
-            .as_ref()
-            .is_some_and(|a| a.handles.iter().any(|h| h.0 == handle)))
+        self.active()
+            .is_some_and(|a| a.handles.iter().any(|h| h.0 == handle))
     }
 
     /// How full the correction of the factor this instance solves with is, from 0 (the factor
@@ -124,17 +120,20 @@ impl DeformerState {
     /// [`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings) says when
     /// the set is factorized for itself).
     pub fn correction_load(&self) -> f64 {
-        self.active_engine()
-            .and_then(Engine::arap_solver)
-            .map_or(0.0, ArapSolver::correction_load)
+        self.arap_solver().map_or(0.0, ArapSolver::correction_load)
     }
 
-    /// The engine this instance solves with, once it has one.
-    fn active_engine(&self) -> Option<&Engine> {
+    /// The solver this instance uses, once it has one.
+    fn active(&self) -> Option<&ActiveSolver> {
         match &self.phase {
-            Phase::Ready(ready) => ready.active.as_ref().map(|a| &a.engine),
+            Phase::Ready(ready) => ready.active.as_ref(),
             _ => None,
         }
+    }
+
+    /// The ARAP solver this instance uses, once it has one.
+    fn arap_solver(&self) -> Option<&ArapSolver> {
+        self.active().and_then(|a| a.engine.arap_solver())
     }
 
     /// The failure, if the deformable failed before it was ever ready.
@@ -423,6 +422,46 @@ pub(super) struct ActiveSolver {
     pub(super) handles: Vec<(Entity, Affine3A, Affine3A)>,
 }
 
+impl ActiveSolver {
+    /// Its handles with their rest placements and no transform given yet (unset, NAN), so that
+    /// the first frame of a solver made for them sets every handle's target.
+    pub(super) fn unset_handles(&self) -> Vec<(Entity, Affine3A, Affine3A)> {
+        self.handles
+            .iter()
+            .map(|&(e, rest, _)| (e, rest, Affine3A::NAN))
+            .collect()
+    }
+
+    /// Switches the engine to `new`, a solver of the same layout on the same operators
+    /// ([`Engine::rebind`]), whose targets start at rest: every handle's is set again in the next
+    /// frame. Returns the solver replaced.
+    pub(super) fn rebind(&mut self, new: Arc<ArapSolver>) -> Option<Arc<ArapSolver>> {
+        let replaced = self.engine.rebind(new)?;
+        for handle in &mut self.handles {
+            handle.2 = Affine3A::NAN;
+        }
+        Some(replaced)
+    }
+}
+
+/// A solver being made on the async pool.
+pub(super) struct PendingSolver {
+    pub(super) job: Job<ActiveSolver>,
+    /// Whether it is the layout in use factorized for itself, its correction being full
+    /// ([`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)), rather
+    /// than a changed layout's solver.
+    pub(super) refactorization: bool,
+}
+
+/// The handle layout resolved to welded vertices, with its solver's cache key: resolved once per
+/// layout and mesh ([`Ready::resolved`]), however many frames its solver is waited for.
+pub(super) struct ResolvedLayout {
+    /// The handle entities, in the order of `handles`.
+    pub(super) entities: Vec<Entity>,
+    pub(super) handles: Vec<CoreHandle>,
+    pub(super) key: SolverKey,
+}
+
 pub(super) struct Ready {
     pub(super) built: Built,
     /// Current welded positions.
@@ -431,11 +470,11 @@ pub(super) struct Ready {
     pub(super) layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
-    /// A refactorization for a new handle layout, or of the one in use.
-    pub(super) pending: Option<Job<ActiveSolver>>,
-    /// Whether `pending` factorizes the layout in use for itself, its correction being full
-    /// ([`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)).
-    pub(super) refactorizing: bool,
+    /// A solver for a new handle layout, or the one in use refactorized, on the async pool.
+    pub(super) pending: Option<PendingSolver>,
+    /// The current layout resolved (`None` until a solver is asked for it, and again once the
+    /// layout or the mesh changes).
+    pub(super) resolved: Option<Arc<ResolvedLayout>>,
     /// [`DeformCache::refactorized`](super::cache::DeformCache) when this instance last looked
     /// for a refactorization of the solver it shares.
     pub(super) refactorized_seen: u64,
@@ -471,7 +510,7 @@ impl Ready {
     /// pool (while the current solver goes on deforming it), or waits for another instance's:
     /// not one asked for this frame, which starts once the frame's solve is over.
     pub(super) fn is_building(&self) -> bool {
-        self.pending.as_ref().is_some_and(|job| !job.is_queued())
+        self.pending.as_ref().is_some_and(|p| !p.job.is_queued())
             || self
                 .rebuild
                 .as_ref()
@@ -487,7 +526,7 @@ impl Ready {
             layout: Vec::new(),
             rest_placements: Default::default(),
             pending: None,
-            refactorizing: false,
+            resolved: None,
             refactorized_seen: 0,
             rebuild: None,
             refused: None,
@@ -518,7 +557,7 @@ impl Ready {
         let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
         drop_off_frame(std::mem::replace(&mut self.built, built));
         self.pending = None;
-        self.refactorizing = false;
+        self.resolved = None;
         self.layout_stale = true;
         self.dirty = true;
         self.failing = false;

@@ -119,9 +119,20 @@ pub fn positions(app: &App, entity: Entity) -> Vec<Vec3> {
 /// A hard sphere handle of radius 0.35 on `owner`'s vertices around `center` (mesh-local), placed
 /// at `placement`.
 pub fn spawn_handle(app: &mut App, owner: Entity, center: Vec3, placement: Vec3) -> Entity {
+    spawn_sphere_handle(app, owner, center, 0.35, placement)
+}
+
+/// A hard sphere handle of `radius` on `owner`'s vertices around `center`, placed at `placement`.
+pub fn spawn_sphere_handle(
+    app: &mut App,
+    owner: Entity,
+    center: Vec3,
+    radius: f32,
+    placement: Vec3,
+) -> Entity {
     app.world_mut()
         .spawn((
-            DeformHandle::sphere(center, 0.35),
+            DeformHandle::sphere(center, radius),
             Transform::from_translation(placement),
             HandleOf(owner),
         ))
@@ -167,13 +178,7 @@ pub fn fine_bar() -> Mesh {
 
 /// A handle on the few vertices within 0.05 of `at`.
 pub fn patch(app: &mut App, owner: Entity, at: Vec3) -> Entity {
-    app.world_mut()
-        .spawn((
-            DeformHandle::sphere(at, 0.05),
-            Transform::from_translation(at),
-            HandleOf(owner),
-        ))
-        .id()
+    spawn_sphere_handle(app, owner, at, 0.05, at)
 }
 
 /// The bar's rest positions and the bar twisted by `angle` about its axis (y), growing with

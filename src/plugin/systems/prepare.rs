@@ -30,8 +30,8 @@ use crate::plugin::cache::{DeformCache, SharedSolver, SolverKey, operators_key, 
 use crate::plugin::engine::{Engine, build_solver, params_of};
 use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
 use crate::plugin::state::{
-    ActiveSolver, Build, BuildStep, DeformerState, Job, LayoutEntry, Phase, Ready, Source,
-    drop_off_frame,
+    ActiveSolver, Build, BuildStep, DeformerState, Job, LayoutEntry, PendingSolver, Phase, Ready,
+    ResolvedLayout, RestPlacements, Source, drop_off_frame,
 };
 use crate::skinning::{BindSpace, check_skin};
 
@@ -324,6 +324,7 @@ fn track_layout(
     if layout != ready.layout {
         ready.layout = layout;
         ready.dirty = true;
+        ready.resolved = None;
     }
     for entry in &ready.layout {
         if ready.rest_placements.contains_key(&entry.entity) {
@@ -353,11 +354,10 @@ fn collect_solver(
     ready: &mut Ready,
     cache: &mut DeformCache,
 ) -> bool {
-    let Some(result) = ready.pending.as_mut().and_then(Job::poll) else {
+    let Some(result) = ready.pending.as_mut().and_then(|p| p.job.poll()) else {
         return false;
     };
-    ready.pending = None;
-    let refactorized = std::mem::take(&mut ready.refactorizing);
+    let refactorized = ready.pending.take().is_some_and(|p| p.refactorization);
     match result {
         Ok(active) => {
             if refactorized {
@@ -417,21 +417,19 @@ fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &De
     let handles = solver.handles().to_vec();
     let key = active.key.clone();
     let params = params_of(deformable, settings.parallel_local_step);
-    // as for a new layout: each handle's target is set again in the first frame
-    let placements: Vec<_> = active
-        .handles
-        .iter()
-        .map(|&(e, rest, _)| (e, rest, Affine3A::NAN))
-        .collect();
-    ready.refactorizing = true;
-    ready.pending = Some(Job::queue(move || {
+    let placements = active.unset_handles();
+    let job = Job::queue(move || {
         let shared = build_solver(&ops, &welded, &handles, None)?;
         Ok(ActiveSolver {
             engine: Engine::new(shared, params),
             key,
             handles: placements,
         })
-    }));
+    });
+    ready.pending = Some(PendingSolver {
+        job,
+        refactorization: true,
+    });
 }
 
 /// 5. An instance sharing a solver with a correction whose set another instance has since
@@ -458,11 +456,7 @@ fn follow_refactorization(ready: &mut Ready, cache: &DeformCache) {
     if solver.correction_load() == 0.0 || own.correction_load() > 0.0 {
         return;
     }
-    if let Some(replaced) = active.engine.rebind(own) {
-        // each handle's target is set again in the next solve
-        for handle in &mut active.handles {
-            handle.2 = Affine3A::NAN;
-        }
+    if let Some(replaced) = active.rebind(own) {
         drop_off_frame(replaced);
         ready.fresh = true;
     }
@@ -482,14 +476,29 @@ fn start_solver(
 ) {
     // a changed layout's own build is waited for; the layout in use factorized for itself only
     // where the change needs the pool and that factorization has started
-    if !ready.dirty || (ready.pending.is_some() && !ready.refactorizing) || ready.rebuild.is_some()
-    {
+    let changing = ready.pending.as_ref().is_some_and(|p| !p.refactorization);
+    if !ready.dirty || changing || ready.rebuild.is_some() {
         return;
     }
-    let refactorizing = ready.pending.as_ref().is_some_and(|job| !job.is_queued());
+    let refactorizing = ready.pending.as_ref().is_some_and(|p| !p.job.is_queued());
     ready.dirty = false;
-    let resolved = resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
-    if resolved.is_empty() {
+    let ops = ready.built.ops.clone();
+    // (resolved once however many frames this waits: another instance's build, or the layout in
+    // use factorized for itself)
+    let resolved = ready
+        .resolved
+        .get_or_insert_with(|| {
+            let resolved = resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
+            let (entities, handles): (Vec<Entity>, Vec<CoreHandle>) = resolved.into_iter().unzip();
+            let key = solver_key(&ops, &handles);
+            Arc::new(ResolvedLayout {
+                entities,
+                handles,
+                key,
+            })
+        })
+        .clone();
+    if resolved.handles.is_empty() {
         // the last handle went: the mesh keeps its shape, and the solver goes
         drop_refactorization(ready);
         if let Some(old) = ready.active.take() {
@@ -497,30 +506,20 @@ fn start_solver(
         }
         return;
     }
-    // the last transforms start unset (NAN), so that the first frame sets every handle's
-    let placements: Vec<(Entity, Affine3A, Affine3A)> = resolved
-        .iter()
-        .map(|(e, _)| {
-            let rest = ready.rest_placements.get(e).copied().unwrap_or_default();
-            (*e, rest, Affine3A::NAN)
-        })
-        .collect();
-    let core_handles: Vec<CoreHandle> = resolved.into_iter().map(|(_, h)| h).collect();
-    let ops = ready.built.ops.clone();
     let params = params_of(deformable, settings.parallel_local_step);
-    let key = solver_key(&ops, &core_handles);
-    if let Some(shared) = cache.solvers.get(&key).and_then(|w| w.upgrade()) {
+    let key = &resolved.key;
+    if let Some(shared) = cache.solvers.get(key).and_then(|w| w.upgrade()) {
         // another instance with this mesh and handle layout: share its factor
         let active = ActiveSolver {
             engine: Engine::new(shared, params),
-            key,
-            handles: placements,
+            key: key.clone(),
+            handles: placements_of(&resolved, &ready.rest_placements),
         };
         drop_refactorization(ready);
         take_up(ready, cache, active);
         return;
     }
-    if cache.solver_pending_elsewhere(&key, entity) {
+    if cache.solver_pending_elsewhere(key, entity) {
         // the same factorization is being computed for another instance
         ready.dirty = true;
         return;
@@ -532,8 +531,8 @@ fn start_solver(
     // workspace. Vertices held or freed against that set need their correction's setup
     // (milliseconds), which goes to the async pool below.
     if let Some(active) = ready.active.as_mut()
-        && let Some(solver) = active.engine.factor_own_set(&ops, &core_handles)
-        && let Some(replaced) = active.engine.rebind(solver)
+        && let Some(solver) = active.engine.factor_own_set(&ops, &resolved.handles)
+        && let Some(replaced) = active.rebind(solver)
     {
         if Arc::strong_count(&replaced) == 1 {
             cache.solvers.remove(&active.key);
@@ -541,8 +540,8 @@ fn start_solver(
         cache
             .solvers
             .insert(key.clone(), active.engine.shared().downgrade());
-        active.key = key;
-        active.handles = placements;
+        active.key = key.clone();
+        active.handles = placements_of(&resolved, &ready.rest_placements);
         drop_off_frame(replaced);
         ready.fresh = true;
         drop_refactorization(ready);
@@ -559,21 +558,38 @@ fn start_solver(
     let welded = ready.built.welded.clone();
     // the solver in use, whose factor a set that holds or frees a few vertices is solved through
     let current = ready.active.as_ref().map(|a| a.engine.shared());
-    let job = move || {
-        let shared = build_solver(&ops, &welded, &core_handles, current.as_ref())?;
+    let placements = placements_of(&resolved, &ready.rest_placements);
+    let job = Job::queue(move || {
+        let shared = build_solver(&ops, &welded, &resolved.handles, current.as_ref())?;
         Ok(ActiveSolver {
             engine: Engine::new(shared, params),
-            key,
+            key: resolved.key.clone(),
             handles: placements,
         })
-    };
-    ready.pending = Some(Job::queue(job));
+    });
+    ready.pending = Some(PendingSolver {
+        job,
+        refactorization: false,
+    });
+}
+
+/// 5. The handles of `resolved` with their rest placements and no transform given yet (unset,
+///    NAN), so that the first frame of their solver sets every handle's target.
+fn placements_of(
+    resolved: &ResolvedLayout,
+    rest: &RestPlacements,
+) -> Vec<(Entity, Affine3A, Affine3A)> {
+    resolved
+        .entities
+        .iter()
+        .map(|e| (*e, rest.get(e).copied().unwrap_or_default(), Affine3A::NAN))
+        .collect()
 }
 
 /// 5. The factorization of the layout in use for itself ([`refactorize_if_full`]), out of date
 ///    once the layout changed: dropped, its result unused.
 fn drop_refactorization(ready: &mut Ready) {
-    if std::mem::take(&mut ready.refactorizing) {
+    if ready.pending.as_ref().is_some_and(|p| p.refactorization) {
         ready.pending = None;
     }
 }
@@ -671,8 +687,8 @@ pub(crate) fn start_queued(mut deformables: Query<&mut DeformerState>) {
                 if let Some(build) = &mut ready.rebuild {
                     build.start();
                 }
-                if let Some(job) = &mut ready.pending {
-                    job.start();
+                if let Some(pending) = &mut ready.pending {
+                    pending.job.start();
                 }
             }
             Phase::New | Phase::Failed(_) => {}

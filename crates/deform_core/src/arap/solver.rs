@@ -318,13 +318,13 @@ impl ArapSolver {
     /// limits): the larger of the vertices it holds and frees through the correction over the
     /// 256 a correction takes at most, and of the values the correction reads per solve over the
     /// eighth of the factor's values it may read. A change of handles whose correction would go
-    /// past 1 is factorized
-    /// ([`with_handles`](Self::with_handles)), so a solver near 1 leaves little room for the
-    /// next: factorizing its handle set for itself ([`new`](Self::new)) gives it back.
+    /// past 1 is factorized ([`with_handles`](Self::with_handles)), so a solver near 1 leaves
+    /// little room for the next: factorizing its handle set for itself ([`new`](Self::new))
+    /// gives it back.
     pub fn correction_load(&self) -> f64 {
         let rows = &self.changes.rows;
         let changed = (rows.held() + rows.freed()) as f64 / MOST_CHANGED as f64;
-        let most_values = (self.system.factor.nnz() / CHANGED_SHARE).max(1);
+        let most_values = self.system.most_correction_values().max(1);
         changed.max(rows.values() as f64 / most_values as f64)
     }
 
@@ -1045,10 +1045,9 @@ impl HandleLayout {
         }
         // regions of held vertices, for InitialGuess::PropagatedRotations
         let mut uf = crate::mesh::UnionFind::new(n);
-        let is_held = |v: usize| matches!(roles[v], Role::Hard { .. } | Role::Pinned);
         for &(v, _) in &held {
             for &(_, other) in ops.vertex_slots.of(v as usize) {
-                if is_held(other as usize) {
+                if roles[other as usize].is_held() {
                     uf.union(v as usize, other as usize);
                 }
             }
@@ -1131,6 +1130,11 @@ impl FactoredSystem {
         })
     }
 
+    /// The most values a correction of this system's factor may have (`CHANGED_SHARE`).
+    fn most_correction_values(&self) -> usize {
+        self.factor.nnz() / CHANGED_SHARE
+    }
+
     /// The correction with which this system's factor solves for `roles`, when it can: `roles`
     /// keep its matrix on the vertices both leave free (the same soft handles there), and hold
     /// or free at most `most` (and at most `MOST_CHANGED`) vertices against its own, whose
@@ -1208,10 +1212,14 @@ impl FactoredSystem {
             couplings: &linked,
             block: &block,
         };
-        let most_values = self.factor.nnz() / CHANGED_SHARE;
-        changes.rows = ChangedRows::new(&self.factor, &positions, freed, most_values)
-            .ok()
-            .flatten()?;
+        changes.rows = ChangedRows::new(
+            &self.factor,
+            &positions,
+            freed,
+            self.most_correction_values(),
+        )
+        .ok()
+        .flatten()?;
         Some(changes)
     }
 }
