@@ -44,7 +44,8 @@ use dihedral::{DihedralModel, DihedralWorkspace};
 pub use dihedral::{DihedralParams, DihedralReport};
 use poisson::PoissonModel;
 pub use reduced::{
-    ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport, ReducedWorkspace,
+    ReducedCertificate, ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport,
+    ReducedWorkspace,
 };
 
 /// How poses are blended.
@@ -141,6 +142,34 @@ pub enum InterpolationError {
         value: f64,
         /// The values it may take.
         expected: &'static str,
+    },
+    /// A reduced model's certificate found a weight where the model misses its bound against
+    /// the full dihedral blend, and refining did not mend it: the model is refused.
+    #[error(
+        "the reduced model misses its bound at weights {weights:?}: {distance:.4} of the diagonal from the dihedral blend (at most 0.01), mean edge-length error {edge_error:.4} against the dihedral blend's {full_edge_error:.4}"
+    )]
+    ReducedUncertified {
+        /// The weights where it misses.
+        weights: Vec<f64>,
+        /// Its largest distance from the full blend there, as a fraction of the full blend's
+        /// bounding-box diagonal.
+        distance: f64,
+        /// Its mean edge-length error there.
+        edge_error: f64,
+        /// The full blend's.
+        full_edge_error: f64,
+    },
+    /// A reduced blend's sampled edge lengths are too far from the blended ones (weights far
+    /// outside the box the model was built for): nothing was written; blend with the full
+    /// dihedral method instead.
+    #[error(
+        "reduced blend refused: its edge lengths are {error:.4} from the blended ones on average, past its guard's {limit:.4}; use the dihedral blend"
+    )]
+    ReducedGuard {
+        /// The sampled mean edge-length error.
+        error: f64,
+        /// The model's limit ([`ReducedCertificate::guard_limit`]).
+        limit: f64,
     },
     /// A sparse factorization of the dihedral method failed.
     #[error("dihedral method: {0}")]

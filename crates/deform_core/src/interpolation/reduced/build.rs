@@ -2,10 +2,13 @@
 
 use std::time::{Duration, Instant};
 
-use glam::{DVec3, Vec3};
+use glam::DVec3;
 
-use super::{EdgeTerm, HingeTerm, PAIR_GRID, PairTerm, ReducedInterpolator, ReducedOptions};
-use crate::interpolation::{InterpolationError, InterpolationMethod, PoseInterpolator};
+use super::snapshots::Snapshots;
+use super::{
+    EdgeTerm, HingeTerm, PairTerm, ReducedCertificate, ReducedInterpolator, ReducedOptions,
+};
+use crate::interpolation::{InterpolationError, PoseInterpolator};
 use crate::linalg::dot;
 
 impl ReducedInterpolator {
@@ -46,105 +49,65 @@ impl ReducedInterpolator {
             return invalid("bending", options.bending, "a finite number, at least 0");
         }
         let start = Instant::now();
+        let snapshot_count = Self::snapshot_bound(interp.pose_count(), options);
+        if snapshot_count > Self::MAX_SNAPSHOTS {
+            return invalid(
+                "the snapshot count",
+                snapshot_count as f64,
+                "at most 512: fewer poses, samples_per_unit or extrapolation",
+            );
+        }
+        // 1. snapshots, then 2–3 and the certificate, refined until it holds
+        let mut snapshots = Snapshots::new(interp, options)?;
+        let (mut model, certificate) = Self::certified(interp, options, &mut snapshots)?;
+        model.certificate = certificate;
+        model.build_time = start.elapsed();
+        model.certificate.time = model.build_time;
+        Ok(model)
+    }
+
+    /// The snapshots before the certificate's refinement: the reference, per other pose
+    /// `samples_per_unit · (1 + 2 · extrapolation)` (rounded outwards), per pair sixteen.
+    fn snapshot_bound(k: usize, options: &ReducedOptions) -> usize {
+        let unit = options.samples_per_unit;
+        let beyond = (options.extrapolation * unit as f64).ceil() as usize;
+        let others = k.saturating_sub(1);
+        1 + others * (unit + 2 * beyond) + 8 * others.saturating_sub(1) * others
+    }
+
+    /// Steps 2–3 and the pairs' cross terms, from `snapshots`.
+    pub(super) fn assemble(
+        interp: &PoseInterpolator,
+        options: &ReducedOptions,
+        snapshots: &Snapshots,
+    ) -> Self {
         let (k, n, reference) = (
             interp.pose_count(),
             interp.vertex_count(),
             interp.reference(),
         );
-        let unit = options.samples_per_unit as i64;
-        let beyond = (options.extrapolation * unit as f64).ceil() as i64;
-        // each a converged dihedral blend to build, and a mode to every blend
-        let others = k.saturating_sub(1);
-        let snapshots =
-            1 + others * (unit + 2 * beyond) as usize + 2 * others.saturating_sub(1) * others;
-        if snapshots > Self::MAX_SNAPSHOTS {
-            return invalid(
-                "the snapshot count",
-                snapshots as f64,
-                "at most 512: fewer poses, samples_per_unit or extrapolation",
-            );
-        }
-        let to_f64 = |p: &[Vec3]| p.iter().map(|x| x.as_dvec3()).collect::<Vec<DVec3>>();
-
-        // 1. snapshots
-        let mut weights: Vec<Vec<f64>> = vec![vec![0.0; k]];
-        let mut positions: Vec<Vec<DVec3>> = vec![interp.poses[reference].clone()];
-        let mut axes = vec![Vec::new(); k];
-        let method = InterpolationMethod::Dihedral {
-            orthonormalize: true,
-        };
-        let mut out = vec![Vec3::ZERO; n];
-        for (a, axis) in axes.iter_mut().enumerate() {
-            if a == reference {
-                continue;
-            }
-            axis.push((0.0, 0));
-            // outwards from the reference both ways, each blend warm-started from the last
-            for steps in [
-                (1..=unit + beyond).collect::<Vec<_>>(),
-                (1..=beyond).map(|i| -i).collect(),
-            ] {
-                let mut ws = interp.workspace();
-                ws.set_dihedral_params(options.snapshot_params);
-                for i in steps {
-                    let t = i as f64 / unit as f64;
-                    let mut w = vec![0.0; k];
-                    w[a] = t;
-                    interp.blend(method, &w, &mut out, &mut ws)?;
-                    axis.push((t, positions.len()));
-                    // where the weights select the pose, the pose itself
-                    positions.push(if i == unit {
-                        interp.poses[a].clone()
-                    } else {
-                        to_f64(&out)
-                    });
-                    weights.push(w);
-                }
-            }
-            axis.sort_by(|x, y| x.0.total_cmp(&y.0));
-        }
-        // per pair, its poses and its four snapshots (each weight ½ or 1, in PAIR_GRID's order)
-        let mut pair_snapshots = Vec::new();
-        for a in 0..k {
-            for b in a + 1..k {
-                if a == reference || b == reference {
-                    continue;
-                }
-                let mut ws = interp.workspace();
-                ws.set_dihedral_params(options.snapshot_params);
-                let first = positions.len();
-                pair_snapshots.push(([a as u32, b as u32], std::array::from_fn(|i| first + i)));
-                for (u, v) in PAIR_GRID {
-                    let mut w = vec![0.0; k];
-                    (w[a], w[b]) = (u, v);
-                    interp.blend(method, &w, &mut out, &mut ws)?;
-                    positions.push(to_f64(&out));
-                    weights.push(w);
-                }
-            }
-        }
-
+        let positions = &snapshots.positions;
         // 2. basis
         let s_count = positions.len();
         let mut mean = vec![DVec3::ZERO; n];
-        for p in &positions {
+        for p in positions {
             for (m, x) in mean.iter_mut().zip(p) {
-                *m += *x;
+                *m += x.as_dvec3();
             }
         }
         for m in &mut mean {
             *m /= s_count as f64;
         }
         // a snapshot's difference from the mean, flattened
-        let centred = |p: &[DVec3]| -> Vec<f64> {
+        let centred = |p: &[glam::Vec3]| -> Vec<f64> {
             p.iter()
                 .zip(&mean)
-                .flat_map(|(x, m)| (*x - *m).to_array())
+                .flat_map(|(x, m)| (x.as_dvec3() - *m).to_array())
                 .collect()
         };
         let mut columns: Vec<Vec<f64>> = Vec::new();
         let mut largest: f64 = 0.0;
-        for p in &positions {
+        for p in positions {
             let mut c = centred(p);
             let norm = dot(&c, &c).sqrt();
             largest = largest.max(norm);
@@ -239,9 +202,9 @@ impl ReducedInterpolator {
             modes: r,
             mean,
             basis,
-            snapshot_weights: weights,
+            snapshot_weights: snapshots.weights.clone(),
             coefficients,
-            axes,
+            axes: snapshots.axes.clone(),
             sampled_mean,
             sampled_basis,
             edges,
@@ -255,13 +218,14 @@ impl ReducedInterpolator {
                 );
                 1.0 / (n as f64 * lo.distance_squared(hi)).max(f64::MIN_POSITIVE)
             },
-            // set once the pairs' cross terms below are built
+            certificate: ReducedCertificate::default(),
+            guard_limit: f64::INFINITY,
             build_time: Duration::ZERO,
         };
         // each pair's cross term: what its four snapshots hold beyond the sum of the poses'
         // contributions
         let mut added = vec![0.0; r];
-        for ([a, b], snapshots) in pair_snapshots {
+        for ([a, b], grid) in &snapshots.pairs {
             let difference = |s: usize, added: &mut [f64]| -> Vec<f64> {
                 let w = &model.snapshot_weights[s];
                 model.additive(w, added);
@@ -269,13 +233,12 @@ impl ReducedInterpolator {
                     .map(|j| model.coefficients[s * r + j] - added[j])
                     .collect()
             };
-            let differences = snapshots.map(|s| difference(s, &mut added));
+            let differences = grid.iter().map(|&s| difference(s, &mut added)).collect();
             model.pairs.push(PairTerm {
-                poses: [a, b],
+                poses: [*a, *b],
                 differences,
             });
         }
-        model.build_time = start.elapsed();
-        Ok(model)
+        model
     }
 }

@@ -53,8 +53,13 @@ use glam::{DVec3, Vec3};
 use super::{DihedralParams, InterpolationError};
 
 mod build;
+mod certify;
 mod elements;
+mod guard;
 mod refine;
+mod snapshots;
+
+pub use certify::ReducedCertificate;
 
 /// The reference pose's snapshot: the first.
 const REFERENCE_SNAPSHOT: usize = 0;
@@ -130,6 +135,12 @@ pub struct ReducedReport {
     pub initial_energy: Option<f64>,
     /// See `initial_energy`.
     pub energy: Option<f64>,
+    /// The run-time guard's figure: the mean edge-length error over the sampled edges (at most
+    /// [`ReducedCertificate::guard_limit`], or the blend is refused).
+    pub guard_error: f64,
+    /// Whether every weight lies in the box the model was certified for
+    /// ([`ReducedCertificate::boxes`]).
+    pub inside_box: bool,
     /// The whole blend's time, positions included.
     pub time: Duration,
 }
@@ -150,16 +161,76 @@ struct HingeTerm {
     scale: f64,
 }
 
-/// The weights `(w_a, w_b)` of each pair's snapshots.
-const PAIR_GRID: [(f64, f64); 4] = [(0.5, 0.5), (0.5, 1.0), (1.0, 0.5), (1.0, 1.0)];
+/// A pose's weight in a reduced model: its knots, where the spline through them steps, and the
+/// box the model was certified for.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Axis {
+    /// `(weight, snapshot)` in increasing weight.
+    knots: Vec<(f64, usize)>,
+    /// Per segment between knots, whether the dihedral blend jumps inside it (the model steps
+    /// from one knot to the other at its middle).
+    breaks: Vec<bool>,
+    /// The weights the model was built for, from `lower` to `upper`.
+    lower: f64,
+    /// See `lower`.
+    upper: f64,
+}
 
-/// A pair of non-reference poses' cross term in the coefficients: at each of [`PAIR_GRID`]'s
-/// weights, what the pair's snapshot there holds beyond the sum of the two poses'
-/// contributions; between them, quadratic in each weight and zero where either is.
+/// Each weight of a pair's snapshots: the pair's grid is every `(w_a, w_b)` of these.
+const PAIR_NODES: [f64; 4] = [0.25, 0.5, 0.75, 1.0];
+
+/// A pair of non-reference poses' cross term in the coefficients: at each weight of the pair's
+/// grid ([`PAIR_NODES`] squared), what the pair's snapshot there holds beyond the sum of the two
+/// poses' contributions; between them, the tensor product of the axes' cubic Hermite spline
+/// (through 0 where either weight is), extended linearly past 1 and below 0.
 #[derive(Debug, Clone)]
 struct PairTerm {
     poses: [u32; 2],
-    differences: [Vec<f64>; 4],
+    /// `differences[i * 4 + j]` at `(PAIR_NODES[i], PAIR_NODES[j])`.
+    differences: Vec<Vec<f64>>,
+}
+
+/// The weights of the nodes `0, PAIR_NODES` in the cubic Hermite spline through them at `t`
+/// (each knot's slope from the parabola through it and its neighbours, as along an axis); the
+/// first, node 0's, is left out: the cross term is 0 there.
+fn pair_spline(t: f64) -> [f64; 4] {
+    let nodes = [
+        0.0,
+        PAIR_NODES[0],
+        PAIR_NODES[1],
+        PAIR_NODES[2],
+        PAIR_NODES[3],
+    ];
+    let last = nodes.len() - 1;
+    let i = nodes.partition_point(|&x| x <= t).clamp(1, last);
+    let h = nodes[i] - nodes[i - 1];
+    let f = (t - nodes[i - 1]) / h;
+    let mut weights = [0.0; 5];
+    if !(0.0..=1.0).contains(&f) {
+        weights[i - 1] = 1.0 - f;
+        weights[i] = f;
+    } else {
+        let (f2, f3) = (f * f, f * f * f);
+        let (h00, h10, h01, h11) = (
+            2.0 * f3 - 3.0 * f2 + 1.0,
+            f3 - 2.0 * f2 + f,
+            3.0 * f2 - 2.0 * f3,
+            f3 - f2,
+        );
+        weights[i - 1] += h00;
+        weights[i] += h01;
+        // a knot's slope, as weights of its neighbours' values (even spacing: central
+        // differences inside, the end segment's secant at the ends)
+        let mut slope = |k: usize, scale: f64| {
+            let (lo, hi) = (k.saturating_sub(1), (k + 1).min(last));
+            let span = nodes[hi] - nodes[lo];
+            weights[hi] += scale * h / span;
+            weights[lo] -= scale * h / span;
+        };
+        slope(i - 1, h10);
+        slope(i, h11);
+    }
+    [weights[1], weights[2], weights[3], weights[4]]
 }
 
 /// The reduced model of a [`PoseInterpolator`](super::PoseInterpolator)'s dihedral blend (see the [module](self)).
@@ -176,9 +247,9 @@ pub struct ReducedInterpolator {
     /// Per snapshot, its weights and (`S × r`) its coefficients.
     snapshot_weights: Vec<Vec<f64>>,
     coefficients: Vec<f64>,
-    /// Per pose, the snapshots along its weight, `(weight, snapshot)` in increasing weight
-    /// (empty for the reference); the reference pose is snapshot [`REFERENCE_SNAPSHOT`].
-    axes: Vec<Vec<(f64, usize)>>,
+    /// Per pose, the snapshots along its weight (no knots for the reference); the reference
+    /// pose is snapshot [`REFERENCE_SNAPSHOT`].
+    axes: Vec<Axis>,
     /// Per pair of non-reference poses, its cross term.
     pairs: Vec<PairTerm>,
     /// The sampled elements' vertices: their means and basis rows (in double precision).
@@ -191,6 +262,10 @@ pub struct ReducedInterpolator {
     hinge_values: Vec<f64>,
     /// `1 / (#V · d²)`: see [`ReducedParams::snapshot_weight`].
     coefficient_scale: f64,
+    /// What the model's certificate found when it was built.
+    certificate: ReducedCertificate,
+    /// See [`ReducedCertificate::guard_limit`].
+    guard_limit: f64,
     build_time: Duration,
 }
 
@@ -243,6 +318,19 @@ impl ReducedInterpolator {
     /// The sampled edges and hinges the energy is evaluated on.
     pub fn cubature_size(&self) -> (usize, usize) {
         (self.edges.len(), self.hinges.len())
+    }
+
+    /// What the model's certificate found when it was built.
+    pub fn certificate(&self) -> &ReducedCertificate {
+        &self.certificate
+    }
+
+    /// Whether `weights` lie in the box the model was certified for.
+    pub fn is_inside_box(&self, weights: &[f64]) -> bool {
+        self.axes
+            .iter()
+            .zip(weights)
+            .all(|(a, &w)| a.knots.is_empty() || (a.lower..=a.upper).contains(&w))
     }
 
     /// How long [`ReducedInterpolator::new`] took.
@@ -318,28 +406,33 @@ impl ReducedInterpolator {
             *ws = self.workspace();
         }
         let r = self.modes;
-        if params.refinement_iterations == 0 || r == 0 {
-            self.interpolated(weights, &mut ws.q);
-            ws.started = false;
-            self.positions(&ws.q, &mut ws.q32, out);
-            let report = ReducedReport {
-                iterations: 0,
-                converged: true,
-                initial_energy: None,
-                energy: None,
-                time: start.elapsed(),
-            };
-            ws.report = Some(report);
-            return Ok(report);
-        }
         let (iterations, converged, initial_energy, energy) =
-            self.refine(weights, params, prior, ws);
+            if params.refinement_iterations == 0 || r == 0 {
+                self.interpolated(weights, &mut ws.q);
+                ws.started = false;
+                (0, true, None, None)
+            } else {
+                let (i, c, e0, e) = self.refine(weights, params, prior, ws);
+                (i, c, Some(e0), Some(e))
+            };
+        let q = std::mem::take(&mut ws.q);
+        let guard_error = self.guard_error(weights, &q, ws);
+        ws.q = q;
+        if !(guard_error <= self.guard_limit) {
+            ws.started = false;
+            return Err(InterpolationError::ReducedGuard {
+                error: guard_error,
+                limit: self.guard_limit,
+            });
+        }
         self.positions(&ws.q, &mut ws.q32, out);
         let report = ReducedReport {
             iterations,
             converged,
-            initial_energy: Some(initial_energy),
-            energy: Some(energy),
+            initial_energy,
+            energy,
+            guard_error,
+            inside_box: self.is_inside_box(weights),
             time: start.elapsed(),
         };
         ws.report = Some(report);
@@ -378,15 +471,13 @@ impl ReducedInterpolator {
     /// pair's cross term.
     fn interpolated(&self, weights: &[f64], q: &mut [f64]) {
         self.additive(weights, q);
-        // the quadratics through 0, ½ and 1 that vanish at 0: 1 at ½ and 0 at 1, 0 at ½ and 1 at 1
-        let basis = |t: f64| [4.0 * t * (1.0 - t), t * (2.0 * t - 1.0)];
         for pair in &self.pairs {
             let (u, v) = (
-                basis(weights[pair.poses[0] as usize]),
-                basis(weights[pair.poses[1] as usize]),
+                pair_spline(weights[pair.poses[0] as usize]),
+                pair_spline(weights[pair.poses[1] as usize]),
             );
-            let factors = [u[0] * v[0], u[0] * v[1], u[1] * v[0], u[1] * v[1]];
-            for (f, d) in factors.iter().zip(&pair.differences) {
+            for (g, d) in pair.differences.iter().enumerate() {
+                let f = u[g / 4] * v[g % 4];
                 for (x, d) in q.iter_mut().zip(d) {
                     *x += f * d;
                 }
@@ -395,45 +486,51 @@ impl ReducedInterpolator {
     }
 
     /// The snapshots' coefficients at `weights`: the reference's, plus along each pose's weight
-    /// the interpolation of its snapshots' (a Catmull–Rom spline through them, evenly spaced as
-    /// they are, so that parts turning between two snapshots do not shrink as a straight blend
-    /// does; extended linearly past the ends) less the reference's.
+    /// the interpolation of its snapshots' less the reference's: a cubic Hermite spline through
+    /// its knots (each knot's slope from the parabola through it and its neighbours, so that
+    /// parts turning between two knots do not shrink as a straight blend does), one knot or the
+    /// other across a segment where the dihedral blend itself jumps, and extended linearly past
+    /// the ends.
     fn additive(&self, weights: &[f64], q: &mut [f64]) {
         let r = self.modes;
         let coefficients = |s: usize| &self.coefficients[s * r..(s + 1) * r];
         let base = coefficients(REFERENCE_SNAPSHOT);
         q.copy_from_slice(base);
         for (axis, &w) in self.axes.iter().zip(weights) {
-            let last = axis.len().saturating_sub(1);
+            let knots = &axis.knots;
+            let last = knots.len().saturating_sub(1);
             if last == 0 {
                 continue;
             }
             // the segment [i − 1, i] holding w, or the end segment w lies beyond
-            let i = axis.partition_point(|&(t, _)| t <= w).clamp(1, last);
-            let (t1, t2) = (axis[i - 1].0, axis[i].0);
-            let f = (w - t1) / (t2 - t1);
-            let (p1, p2) = (coefficients(axis[i - 1].1), coefficients(axis[i].1));
-            let inside = (0.0..=1.0).contains(&f);
+            let i = knots.partition_point(|&(t, _)| t <= w).clamp(1, last);
+            let (t1, t2) = (knots[i - 1].0, knots[i].0);
+            let h = t2 - t1;
+            let f = (w - t1) / h;
+            let (p1, p2) = (coefficients(knots[i - 1].1), coefficients(knots[i].1));
+            // the neighbours that shape the slopes: not across a jump
+            let left = (i >= 2 && !axis.breaks[i - 2])
+                .then(|| (t1 - knots[i - 2].0, coefficients(knots[i - 2].1)));
+            let right = (i < last && !axis.breaks[i])
+                .then(|| (knots[i + 1].0 - t2, coefficients(knots[i + 1].1)));
+            let (f2, f3) = (f * f, f * f * f);
+            let hermite = [
+                2.0 * f3 - 3.0 * f2 + 1.0,
+                f3 - 2.0 * f2 + f,
+                3.0 * f2 - 2.0 * f3,
+                f3 - f2,
+            ];
             for (j, x) in q.iter_mut().enumerate() {
                 let (b, c) = (p1[j], p2[j]);
-                let value = if inside {
-                    // the neighbours beyond the ends mirrored
-                    let a = if i >= 2 {
-                        coefficients(axis[i - 2].1)[j]
-                    } else {
-                        2.0 * b - c
-                    };
-                    let d = if i < last {
-                        coefficients(axis[i + 1].1)[j]
-                    } else {
-                        2.0 * c - b
-                    };
-                    0.5 * (2.0 * b
-                        + (c - a) * f
-                        + (2.0 * a - 5.0 * b + 4.0 * c - d) * f * f
-                        + (3.0 * (b - c) + d - a) * f * f * f)
-                } else {
+                let value = if axis.breaks[i - 1] {
+                    if f < 0.5 { b } else { c }
+                } else if !(0.0..=1.0).contains(&f) {
                     b + (c - b) * f
+                } else {
+                    let s = (c - b) / h;
+                    let m1 = left.map_or(s, |(h0, p0)| (h * (b - p0[j]) / h0 + h0 * s) / (h0 + h));
+                    let m2 = right.map_or(s, |(h3, p3)| (h3 * s + h * (p3[j] - c) / h3) / (h + h3));
+                    hermite[0] * b + hermite[1] * h * m1 + hermite[2] * c + hermite[3] * h * m2
                 };
                 *x += value - base[j];
             }

@@ -10,7 +10,13 @@ use crate::interpolation::dihedral::hinges::wrap_pi;
 use crate::linalg::{cholesky_in_place, cholesky_solve_in_place};
 
 /// `values[item · K ..]` blended with `weights`, the remainder going to the reference.
-fn blended(values: &[f64], item: usize, k: usize, reference: usize, weights: &[f64]) -> f64 {
+pub(super) fn blended(
+    values: &[f64],
+    item: usize,
+    k: usize,
+    reference: usize,
+    weights: &[f64],
+) -> f64 {
     let v = &values[item * k..(item + 1) * k];
     let r = v[reference];
     r + weights.iter().zip(v).map(|(w, x)| w * (x - r)).sum::<f64>()
@@ -107,7 +113,7 @@ impl ReducedInterpolator {
     }
 
     /// The sampled vertices' positions for coefficients `q`, into `ws.x`.
-    fn place(&self, q: &[f64], ws: &mut ReducedWorkspace) {
+    pub(super) fn place(&self, q: &[f64], ws: &mut ReducedWorkspace) {
         let r = self.modes;
         for (i, x) in ws.x.iter_mut().enumerate() {
             let rows = &self.sampled_basis[3 * i * r..3 * (i + 1) * r];
