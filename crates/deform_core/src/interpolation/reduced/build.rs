@@ -120,7 +120,8 @@ impl ReducedInterpolator {
                 }
             }
             let rest = dot(&c, &c).sqrt();
-            // what is left of a snapshot the others already span is round-off
+            // what is left of a snapshot the others already span is round-off (snapshots are in single
+            // precision)
             if rest > 1e-7 * norm.max(largest) && rest > 0.0 {
                 c.iter_mut().for_each(|x| *x /= rest);
                 columns.push(c);

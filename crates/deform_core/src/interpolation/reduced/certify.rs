@@ -13,12 +13,12 @@ use crate::interpolation::{InterpolationError, PoseInterpolator};
 /// What a reduced model's certificate found when it was built: the largest errors against the
 /// full (converged) dihedral blend over every weight it checked, and where the model holds.
 ///
-/// The checked weights: along each pose's weight, the middle of every segment between two
+/// The checked weights: along each pose's weight, the quarters of every segment between two
 /// snapshots, and `0.01`, `0.02` and `0.04` on either side of 0 and 1 (within the box); with
 /// three poses or more, each pair of non-reference poses at eight weights between its grid's (each weight an odd multiple of ⅛). Where a check
 /// misses [`Self::EDGE_ERROR_RATIO`], [`Self::EDGE_ERROR_ALLOWANCE`] or
 /// [`Self::DISTANCE_BOUND`], the full blend there becomes a snapshot and the two new segments'
-/// middles are checked in turn; a segment narrower than `1 / (128 samples_per_unit)` that still
+/// middles are checked in turn; a segment narrower than `1 / (32 samples_per_unit)` that still
 /// misses holds a jump of the dihedral blend itself (its placement turning over), and the model
 /// steps there too (see [`Self::discontinuities`]).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -48,7 +48,8 @@ pub struct ReducedCertificate {
     /// Snapshots the refinement added.
     pub refinements: usize,
     /// The run-time guard's limit: a blend whose sampled mean edge-length error is past it is
-    /// refused with [`InterpolationError::ReducedGuard`].
+    /// refused with [`InterpolationError::ReducedGuard`]. Twice the largest the checks and the
+    /// snapshots showed, and at least 0.02.
     pub guard_limit: f64,
     /// How long building and certifying took.
     pub time: Duration,
@@ -64,7 +65,7 @@ impl ReducedCertificate {
 }
 
 /// Refinement rounds before a model that still misses is refused.
-const MAX_ROUNDS: usize = 24;
+const MAX_ROUNDS: usize = 40;
 
 /// One checked weight and the full blend there.
 struct Check {
@@ -84,10 +85,14 @@ struct Found {
     guard_error: f64,
 }
 
+/// The share of each bound a check must meet, so that the weights between checks meet the
+/// whole of it.
+const MARGIN: f64 = 1.0;
+
 impl Found {
     fn holds(&self, check: &Check) -> bool {
-        self.distance <= ReducedCertificate::DISTANCE_BOUND
-            && self.excess(check) <= ReducedCertificate::EDGE_ERROR_ALLOWANCE
+        self.distance <= MARGIN * ReducedCertificate::DISTANCE_BOUND
+            && self.excess(check) <= MARGIN * ReducedCertificate::EDGE_ERROR_ALLOWANCE
     }
 
     fn excess(&self, check: &Check) -> f64 {
@@ -151,7 +156,15 @@ impl ReducedInterpolator {
                 .filter(|&c| !found[c].holds(&checks[c]) && !in_break(snapshots, &checks[c]))
                 .collect();
             if failing.is_empty() {
-                let certificate = certificate(snapshots, &checks, &found, refinements, checked);
+                let mut certificate = certificate(snapshots, &checks, &found, refinements, checked);
+                // the knots' own errors too (the box's ends among them): the full blend's there
+                let mut ws = model.workspace();
+                let mut q = vec![0.0; model.modes];
+                for w in &snapshots.weights {
+                    model.interpolated(w, &mut q);
+                    let e = model.guard_error(w, &q, &mut ws);
+                    certificate.guard_limit = certificate.guard_limit.max(2.0 * e);
+                }
                 let mut model = model;
                 model.guard_limit = certificate.guard_limit;
                 return Ok((model, certificate));
@@ -160,6 +173,14 @@ impl ReducedInterpolator {
                 return Err(uncertified(&checks[c], &found[c]));
             }
             let worst = uncertified(&checks[failing[0]], &found[failing[0]]);
+            if std::env::var_os("DEFORM_DEBUG_CERT").is_some() {
+                eprintln!(
+                    "round: {} checks, {} failing, {} snapshots, first {worst}",
+                    checks.len(),
+                    failing.len(),
+                    snapshots.positions.len()
+                );
+            }
             let added = refine(interp, options, snapshots, &mut checks, &failing)?;
             refinements += added.0;
             checked += added.1;
@@ -245,7 +266,7 @@ fn refine(
     checks: &mut Vec<Check>,
     failing: &[usize],
 ) -> Result<(usize, usize), InterpolationError> {
-    let narrowest = 1.0 / (128.0 * options.samples_per_unit as f64);
+    let narrowest = 1.0 / (32.0 * options.samples_per_unit as f64);
     let mut split = Vec::new();
     for &c in failing {
         let (Some(a), t) = (
@@ -256,6 +277,9 @@ fn refine(
         };
         let axis = &mut snapshots.axes[a];
         let i = segment(axis, t);
+        if is_knot(axis, t) {
+            continue;
+        }
         if axis.knots[i + 1].0 - axis.knots[i].0 <= narrowest {
             axis.breaks[i] = true;
         } else if !split.iter().any(|&(b, j, _)| b == a && j == i) {
@@ -263,10 +287,15 @@ fn refine(
         }
     }
     let mut added = (0, 0);
-    // later checks first, so that the indices of those still to take stay as they were
+    // the checks taken out, later ones first so that the indices still to take stay as they
+    // were; then the knots put in, later segments first for the same reason
     split.sort_by(|x, y| y.2.cmp(&x.2));
-    for (a, i, c) in split {
-        let check = checks.swap_remove(c);
+    let mut taken: Vec<(usize, usize, Check)> = split
+        .into_iter()
+        .map(|(a, i, c)| (a, i, checks.swap_remove(c)))
+        .collect();
+    taken.sort_by(|x, y| (y.0, y.1).cmp(&(x.0, x.1)));
+    for (a, i, check) in taken {
         let t = check.weights[a];
         let s = snapshots.push(check.weights, check.full);
         let axis = &mut snapshots.axes[a];
@@ -275,6 +304,9 @@ fn refine(
         added.0 += 1;
         for middle in [0.5 * (axis.knots[i].0 + t), 0.5 * (t + axis.knots[i + 2].0)] {
             let w = axis_weights(interp.pose_count(), a, middle);
+            if checks.iter().any(|c| c.weights == w) {
+                continue;
+            }
             checks.push(Check::new(interp, options, w, Some(a))?);
             added.1 += 1;
         }

@@ -190,6 +190,17 @@ struct PairTerm {
     differences: Vec<Vec<f64>>,
 }
 
+/// The slope at a knot between a segment of secant `s0` and width `h0` and one of secant `s1`
+/// and width `h1`: their weighted harmonic mean, 0 where they differ in sign (Fritsch–Butland,
+/// as in PCHIP), so that the spline stays within its knots' values on each segment.
+fn slope(s0: f64, h0: f64, s1: f64, h1: f64) -> f64 {
+    if s0 * s1 <= 0.0 {
+        return 0.0;
+    }
+    let (w0, w1) = (2.0 * h1 + h0, h1 + 2.0 * h0);
+    (w0 + w1) / (w0 / s0 + w1 / s1)
+}
+
 /// The weights of the nodes `0, PAIR_NODES` in the cubic Hermite spline through them at `t`
 /// (each knot's slope from the parabola through it and its neighbours, as along an axis); the
 /// first, node 0's, is left out: the cross term is 0 there.
@@ -486,11 +497,11 @@ impl ReducedInterpolator {
     }
 
     /// The snapshots' coefficients at `weights`: the reference's, plus along each pose's weight
-    /// the interpolation of its snapshots' less the reference's: a cubic Hermite spline through
-    /// its knots (each knot's slope from the parabola through it and its neighbours, so that
-    /// parts turning between two knots do not shrink as a straight blend does), one knot or the
-    /// other across a segment where the dihedral blend itself jumps, and extended linearly past
-    /// the ends.
+    /// the interpolation of its snapshots' less the reference's: a monotone cubic Hermite spline
+    /// through its knots (Fritsch–Butland slopes, so that parts turning between two knots do not
+    /// shrink as a straight blend does, and no coefficient overshoots its knots' values however
+    /// unevenly they are spaced), one knot or the other across a segment where the dihedral
+    /// blend itself jumps, and extended linearly past the ends.
     fn additive(&self, weights: &[f64], q: &mut [f64]) {
         let r = self.modes;
         let coefficients = |s: usize| &self.coefficients[s * r..(s + 1) * r];
@@ -506,6 +517,9 @@ impl ReducedInterpolator {
             let i = knots.partition_point(|&(t, _)| t <= w).clamp(1, last);
             let (t1, t2) = (knots[i - 1].0, knots[i].0);
             let h = t2 - t1;
+            if !(h > 0.0) {
+                continue;
+            }
             let f = (w - t1) / h;
             let (p1, p2) = (coefficients(knots[i - 1].1), coefficients(knots[i].1));
             // the neighbours that shape the slopes: not across a jump
@@ -528,8 +542,8 @@ impl ReducedInterpolator {
                     b + (c - b) * f
                 } else {
                     let s = (c - b) / h;
-                    let m1 = left.map_or(s, |(h0, p0)| (h * (b - p0[j]) / h0 + h0 * s) / (h0 + h));
-                    let m2 = right.map_or(s, |(h3, p3)| (h3 * s + h * (p3[j] - c) / h3) / (h + h3));
+                    let m1 = left.map_or(s, |(h0, p0)| slope((b - p0[j]) / h0, h0, s, h));
+                    let m2 = right.map_or(s, |(h3, p3)| slope(s, h, (p3[j] - c) / h3, h3));
                     hermite[0] * b + hermite[1] * h * m1 + hermite[2] * c + hermite[3] * h * m2
                 };
                 *x += value - base[j];
