@@ -3,8 +3,8 @@
 
 use deform_core::glam::{Quat, Vec3};
 use deform_core::interpolation::{
-    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator, ReducedInterpolator,
-    ReducedOptions, ReducedParams,
+    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator, ReducedCertificate,
+    ReducedInterpolator, ReducedOptions, ReducedParams,
 };
 
 /// The 1 × 1 × 4 bar twisted about its axis by `angle` at the top, proportionally to height.
@@ -529,9 +529,12 @@ fn the_reduced_model_follows_the_converged_dihedral_blend() {
         let angle = degrees.to_radians();
         let poses = vec![mesh.positions().to_vec(), twisted(&mesh, angle)];
         let (interp, reduced) = reduced_model(&mesh, &poses);
-        // 9 steps a unit from -5/9 to 14/9, the poses among them
-        assert_eq!(reduced.snapshot_count(), 20);
-        assert_eq!(reduced.mode_count(), 19);
+        // 9 steps a unit from -1/2 to 3/2, the poses among them, and what the certificate added
+        assert!(reduced.snapshot_count() >= 20);
+        assert_eq!(
+            reduced.snapshot_count(),
+            20 + reduced.certificate().refinements
+        );
         let mut ws = interp.workspace();
         ws.set_dihedral_params(DihedralParams::converged());
         let mut rws = reduced.workspace();
@@ -573,8 +576,9 @@ fn the_reduced_model_follows_the_converged_dihedral_blend() {
             if w == 0.5 {
                 let (worst, mean) = length_error(&out, &poses[0], &poses[1], &edges);
                 let (_, full_mean) = length_error(&full, &poses[0], &poses[1], &edges);
+                // the certificate's bound (1.5 times the dihedral blend's, plus 0.002)
                 assert!(
-                    mean < 1.1 * full_mean,
+                    mean < 1.5 * full_mean + 0.002,
                     "{label}: mean {mean} vs {full_mean}"
                 );
                 assert!(worst < worst_allowed, "{label}: worst edge {worst}");
@@ -783,9 +787,10 @@ fn mixed_poses_blend_as_the_dihedral_method_mixes_them() {
             Err(InterpolationError::ReducedUncertified {
                 weights, distance, ..
             }) => {
-                // refused at a mix of both poses, for missing the distance bound
+                // refused at a mix of both poses, for missing the distance bound its checks hold
                 assert!(weights[1] > 0.0 && weights[2] > 0.0, "{weights:?}");
-                assert!(distance > 0.01, "{distance}");
+                let bound = ReducedCertificate::CHECK_MARGIN * ReducedCertificate::DISTANCE_BOUND;
+                assert!(distance > bound, "{distance}");
                 continue;
             }
             Err(e) => panic!("twist {twist}: {e}"),

@@ -62,6 +62,9 @@ impl ReducedCertificate {
     pub const EDGE_ERROR_ALLOWANCE: f64 = 0.002;
     /// A vertex may be at most this fraction of the full blend's bounding-box diagonal from it.
     pub const DISTANCE_BOUND: f64 = 0.01;
+    /// The share of [`Self::EDGE_ERROR_ALLOWANCE`] and of [`Self::DISTANCE_BOUND`] a checked
+    /// weight must meet, so that the weights between the checks meet the whole of them.
+    pub const CHECK_MARGIN: f64 = 0.7;
 }
 
 /// Refinement rounds before a model that still misses is refused.
@@ -85,14 +88,11 @@ struct Found {
     guard_error: f64,
 }
 
-/// The share of each bound a check must meet, so that the weights between checks meet the
-/// whole of it.
-const MARGIN: f64 = 1.0;
-
 impl Found {
     fn holds(&self, check: &Check) -> bool {
-        self.distance <= MARGIN * ReducedCertificate::DISTANCE_BOUND
-            && self.excess(check) <= MARGIN * ReducedCertificate::EDGE_ERROR_ALLOWANCE
+        self.distance <= ReducedCertificate::CHECK_MARGIN * ReducedCertificate::DISTANCE_BOUND
+            && self.excess(check)
+                <= ReducedCertificate::CHECK_MARGIN * ReducedCertificate::EDGE_ERROR_ALLOWANCE
     }
 
     fn excess(&self, check: &Check) -> f64 {
@@ -114,7 +114,7 @@ impl ReducedInterpolator {
             let mut at: Vec<f64> = axis
                 .knots
                 .windows(2)
-                .map(|s| 0.5 * (s[0].0 + s[1].0))
+                .flat_map(|s| [0.25, 0.5, 0.75].map(|f| s[0].0 + f * (s[1].0 - s[0].0)))
                 .collect();
             for pose in [0.0, 1.0] {
                 for d in [0.01, 0.02, 0.04] {
@@ -173,14 +173,6 @@ impl ReducedInterpolator {
                 return Err(uncertified(&checks[c], &found[c]));
             }
             let worst = uncertified(&checks[failing[0]], &found[failing[0]]);
-            if std::env::var_os("DEFORM_DEBUG_CERT").is_some() {
-                eprintln!(
-                    "round: {} checks, {} failing, {} snapshots, first {worst}",
-                    checks.len(),
-                    failing.len(),
-                    snapshots.positions.len()
-                );
-            }
             let added = refine(interp, options, snapshots, &mut checks, &failing)?;
             refinements += added.0;
             checked += added.1;

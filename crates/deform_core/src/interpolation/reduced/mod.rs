@@ -191,14 +191,19 @@ struct PairTerm {
 }
 
 /// The slope at a knot between a segment of secant `s0` and width `h0` and one of secant `s1`
-/// and width `h1`: their weighted harmonic mean, 0 where they differ in sign (Fritsch–Butland,
-/// as in PCHIP), so that the spline stays within its knots' values on each segment.
+/// and width `h1`: the parabola's through the three knots, limited to three times the smaller
+/// secant where they agree in sign and to the smaller one where they do not (after
+/// Fritsch–Carlson), so that a narrow segment's steep secant cannot throw its neighbour far past
+/// its knots' values.
 fn slope(s0: f64, h0: f64, s1: f64, h1: f64) -> f64 {
-    if s0 * s1 <= 0.0 {
-        return 0.0;
-    }
-    let (w0, w1) = (2.0 * h1 + h0, h1 + 2.0 * h0);
-    (w0 + w1) / (w0 / s0 + w1 / s1)
+    let parabola = (h1 * s0 + h0 * s1) / (h0 + h1);
+    let smaller = s0.abs().min(s1.abs());
+    let limit = if s0 * s1 > 0.0 {
+        3.0 * smaller
+    } else {
+        smaller
+    };
+    parabola.clamp(-limit, limit)
 }
 
 /// The weights of the nodes `0, PAIR_NODES` in the cubic Hermite spline through them at `t`
@@ -497,11 +502,11 @@ impl ReducedInterpolator {
     }
 
     /// The snapshots' coefficients at `weights`: the reference's, plus along each pose's weight
-    /// the interpolation of its snapshots' less the reference's: a monotone cubic Hermite spline
-    /// through its knots (Fritsch–Butland slopes, so that parts turning between two knots do not
-    /// shrink as a straight blend does, and no coefficient overshoots its knots' values however
-    /// unevenly they are spaced), one knot or the other across a segment where the dihedral
-    /// blend itself jumps, and extended linearly past the ends.
+    /// the interpolation of its snapshots' less the reference's: a cubic Hermite spline through
+    /// its knots (limited parabolic slopes, see [`slope`], so that parts turning between two
+    /// knots do not shrink as a straight blend does, and no coefficient is thrown far past its
+    /// knots' values however unevenly they are spaced), one knot or the other across a segment
+    /// where the dihedral blend itself jumps, and extended linearly past the ends.
     fn additive(&self, weights: &[f64], q: &mut [f64]) {
         let r = self.modes;
         let coefficients = |s: usize| &self.coefficients[s * r..(s + 1) * r];
