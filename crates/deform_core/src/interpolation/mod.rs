@@ -44,8 +44,8 @@ use dihedral::{DihedralModel, DihedralWorkspace};
 pub use dihedral::{DihedralParams, DihedralReport};
 use poisson::PoissonModel;
 pub use reduced::{
-    ReducedCertificate, ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport,
-    ReducedWorkspace,
+    ReducedCertificate, ReducedFileError, ReducedInterpolator, ReducedOptions, ReducedParams,
+    ReducedReport, ReducedWorkspace,
 };
 
 /// How poses are blended.

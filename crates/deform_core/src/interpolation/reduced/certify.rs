@@ -216,6 +216,8 @@ impl ReducedInterpolator {
             },
             edge_error: interp
                 .edge_length_error(&check.weights, &out)
+                .ok()
+                .filter(|e| e.is_finite())
                 .unwrap_or(f64::INFINITY),
             guard_error: self.guard_error(&check.weights, &q, &mut ws),
         }

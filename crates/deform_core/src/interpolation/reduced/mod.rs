@@ -55,11 +55,13 @@ use super::{DihedralParams, InterpolationError};
 mod build;
 mod certify;
 mod elements;
+mod file;
 mod guard;
 mod refine;
 mod snapshots;
 
 pub use certify::ReducedCertificate;
+pub use file::{ReducedFileError, pose_fingerprint};
 
 /// The reference pose's snapshot: the first.
 const REFERENCE_SNAPSHOT: usize = 0;
@@ -434,7 +436,9 @@ impl ReducedInterpolator {
         let q = std::mem::take(&mut ws.q);
         let guard_error = self.guard_error(weights, &q, ws);
         ws.q = q;
-        if !(guard_error <= self.guard_limit) {
+        // coefficients this large would leave single precision's range in the positions
+        let sound = ws.q.iter().all(|x| x.abs() <= 1e18);
+        if !(guard_error <= self.guard_limit && sound) {
             ws.started = false;
             return Err(InterpolationError::ReducedGuard {
                 error: guard_error,
