@@ -6,8 +6,8 @@ use std::time::Instant;
 
 use deform_core::glam::Vec3;
 use deform_core::interpolation::{
-    DihedralParams, InterpolationMethod, PoseInterpolator, ReducedInterpolator, ReducedOptions,
-    ReducedParams, ReducedWorkspace,
+    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator, ReducedCertificate,
+    ReducedFileError, ReducedInterpolator, ReducedOptions, ReducedParams, ReducedWorkspace,
 };
 use deform_core::io;
 use serde::Serialize;
@@ -31,10 +31,17 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             return Err("--animate 0: give at least one step".into());
         }
     }
-    let inputs: Vec<&Path> = args.poses.iter().map(|p| p.as_path()).collect();
+    let mut inputs: Vec<&Path> = args.poses.iter().map(|p| p.as_path()).collect();
+    inputs.extend(args.load_model.as_deref());
     let mut outputs: Vec<&Path> = args.output.iter().map(|p| p.as_path()).collect();
     outputs.extend(args.report.as_deref());
+    outputs.extend(args.save_model.as_deref());
     output::refuse_overwrites(&inputs, &outputs)?;
+    if !matches!(args.method, MethodArg::Reduced)
+        && (args.save_model.is_some() || args.load_model.is_some())
+    {
+        return Err("--save-model and --load-model go with --method reduced".into());
+    }
     let method = match args.method {
         MethodArg::Linear => InterpolationMethod::Linear,
         MethodArg::Poisson => InterpolationMethod::Poisson,
@@ -85,8 +92,12 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     let mut blends = Vec::with_capacity(samples.len());
     for (k, weights) in samples.iter().enumerate() {
         let mut out = vec![Vec3::ZERO; interp.vertex_count()];
-        match &mut reduced {
-            Some(r) => r.blend(weights, &mut out).map(|_| ()),
+        match reduced.as_mut().map(|r| r.blend(weights, &mut out)) {
+            Some(Err(e @ InterpolationError::ReducedGuard { .. })) => {
+                eprintln!("warning: blend {k}: {e}");
+                interp.blend(method, weights, &mut out, &mut ws)
+            }
+            Some(r) => r.map(|_| ()),
             None => interp.blend(method, weights, &mut out, &mut ws),
         }
         .map_err(|e| format!("blend {k}: {e}"))?;
@@ -187,6 +198,46 @@ struct AnimationReport {
     median_milliseconds: f64,
     max_milliseconds: f64,
     mean_edge_length_error: f64,
+    /// The reduced model's certificate (reduced method only).
+    certificate: Option<CertificateReport>,
+}
+
+/// What the reduced model's certificate found when it was built (see
+/// `deform_core::interpolation::ReducedCertificate`).
+#[derive(Serialize)]
+struct CertificateReport {
+    checks: usize,
+    refinements: usize,
+    /// The largest distance from the converged dihedral blend at a checked weight, as a fraction
+    /// of its bounding-box diagonal (the bound: 0.01).
+    max_distance: f64,
+    max_distance_weights: Vec<f64>,
+    /// The largest `e − 1.5 e_dihedral` of the mean edge-length errors (the bound: 0.002).
+    max_edge_excess: f64,
+    max_edge_error: f64,
+    /// Per pose, the weights the model was certified for.
+    boxes: Vec<[f64; 2]>,
+    /// `(pose, from, to)`: where the dihedral blend itself jumps.
+    discontinuities: Vec<(usize, f64, f64)>,
+    guard_limit: f64,
+    build_seconds: f64,
+}
+
+impl From<&ReducedCertificate> for CertificateReport {
+    fn from(c: &ReducedCertificate) -> Self {
+        Self {
+            checks: c.checks,
+            refinements: c.refinements,
+            max_distance: c.max_distance,
+            max_distance_weights: c.max_distance_weights.clone(),
+            max_edge_excess: c.max_edge_excess,
+            max_edge_error: c.max_edge_error,
+            boxes: c.boxes.clone(),
+            discontinuities: c.discontinuities.clone(),
+            guard_limit: c.guard_limit,
+            build_seconds: c.time.as_secs_f64(),
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -228,6 +279,7 @@ fn animate(
         let mut outputs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
         outputs.extend(args.output.as_deref());
         outputs.extend(args.report.as_deref());
+        outputs.extend(args.save_model.as_deref());
         output::refuse_overwrites(&inputs, &outputs)?;
         std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
     }
@@ -252,15 +304,25 @@ fn animate(
     let mut out = vec![Vec3::ZERO; interp.vertex_count()];
     let mut weights = vec![0.0; interp.pose_count()];
     let mut frames = Vec::with_capacity(steps + 1);
+    let mut warned = false;
     for f in 0..=steps {
         let t = f as f64 / steps as f64;
         weights[0] = 1.0 - t;
         weights[1] = t;
         let clock = Instant::now();
-        let solved = match &mut reduced {
-            Some(r) => r
-                .blend(&weights, &mut out)
-                .map(|r| Some((r.iterations, r.converged))),
+        let guarded = match reduced.as_mut().map(|r| r.blend(&weights, &mut out)) {
+            Some(Err(e @ InterpolationError::ReducedGuard { .. })) => {
+                // the full blend stands in for a weight the model's guard refuses
+                if !warned {
+                    eprintln!("warning: frame {f}: {e}");
+                    warned = true;
+                }
+                None
+            }
+            other => other,
+        };
+        let solved = match guarded {
+            Some(r) => r.map(|r| Some((r.iterations, r.converged))),
             None => interp.blend(method, &weights, &mut out, &mut ws).map(|()| {
                 matches!(method, InterpolationMethod::Dihedral { .. })
                     .then(|| ws.dihedral_report())
@@ -308,6 +370,9 @@ fn animate(
         max_milliseconds: ms[ms.len() - 1],
         mean_edge_length_error: frames.iter().map(|f| f.edge_length_error).sum::<f64>()
             / frames.len() as f64,
+        certificate: reduced
+            .as_ref()
+            .map(|r| CertificateReport::from(r.model.certificate())),
         frames,
     };
     eprintln!(
@@ -332,13 +397,36 @@ struct Reduced {
 }
 
 impl Reduced {
-    /// The reduced model of `interp` when `--method reduced` asks for it.
+    /// The reduced model of `interp` when `--method reduced` asks for it: loaded from
+    /// `--load-model` (built again when it is of other poses), or built; saved to
+    /// `--save-model`.
     fn new(args: &InterpolateArgs, interp: &PoseInterpolator) -> Result<Option<Self>, String> {
         if !matches!(args.method, MethodArg::Reduced) {
             return Ok(None);
         }
-        let model = ReducedInterpolator::new(interp, &ReducedOptions::default())
-            .map_err(|e| format!("the reduced model: {e}"))?;
+        let loaded = match &args.load_model {
+            Some(path) => {
+                let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+                match ReducedInterpolator::from_bytes(&bytes, interp) {
+                    Ok(model) => Some(model),
+                    Err(e @ ReducedFileError::OtherPoses { .. }) => {
+                        eprintln!("warning: {}: {e}; building it again", path.display());
+                        None
+                    }
+                    Err(e) => return Err(format!("{}: {e}", path.display())),
+                }
+            }
+            None => None,
+        };
+        let model = match loaded {
+            Some(model) => model,
+            None => ReducedInterpolator::new(interp, &ReducedOptions::default())
+                .map_err(|e| format!("the reduced model: {e}"))?,
+        };
+        if let Some(path) = &args.save_model {
+            deform_core::io::write_atomically(path, &model.to_bytes(interp))
+                .map_err(|e| e.to_string())?;
+        }
         let ws = model.workspace();
         Ok(Some(Self {
             model,

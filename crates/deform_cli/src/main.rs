@@ -286,11 +286,20 @@ pub struct InterpolateArgs {
     /// affinity and quota respected), at most 1,024. The other methods run on one thread.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// Reduced method: save the reduced model (built, or loaded) into this file, for
+    /// --load-model and for `ReducedInterpolator::from_bytes` in a game.
+    #[arg(long, value_name = "FILE")]
+    pub save_model: Option<PathBuf>,
+    /// Reduced method: load the reduced model from this file instead of building it; a model
+    /// of other poses is built again (with a warning), a damaged file is an error.
+    #[arg(long, value_name = "FILE")]
+    pub load_model: Option<PathBuf>,
     /// With --animate: write every frame into this folder (frame_0000.obj, ...).
     #[arg(long)]
     pub out_dir: Option<PathBuf>,
     /// With --animate: write per-frame milliseconds, frame-solve iterations and the mean
-    /// edge-length error against the blended lengths as JSON.
+    /// edge-length error against the blended lengths as JSON (with the reduced method, its
+    /// certificate too).
     #[arg(long)]
     pub report: Option<PathBuf>,
     /// Output mesh (OBJ, glTF or GLB); with --animate, the last frame.
