@@ -781,3 +781,84 @@ fn arap_reports_the_threads_an_automatic_count_resolved_to() {
         assert_eq!(threads, 1);
     }
 }
+
+/// A reduced model saved by one run and loaded by the next blends the same shape; the cylinder
+/// pair at 0.95 and 0.98 stays within the poses' range; a truncated model file is a one-line
+/// error that leaves the output as it was; the report holds the certificate.
+#[test]
+fn a_saved_reduced_model_loads_and_a_damaged_one_is_refused() {
+    let dir = assets().join("poses/cylinder-skinning");
+    let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-1.obj"));
+    let (model, built, loaded, report) = (
+        tmp("reduced.model"),
+        tmp("reduced_built.obj"),
+        tmp("reduced_loaded.obj"),
+        tmp("reduced_report.json"),
+    );
+    let run = |weights: &str, extra: &[&OsStr], out: &Path| {
+        let o = deform()
+            .args([
+                OsStr::new("interpolate"),
+                OsStr::new("--pose"),
+                a.as_os_str(),
+            ])
+            .args([OsStr::new("--pose"), b.as_os_str(), OsStr::new("--method")])
+            .args([OsStr::new("reduced"), OsStr::new(weights), OsStr::new("-o")])
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    for w in ["--weights=0.05,0.95", "--weights=0.02,0.98"] {
+        let (ok, err) = run(w, &[OsStr::new("--save-model"), model.as_os_str()], &built);
+        assert!(ok, "{err}");
+        let (ok, err) = run(w, &[OsStr::new("--load-model"), model.as_os_str()], &loaded);
+        assert!(ok, "{err}");
+        assert_eq!(
+            std::fs::read(&built).unwrap(),
+            std::fs::read(&loaded).unwrap()
+        );
+        // both poses lie within [-2, 2]
+        let mesh = deform_core::io::read_mesh(&loaded).unwrap();
+        let (lo, hi) = mesh.bounding_box();
+        assert!(
+            lo.min_element() > -2.5 && hi.max_element() < 2.5,
+            "{w}: {lo} {hi}"
+        );
+    }
+    let bytes = std::fs::read(&model).unwrap();
+    std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
+    let before = std::fs::read(&loaded).unwrap();
+    let (ok, err) = run(
+        "--weights=0.5,0.5",
+        &[OsStr::new("--load-model"), model.as_os_str()],
+        &loaded,
+    );
+    assert!(
+        !ok && err.contains("truncated") && err.lines().count() == 1,
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&loaded).unwrap(), before);
+    let o = deform()
+        .args([
+            OsStr::new("interpolate"),
+            OsStr::new("--pose"),
+            a.as_os_str(),
+        ])
+        .args([OsStr::new("--pose"), b.as_os_str(), OsStr::new("--method")])
+        .args(["reduced", "--animate", "40", "--report"])
+        .arg(&report)
+        .arg("-o")
+        .arg(&loaded)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let distance = json["certificate"]["max_distance"].as_f64().unwrap();
+    assert!(distance <= 0.01, "{json}");
+    assert_eq!(json["frames"].as_array().unwrap().len(), 41);
+}
