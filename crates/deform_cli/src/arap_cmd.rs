@@ -54,6 +54,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
         .chain(args.report.as_deref())
         .collect();
     output::refuse_overwrites(&[&args.mesh, &args.constraints], &outputs)?;
+    output::check_folders(&outputs, None)?;
     let par = input::parallelism(args.threads)?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let cons = constraints::read(&args.constraints, data.positions.len())?;
@@ -63,7 +64,9 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     for &(input, target) in &cons {
         let s = welded.to_welded()[input as usize];
         if let Some(&(other, t)) = by_solver.get(&s) {
-            if t.distance(target) > 1e-6 * welded.mesh().bounding_box_diagonal() {
+            if t.as_dvec3().distance(target.as_dvec3())
+                > 1e-6 * welded.mesh().bounding_box_diagonal_f64()
+            {
                 return Err(format!(
                     "vertices {other} and {input} are the same welded vertex but have different targets (use --no-weld)"
                 ));
@@ -139,7 +142,12 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     if !report.energy.is_finite() {
         return Err("the solve produced a non-finite energy".into());
     }
-    input::write_unwelded(&args.output, &data, &welded, &positions)?;
+    let mut staged = output::Staged::default();
+    staged.mesh(
+        &args.output,
+        &input::unwelded(&data, &welded, &positions),
+        &data.triangles,
+    )?;
 
     if let Some(path) = &args.report {
         let r = Report {
@@ -171,7 +179,7 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             rejected_steps: report.rejected_steps,
         };
         let json = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
-        output::write_text(path, &json)?;
+        staged.text(path, &json)?;
     }
-    Ok(())
+    staged.commit()
 }

@@ -1,6 +1,7 @@
 //! What every command does with its input and output files.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use deform_core::io::{self, MeshData};
 use deform_core::linalg::Parallelism;
@@ -19,10 +20,14 @@ pub fn check_output(path: &Path) -> Result<(), String> {
     Ok(())
 }
 
-/// A reader's error as one line naming the file (an OS error names it already).
+/// A reader's error as one line naming the file once (the errors that name it already are
+/// shown as they are).
 pub fn file_error(path: &Path, e: io::IoError) -> String {
     match e {
-        io::IoError::Io { .. } => e.to_string(),
+        io::IoError::Io { .. }
+        | io::IoError::UnsupportedFormat { .. }
+        | io::IoError::NonFinite { .. }
+        | io::IoError::TooLarge { .. } => e.to_string(),
         e => format!("{}: {e}", path.display()),
     }
 }
@@ -49,16 +54,15 @@ pub fn read_welded(path: &Path, no_weld: bool) -> Result<(MeshData, WeldedMesh),
     Ok((data, welded))
 }
 
-/// Writes welded positions back in the input's vertex order and faces.
-pub fn write_unwelded(
-    path: &Path,
+/// Welded positions back in the input's vertex order.
+pub fn unwelded(
     data: &MeshData,
     welded: &WeldedMesh,
     positions: &[deform_core::glam::Vec3],
-) -> Result<(), String> {
+) -> Vec<deform_core::glam::Vec3> {
     let mut out = data.positions.clone();
     welded.scatter(positions, &mut out);
-    crate::output::write_mesh(path, &out, &data.triangles)
+    out
 }
 
 /// The threads `par` runs on: 1 for sequential, else the global pool's (at most the count asked).
@@ -70,20 +74,52 @@ pub fn thread_count(par: Parallelism) -> usize {
     }
 }
 
+/// Set when `--threads 0` asked for every core but the system would not start the threads: the
+/// command then runs on one.
+static SINGLE_THREADED: AtomicBool = AtomicBool::new(false);
+
+/// Runs `command` on a thread pool of `threads` (`--threads`: 1 none, 0 every core the process
+/// may use) that includes the calling thread. A pool the system will not start (a process or
+/// address-space limit) is an error naming the option; for `--threads 0` the command runs on
+/// one thread instead.
+pub fn with_threads<T: Send>(
+    threads: usize,
+    command: impl FnOnce() -> Result<T, String> + Send,
+) -> Result<T, String> {
+    crate::output::check_count("--threads", threads, crate::output::MAX_THREADS)?;
+    let n = match threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
+    if n <= 1 {
+        return command();
+    }
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .use_current_thread()
+        .build()
+    {
+        Ok(pool) => pool.install(command),
+        Err(_) if threads == 0 => {
+            SINGLE_THREADED.store(true, Ordering::Relaxed);
+            command()
+        }
+        Err(e) => Err(format!(
+            "--threads {n}: the system would not start {n} threads ({e}); ask for fewer, or 1 to run on this one"
+        )),
+    }
+}
+
 /// `--threads N`: 1 is single-threaded, 0 every core the process may use (its CPU affinity and
-/// quota respected), at most [`MAX_THREADS`](crate::output::MAX_THREADS).
+/// quota respected), at most [`MAX_THREADS`](crate::output::MAX_THREADS). The threads are those
+/// of the pool [`with_threads`] runs the command on.
 pub fn parallelism(threads: usize) -> Result<Parallelism, String> {
     crate::output::check_count("--threads", threads, crate::output::MAX_THREADS)?;
     Ok(match threads {
         1 => Parallelism::Sequential,
+        _ if SINGLE_THREADED.load(Ordering::Relaxed) => Parallelism::Sequential,
         // every core this process may use: one under a one-core affinity or quota
         0 => Parallelism::available(),
-        n => {
-            // the global pool can be built once; a second build is harmless to skip
-            let _ = rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build_global();
-            Parallelism::Rayon(n)
-        }
+        n => Parallelism::Rayon(n),
     })
 }

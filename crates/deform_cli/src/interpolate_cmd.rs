@@ -35,6 +35,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     let mut outputs: Vec<&Path> = args.output.iter().map(|p| p.as_path()).collect();
     outputs.extend(args.report.as_deref());
     output::refuse_overwrites(&inputs, &outputs)?;
+    output::check_folders(&outputs, None)?;
     let method = match args.method {
         MethodArg::Linear => InterpolationMethod::Linear,
         MethodArg::Poisson => InterpolationMethod::Poisson,
@@ -63,6 +64,12 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
                 .collect::<Result<Vec<_>, _>>()
                 .and_then(|samples| {
                     output::check_count("--bake samples", samples.len(), output::MAX_SAMPLES)?;
+                    if samples.is_empty() {
+                        return Err(format!(
+                            "--bake {}: no weight vector (give one or more, separated by `;`)",
+                            io::quote(b)
+                        ));
+                    }
                     Ok(samples)
                 })?
         }
@@ -72,6 +79,10 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         positions: poses,
         triangles,
     } = read_poses(&args.poses)?;
+    if args.bake.is_some() {
+        output::check_glb_size(out, poses[0].len(), triangles.len(), samples.len())?;
+    }
+    let bounds = Bounds::of(&poses);
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
     // one-off blends: solve the frames to convergence rather than to a frame's budget
@@ -90,6 +101,9 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             None => interp.blend(method, weights, &mut out, &mut ws),
         }
         .map_err(|e| format!("blend {k}: {e}"))?;
+        bounds
+            .check(weights, args.reference, &out)
+            .map_err(|e| format!("blend {k}: {e}"))?;
         if let Some(report) = ws.dihedral_report().filter(|r| !r.converged) {
             eprintln!(
                 "warning: blend {k}: the frame solve stopped at residual {:.2e} after {} iterations",
@@ -98,8 +112,10 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         }
         blends.push(out);
     }
+    let mut staged = output::Staged::default();
     if args.bake.is_none() {
-        return output::write_mesh(out, &blends[0], &triangles);
+        staged.mesh(out, &blends[0], &triangles)?;
+        return staged.commit();
     }
     let targets: Vec<io::gltf::MorphTarget> = blends
         .into_iter()
@@ -116,7 +132,66 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             positions,
         })
         .collect();
-    output::write_with_targets(out, &poses[args.reference], &triangles, &targets)
+    staged.with_targets(out, &poses[args.reference], &triangles, &targets)?;
+    staged.commit()
+}
+
+/// What a blend may plausibly give: every vertex finite and within `4 · s · r` of the centre of
+/// the poses' combined bounding box, `r` its half-diagonal and `s = Σ|wₖ|` the weights' total
+/// magnitude (the reference pose's weight taking what the others leave): 1 for a blend between
+/// the poses, more for one that extrapolates. A linear blend stays within `s · r`; the other
+/// methods rotate parts of the mesh rather than move them in straight lines, and the factor of 4
+/// leaves them room; a result past it is a failure of the method, refused rather than written.
+struct Bounds {
+    centre: deform_core::glam::DVec3,
+    radius: f64,
+}
+
+impl Bounds {
+    fn of(poses: &[Vec<Vec3>]) -> Self {
+        let (mut lo, mut hi) = (
+            deform_core::glam::DVec3::INFINITY,
+            deform_core::glam::DVec3::NEG_INFINITY,
+        );
+        for p in poses.iter().flatten() {
+            lo = lo.min(p.as_dvec3());
+            hi = hi.max(p.as_dvec3());
+        }
+        Self {
+            centre: (lo + hi) * 0.5,
+            radius: (hi - lo).length() * 0.5,
+        }
+    }
+
+    fn check(&self, weights: &[f64], reference: usize, out: &[Vec3]) -> Result<(), String> {
+        let left = 1.0 - weights.iter().sum::<f64>();
+        let total: f64 = weights
+            .iter()
+            .enumerate()
+            .map(|(k, w)| {
+                if k == reference {
+                    (w + left).abs()
+                } else {
+                    w.abs()
+                }
+            })
+            .sum();
+        let limit = 4.0 * total.max(1.0) * self.radius;
+        for (v, p) in out.iter().enumerate() {
+            if !p.is_finite() {
+                return Err(format!(
+                    "the blend is not usable: vertex {v} is not finite; nothing written"
+                ));
+            }
+            let d = p.as_dvec3().distance(self.centre);
+            if d > limit {
+                return Err(format!(
+                    "the blend is not plausible: vertex {v} lies {d:.4e} from the poses' centre, past {limit:.4e} (4 x their half-diagonal x the weights' total magnitude); nothing written"
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// A weight list, each weight finite and within [`output::MAX_WEIGHT`].
@@ -229,12 +304,17 @@ fn animate(
         outputs.extend(args.output.as_deref());
         outputs.extend(args.report.as_deref());
         output::refuse_overwrites(&inputs, &outputs)?;
-        std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
+        output::check_folders(&outputs, Some(d))?;
+    }
+    let mut staged = output::Staged::default();
+    if let Some(d) = dir {
+        staged.create_dir(d)?;
     }
     let Poses {
         positions: poses,
         triangles,
     } = read_poses(&args.poses)?;
+    let bounds = Bounds::of(&poses);
     let clock = Instant::now();
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
@@ -269,6 +349,9 @@ fn animate(
             }),
         }
         .map_err(|e| format!("frame {f}: {e}"))?;
+        bounds
+            .check(&weights, args.reference, &out)
+            .map_err(|e| format!("frame {f}: {e}"))?;
         let milliseconds = clock.elapsed().as_secs_f64() * 1e3;
         frames.push(FrameReport {
             frame: f,
@@ -281,11 +364,11 @@ fn animate(
                 .map_err(|e| e.to_string())?,
         });
         if let Some(path) = frame_path(f) {
-            output::write_mesh(&path, &out, &triangles)?;
+            staged.mesh(&path, &out, &triangles)?;
         }
     }
     if let Some(path) = &args.output {
-        output::write_mesh(path, &out, &triangles)?;
+        staged.mesh(path, &out, &triangles)?;
     }
     let mut ms: Vec<f64> = frames.iter().map(|f| f.milliseconds).collect();
     ms.sort_by(f64::total_cmp);
@@ -319,9 +402,9 @@ fn animate(
     );
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        output::write_text(path, &json)?;
+        staged.text(path, &json)?;
     }
-    Ok(())
+    staged.commit()
 }
 
 /// `--method reduced`: the reduced model of the dihedral blend, built once, and its buffers.

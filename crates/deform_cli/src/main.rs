@@ -330,15 +330,24 @@ pub struct TransferArgs {
 }
 
 fn main() -> ExitCode {
+    output::ignore_file_size_signal();
     let cli = Cli::parse();
-    let result = match cli.command {
+    // the commands' parallel work runs on a pool built here, so that a pool the system will not
+    // start is an error (or, for `--threads 0`, one thread) rather than a panic later
+    let threads = match &cli.command {
+        Command::Arap(args) => args.threads,
+        Command::Denoise(args) => args.threads,
+        Command::Interpolate(args) => args.threads,
+        _ => 1,
+    };
+    let result = input::with_threads(threads, move || match cli.command {
         Command::Arap(args) => arap_cmd::run(&args),
         Command::PoissonDeform(args) => poisson_cmd::run_deform(&args),
         Command::Denoise(args) => poisson_cmd::run_denoise(&args),
         Command::Interpolate(args) => interpolate_cmd::run(&args),
         Command::Transfer(args) => transfer_cmd::run(&args),
         Command::Info { mesh } => info(&mesh),
-    };
+    });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {

@@ -16,6 +16,7 @@ pub fn run_deform(args: &PoissonDeformArgs) -> Result<(), String> {
         &[&args.mesh, &args.constraints, &args.handle_transform],
         &[&args.output],
     )?;
+    output::check_folders(&[&args.output], None)?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let matrix: DMat4 = survey::read_transform(&args.handle_transform)
         .map_err(|e| input::file_error(&args.handle_transform, e))?;
@@ -68,7 +69,13 @@ pub fn run_deform(args: &PoissonDeformArgs) -> Result<(), String> {
         .deform(&transforms, &mut positions, &mut deformer.workspace())
         .map_err(|e| e.to_string())?;
     let solve = clock.elapsed().as_secs_f64();
-    input::write_unwelded(&args.output, &data, &welded, &positions)?;
+    let mut staged = output::Staged::default();
+    staged.mesh(
+        &args.output,
+        &input::unwelded(&data, &welded, &positions),
+        &data.triangles,
+    )?;
+    staged.commit()?;
     eprintln!(
         "{} vertices: {} fixed, {} handle; precompute {:.1} ms, deform {:.1} ms",
         welded.mesh().vertex_count(),
@@ -99,10 +106,11 @@ fn read_regions(path: &Path, rest: &[Vec3]) -> Result<(Vec<u32>, Vec<u32>), Stri
             }
         }
     } else {
+        // in f64: the diagonal of coordinates past 1e19 overflows f32
         let (lo, hi) = deform_core::mesh::bounding_box(rest);
-        let tolerance = 1e-6 * lo.distance(hi);
+        let tolerance = 1e-6 * lo.as_dvec3().distance(hi.as_dvec3());
         for (v, target) in constraints::read(path, rest.len())? {
-            if target.distance(rest[v as usize]) <= tolerance {
+            if target.as_dvec3().distance(rest[v as usize].as_dvec3()) <= tolerance {
                 fixed.push(v);
             } else {
                 handle.push(v);
@@ -124,7 +132,16 @@ pub fn run_denoise(args: &DenoiseArgs) -> Result<(), String> {
         args.normal_iterations,
         output::MAX_DENOISE_ITERATIONS,
     )?;
+    for (option, value) in [
+        ("--iterations", args.iterations),
+        ("--normal-iterations", args.normal_iterations),
+    ] {
+        if value == 0 {
+            return Err(format!("{option} 0: give at least 1"));
+        }
+    }
     output::refuse_overwrites(&[&args.mesh], &[&args.output])?;
+    output::check_folders(&[&args.output], None)?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let params = DenoiseParams {
         iterations: args.iterations,
@@ -136,7 +153,13 @@ pub fn run_denoise(args: &DenoiseArgs) -> Result<(), String> {
     let clock = Instant::now();
     let (positions, report) = denoise(welded.mesh(), &params, input::parallelism(args.threads)?)
         .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
-    input::write_unwelded(&args.output, &data, &welded, &positions)?;
+    let mut staged = output::Staged::default();
+    staged.mesh(
+        &args.output,
+        &input::unwelded(&data, &welded, &positions),
+        &data.triangles,
+    )?;
+    staged.commit()?;
     eprintln!(
         "{} vertices, {} iterations in {:.1} ms; mean normal change per iteration (degrees): {}",
         welded.mesh().vertex_count(),

@@ -25,7 +25,13 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
         (None, None) => return Err("give --out-dir DIR or -o OUT.glb".into()),
         (Some(_), Some(_)) => return Err("give --out-dir or -o, not both".into()),
         (None, Some(out)) => {
-            input::check_output(out)?;
+            // one file holding every pose: morph targets, which only glTF has
+            if io::MeshFormat::from_path(out) != Some(io::MeshFormat::Gltf) {
+                return Err(format!(
+                    "{}: -o writes the target with one morph target per pose: it must be .glb or .gltf (--out-dir writes one OBJ per pose)",
+                    out.display()
+                ));
+            }
             vec![out.clone()]
         }
         (Some(dir), None) => args
@@ -42,10 +48,9 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
         // read when it exists and is current, written otherwise: either way not an output target
         outputs.push(c.clone());
     }
-    output::refuse_overwrites(
-        &inputs,
-        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-    )?;
+    let destinations: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
+    output::refuse_overwrites(&inputs, &destinations)?;
+    output::check_folders(&destinations, args.out_dir.as_deref())?;
     let read = |p: &PathBuf| input::read_mesh(p);
     let source_ref = read(&args.source_ref)?;
     let target_ref = read(&args.target_ref)?;
@@ -56,6 +61,14 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
             args.target_ref.display()
         )
     };
+    if let Some(out) = &args.output {
+        output::check_glb_size(
+            out,
+            target_ref.vertex_count(),
+            target_ref.triangle_count(),
+            args.source_poses.len(),
+        )?;
+    }
     let correspondence = correspondence(args, &source_ref, &target_ref)?;
     let transfer = match &correspondence {
         None => DeformationTransfer::new(&source_ref, &target_ref),
@@ -94,22 +107,24 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
     }
     bar.finish_and_clear();
     let triangles = transfer.triangles();
+    let mut staged = output::Staged::default();
     if let Some(dir) = &args.out_dir {
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        staged.create_dir(dir)?;
         for (r, path) in results.iter().zip(&outputs) {
-            output::write_mesh(path, &r.positions, triangles)?;
+            staged.mesh(path, &r.positions, triangles)?;
         }
     } else if let Some(out) = &args.output {
         // the target at rest, with one named morph target per transferred pose
-        output::write_with_targets(out, target_ref.positions(), triangles, &results)?;
+        staged.with_targets(out, target_ref.positions(), triangles, &results)?;
     }
-    // a newly computed correspondence is saved last, once every pose is written
+    // a newly computed correspondence is saved with the poses, once every one is staged
     if let (Some(path), Some((c, true))) = (&args.correspondence, &correspondence) {
         let mut text = Vec::new();
         c.write(&mut text)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        io::write_atomically(path, &text).map_err(|e| e.to_string())?;
+        staged.text(path, &String::from_utf8_lossy(&text))?;
     }
+    staged.commit()?;
     eprintln!(
         "{} poses transferred onto {} ({} vertices)",
         results.len(),

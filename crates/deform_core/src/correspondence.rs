@@ -33,11 +33,11 @@ use crate::mesh::TriMesh;
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum CorrespondenceError {
     /// A marker line could not be read.
-    #[error("markers, line {line}: `{text}` is not `source_index target_index`")]
+    #[error("markers, line {line}: {text} is not `source_index target_index`")]
     MarkerSyntax {
         /// 1-based line number.
         line: usize,
-        /// The line.
+        /// The line, quoted as [`crate::io::quote`] does (escaped, and cut when long).
         text: String,
     },
     /// No markers were given.
@@ -101,6 +101,20 @@ pub enum CorrespondenceError {
         /// Target triangles of the mesh.
         target_mesh: usize,
     },
+    /// A pair names a triangle past the end of its mesh.
+    #[error(
+        "the pair ({source_triangle}, {target_triangle}) names a triangle that does not exist: the source has {source_triangles} triangles and the target {target_triangles}"
+    )]
+    PairOutOfRange {
+        /// The pair's source triangle.
+        source_triangle: u32,
+        /// The pair's target triangle.
+        target_triangle: u32,
+        /// Source triangles of the mesh.
+        source_triangles: usize,
+        /// Target triangles of the mesh.
+        target_triangles: usize,
+    },
     /// A target triangle has no source triangle.
     #[error("target triangle {triangle} has no corresponding source triangle")]
     UnmatchedTarget {
@@ -130,7 +144,7 @@ pub fn parse_markers(text: &str) -> Result<Vec<[u32; 2]>, CorrespondenceError> {
         let was_first = std::mem::replace(&mut first, false);
         let bad = || CorrespondenceError::MarkerSyntax {
             line: k + 1,
-            text: raw.to_owned(),
+            text: crate::io::quote(raw),
         };
         match fields.as_slice() {
             [count] if was_first => {
@@ -452,11 +466,11 @@ impl Correspondence {
         let mut seen = vec![false; target_triangles];
         for p in &self.pairs {
             if p[0] as usize >= source_triangles || p[1] as usize >= target_triangles {
-                return Err(CorrespondenceError::MeshMismatch {
-                    source_file: self.source_triangles,
-                    target_file: self.target_triangles,
-                    source_mesh: source_triangles,
-                    target_mesh: target_triangles,
+                return Err(CorrespondenceError::PairOutOfRange {
+                    source_triangle: p[0],
+                    target_triangle: p[1],
+                    source_triangles,
+                    target_triangles,
                 });
             }
             seen[p[1] as usize] = true;

@@ -54,7 +54,7 @@ pub struct GradientOperator {
 impl GradientOperator {
     /// The gradient operator of `mesh` at its current positions.
     pub fn new(mesh: &TriMesh) -> Self {
-        let diag = mesh.bounding_box_diagonal() as f64;
+        let diag = mesh.bounding_box_diagonal_f64();
         let p = mesh.positions();
         let mut degenerate = 0;
         let (hat, area) = mesh

@@ -138,10 +138,17 @@ impl TriMesh {
         bounding_box(&self.positions)
     }
 
-    /// Length of the bounding box diagonal.
+    /// Length of the bounding box diagonal, computed in `f64` (as [`Self::bounding_box_diagonal_f64`])
+    /// and rounded: finite for any coordinates up to about 10³⁸.
     pub fn bounding_box_diagonal(&self) -> f32 {
+        self.bounding_box_diagonal_f64() as f32
+    }
+
+    /// Length of the bounding box diagonal in `f64`: finite for every finite mesh, where the same
+    /// in `f32` overflows for coordinates past about 10¹⁹.
+    pub fn bounding_box_diagonal_f64(&self) -> f64 {
         let (lo, hi) = self.bounding_box();
-        (hi - lo).length()
+        (hi.as_dvec3() - lo.as_dvec3()).length()
     }
 
     /// The mean length of the mesh's edges (in `f64`); 0 for a mesh without edges.
@@ -268,7 +275,7 @@ impl TriMesh {
 
     /// Finds the problems that some algorithms cannot accept. Cheap: O(#F log #F).
     pub fn diagnose(&self) -> MeshDiagnostics {
-        let diag = self.bounding_box_diagonal() as f64;
+        let diag = self.bounding_box_diagonal_f64();
         let mut degenerate = Vec::new();
         for (f, t) in self.triangles.iter().enumerate() {
             if has_repeated_index(t) {

@@ -37,7 +37,7 @@ pub enum CotangentPolicy {
 /// Per-triangle half-cotangent weights, #F × 3: entry `k` is `½ cot` of the angle at corner `k`,
 /// the weight of the opposite edge `(t[k+1], t[k+2])`. Degenerate triangles get `[0, 0, 0]`.
 pub fn cotangent_weights(mesh: &TriMesh, policy: CotangentPolicy) -> Vec<[f64; 3]> {
-    let diag = mesh.bounding_box_diagonal() as f64;
+    let diag = mesh.bounding_box_diagonal_f64();
     let p = mesh.positions();
     mesh.triangles()
         .iter()
@@ -96,7 +96,7 @@ pub enum MassKind {
 pub fn mass_matrix(mesh: &TriMesh, kind: MassKind) -> Vec<f64> {
     let mut m = vec![0.0; mesh.vertex_count()];
     let p = mesh.positions();
-    let diag = mesh.bounding_box_diagonal() as f64;
+    let diag = mesh.bounding_box_diagonal_f64();
     for (f, t) in mesh.triangles().iter().enumerate() {
         if has_repeated_index(t) || is_degenerate_triangle(mesh, f, diag) {
             continue;

@@ -30,7 +30,7 @@ use crate::transfer::{DeformationTransfer, TransferError};
 pub enum RecipeError {
     /// A line is not `key: value` with a known key.
     #[error(
-        "recipe line {line}: `{text}` is not `source:`, `pose:`, `target:` or `markers:` and a path"
+        "recipe line {line}: {text} is not `source:`, `pose:`, `target:` or `markers:` and a path"
     )]
     Syntax {
         /// 1-based line.
@@ -115,7 +115,7 @@ impl TransferRecipe {
             }
             let syntax = || RecipeError::Syntax {
                 line: k + 1,
-                text: raw.to_owned(),
+                text: crate::io::quote(raw),
             };
             let (key, value) = line.split_once(':').ok_or_else(syntax)?;
             let value = value.trim().to_owned();

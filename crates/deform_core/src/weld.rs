@@ -36,7 +36,10 @@ impl WeldedMesh {
     ) -> Result<Self, MeshError> {
         // Validate the input first, so errors name input elements.
         let input = TriMesh::new(positions.to_vec(), triangles.to_vec())?;
-        let tol = (relative_tolerance.max(0.0) * input.bounding_box_diagonal()).max(0.0);
+        // in f64: the diagonal of coordinates past 1e19 overflows f32
+        let tol = (relative_tolerance.max(0.0) as f64 * input.bounding_box_diagonal_f64())
+            .min(f32::MAX as f64)
+            .max(0.0) as f32;
         let to_welded = weld_map(positions, tol);
         let welded_count = to_welded.iter().map(|&w| w as usize + 1).max().unwrap_or(0);
         let mut to_input = vec![u32::MAX; welded_count];

@@ -16,6 +16,7 @@ static LARGEST: AtomicUsize = AtomicUsize::new(0);
 unsafe impl GlobalAlloc for Largest {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
+        let _ = TOTAL.try_with(|t| t.set(t.get() + layout.size()));
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
@@ -23,6 +24,7 @@ unsafe impl GlobalAlloc for Largest {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         LARGEST.fetch_max(new_size, Ordering::Relaxed);
+        let _ = TOTAL.try_with(|t| t.set(t.get() + new_size));
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -116,7 +118,7 @@ fn crafted_gltf_off_and_ply_files_are_errors_without_large_allocations() {
     refused(
         "doubled.gltf",
         doubled.as_bytes(),
-        "more than 4194304 vertices",
+        "instances its meshes again and again",
     );
 
     // a node that is its own child: bounded by the node-instance cap
@@ -169,4 +171,213 @@ fn a_grid_and_its_instances_read_as_before() {
     let moved: Vec<Vec3> = one.positions.iter().map(|v| *v + Vec3::Z * 5.0).collect();
     assert_eq!(both.positions[..25], moved[..]);
     assert_eq!(both.positions[25..], one.positions[..]);
+}
+
+/// A fresh folder for one test.
+fn folder(name: &str) -> std::path::PathBuf {
+    let dir =
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("hostile-files-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Runs `f` on another thread and waits at most a minute for it: a hang is a failure, not a
+/// test run that never ends.
+fn within_a_minute<T: Send + 'static>(what: &str, f: impl FnOnce() -> T + Send + 'static) -> T {
+    let (send, receive) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = send.send(f());
+    });
+    receive
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .unwrap_or_else(|_| panic!("{what}: still running after a minute (a hang)"))
+}
+
+/// `grid` with its embedded buffer moved into the external file `uri` of `dir`, written as
+/// `dir/name`; returns the `.gltf` path.
+fn with_external_buffer(
+    dir: &std::path::Path,
+    name: &str,
+    uri: &str,
+    bin: Option<&str>,
+) -> std::path::PathBuf {
+    let grid = grid_gltf(5);
+    let start = grid.find("data:application/octet-stream;base64,").unwrap();
+    let end = start + grid[start..].find('"').unwrap();
+    let payload = &grid[start + "data:application/octet-stream;base64,".len()..end];
+    let bytes = decode_base64(payload);
+    if let Some(bin) = bin {
+        std::fs::write(dir.join(bin), &bytes).unwrap();
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, format!("{}{uri}{}", &grid[..start], &grid[end..])).unwrap();
+    path
+}
+
+fn decode_base64(text: &str) -> Vec<u8> {
+    let alphabet = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let (mut out, mut acc, mut bits) = (Vec::new(), 0u32, 0u32);
+    for c in text.trim_end_matches('=').bytes() {
+        acc = (acc << 6) | alphabet.iter().position(|&a| a == c).unwrap() as u32;
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+            acc &= (1 << bits) - 1;
+        }
+    }
+    out
+}
+
+// issue 34, item 2
+#[test]
+fn a_buffer_that_names_a_fifo_is_refused_without_waiting_for_a_writer() {
+    let dir = folder("fifo");
+    let fifo = dir.join("pipe.bin");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let path = with_external_buffer(&dir, "fifo.gltf", "pipe.bin", None);
+    let result = within_a_minute("a FIFO buffer", move || {
+        io::read_mesh_data(&path).map(|_| ())
+    });
+    match result {
+        Err(IoError::Gltf(e)) => assert!(e.contains("not a regular file"), "{e}"),
+        other => panic!("{other:?}"),
+    }
+}
+
+// issue 34, item 3
+#[test]
+fn a_ply_element_without_properties_and_a_huge_count_is_read_at_once() {
+    let ply = b"ply\nformat binary_little_endian 1.0\nelement nothing 18446744073709551615\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n";
+    assert!(ply.len() < 220);
+    let mut bytes = ply.to_vec();
+    for v in [[0f32, 0., 0.], [1., 0., 0.], [0., 1., 0.]] {
+        v.iter().for_each(|c| bytes.extend(c.to_le_bytes()));
+    }
+    bytes.push(3);
+    [0i32, 1, 2]
+        .iter()
+        .for_each(|i| bytes.extend(i.to_le_bytes()));
+    let read = within_a_minute("a PLY element of 2^64 - 1 empty records", move || {
+        io::read_mesh_bytes(&bytes, "m.ply".as_ref())
+            .map(|d| (d.positions.len(), d.triangles.len()))
+    });
+    assert_eq!(read.unwrap(), (3, 1));
+    // with a property, a count the bytes cannot hold is refused before any record is read
+    let claims = b"ply\nformat binary_little_endian 1.0\nelement junk 18446744073709551615\nproperty uchar a\nend_header\n\x01";
+    let result = within_a_minute("a PLY element of 2^64 - 1 records", move || {
+        io::read_mesh_bytes(claims, "m.ply".as_ref()).map(|_| ())
+    });
+    assert!(result.unwrap_err().to_string().contains("file ends early"));
+}
+
+// issue 34, item 4 (the node tree)
+#[test]
+fn a_node_tree_that_multiplies_a_mesh_is_refused_though_within_the_vertex_cap() {
+    // a 1,024-vertex grid instanced 4,000 times (one node listing the grid's node 4,000 times):
+    // 4,096,000 vertices from 70 KB of file, under MAX_VERTICES
+    let grid = grid_gltf(32);
+    let nodes = format!(
+        "\"nodes\":[{{\"children\":[{}]}},{{\"mesh\":0}}]",
+        vec!["1"; 4000].join(",")
+    );
+    let many = grid.replace("\"nodes\":[{\"mesh\":0}]", &nodes);
+    assert_ne!(many, grid);
+    assert!(many.len() < 100_000, "{}", many.len());
+    assert!(4000 * 1024 < io::gltf::MAX_VERTICES);
+    refused(
+        "many.gltf",
+        many.as_bytes(),
+        "instances its meshes again and again",
+    );
+}
+
+thread_local! {
+    /// Bytes this thread allocated in all since the last reset (by the same allocator as
+    /// [`LARGEST`]).
+    static TOTAL: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+// issue 34, item 4 (the buffer list)
+#[test]
+fn a_file_that_many_buffers_name_is_read_once() {
+    let dir = folder("buffer-list");
+    let path = with_external_buffer(&dir, "list.gltf", "grid.bin", Some("grid.bin"));
+    // the grid's buffer padded to 600 KB, and listed 1,000 times
+    let bin = dir.join("grid.bin");
+    let mut bytes = std::fs::read(&bin).unwrap();
+    let used = bytes.len();
+    bytes.resize(600_000, 0);
+    std::fs::write(&bin, &bytes).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    let one = format!("{{\"byteLength\":{used},\"uri\":\"grid.bin\"}}");
+    assert!(text.contains(&one), "{text}");
+    let many = vec![format!("{{\"byteLength\":600000,\"uri\":\"grid.bin\"}}"); 1000].join(",");
+    std::fs::write(&path, text.replace(&one, &many)).unwrap();
+    TOTAL.with(|t| t.set(0));
+    let d = io::read_mesh_data(&path).unwrap();
+    let total = TOTAL.with(|t| t.get());
+    assert_eq!(d.positions.len(), 25);
+    assert!(
+        total < 50 << 20,
+        "allocated {total} bytes for a 600 KB file"
+    );
+}
+
+// issue 34, item 6
+#[test]
+fn a_buffer_uri_that_is_a_link_out_of_the_folder_is_refused() {
+    let dir = folder("link");
+    let inside = dir.join("inside");
+    std::fs::create_dir_all(&inside).unwrap();
+    let path = with_external_buffer(&inside, "link.gltf", "grid.bin", Some("../outside.bin"));
+    std::os::unix::fs::symlink(dir.join("outside.bin"), inside.join("grid.bin")).unwrap();
+    match io::read_mesh_data(&path) {
+        Err(IoError::Gltf(e)) => assert!(e.contains("leaves the file's folder"), "{e}"),
+        other => panic!("{other:?}"),
+    }
+    // a link that stays inside is followed
+    std::fs::rename(dir.join("outside.bin"), inside.join("real.bin")).unwrap();
+    std::fs::remove_file(inside.join("grid.bin")).unwrap();
+    std::os::unix::fs::symlink("real.bin", inside.join("grid.bin")).unwrap();
+    assert_eq!(io::read_mesh_data(&path).unwrap().positions.len(), 25);
+}
+
+// issue 34, item 13
+#[test]
+fn a_byte_order_mark_does_not_hide_the_first_vertex() {
+    let obj = "\u{feff}v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    let d = io::read_mesh_bytes(obj.as_bytes(), "m.obj".as_ref()).unwrap();
+    assert_eq!(d.positions, vec![Vec3::ZERO, Vec3::X, Vec3::Y]);
+    let off = "\u{feff}OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+    let d = io::read_mesh_bytes(off.as_bytes(), "m.off".as_ref()).unwrap();
+    assert_eq!(d.positions.len(), 3);
+}
+
+// issue 34, item 17 (a long URI)
+#[test]
+fn a_buffer_uri_longer_than_its_display_is_opened_by_its_full_name() {
+    let dir = folder("long-uri");
+    let name = format!("{}.bin", "b".repeat(120));
+    let path = with_external_buffer(&dir, "long.gltf", &name, Some(&name));
+    assert_eq!(io::read_mesh_data(&path).unwrap().positions.len(), 25);
+}
+
+// issue 34, item 18 (a pair out of range)
+#[test]
+fn a_correspondence_pair_out_of_range_is_named_as_such() {
+    let c = deform_core::correspondence::Correspondence {
+        source_triangles: 800,
+        target_triangles: 1654,
+        pairs: vec![[0, 0], [900, 3]],
+        made_from: None,
+    };
+    let e = c.check(800, 1654).unwrap_err().to_string();
+    assert!(!e.contains("the meshes have 800 and 1654"), "{e}");
+    assert!(e.contains("900"), "{e}");
 }

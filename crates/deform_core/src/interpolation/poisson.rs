@@ -133,16 +133,20 @@ impl PoissonModel {
     }
 }
 
-/// Triangles sharing an edge, per triangle.
+/// Triangles sharing an edge, per triangle: the two of a manifold edge each other's; around an
+/// edge that more triangles share, the first linked with each of the others (a star, as the
+/// dihedral method's hinges are), which connects them all with as many links as triangles,
+/// where linking every pair would take the square of their number.
 fn triangle_adjacency(mesh: &TriMesh) -> Vec<Vec<u32>> {
     let et = mesh.edge_triangles();
     let mut adj = vec![Vec::new(); mesh.triangle_count()];
     for e in 0..mesh.edges().len() {
         let ts = et.triangles_of(e);
-        for &a in ts {
-            for &b in ts {
-                if a != b {
-                    adj[a as usize].push(b);
+        if let Some((&first, rest)) = ts.split_first() {
+            for &b in rest {
+                if b != first {
+                    adj[first as usize].push(b);
+                    adj[b as usize].push(first);
                 }
             }
         }

@@ -37,9 +37,12 @@ pub fn parse(text: &str, vertex_count: usize) -> Result<Vec<(u32, Vec3)>, IoErro
                 format!("expected `index x y z`, found {} fields", t.len()),
             ));
         }
-        let index: u64 = t[0]
-            .parse()
-            .map_err(|_| err(line, format!("`{}` is not a vertex index", t[0])))?;
+        let index: u64 = t[0].parse().map_err(|_| {
+            err(
+                line,
+                format!("{} is not a vertex index", super::quote(t[0])),
+            )
+        })?;
         if index >= vertex_count as u64 {
             return Err(err(
                 line,
@@ -51,13 +54,13 @@ pub fn parse(text: &str, vertex_count: usize) -> Result<Vec<(u32, Vec3)>, IoErro
         for (a, slot) in c.iter_mut().enumerate() {
             let v: f32 = t[a + 1]
                 .parse()
-                .map_err(|_| err(line, format!("`{}` is not a number", t[a + 1])))?;
+                .map_err(|_| err(line, format!("{} is not a number", super::quote(t[a + 1]))))?;
             if !v.is_finite() {
                 return Err(err(
                     line,
                     format!(
                         "target of vertex {index} is not finite in single precision ({})",
-                        t[a + 1]
+                        super::quote(t[a + 1])
                     ),
                 ));
             }

@@ -70,6 +70,16 @@ pub enum IoError {
         /// The first non-finite vertex.
         vertex: usize,
     },
+    /// The file to be written would be larger than its format holds (nothing is written).
+    #[error("{path}: not written: it would take {bytes} bytes, over the {limit} its format holds")]
+    TooLarge {
+        /// The file that was to be written.
+        path: PathBuf,
+        /// The bytes it would take (at least).
+        bytes: u64,
+        /// The most its format holds.
+        limit: u64,
+    },
     /// The file parsed, but the mesh is unusable.
     #[error("invalid mesh: {0}")]
     Mesh(#[from] MeshError),
@@ -187,6 +197,24 @@ pub(crate) fn check_finite(path: &Path, what: &str, positions: &[Vec3]) -> Resul
     }
 }
 
+/// The bytes of `positions` and `triangles` as the format `path`'s extension names (OBJ, glTF or
+/// GLB); positions that are not finite are refused.
+pub fn mesh_bytes(
+    path: &Path,
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+) -> Result<Vec<u8>, IoError> {
+    check_finite(path, "the mesh's", positions)?;
+    match MeshFormat::from_path(path) {
+        Some(MeshFormat::Obj) => Ok(obj::to_string(positions, triangles).into_bytes()),
+        #[cfg(feature = "gltf")]
+        Some(MeshFormat::Gltf) => gltf::to_bytes(path, positions, triangles, &[]),
+        _ => Err(IoError::UnsupportedFormat {
+            path: path.to_owned(),
+        }),
+    }
+}
+
 /// Writes `positions` and `triangles` to `path` (OBJ, glTF or GLB, by extension). The file is
 /// written to a temporary sibling first and renamed, so a failed write leaves no partial file;
 /// positions that are not finite are refused and nothing is written.
@@ -196,24 +224,59 @@ pub fn write_mesh(
     triangles: &[[u32; 3]],
 ) -> Result<(), IoError> {
     let path = path.as_ref();
-    check_finite(path, "the mesh's", positions)?;
-    let bytes = match MeshFormat::from_path(path) {
-        Some(MeshFormat::Obj) => obj::to_string(positions, triangles).into_bytes(),
-        #[cfg(feature = "gltf")]
-        Some(MeshFormat::Gltf) => gltf::to_bytes(path, positions, triangles, &[])?,
-        _ => {
-            return Err(IoError::UnsupportedFormat {
-                path: path.to_owned(),
-            });
-        }
-    };
-    write_atomically(path, &bytes)
+    write_atomically(path, &mesh_bytes(path, positions, triangles)?)
 }
 
 /// Writes `bytes` to `path` atomically: into a new temporary file beside it (a name no other
 /// writer uses), flushed and synced to disk, then renamed over `path`. On any failure the
 /// temporary file is removed and `path` is untouched.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    stage(path, bytes)?.commit()
+}
+
+/// The longest file name most file systems take, in bytes.
+const MAX_NAME_BYTES: usize = 255;
+
+/// A file written in full to a temporary sibling of its destination and synced, not yet renamed
+/// into place: [`PendingWrite::commit`] renames it; dropped uncommitted, the temporary file is
+/// removed. Staging every output of a run before committing any lets a run that fails half-way
+/// leave nothing behind.
+#[derive(Debug)]
+pub struct PendingWrite {
+    tmp: PathBuf,
+    path: PathBuf,
+    committed: bool,
+}
+
+impl PendingWrite {
+    /// The destination.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Renames the temporary file over the destination.
+    pub fn commit(mut self) -> Result<(), IoError> {
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| IoError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        self.committed = true;
+        Ok(())
+    }
+}
+
+impl Drop for PendingWrite {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+/// Writes `bytes` into a new temporary file beside `path` (a name no other writer uses: the
+/// destination's name, cut to fit the file system's 255 bytes with the process id and a counter),
+/// flushed and synced; see [`PendingWrite`]. On failure nothing is left.
+pub fn stage(path: &Path, bytes: &[u8]) -> Result<PendingWrite, IoError> {
     use std::io::Write as _;
     use std::sync::atomic::{AtomicU64, Ordering};
     static COUNTER: AtomicU64 = AtomicU64::new(0);
@@ -224,28 +287,63 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
     let file_name = path
         .file_name()
         .ok_or_else(|| io(std::io::Error::other("not a file path")))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(file_name);
-    tmp_name.push(format!(
+    let suffix = format!(
         ".{}.{}.tmp",
         std::process::id(),
         COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let tmp = path.with_file_name(tmp_name);
+    );
+    // the destination's name, cut (on a character boundary) so the whole name still fits
+    let name = file_name.to_string_lossy();
+    let room = MAX_NAME_BYTES - 1 - suffix.len();
+    let cut = (0..=room.min(name.len()))
+        .rev()
+        .find(|&k| name.is_char_boundary(k))
+        .unwrap_or(0);
+    let tmp = path.with_file_name(format!(".{}{suffix}", &name[..cut]));
+    let mut pending = PendingWrite {
+        tmp,
+        path: path.to_owned(),
+        committed: false,
+    };
     // create_new: never follows or reuses an existing file under the temporary name
     let written = std::fs::OpenOptions::new()
         .write(true)
         .create_new(true)
-        .open(&tmp)
+        .open(&pending.tmp)
         .and_then(|mut f| {
             f.write_all(bytes)?;
             f.sync_all()
-        })
-        .and_then(|()| std::fs::rename(&tmp, path));
-    written.map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
+        });
+    match written {
+        Ok(()) => Ok(pending),
+        Err(e) => {
+            // a file that was never created is not removed (it may be another writer's)
+            if e.kind() == std::io::ErrorKind::AlreadyExists {
+                pending.committed = true;
+            }
+            Err(io(e))
+        }
+    }
+}
+
+/// The most characters of a file's token an error message quotes.
+pub const QUOTE_CHARS: usize = 40;
+
+/// `text` as error messages quote it: in backticks, with control characters, quotes and
+/// backslashes escaped, and cut after [`QUOTE_CHARS`] characters (its length then said), so that
+/// a hostile token neither floods a terminal nor reaches it raw.
+pub fn quote(text: &str) -> String {
+    let mut out = String::from("`");
+    let mut chars = text.chars();
+    for c in chars.by_ref().take(QUOTE_CHARS) {
+        out.extend(c.escape_debug());
+    }
+    if chars.next().is_some() {
+        out.push_str(&format!("...` ({} bytes)", text.len()));
+    } else {
+        out.push('`');
+    }
+    out
 }
 
 /// Parses the three coordinates of a vertex record from `tokens`; `err` builds the format's
@@ -265,7 +363,7 @@ pub(crate) fn parse_xyz<'a>(
         })?;
         *slot = tok
             .parse()
-            .map_err(|_| err(format!("`{tok}` is not a number")))?;
+            .map_err(|_| err(format!("{} is not a number", quote(tok))))?;
     }
     Ok(Vec3::from_array(c))
 }

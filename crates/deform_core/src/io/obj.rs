@@ -5,7 +5,7 @@ use std::fmt::Write;
 
 use glam::Vec3;
 
-use super::{IoError, MeshData, fan, parse_xyz};
+use super::{IoError, MeshData, fan, parse_xyz, quote};
 
 fn err(line: usize, message: impl Into<String>) -> IoError {
     IoError::Parse {
@@ -15,8 +15,9 @@ fn err(line: usize, message: impl Into<String>) -> IoError {
     }
 }
 
-/// Parses OBJ text.
+/// Parses OBJ text (a leading UTF-8 byte-order mark is skipped).
 pub fn parse(text: &str) -> Result<MeshData, IoError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut data = MeshData::default();
     let mut poly: Vec<u32> = Vec::new();
     for (k, raw) in text.lines().enumerate() {
@@ -34,7 +35,7 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
                     let idx = tok.split('/').next().unwrap_or("");
                     let i: i64 = idx
                         .parse()
-                        .map_err(|_| err(line, format!("`{tok}` is not a vertex index")))?;
+                        .map_err(|_| err(line, format!("{} is not a vertex index", quote(tok))))?;
                     let n = data.positions.len() as i64;
                     let abs = match i {
                         0 => return Err(err(line, "vertex index 0 (OBJ indices start at 1)")),

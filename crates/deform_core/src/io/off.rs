@@ -1,7 +1,7 @@
 //! Object File Format (`OFF`, also the `COFF`/`NOFF`/`CNOFF` variants, whose extra per-vertex
 //! values are skipped). Comments start with `#`.
 
-use super::{IoError, MeshData, fan, parse_xyz};
+use super::{IoError, MeshData, fan, parse_xyz, quote};
 
 fn err(line: usize, message: impl Into<String>) -> IoError {
     IoError::Parse {
@@ -11,8 +11,9 @@ fn err(line: usize, message: impl Into<String>) -> IoError {
     }
 }
 
-/// Parses OFF text.
+/// Parses OFF text (a leading UTF-8 byte-order mark is skipped).
 pub fn parse(text: &str) -> Result<MeshData, IoError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     // non-empty lines without comments, with their 1-based numbers
     let mut lines = text
         .lines()
@@ -25,7 +26,10 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
     if !head.ends_with("OFF") || head.contains('4') || head.starts_with('n') {
         return Err(err(
             line,
-            format!("expected an OFF header (OFF, COFF, NOFF, STOFF...), found `{head}`"),
+            format!(
+                "expected an OFF header (OFF, COFF, NOFF, STOFF...), found {}",
+                quote(head)
+            ),
         ));
     }
     // the three counts may share the header's line or follow it
@@ -39,7 +43,7 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
     let count = |k: usize, what: &str| -> Result<usize, IoError> {
         let (l, t) = counts[k];
         t.parse::<usize>()
-            .map_err(|_| err(l, format!("`{t}` is not a valid {what}")))
+            .map_err(|_| err(l, format!("{} is not a valid {what}", quote(t))))
     };
     let nv = count(0, "vertex count")?;
     let nf = count(1, "face count")?;
@@ -71,7 +75,7 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
         let tok = t.next().unwrap_or("");
         let k: usize = tok
             .parse()
-            .map_err(|_| err(line, format!("`{tok}` is not a face size")))?;
+            .map_err(|_| err(line, format!("{} is not a face size", quote(tok))))?;
         if k < 3 {
             return Err(err(line, format!("face {f} has {k} vertices")));
         }
@@ -82,7 +86,7 @@ pub fn parse(text: &str) -> Result<MeshData, IoError> {
                 .ok_or_else(|| err(line, format!("face {f} lists fewer than {k} vertices")))?;
             let i: usize = tok
                 .parse()
-                .map_err(|_| err(line, format!("`{tok}` is not a vertex index")))?;
+                .map_err(|_| err(line, format!("{} is not a vertex index", quote(tok))))?;
             if i >= nv {
                 return Err(err(
                     line,

@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 
-use super::{IoError, MeshData, fan};
+use super::{IoError, MeshData, fan, quote};
 
 fn herr(line: usize, message: impl Into<String>) -> IoError {
     IoError::Parse {
@@ -99,7 +99,7 @@ impl Body<'_> {
                 }
                 let tok = std::str::from_utf8(&self.bytes[start..self.pos]).unwrap_or("?");
                 tok.parse::<f64>()
-                    .map_err(|_| herr(self.line, format!("`{tok}` is not a number")))
+                    .map_err(|_| herr(self.line, format!("{} is not a number", quote(tok))))
             }
             Encoding::Little | Encoding::Big => {
                 let n = ty.size();
@@ -152,14 +152,14 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
                     "ascii" => Encoding::Ascii,
                     "binary_little_endian" => Encoding::Little,
                     "binary_big_endian" => Encoding::Big,
-                    other => return Err(herr(line_no, format!("unknown format `{other}`"))),
+                    other => return Err(herr(line_no, format!("unknown format {}", quote(other)))),
                 })
             }
             ["comment", ..] | ["obj_info", ..] | [] => {}
             ["element", name, count] => {
-                let count = count
-                    .parse()
-                    .map_err(|_| herr(line_no, format!("`{count}` is not an element count")))?;
+                let count = count.parse().map_err(|_| {
+                    herr(line_no, format!("{} is not an element count", quote(count)))
+                })?;
                 elements.push(Element {
                     name: name.to_string(),
                     count,
@@ -171,9 +171,9 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
                     .last_mut()
                     .ok_or_else(|| herr(line_no, "property before any element"))?;
                 let ct = Scalar::parse(ct)
-                    .ok_or_else(|| herr(line_no, format!("unknown type `{ct}`")))?;
+                    .ok_or_else(|| herr(line_no, format!("unknown type {}", quote(ct))))?;
                 let it = Scalar::parse(it)
-                    .ok_or_else(|| herr(line_no, format!("unknown type `{it}`")))?;
+                    .ok_or_else(|| herr(line_no, format!("unknown type {}", quote(it))))?;
                 el.properties.push(Property::List(name.to_string(), ct, it));
             }
             ["property", ty, name] => {
@@ -181,11 +181,16 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
                     .last_mut()
                     .ok_or_else(|| herr(line_no, "property before any element"))?;
                 let ty = Scalar::parse(ty)
-                    .ok_or_else(|| herr(line_no, format!("unknown type `{ty}`")))?;
+                    .ok_or_else(|| herr(line_no, format!("unknown type {}", quote(ty))))?;
                 el.properties.push(Property::Scalar(name.to_string(), ty));
             }
             ["end_header"] => break,
-            _ => return Err(herr(line_no, format!("unrecognised header line `{line}`"))),
+            _ => {
+                return Err(herr(
+                    line_no,
+                    format!("unrecognised header line {}", quote(&line)),
+                ));
+            }
         }
     }
     let encoding = encoding.ok_or_else(|| herr(line_no, "header has no format line"))?;
@@ -219,6 +224,34 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
             data.positions.reserve(el.count.min(bytes.len() / 3));
             nv = Some(el.count);
         }
+        if el.properties.is_empty() {
+            // records without properties hold nothing: there is nothing to read, however many
+            continue;
+        }
+        // every record takes bytes (a binary value its size, an ASCII one a character and a
+        // separator): a count the rest of the file cannot hold is refused before any is read
+        let record: usize = el
+            .properties
+            .iter()
+            .map(|p| match (encoding, p) {
+                (Encoding::Ascii, _) => 2,
+                (_, Property::Scalar(_, ty)) => ty.size(),
+                (_, Property::List(_, ct, _)) => ct.size(),
+            })
+            .sum();
+        let left = bytes.len().saturating_sub(body.pos);
+        // (the file's last ASCII value needs no separator after it)
+        let most = (left + 1) / record;
+        if el.count > most {
+            return Err(herr(
+                0,
+                format!(
+                    "element {} declares {} records, but the {left} bytes left in the file hold at most {most}; the file ends early",
+                    quote(&el.name),
+                    el.count
+                ),
+            ));
+        }
         for item in 0..el.count {
             let mut p = [0.0f32; 3];
             for prop in &el.properties {
@@ -234,7 +267,7 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
                         if !(0.0..=1e6).contains(&k) || k.fract() != 0.0 {
                             return Err(IoError::Binary(format!(
                                 "{} {item}: bad list length {k}",
-                                el.name
+                                quote(&el.name)
                             )));
                         }
                         let wanted =

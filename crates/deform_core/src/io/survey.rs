@@ -51,7 +51,10 @@ pub fn parse_selection(text: &str, vertex_count: usize) -> Result<Vec<Selection>
                 _ => {
                     return Err(err(
                         k + 1,
-                        format!("`{token}` is not a selection label (0 fixed, 1 free, 2 handle)"),
+                        format!(
+                            "{} is not a selection label (0 fixed, 1 free, 2 handle)",
+                            super::quote(token)
+                        ),
                     ));
                 }
             };
@@ -84,7 +87,7 @@ pub fn parse_transform(text: &str) -> Result<DMat4, IoError> {
             let v: f64 = token.parse().map_err(|_| IoError::Parse {
                 format: "transform",
                 line: k + 1,
-                message: format!("`{token}` is not a number"),
+                message: format!("{} is not a number", super::quote(token)),
             })?;
             values.push(v);
         }

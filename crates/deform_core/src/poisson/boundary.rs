@@ -61,14 +61,18 @@ impl HandleTransform {
         if !linear.is_finite() || !translation.is_finite() {
             return Err("it has a non-finite entry");
         }
-        let size = (linear.x_axis.length_squared()
-            + linear.y_axis.length_squared()
-            + linear.z_axis.length_squared())
-        .sqrt()
-            / 3f64.sqrt();
+        // |det| is at most the product of the columns' lengths (Hadamard), with equality for
+        // orthogonal columns: their ratio measures how far from singular the map is, whatever
+        // its scale or shear
+        let columns = linear.x_axis.length() * linear.y_axis.length() * linear.z_axis.length();
         let det = linear.determinant();
-        if size == 0.0 || det.abs() <= 1e-9 * size * size * size {
+        if det == 0.0 || columns == 0.0 {
             return Err("it is not invertible (its determinant is zero)");
+        }
+        if det.abs() <= 1e-9 * columns {
+            return Err(
+                "it is nearly singular (its columns are almost linearly dependent: the determinant is below 1e-9 of the product of their lengths)",
+            );
         }
         if det < 0.0 {
             return Err("it mirrors the mesh (its determinant is negative)");

@@ -40,6 +40,15 @@ impl DenoiseParams {
     /// The most `iterations` and `normal_iterations` [`denoise`] accepts: far past the point
     /// where more filtering changes anything.
     pub const MAX_ITERATIONS: usize = 10_000;
+    /// The most entries the normal filter's neighbourhoods may hold per triangle on average,
+    /// counted as `Σ_v valence(v)²` over the vertices (about 18 per triangle on a regular mesh):
+    /// a mesh whose fans would make them hold more (one vertex shared by tens of thousands of
+    /// triangles) is refused rather than filtered in time and memory that grow with the square
+    /// of the fan's size.
+    pub const MAX_MEAN_NEIGHBOURHOOD: usize = 256;
+    /// The neighbourhood entries allowed whatever the triangle count (2²⁰), so that small meshes
+    /// with a wide fan still denoise.
+    pub const MIN_NEIGHBOURHOOD_BUDGET: usize = 1 << 20;
 }
 
 impl Default for DenoiseParams {
@@ -71,19 +80,22 @@ pub fn denoise(
     params: &DenoiseParams,
     par: Parallelism,
 ) -> Result<(Vec<Vec3>, DenoiseReport), PoissonError> {
-    if params.iterations == 0 || params.normal_iterations == 0 {
-        return Err(PoissonError::InvalidParameter {
-            name: "iterations",
-            reason: "must be at least 1",
-        });
-    }
-    if params.iterations > DenoiseParams::MAX_ITERATIONS
-        || params.normal_iterations > DenoiseParams::MAX_ITERATIONS
-    {
-        return Err(PoissonError::InvalidParameter {
-            name: "iterations",
-            reason: "must be at most 10,000 (DenoiseParams::MAX_ITERATIONS)",
-        });
+    for (name, value) in [
+        ("iterations", params.iterations),
+        ("normal_iterations", params.normal_iterations),
+    ] {
+        if value == 0 {
+            return Err(PoissonError::InvalidParameter {
+                name,
+                reason: "must be at least 1",
+            });
+        }
+        if value > DenoiseParams::MAX_ITERATIONS {
+            return Err(PoissonError::InvalidParameter {
+                name,
+                reason: "must be at most 10,000 (DenoiseParams::MAX_ITERATIONS)",
+            });
+        }
     }
     if !(params.normal_sigma.is_finite() && params.normal_sigma > 0.0) {
         return Err(PoissonError::InvalidParameter {
@@ -114,14 +126,40 @@ pub fn denoise(
             reason: "must be a non-negative number",
         });
     }
+    // the filter's neighbourhoods (every face's neighbours through its three vertices) hold at
+    // most Σ_v valence(v)² entries: bounded before they are built, since a vertex that many
+    // triangles share (a fan) makes them grow with the square of its valence
+    let vt = mesh.vertex_triangles();
+    let (mut bound, mut widest) = (0usize, (0usize, 0usize));
+    for v in 0..mesh.vertex_count() {
+        let valence = vt.neighbours(v).len();
+        bound = bound.saturating_add(valence.saturating_mul(valence));
+        widest = widest.max((valence, v));
+    }
+    let limit = DenoiseParams::MAX_MEAN_NEIGHBOURHOOD
+        .saturating_mul(mesh.triangle_count())
+        .max(DenoiseParams::MIN_NEIGHBOURHOOD_BUDGET);
+    if bound > limit {
+        return Err(PoissonError::UnsupportedMesh(format!(
+            "vertex {} is shared by {} triangles: the normal filter's neighbourhoods would hold up to {bound} entries, over the {limit} allowed ({} per triangle); split the fan or remesh",
+            widest.1,
+            widest.0,
+            DenoiseParams::MAX_MEAN_NEIGHBOURHOOD
+        )));
+    }
     let ops = Arc::new(PoissonOperator::new(mesh)?);
-    // screened: every vertex pulled towards its input position with weight μ m_i / ℓ²;
+    // screened: every vertex pulled towards its input position with weight μ m_i / ℓ², and a
+    // vertex no triangle uses (no mass to screen it) held where it is;
     // unscreened: one vertex per component pinned, centroids restored after each solve
-    let (anchors, screen) = if params.screening > 0.0 {
+    let screened = params.screening > 0.0;
+    let (anchors, screen) = if screened {
         let mean_edge = mesh.mean_edge_length();
         let scale = params.screening / (mean_edge * mean_edge).max(f64::MIN_POSITIVE);
         let mass = crate::operators::mass_matrix(mesh, crate::operators::MassKind::Barycentric);
-        (Vec::new(), mass.iter().map(|m| m * scale).collect())
+        (
+            diagnostics.unreferenced_vertices.clone(),
+            mass.iter().map(|m| m * scale).collect(),
+        )
     } else {
         (ops.component_anchors(), Vec::new())
     };
@@ -133,7 +171,6 @@ pub fn denoise(
     let f_count = triangles.len();
 
     // faces sharing a vertex with each face
-    let vt = mesh.vertex_triangles();
     let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); f_count];
     for (f, t) in triangles.iter().enumerate() {
         let list = &mut neighbours[f];
@@ -223,7 +260,7 @@ pub fn denoise(
         }
         let fixed: Vec<DVec3> = anchors.iter().map(|&a| x[a as usize]).collect();
         system.solve_positions(&mut rhs, &fixed, &mut scratch)?;
-        if !anchors.is_empty() {
+        if !screened {
             // keep each component's centroid
             let mut shift = vec![(DVec3::ZERO, 0usize); component_count];
             for (v, (new, old)) in rhs.iter().zip(&x).enumerate() {

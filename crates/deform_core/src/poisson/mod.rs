@@ -348,7 +348,7 @@ mod tests {
         system
             .solve_positions(&mut rhs, &fixed, &mut scratch)
             .unwrap();
-        let diag = mesh.bounding_box_diagonal() as f64;
+        let diag = mesh.bounding_box_diagonal_f64();
         let err = rhs
             .iter()
             .zip(&x)

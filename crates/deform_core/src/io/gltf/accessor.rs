@@ -13,7 +13,7 @@ use crate::io::IoError;
 /// A parsed file and its loaded buffers.
 pub(super) struct Source<'a> {
     pub root: &'a json::Root,
-    pub buffers: &'a [Vec<u8>],
+    pub buffers: &'a [std::rc::Rc<Vec<u8>>],
 }
 
 fn size(value: u64, what: &str) -> Result<usize, IoError> {

@@ -13,7 +13,8 @@
 //! 1. `buffers`: the binary chunk, data URIs and external files, each checked against its
 //!    declared length;
 //! 2. `accessor`: buffer views and accessors (dense and sparse) read with every range checked;
-//! 3. `read`: the scene graph, expanded with a bound on node instances and on the output size.
+//! 3. `read`: the scene graph, expanded with a bound on node instances, on the vertices that
+//!    instancing copies and on the output size.
 
 mod accessor;
 mod base64;
@@ -21,8 +22,11 @@ mod buffers;
 mod read;
 mod write;
 
-pub use read::{MAX_NODE_INSTANCES, MAX_TRIANGLES, MAX_VERTICES, read, read_slice};
-pub use write::{MorphTarget, to_bytes, write_with_targets};
+pub use read::{
+    MAX_INSTANCED_VERTICES, MAX_NODE_INSTANCES, MAX_TRIANGLES, MAX_VERTICES, external_files, read,
+    read_slice,
+};
+pub use write::{MAX_GLB_BYTES, MorphTarget, buffer_bytes, to_bytes, write_with_targets};
 
 use super::IoError;
 

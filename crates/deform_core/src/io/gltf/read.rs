@@ -2,7 +2,7 @@
 //! instance's triangle primitives appended, with bounds on the expansion checked before each
 //! instance is read.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Quat, Vec3};
 use gltf::json;
@@ -22,12 +22,33 @@ pub const MAX_TRIANGLES: usize = 1 << 23;
 /// The most node instances a scene expands to (2²⁰): a cyclic hierarchy, or one whose nodes share
 /// children so that it grows exponentially, is refused when it reaches this.
 pub const MAX_NODE_INSTANCES: usize = 1 << 20;
+/// The most vertices that instancing adds (2¹⁹): the first read of a POSITION accessor is backed
+/// by the file's bytes, but each further read of it (a node tree that shares a mesh, or meshes
+/// and primitives that share the accessor) copies its vertices for a few bytes of JSON, and
+/// everything downstream (welding, factorizations, solves) pays for each copy. Past this many
+/// copied vertices, a scene is refused as a multiplication of its meshes rather than a mesh to
+/// deform; [`MAX_VERTICES`] still bounds the whole.
+pub const MAX_INSTANCED_VERTICES: usize = 1 << 19;
 
 /// Reads the triangle primitives of a `.gltf` or `.glb` file (external buffers resolved in its
 /// folder).
 pub fn read(path: &Path) -> Result<MeshData, IoError> {
     let bytes = read_bytes(path)?;
     read_slice(&bytes, path.parent())
+}
+
+/// The files beside the `.gltf` or `.glb` file `path` that it refers to (external buffers and
+/// images), resolved as a read resolves them: inputs too, which no output may replace. A file
+/// that cannot be parsed refers to nothing here (a read reports what is wrong with it).
+pub fn external_files(path: &Path) -> Vec<PathBuf> {
+    let Ok(bytes) = read_bytes(path) else {
+        return Vec::new();
+    };
+    let Ok(gltf) = gltf::Gltf::from_slice_without_validation(&bytes) else {
+        return Vec::new();
+    };
+    let base = path.parent().unwrap_or(Path::new(""));
+    buffers::external_files(gltf.document.as_json(), base)
 }
 
 /// Reads the triangle primitives of glTF or GLB bytes; `base` is the folder relative buffer URIs
@@ -42,6 +63,10 @@ pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError
         buffers: &buffers,
     };
     let mut data = MeshData::default();
+    let mut copies = Copies {
+        read: vec![false; root.accessors.len()],
+        vertices: 0,
+    };
     let scene = match root.scene {
         Some(s) => Some(s.value()),
         None => (!root.scenes.is_empty()).then_some(0),
@@ -69,7 +94,7 @@ pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError
                 })?;
                 let world = parent * transform(node, n)?;
                 if let Some(mesh) = node.mesh {
-                    append_mesh(&source, mesh.value(), world, &mut data)?;
+                    append_mesh(&source, mesh.value(), world, &mut data, &mut copies)?;
                 }
                 if let Some(children) = &node.children {
                     instances += children.len();
@@ -84,7 +109,7 @@ pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError
         }
         None => {
             for m in 0..root.meshes.len() {
-                append_mesh(&source, m, Mat4::IDENTITY, &mut data)?;
+                append_mesh(&source, m, Mat4::IDENTITY, &mut data, &mut copies)?;
             }
         }
     }
@@ -116,7 +141,19 @@ fn transform(node: &json::Node, n: usize) -> Result<Mat4, IoError> {
     Ok(m)
 }
 
-fn append_mesh(source: &Source, m: usize, world: Mat4, data: &mut MeshData) -> Result<(), IoError> {
+/// Which POSITION accessors have been read already, and the vertices their further reads copied.
+struct Copies {
+    read: Vec<bool>,
+    vertices: usize,
+}
+
+fn append_mesh(
+    source: &Source,
+    m: usize,
+    world: Mat4,
+    data: &mut MeshData,
+    copies: &mut Copies,
+) -> Result<(), IoError> {
     let root = source.root;
     let mesh = root.meshes.get(m).ok_or_else(|| {
         gerr(format!(
@@ -158,6 +195,15 @@ fn append_mesh(source: &Source, m: usize, world: Mat4, data: &mut MeshData) -> R
                 "{what}: the scene expands to more than {} vertices or {} triangles",
                 MAX_VERTICES, MAX_TRIANGLES
             )));
+        }
+        // (`count` checked the accessor exists)
+        if std::mem::replace(&mut copies.read[position], true) {
+            copies.vertices = copies.vertices.saturating_add(count);
+            if copies.vertices > MAX_INSTANCED_VERTICES {
+                return Err(gerr(format!(
+                    "{what}: the scene instances its meshes again and again: it expands to more than {MAX_INSTANCED_VERTICES} vertices copied from earlier instances"
+                )));
+            }
         }
         let positions = source.read_vec3(position, &what)?;
         let indices: Vec<u32> = match prim.indices {

@@ -20,14 +20,46 @@ pub struct MorphTarget {
     pub positions: Vec<Vec3>,
 }
 
+/// The most bytes a GLB holds: its header's lengths are 32-bit.
+pub const MAX_GLB_BYTES: u64 = u32::MAX as u64;
+
+/// The bytes of the binary buffer [`to_bytes`] writes for a mesh of `vertices` and `triangles`
+/// with `targets` morph targets (positions and normals of the mesh and of each target, and the
+/// indices): a GLB is larger by its JSON and headers. Lets a caller refuse a bake that a GLB
+/// cannot hold before computing it.
+pub fn buffer_bytes(vertices: usize, triangles: usize, targets: usize) -> u64 {
+    let vertices = vertices as u64;
+    24u64
+        .saturating_mul(vertices)
+        .saturating_mul(1 + targets as u64)
+        .saturating_add(12u64.saturating_mul(triangles as u64))
+}
+
 /// Serialises one mesh, with optional morph targets, as GLB (`.glb` path) or glTF with an
-/// embedded buffer (any other path). Positions that are not finite are refused.
+/// embedded buffer (`.gltf` path); any other extension is refused, as are positions that are not
+/// finite and a GLB over [`MAX_GLB_BYTES`] (checked before the buffer is built).
 pub fn to_bytes(
     path: &Path,
     positions: &[Vec3],
     triangles: &[[u32; 3]],
     targets: &[MorphTarget],
 ) -> Result<Vec<u8>, IoError> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if !ext.eq_ignore_ascii_case("glb") && !ext.eq_ignore_ascii_case("gltf") {
+        return Err(IoError::UnsupportedFormat {
+            path: path.to_owned(),
+        });
+    }
+    let too_large = |bytes: u64| IoError::TooLarge {
+        path: path.to_owned(),
+        bytes,
+        limit: MAX_GLB_BYTES,
+    };
+    let glb = ext.eq_ignore_ascii_case("glb");
+    let bin_bytes = buffer_bytes(positions.len(), triangles.len(), targets.len());
+    if glb && bin_bytes > MAX_GLB_BYTES {
+        return Err(too_large(bin_bytes));
+    }
     crate::io::check_finite(path, "the mesh's", positions)?;
     for t in targets {
         crate::io::check_finite(path, &format!("morph target `{}`'s", t.name), &t.positions)?;
@@ -40,10 +72,6 @@ pub fn to_bytes(
             )));
         }
     }
-    let glb = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("glb"));
     let mut bin: Vec<u8> = Vec::new();
     let mut views = String::new();
     let mut accessors = String::new();
@@ -151,6 +179,9 @@ pub fn to_bytes(
         bin.push(0);
     }
     let total = 12 + 8 + json.len() + 8 + bin.len();
+    if total as u64 > MAX_GLB_BYTES {
+        return Err(too_large(total as u64));
+    }
     let mut out = Vec::with_capacity(total);
     out.extend(b"glTF");
     out.extend(2u32.to_le_bytes());
@@ -164,7 +195,7 @@ pub fn to_bytes(
     Ok(out)
 }
 
-/// Writes a mesh with morph targets to `path` (`.glb` or `.gltf`).
+/// Writes a mesh with morph targets to `path` (`.glb` or `.gltf`; see [`to_bytes`]).
 pub fn write_with_targets(
     path: &Path,
     positions: &[Vec3],
