@@ -766,7 +766,8 @@ fn a_file_size_limit_is_an_error_and_leaves_no_temporary_file() {
 fn a_blend_far_outside_its_poses_is_refused_not_written() {
     let dir = folder("plausible");
     let cyl = assets().join("poses/cylinder-skinning");
-    let (a, b) = (cyl.join("cylinder.obj"), cyl.join("cylinder-2.obj"));
+    // (at 0.95 towards cylinder-1, the reduced blend put vertices 19 half-diagonals out)
+    let (a, b) = (cyl.join("cylinder.obj"), cyl.join("cylinder-1.obj"));
     let bounds = |paths: &[&Path]| {
         let mut all = Vec::new();
         for p in paths {
@@ -993,10 +994,11 @@ fn long_tokens_and_escape_sequences_are_quoted_short_and_escaped() {
 
 // issue 34, item 17 (a long output name)
 #[test]
-fn an_output_name_of_244_characters_is_written() {
+fn an_output_name_of_250_characters_is_written() {
     let dir = folder("long-name");
     let mesh = assets().join("meshes/spot.obj");
-    let out = dir.join(format!("{}.obj", "o".repeat(240)));
+    // (the temporary file's suffix took it past the file system's 255 bytes)
+    let out = dir.join(format!("{}.obj", "o".repeat(246)));
     let o = deform_limited(&[
         os("denoise"),
         os("--mesh"),
@@ -1006,7 +1008,7 @@ fn an_output_name_of_244_characters_is_written() {
         os("-o"),
         out.as_os_str(),
     ]);
-    assert!(outcome("a 244-character name", &o).is_none());
+    assert_eq!(outcome("a 250-character name", &o), None);
     assert!(out.exists());
     no_temporaries(&dir);
 }
