@@ -289,7 +289,7 @@ fn a_node_tree_that_multiplies_a_mesh_is_refused_though_within_the_vertex_cap() 
     let many = grid.replace("\"nodes\":[{\"mesh\":0}]", &nodes);
     assert_ne!(many, grid);
     assert!(many.len() < 100_000, "{}", many.len());
-    assert!(4000 * 1024 < io::gltf::MAX_VERTICES);
+    const { assert!(4000 * 1024 < io::gltf::MAX_VERTICES) };
     refused(
         "many.gltf",
         many.as_bytes(),
