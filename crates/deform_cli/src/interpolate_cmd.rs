@@ -393,6 +393,12 @@ fn animate(
             / frames.len() as f64,
         frames,
     };
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        staged.text(path, &json)?;
+    }
+    // everything written before the summary: a failed write is the one line on stderr
+    staged.commit()?;
     eprintln!(
         "{} frames: median {:.2} ms, longest {:.2} ms, mean edge-length error {:.3} %",
         steps + 1,
@@ -400,11 +406,7 @@ fn animate(
         report.max_milliseconds,
         report.mean_edge_length_error * 100.0
     );
-    if let Some(path) = &args.report {
-        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        staged.text(path, &json)?;
-    }
-    staged.commit()
+    Ok(())
 }
 
 /// `--method reduced`: the reduced model of the dihedral blend, built once, and its buffers.
