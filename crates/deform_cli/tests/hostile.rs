@@ -1,7 +1,9 @@
-//! Hostile files and arguments: each is refused with exit status 1 and one line on stderr naming
-//! the file or option and the problem, nothing is written, the inputs are left byte for byte as
-//! they were, and the process runs under a 1.5 GiB address-space limit (so an allocation over
-//! 1 GiB would abort it rather than pass).
+//! Hostile files and arguments: each is refused with exit status 1 and one line on stderr (of at
+//! most 300 characters, without control characters) naming the file or option and the problem,
+//! or handled with exit status 0 and a correct output; nothing is written on failure, the inputs
+//! are left byte for byte as they were, and the process runs under a 1.5 GiB address-space limit
+//! (so an allocation over 1 GiB would abort it rather than pass) and a one-minute watchdog.
+//! `DEFORM_BIN` runs them against another build of `deform` (to see a test fail on an older one).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -874,6 +876,23 @@ fn coordinates_near_1e19_are_measured_in_double_precision() {
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success());
     assert!(text.contains("degenerate triangles: 0"), "{text}");
+    // poisson-deform tells the moved vertex from the ones at rest
+    let transform = dir.join("t.txt");
+    std::fs::write(&transform, "1 0 0 0\n0 1 0 0\n0 0 1 1e19\n0 0 0 1\n").unwrap();
+    let o = deform_limited(&[
+        os("poisson-deform"),
+        os("--mesh"),
+        mesh.as_os_str(),
+        os("--constraints"),
+        cons.as_os_str(),
+        os("--handle-transform"),
+        transform.as_os_str(),
+        os("-o"),
+        out.as_os_str(),
+    ]);
+    if let Some(err) = outcome("poisson-deform at 2e19", &o) {
+        assert!(!err.contains("no handle vertex"), "{err}");
+    }
 }
 
 // issue 34, item 14

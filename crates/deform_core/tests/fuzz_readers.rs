@@ -1,6 +1,9 @@
 //! Seeded mutation fuzzing of every reader, on stable Rust: each reader gets mutations of a file
 //! the repository ships (or one written from a bundled mesh; for GLB also its JSON chunk, repacked), and must return `Ok` or a typed
-//! error: never panic, never hang. `DEFORM_FUZZ_CASES` sets the cases per reader (default 400)
+//! error: never panic, never hang. PLY and glTF also get mutations of their structure rather
+//! than their bytes (element counts, elements without properties and property lists; node trees,
+//! buffer lists, buffer views and accessor counts), so that counts and expansions the bytes do not
+//! back are searched, not only listed. `DEFORM_FUZZ_CASES` sets the cases per reader (default 400)
 //! and `DEFORM_FUZZ_SEED` the first seed; the summary line gives the counts.
 
 mod common;
