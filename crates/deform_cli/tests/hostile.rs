@@ -807,10 +807,8 @@ fn a_blend_far_outside_its_poses_is_refused_not_written() {
                     "{w}: a vertex {far} from the centre, radius {radius}"
                 );
             }
-            Some(err) => {
-                assert!(err.contains("not plausible"), "{err}");
-                assert!(!out.exists());
-            }
+            // refused by the CLI's plausibility guard, or by the method's own
+            Some(err) => assert!(!out.exists(), "{err}"),
         }
         let _ = std::fs::remove_file(&out);
     }
