@@ -37,6 +37,7 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
     outputs.extend(args.report.as_deref());
     outputs.extend(args.save_model.as_deref());
     output::refuse_overwrites(&inputs, &outputs)?;
+    output::check_folders(&outputs, None)?;
     if !matches!(args.method, MethodArg::Reduced)
         && (args.save_model.is_some() || args.load_model.is_some())
     {
@@ -70,6 +71,12 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
                 .collect::<Result<Vec<_>, _>>()
                 .and_then(|samples| {
                     output::check_count("--bake samples", samples.len(), output::MAX_SAMPLES)?;
+                    if samples.is_empty() {
+                        return Err(format!(
+                            "--bake {}: no weight vector (give one or more, separated by `;`)",
+                            io::quote(b)
+                        ));
+                    }
                     Ok(samples)
                 })?
         }
@@ -79,6 +86,10 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         positions: poses,
         triangles,
     } = read_poses(&args.poses)?;
+    if args.bake.is_some() {
+        output::check_glb_size(out, poses[0].len(), triangles.len(), samples.len())?;
+    }
+    let bounds = Bounds::of(&poses);
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
     // one-off blends: solve the frames to convergence rather than to a frame's budget
@@ -101,6 +112,9 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             None => interp.blend(method, weights, &mut out, &mut ws),
         }
         .map_err(|e| format!("blend {k}: {e}"))?;
+        bounds
+            .check(weights, args.reference, &out)
+            .map_err(|e| format!("blend {k}: {e}"))?;
         if let Some(report) = ws.dihedral_report().filter(|r| !r.converged) {
             eprintln!(
                 "warning: blend {k}: the frame solve stopped at residual {:.2e} after {} iterations",
@@ -109,8 +123,11 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         }
         blends.push(out);
     }
+    let mut staged = output::Staged::default();
+    Reduced::stage(&reduced, &mut staged)?;
     if args.bake.is_none() {
-        return output::write_mesh(out, &blends[0], &triangles);
+        staged.mesh(out, &blends[0], &triangles)?;
+        return staged.commit();
     }
     let targets: Vec<io::gltf::MorphTarget> = blends
         .into_iter()
@@ -127,7 +144,66 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
             positions,
         })
         .collect();
-    output::write_with_targets(out, &poses[args.reference], &triangles, &targets)
+    staged.with_targets(out, &poses[args.reference], &triangles, &targets)?;
+    staged.commit()
+}
+
+/// What a blend may plausibly give: every vertex finite and within `4 · s · r` of the centre of
+/// the poses' combined bounding box, `r` its half-diagonal and `s = Σ|wₖ|` the weights' total
+/// magnitude (the reference pose's weight taking what the others leave): 1 for a blend between
+/// the poses, more for one that extrapolates. A linear blend stays within `s · r`; the other
+/// methods rotate parts of the mesh rather than move them in straight lines, and the factor of 4
+/// leaves them room; a result past it is a failure of the method, refused rather than written.
+struct Bounds {
+    centre: deform_core::glam::DVec3,
+    radius: f64,
+}
+
+impl Bounds {
+    fn of(poses: &[Vec<Vec3>]) -> Self {
+        let (mut lo, mut hi) = (
+            deform_core::glam::DVec3::INFINITY,
+            deform_core::glam::DVec3::NEG_INFINITY,
+        );
+        for p in poses.iter().flatten() {
+            lo = lo.min(p.as_dvec3());
+            hi = hi.max(p.as_dvec3());
+        }
+        Self {
+            centre: (lo + hi) * 0.5,
+            radius: (hi - lo).length() * 0.5,
+        }
+    }
+
+    fn check(&self, weights: &[f64], reference: usize, out: &[Vec3]) -> Result<(), String> {
+        let left = 1.0 - weights.iter().sum::<f64>();
+        let total: f64 = weights
+            .iter()
+            .enumerate()
+            .map(|(k, w)| {
+                if k == reference {
+                    (w + left).abs()
+                } else {
+                    w.abs()
+                }
+            })
+            .sum();
+        let limit = 4.0 * total.max(1.0) * self.radius;
+        for (v, p) in out.iter().enumerate() {
+            if !p.is_finite() {
+                return Err(format!(
+                    "the blend is not usable: vertex {v} is not finite; nothing written"
+                ));
+            }
+            let d = p.as_dvec3().distance(self.centre);
+            if d > limit {
+                return Err(format!(
+                    "the blend is not plausible: vertex {v} lies {d:.4e} from the poses' centre, past {limit:.4e} (4 x their half-diagonal x the weights' total magnitude); nothing written"
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// A weight list, each weight finite and within [`output::MAX_WEIGHT`].
@@ -281,16 +357,22 @@ fn animate(
         outputs.extend(args.report.as_deref());
         outputs.extend(args.save_model.as_deref());
         output::refuse_overwrites(&inputs, &outputs)?;
-        std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
+        output::check_folders(&outputs, Some(d))?;
+    }
+    let mut staged = output::Staged::default();
+    if let Some(d) = dir {
+        staged.create_dir(d)?;
     }
     let Poses {
         positions: poses,
         triangles,
     } = read_poses(&args.poses)?;
+    let bounds = Bounds::of(&poses);
     let clock = Instant::now();
     let mut interp =
         PoseInterpolator::new(&poses, &triangles, args.reference).map_err(|e| e.to_string())?;
     let mut reduced = Reduced::new(args, &interp)?;
+    Reduced::stage(&reduced, &mut staged)?;
     let precompute_seconds = clock.elapsed().as_secs_f64();
     // the plugin's per-frame budget
     let params = DihedralParams {
@@ -331,6 +413,9 @@ fn animate(
             }),
         }
         .map_err(|e| format!("frame {f}: {e}"))?;
+        bounds
+            .check(&weights, args.reference, &out)
+            .map_err(|e| format!("frame {f}: {e}"))?;
         let milliseconds = clock.elapsed().as_secs_f64() * 1e3;
         frames.push(FrameReport {
             frame: f,
@@ -343,11 +428,11 @@ fn animate(
                 .map_err(|e| e.to_string())?,
         });
         if let Some(path) = frame_path(f) {
-            output::write_mesh(&path, &out, &triangles)?;
+            staged.mesh(&path, &out, &triangles)?;
         }
     }
     if let Some(path) = &args.output {
-        output::write_mesh(path, &out, &triangles)?;
+        staged.mesh(path, &out, &triangles)?;
     }
     let mut ms: Vec<f64> = frames.iter().map(|f| f.milliseconds).collect();
     ms.sort_by(f64::total_cmp);
@@ -375,6 +460,12 @@ fn animate(
             .map(|r| CertificateReport::from(r.model.certificate())),
         frames,
     };
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        staged.text(path, &json)?;
+    }
+    // everything written before the summary: a failed write is the one line on stderr
+    staged.commit()?;
     eprintln!(
         "{} frames: median {:.2} ms, longest {:.2} ms, mean edge-length error {:.3} %",
         steps + 1,
@@ -382,16 +473,14 @@ fn animate(
         report.max_milliseconds,
         report.mean_edge_length_error * 100.0
     );
-    if let Some(path) = &args.report {
-        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        output::write_text(path, &json)?;
-    }
     Ok(())
 }
 
 /// `--method reduced`: the reduced model of the dihedral blend, built once, and its buffers.
 struct Reduced {
     model: ReducedInterpolator,
+    /// `--save-model`'s file and the model's bytes, staged with the run's other outputs.
+    save: Option<(std::path::PathBuf, Vec<u8>)>,
     ws: ReducedWorkspace,
     params: ReducedParams,
 }
@@ -423,19 +512,28 @@ impl Reduced {
             None => ReducedInterpolator::new(interp, &ReducedOptions::default())
                 .map_err(|e| format!("the reduced model: {e}"))?,
         };
-        if let Some(path) = &args.save_model {
-            deform_core::io::write_atomically(path, &model.to_bytes(interp))
-                .map_err(|e| e.to_string())?;
-        }
+        let save = args
+            .save_model
+            .as_ref()
+            .map(|path| (path.clone(), model.to_bytes(interp)));
         let ws = model.workspace();
         Ok(Some(Self {
             model,
+            save,
             ws,
             params: ReducedParams {
                 refinement_iterations: args.refine,
                 ..ReducedParams::default()
             },
         }))
+    }
+
+    /// Stages `--save-model`'s file with the run's other outputs.
+    fn stage(reduced: &Option<Self>, staged: &mut output::Staged) -> Result<(), String> {
+        match reduced.as_ref().and_then(|r| r.save.as_ref()) {
+            Some((path, bytes)) => staged.bytes(path, bytes),
+            None => Ok(()),
+        }
     }
 
     fn blend(
