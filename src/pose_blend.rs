@@ -96,17 +96,15 @@ pub enum BlendMethod {
     /// their budget the blend goes on from there in the next frames.
     Dihedral,
     /// The dihedral method's reduced model (`deform_core::interpolation::reduced`): built once
-    /// per pose set from converged dihedral blends along each pose's weight (seconds, on the
-    /// async compute pool, the first time this method is asked for), then a blend of a fraction
-    /// of a millisecond per change of weights whatever the change (0.36 ms on a 20k-vertex bar,
-    /// before the normals and the write into the mesh), with nothing left to converge in later
-    /// frames. Until it is built the blend is [`BlendMethod::Dihedral`]'s; a set of more
-    /// than 13 poses is refused (a [`PoseBlendFailed`]) and stays dihedral. Weights that
-    /// mix two poses combine through a cross term built from four blends of the pair (in a test,
-    /// within 1 % of the bar's size of the dihedral blend where the two weights are about equal,
-    /// 6 % at 0.3 against 0.7), and weights far outside −0.5 to 1.5 leave
-    /// what it was built from; [`PoseBlendState::bake`] bakes the dihedral method's converged
-    /// blends.
+    /// per pose set from converged dihedral blends (seconds, on the async compute pool, the
+    /// first time this method is asked for), then a blend costs a fraction of a millisecond per
+    /// change of weights, with nothing left to converge in later frames. The model is checked
+    /// against the full dihedral blend when it is built and refined where it misses
+    /// (`ReducedCertificate`); a model that cannot meet its bound is refused (a
+    /// [`PoseBlendFailed`]) and the blend stays [`BlendMethod::Dihedral`]'s, as it is until the
+    /// model is built. Weights whose blend the model's run-time guard refuses (far outside the
+    /// box it was built for) are blended by the dihedral method instead, with one warning.
+    /// [`PoseBlendState::bake`] bakes the dihedral method's converged blends.
     Reduced,
 }
 
@@ -488,6 +486,8 @@ struct BlendReady {
     /// Shared with the reduced model's build.
     interp: Arc<PoseInterpolator>,
     reduced: ReducedPhase,
+    /// Whether the reduced model's guard has refused a blend (warned once).
+    guard_warned: bool,
     /// Whether pose 0 is the mesh itself and the weights are the morph targets' (1..K).
     morph_targets: bool,
     welded: WeldedMesh,
@@ -754,6 +754,7 @@ fn build(
     Ok(Box::new(BlendReady {
         interp: Arc::new(interp),
         reduced: ReducedPhase::None,
+        guard_warned: false,
         morph_targets: false,
         welded,
         mesh: Handle::default(),
@@ -834,14 +835,30 @@ fn apply_blends(
             (ReducedPhase::Ready(model), BlendMethod::Reduced) => Some(model),
             _ => None,
         };
-        let full = reduced.is_none();
+        let mut full = reduced.is_none();
         if result.is_ok() {
             result = match reduced {
                 Some(model) => {
                     let (model, ws) = &mut **model;
-                    model
-                        .blend(&weights, &ReducedParams::default(), &mut ready.out, ws)
-                        .map(|_| ())
+                    match model.blend(&weights, &ReducedParams::default(), &mut ready.out, ws) {
+                        // weights the model's guard refuses: the full blend this frame
+                        Err(error @ InterpolationError::ReducedGuard { .. }) => {
+                            if !ready.guard_warned {
+                                ready.guard_warned = true;
+                                warn!(
+                                    "pose blend {entity}: {error}; the dihedral blend stands in"
+                                );
+                            }
+                            full = true;
+                            ready.interp.blend(
+                                blend.method.core(),
+                                &weights,
+                                &mut ready.out,
+                                &mut ready.workspace,
+                            )
+                        }
+                        other => other.map(|_| ()),
+                    }
                 }
                 None => ready.interp.blend(
                     blend.method.core(),
