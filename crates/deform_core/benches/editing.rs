@@ -213,11 +213,26 @@ fn reduced_blends(name: &str, interp: &PoseInterpolator, out: &mut [Vec3]) {
         reduced.mode_count(),
         off / lo.distance(hi)
     );
+    let certificate = reduced.certificate();
+    println!(
+        "    {name}: certificate: {} weights checked, {} snapshots added, at most {:.2e} of the          diagonal from the converged dihedral blend, edge-length excess {:.2e}, box {:?}, {}          jumps of the dihedral blend",
+        certificate.checks,
+        certificate.refinements,
+        certificate.max_distance,
+        certificate.max_edge_excess,
+        certificate.boxes.last(),
+        certificate.discontinuities.len()
+    );
+    let bytes = reduced.to_bytes(interp);
     let mut c = Criterion::default()
         .sample_size(20)
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_secs(1));
     let mut g = c.benchmark_group("editing");
+    println!("    {name}: saved model {:.1} MB", bytes.len() as f64 / 1e6);
+    g.bench_function(format!("reduced model load/{name}"), |b| {
+        b.iter(|| ReducedInterpolator::from_bytes(black_box(&bytes), interp).unwrap())
+    });
     for jumping in [false, true] {
         let (mut step, mut reports) = (0usize, Vec::new());
         let mut rws = reduced.workspace();
