@@ -845,9 +845,7 @@ fn apply_blends(
                         Err(error @ InterpolationError::ReducedGuard { .. }) => {
                             if !ready.guard_warned {
                                 ready.guard_warned = true;
-                                warn!(
-                                    "pose blend {entity}: {error}; the dihedral blend stands in"
-                                );
+                                warn!("pose blend {entity}: {error}; the dihedral blend stands in");
                             }
                             full = true;
                             ready.interp.blend(

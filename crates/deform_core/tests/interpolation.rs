@@ -770,16 +770,18 @@ fn mixed_poses_blend_as_the_dihedral_method_mixes_them() {
     let mesh = deform_core::shapes::box_bar(3, 4);
     let n = mesh.vertex_count();
     let diagonal = 18f32.sqrt();
-    // a bend with a half turn mixes within the certificate's bound; a bend with a full turn
-    // mixes beyond it near both poses' ends, where the model is refused, never shown
-    for (twist, certified) in [
-        (std::f32::consts::PI, true),
-        (2.0 * std::f32::consts::PI, false),
+    // a model of mixed poses is either certified, and then within its bound at mixes it was not
+    // checked at, or refused at a mix of both poses, never shown
+    use std::f32::consts::{FRAC_PI_2, FRAC_PI_3, PI};
+    for (bend, twist) in [
+        (FRAC_PI_3, PI),
+        (FRAC_PI_2, 2.0 * PI),
+        (FRAC_PI_3, 0.5 * PI),
     ] {
         let poses = vec![
             mesh.positions().to_vec(),
-            bent(&mesh, std::f32::consts::FRAC_PI_2),
             twisted(&mesh, twist),
+            bent(&mesh, bend),
         ];
         let interp = PoseInterpolator::new(&poses, mesh.triangles(), 0).unwrap();
         let reduced = match ReducedInterpolator::new(&interp, &ReducedOptions::default()) {

@@ -283,12 +283,12 @@ fn refine(
     let mut added = (0, 0);
     // the checks taken out, later ones first so that the indices still to take stay as they
     // were; then the knots put in, later segments first for the same reason
-    split.sort_by(|x, y| y.2.cmp(&x.2));
+    split.sort_by_key(|x| std::cmp::Reverse(x.2));
     let mut taken: Vec<(usize, usize, Check)> = split
         .into_iter()
         .map(|(a, i, c)| (a, i, checks.swap_remove(c)))
         .collect();
-    taken.sort_by(|x, y| (y.0, y.1).cmp(&(x.0, x.1)));
+    taken.sort_by_key(|x| std::cmp::Reverse((x.0, x.1)));
     for (a, i, check) in taken {
         let t = check.weights[a];
         let s = snapshots.push(check.weights, check.full);

@@ -526,7 +526,7 @@ impl ReducedInterpolator {
             let i = knots.partition_point(|&(t, _)| t <= w).clamp(1, last);
             let (t1, t2) = (knots[i - 1].0, knots[i].0);
             let h = t2 - t1;
-            if !(h > 0.0) {
+            if h.is_nan() || h <= 0.0 {
                 continue;
             }
             let f = (w - t1) / h;
