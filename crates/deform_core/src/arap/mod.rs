@@ -42,6 +42,9 @@
 //! # Ok::<(), deform_core::arap::ArapError>(())
 //! ```
 //!
+//! For real-time use on many characters, [`subspace`] solves ARAP over a few dozen affine
+//! transforms instead of every vertex.
+//!
 //! An [`ArapOperators`] can be shared (`Arc`) by every solver on the same mesh, and an
 //! [`ArapSolver`] by every instance with the same mesh and handle layout, each with its own
 //! [`ArapWorkspace`].
@@ -91,6 +94,7 @@ mod lbfgs;
 mod local_step;
 mod operators;
 mod solver;
+pub mod subspace;
 mod targets;
 mod workspace;
 

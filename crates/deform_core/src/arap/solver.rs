@@ -21,11 +21,11 @@ use crate::linalg::dot;
 use crate::linalg::{ChangedRows, CholeskyFactor, FreedRows, Parallelism, flat3, flat3_mut};
 use crate::rotation::{LANES, fit_rotation};
 
-static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
+pub(super) static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
 
 /// How the solver treats a vertex.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Role {
+pub(super) enum Role {
     Free,
     /// Exactly at `targets[slot]`.
     Hard {
@@ -940,7 +940,7 @@ impl ArapSolver {
 
 /// Each vertex's role under `handles` (validated against the operators' mesh), and where each
 /// handle's targets start.
-fn assign_roles(
+pub(super) fn assign_roles(
     ops: &ArapOperators,
     handles: &[Handle],
 ) -> Result<(Vec<Role>, Vec<usize>), ArapError> {
