@@ -1,4 +1,4 @@
-//! The per-frame solve and a reduced pose blend allocate nothing once their workspace exists and
+//! The per-frame solve, a subspace solve with its outputs, and a reduced pose blend allocate nothing once their workspace exists and
 //! a first solve has run: single-threaded, and on two threads inside the rayon pool (from outside
 //! it, handing work to the pool may allocate inside rayon's scheduler).
 
@@ -236,4 +236,55 @@ fn a_reduced_blend_allocates_nothing() {
         let after = allocations();
         assert_eq!(after, before, "{refinement_iterations} refinements");
     }
+}
+
+/// A subspace solve, frame after frame, and reading its transforms and positions into the
+/// caller's buffers, allocate nothing once the workspace exists.
+#[test]
+fn a_subspace_solve_allocates_nothing() {
+    use deform_core::arap::subspace::{SubspaceParams, SubspaceSettings, SubspaceSolver};
+    COUNTED.with(|c| c.set(true));
+    let mesh = deform_core::shapes::box_bar(6, 4);
+    let n = mesh.vertex_count() as u32;
+    let bottom: Vec<u32> = (0..n)
+        .filter(|&v| mesh.positions()[v as usize].z < 0.01)
+        .collect();
+    let top: Vec<u32> = (0..n)
+        .filter(|&v| mesh.positions()[v as usize].z > 3.99)
+        .collect();
+    let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+    let handles = [Handle::hard(bottom), Handle::soft(top, 5.0)];
+    let settings = SubspaceSettings {
+        functions: 12,
+        clusters: 30,
+        ..Default::default()
+    };
+    let solver = SubspaceSolver::for_handles(&mesh, ops, &handles, &settings).unwrap();
+    let params = SubspaceParams {
+        max_iterations: 6,
+        tolerance: 0.0,
+    };
+    let mut ws = solver.workspace(&params);
+    let mut targets = solver.targets();
+    let mut transforms = vec![deform_core::glam::Affine3A::IDENTITY; solver.function_count()];
+    let mut x = mesh.positions().to_vec();
+    solver.solve(&targets, &mut ws, &params).unwrap();
+    let before = allocations();
+    for frame in 0..5 {
+        let angle = 0.3 * frame as f32;
+        targets
+            .set_rigid(
+                1,
+                Quat::from_rotation_z(angle),
+                Vec3::new(0.5, 0.5, 4.0),
+                Vec3::ZERO,
+            )
+            .unwrap();
+        solver.solve(&targets, &mut ws, &params).unwrap();
+        solver.transforms(&ws, &mut transforms).unwrap();
+        solver.positions(&ws, &mut x).unwrap();
+    }
+    let after = allocations();
+    assert_eq!(after, before, "{} allocations in 5 frames", after - before);
+    assert_eq!(ws.energies().len(), 7);
 }

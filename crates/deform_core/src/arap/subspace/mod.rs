@@ -80,10 +80,19 @@
 //! negative lobe moves a part the wrong way; here the transforms are the minimizer of the ARAP
 //! energy, which pays for any such lobe, and Wang et al. 2015 show the unbounded
 //! (linear-precision) biharmonic space giving ARAP shapes as good or better. We chose the
-//! linear solve: it meets the precomputation goal, and the shapes meet the certificate's bounds
-//! on the bundled bar and Spot (see `tests/arap_subspace.rs`). The weights are truncated to the
-//! largest few per vertex ([`BiharmonicDesign::max_influences`]), which keeps the
-//! precomputation and clustering linear in the vertex count.
+//! linear solve: it meets the precomputation goal with room to spare, and the shapes meet the
+//! certificate's bounds on the bundled Spot with its head turned (40 functions, 150 clusters:
+//! 1.6 % of the diagonal, 1.35× the full solver's energy). Sample vertices are grown to small
+//! patches held at 1 (a flat top rather than a peak). The weights are truncated to the largest
+//! few per vertex ([`BiharmonicDesign::max_influences`]), which keeps the precomputation and
+//! clustering linear in the vertex count.
+//!
+//! **Where they fall short.** A long bar twisted a quarter turn is their hard case: surface
+//! weights vary across each cross-section, which a twist does not, and the result stays far
+//! from the full solver's (the bundled bar: 16 % of the diagonal and 3.1× the energy with 24
+//! functions, 8.3 % and 2.3× with 64); weights that vary along the bar only (a two-joint skin
+//! ramping along it) do far better there (2.5 %). The certificate reports such a miss; see
+//! `tests/arap_subspace.rs` for the figures.
 //!
 //! # Handles
 //!
