@@ -1,4 +1,6 @@
-//! `deform arap`.
+//! `deform arap`, and with `--subspace M` the subspace solver (`subspace`).
+
+mod subspace;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -37,7 +39,38 @@ struct Report {
     rejected_steps: usize,
 }
 
+/// What both solvers read: the input, its welded mesh, the constraints by solver vertex.
+struct Prepared {
+    pub data: deform_core::io::MeshData,
+    pub welded: deform_core::WeldedMesh,
+    pub constraint_count: usize,
+    /// Per constrained solver vertex, the input vertex and its target.
+    pub by_solver: std::collections::BTreeMap<u32, (u32, Vec3)>,
+    pub options: ArapOptions,
+}
+
+impl Prepared {
+    /// One hard handle holding every constrained vertex (none without constraints), and
+    /// their targets.
+    pub fn handles(&self) -> (Vec<Handle>, Vec<Vec3>) {
+        if self.by_solver.is_empty() {
+            return (Vec::new(), Vec::new());
+        }
+        let vertices: Vec<u32> = self.by_solver.keys().copied().collect();
+        let targets = self.by_solver.values().map(|v| v.1).collect();
+        (vec![Handle::hard(vertices)], targets)
+    }
+}
+
 pub fn run(args: &ArapArgs) -> Result<(), String> {
+    let prepared = prepare(args)?;
+    match args.subspace {
+        Some(m) => subspace::run(args, m, &prepared),
+        None => run_full(args, &prepared),
+    }
+}
+
+fn prepare(args: &ArapArgs) -> Result<Prepared, String> {
     if args.iterations == 0 {
         return Err("--iterations must be at least 1".into());
     }
@@ -54,24 +87,9 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
         .chain(args.report.as_deref())
         .collect();
     output::refuse_overwrites(&[&args.mesh, &args.constraints], &outputs)?;
-    let par = input::parallelism(args.threads)?;
     let (data, welded) = input::read_welded(&args.mesh, args.no_weld)?;
     let cons = constraints::read(&args.constraints, data.positions.len())?;
-
-    // constrained input vertices -> solver vertices (welded copies must agree)
-    let mut by_solver: std::collections::BTreeMap<u32, (u32, Vec3)> = Default::default();
-    for &(input, target) in &cons {
-        let s = welded.to_welded()[input as usize];
-        if let Some(&(other, t)) = by_solver.get(&s) {
-            if t.distance(target) > 1e-6 * welded.mesh().bounding_box_diagonal() {
-                return Err(format!(
-                    "vertices {other} and {input} are the same welded vertex but have different targets (use --no-weld)"
-                ));
-            }
-            continue;
-        }
-        by_solver.insert(s, (input, target));
-    }
+    let by_solver = by_solver_vertex(&cons, &welded)?;
     let energy = match args.energy {
         EnergyArg::Spokes => ArapEnergy::Spokes,
         EnergyArg::SpokesAndRims => ArapEnergy::SpokesAndRims,
@@ -84,6 +102,39 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
             WeightsArg::Clamped => CotangentPolicy::ClampNegative,
         },
     };
+    Ok(Prepared {
+        data,
+        welded,
+        constraint_count: cons.len(),
+        by_solver,
+        options,
+    })
+}
+
+/// Constrained input vertices by solver vertex (welded copies must agree).
+fn by_solver_vertex(
+    cons: &[(u32, Vec3)],
+    welded: &deform_core::WeldedMesh,
+) -> Result<std::collections::BTreeMap<u32, (u32, Vec3)>, String> {
+    let mut by_solver: std::collections::BTreeMap<u32, (u32, Vec3)> = Default::default();
+    for &(input, target) in cons {
+        let s = welded.to_welded()[input as usize];
+        if let Some(&(other, t)) = by_solver.get(&s) {
+            if t.distance(target) > 1e-6 * welded.mesh().bounding_box_diagonal() {
+                return Err(format!(
+                    "vertices {other} and {input} are the same welded vertex but have different targets (use --no-weld)"
+                ));
+            }
+            continue;
+        }
+        by_solver.insert(s, (input, target));
+    }
+    Ok(by_solver)
+}
+
+fn run_full(args: &ArapArgs, prepared: &Prepared) -> Result<(), String> {
+    let par = input::parallelism(args.threads)?;
+    let (data, welded) = (&prepared.data, &prepared.welded);
     let accelerator = args.accelerator.unwrap_or(if args.accelerate {
         AcceleratorArg::Lbfgs
     } else {
@@ -115,19 +166,17 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     };
 
     let clock = Instant::now();
-    let ops = Arc::new(ArapOperators::new(welded.mesh(), options).map_err(|e| e.to_string())?);
-    let handles: Vec<Handle> = if by_solver.is_empty() {
-        Vec::new()
-    } else {
-        vec![Handle::hard(by_solver.keys().copied().collect::<Vec<_>>())]
-    };
+    let ops =
+        Arc::new(ArapOperators::new(welded.mesh(), prepared.options).map_err(|e| e.to_string())?);
+    let (handles, handle_targets) = prepared.handles();
     // faer's parallel numeric factorization was slower than the sequential one on 2 cores
     let solver =
         ArapSolver::new(ops, &handles, Parallelism::Sequential).map_err(|e| e.to_string())?;
     let mut targets = solver.targets();
     if !handles.is_empty() {
-        let t: Vec<Vec3> = by_solver.values().map(|v| v.1).collect();
-        targets.set_positions(0, &t).map_err(|e| e.to_string())?;
+        targets
+            .set_positions(0, &handle_targets)
+            .map_err(|e| e.to_string())?;
     }
     let mut ws = solver.workspace(&params);
     let precompute_seconds = clock.elapsed().as_secs_f64();
@@ -139,14 +188,14 @@ pub fn run(args: &ArapArgs) -> Result<(), String> {
     if !report.energy.is_finite() {
         return Err("the solve produced a non-finite energy".into());
     }
-    input::write_unwelded(&args.output, &data, &welded, &positions)?;
+    input::write_unwelded(&args.output, data, welded, &positions)?;
 
     if let Some(path) = &args.report {
         let r = Report {
             vertex_count: data.positions.len(),
             triangle_count: data.triangles.len(),
             solver_vertex_count: welded.mesh().vertex_count(),
-            constrained_vertex_count: cons.len(),
+            constrained_vertex_count: prepared.constraint_count,
             pinned_vertex_count: solver.pinned_vertex_count(),
             factor_nonzeros: solver.factor_nnz(),
             energy: match args.energy {

@@ -157,6 +157,22 @@ pub struct ArapArgs {
     /// JSON report: counts, precompute seconds, per-iteration seconds and energies.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Solve in a linear subspace of M affine transforms (1 to 256; biharmonic weights, one
+    /// function per constrained region and the rest spread over the mesh): real-time ARAP, an
+    /// iteration's cost independent of the vertex count. Spokes or spokes-and-rims energy; the
+    /// accelerator and start options do not apply. The report adds the subspace's certificate:
+    /// its energy measured in full space and, unless --no-compare, its distance from the full
+    /// solver's result and its energy ratio, against the bounds (2 % of the diagonal, 1.5x).
+    #[arg(long, value_name = "M")]
+    pub subspace: Option<usize>,
+    /// Rotation clusters of the subspace's local step (with --subspace; 1 to 4,096, at most the
+    /// vertex count).
+    #[arg(long, value_name = "C", default_value_t = 100)]
+    pub clusters: usize,
+    /// With --subspace: do not solve the full system to compare with (the certificate then has
+    /// the full-space energy only).
+    #[arg(long, requires = "subspace")]
+    pub no_compare: bool,
 }
 
 /// Arguments of `deform poisson-deform`.
