@@ -373,9 +373,9 @@ fn the_transforms_played_as_a_skin_give_the_positions() {
     }
 }
 
-/// A two-joint skin on the bar (weights ramping along it), alone and with ten biharmonic
-/// functions added: both solve near the full solver. (The skin alone does better here: its
-/// weights vary along the bar only, which suits a twist, and its clusters are slabs across it.)
+/// A two-joint skin on a short bar (weights ramping along it) twisted by 1.2 rad, alone and with
+/// ten biharmonic functions added: both solve near the full solver. (The skin alone does better
+/// here: its clusters are slabs across the bar, which suit a twist.)
 #[test]
 fn a_skin_and_a_skin_with_extra_functions_solve_near_the_full_solver() {
     let (mesh, handles, high) = bar_with_ends();

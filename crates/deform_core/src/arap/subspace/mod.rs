@@ -87,12 +87,13 @@
 //! few per vertex ([`BiharmonicDesign::max_influences`]), which keeps the precomputation and
 //! clustering linear in the vertex count.
 //!
-//! **Where they fall short.** A long bar twisted a quarter turn is their hard case: surface
-//! weights vary across each cross-section, which a twist does not, and the result stays far
-//! from the full solver's (the bundled bar: 16 % of the diagonal and 3.1× the energy with 24
-//! functions, 8.3 % and 2.3× with 64); weights that vary along the bar only (a two-joint skin
-//! ramping along it) do far better there (2.5 %). The certificate reports such a miss; see
-//! `tests/arap_subspace.rs` for the figures.
+//! **Where they fall short.** The bundled bar, its top twisted a quarter turn and bent 45°, is
+//! out of reach at the sizes a frame affords: 16 % of the diagonal and 3.1× the full solver's
+//! energy with 24 functions, 8.3 % and 2.3× with 64, 5.5 % and 1.7× with 128 functions and 1,000
+//! clusters. It is not these weights alone: eight hat functions along the bar (weights that vary
+//! along it only) stay at 13.5 % and 3.9×, most likely because the full solution warps the
+//! hollow bar's cross-sections, which a blend of a few dozen affine transforms cannot follow. The
+//! certificate reports such a miss; `tests/arap_subspace.rs` has the figures.
 //!
 //! # Handles
 //!
