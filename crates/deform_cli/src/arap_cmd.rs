@@ -135,36 +135,7 @@ fn by_solver_vertex(
 fn run_full(args: &ArapArgs, prepared: &Prepared) -> Result<(), String> {
     let par = input::parallelism(args.threads)?;
     let (data, welded) = (&prepared.data, &prepared.welded);
-    let accelerator = args.accelerator.unwrap_or(if args.accelerate {
-        AcceleratorArg::Lbfgs
-    } else {
-        AcceleratorArg::None
-    });
-    let init = args.init.unwrap_or(if args.accelerate {
-        InitArg::Propagate
-    } else {
-        InitArg::Moved
-    });
-    let params = ArapParams {
-        max_iterations: args.iterations,
-        tolerance: args.tolerance,
-        acceleration: match accelerator {
-            AcceleratorArg::None => None,
-            AcceleratorArg::Lbfgs => Some(Acceleration::Lbfgs {
-                history: args.history,
-            }),
-            AcceleratorArg::Anderson => Some(Acceleration::Anderson {
-                history: args.history,
-            }),
-        },
-        parallelism: par,
-        initial_guess: match init {
-            InitArg::Moved => InitialGuess::Positions,
-            InitArg::Propagate => InitialGuess::PropagatedRotations,
-        },
-        time_budget: None,
-    };
-
+    let (params, accelerator, init) = full_params(args, par);
     let clock = Instant::now();
     let ops =
         Arc::new(ArapOperators::new(welded.mesh(), prepared.options).map_err(|e| e.to_string())?);
@@ -210,12 +181,7 @@ fn run_full(args: &ArapArgs, prepared: &Prepared) -> Result<(), String> {
             iterations: report.iterations,
             per_iteration_seconds: ws.iteration_seconds().to_vec(),
             energies: ws.energies().to_vec(),
-            stop: match report.stop {
-                StopReason::Converged => "converged",
-                StopReason::MaxIterations => "max-iterations",
-                StopReason::AtMinimum => "at-minimum",
-                StopReason::TimeBudget => "time-budget",
-            },
+            stop: stop_name(report.stop),
             accelerated_steps: report.accelerated_steps,
             rejected_steps: report.rejected_steps,
         };
@@ -223,4 +189,49 @@ fn run_full(args: &ArapArgs, prepared: &Prepared) -> Result<(), String> {
         output::write_text(path, &json)?;
     }
     Ok(())
+}
+
+/// The full solver's parameters from the arguments, with the accelerator and start they name.
+fn full_params(args: &ArapArgs, par: Parallelism) -> (ArapParams, AcceleratorArg, InitArg) {
+    let accelerator = args.accelerator.unwrap_or(if args.accelerate {
+        AcceleratorArg::Lbfgs
+    } else {
+        AcceleratorArg::None
+    });
+    let init = args.init.unwrap_or(if args.accelerate {
+        InitArg::Propagate
+    } else {
+        InitArg::Moved
+    });
+    let params = ArapParams {
+        max_iterations: args.iterations,
+        tolerance: args.tolerance,
+        acceleration: match accelerator {
+            AcceleratorArg::None => None,
+            AcceleratorArg::Lbfgs => Some(Acceleration::Lbfgs {
+                history: args.history,
+            }),
+            AcceleratorArg::Anderson => Some(Acceleration::Anderson {
+                history: args.history,
+            }),
+        },
+        parallelism: par,
+        initial_guess: match init {
+            InitArg::Moved => InitialGuess::Positions,
+            InitArg::Propagate => InitialGuess::PropagatedRotations,
+        },
+        time_budget: None,
+    };
+
+    (params, accelerator, init)
+}
+
+/// A stop reason as the report names it.
+fn stop_name(stop: StopReason) -> &'static str {
+    match stop {
+        StopReason::Converged => "converged",
+        StopReason::MaxIterations => "max-iterations",
+        StopReason::AtMinimum => "at-minimum",
+        StopReason::TimeBudget => "time-budget",
+    }
 }

@@ -4,11 +4,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use deform_core::arap::subspace::{
-    Certificate, CertificateBounds, SubspaceParams, SubspaceSettings, SubspaceSolver,
+    Certificate, CertificateBounds, SubspaceParams, SubspaceReport, SubspaceSettings,
+    SubspaceSolver, SubspaceWorkspace,
 };
-use deform_core::arap::{
-    Acceleration, ArapEnergy, ArapOperators, ArapParams, HandleTargets, StopReason,
-};
+use deform_core::arap::{Acceleration, ArapEnergy, ArapOperators, ArapParams, HandleTargets};
 use deform_core::glam::Vec3;
 use serde::Serialize;
 
@@ -117,39 +116,50 @@ pub(super) fn run(args: &ArapArgs, m: usize, prepared: &Prepared) -> Result<(), 
     }
     input::write_unwelded(&args.output, &prepared.data, welded, &positions)?;
     if let Some(path) = &args.report {
-        let r = Report {
-            vertex_count: prepared.data.positions.len(),
-            triangle_count: prepared.data.triangles.len(),
-            solver_vertex_count: welded.mesh().vertex_count(),
-            constrained_vertex_count: prepared.constraint_count,
-            energy: match prepared.options.energy {
-                ArapEnergy::SpokesAndRims => "spokes-and-rims",
-                _ => "spokes",
-            },
-            method: "subspace",
-            functions: m,
-            clusters: args.clusters,
-            max_influences: solver.subspace().max_influences(),
-            threads: 1,
+        let r = report_of(
+            prepared,
+            &solver,
+            &ws,
+            &report,
+            certificate.report,
             precompute_seconds,
-            iterations: report.iterations,
-            per_iteration_seconds: ws.iteration_seconds().to_vec(),
-            energies: ws.energies().to_vec(),
-            stop: stop_name(report.stop),
-            certificate: certificate.report,
-        };
+        );
         let json = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
         output::write_text(path, &json)?;
     }
     Ok(())
 }
 
-fn stop_name(stop: StopReason) -> &'static str {
-    match stop {
-        StopReason::Converged => "converged",
-        StopReason::MaxIterations => "max-iterations",
-        StopReason::AtMinimum => "at-minimum",
-        StopReason::TimeBudget => "time-budget",
+/// The report of a subspace solve.
+fn report_of(
+    prepared: &Prepared,
+    solver: &SubspaceSolver,
+    ws: &SubspaceWorkspace,
+    report: &SubspaceReport,
+    certificate: CertificateReport,
+    precompute_seconds: f64,
+) -> Report {
+    let welded = &prepared.welded;
+    Report {
+        vertex_count: prepared.data.positions.len(),
+        triangle_count: prepared.data.triangles.len(),
+        solver_vertex_count: welded.mesh().vertex_count(),
+        constrained_vertex_count: prepared.constraint_count,
+        energy: match prepared.options.energy {
+            ArapEnergy::SpokesAndRims => "spokes-and-rims",
+            _ => "spokes",
+        },
+        method: "subspace",
+        functions: solver.function_count(),
+        clusters: solver.cluster_count(),
+        max_influences: solver.subspace().max_influences(),
+        threads: 1,
+        precompute_seconds,
+        iterations: report.iterations,
+        per_iteration_seconds: ws.iteration_seconds().to_vec(),
+        energies: ws.energies().to_vec(),
+        stop: super::stop_name(report.stop),
+        certificate,
     }
 }
 
