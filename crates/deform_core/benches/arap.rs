@@ -5,6 +5,10 @@
 //! `cargo bench -p deform_core --bench arap`; the side-by-side table against libigl comes from
 //! `tools/peers.sh`. `handle_set_changed_50k` times a handle added through the factor in use, and
 //! one taken away through it (`ArapSolver::with_handles`), against a factorization.
+//! `subspace` times the subspace solver (`arap::subspace`, 24 transforms and 100 rotation
+//! clusters, and 40 and 150) beside the full solver's 10 iterations on one thread, in one run
+//! (`cargo bench -p deform_core --bench arap -- subspace`): its precompute on the 20k bar
+//! (weights, clusters, reduced system) and 10 iterations of a frame on both bars.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -15,6 +19,7 @@ mod common;
 use common::{handles, meshes};
 use criterion::measurement::WallTime;
 use criterion::{BenchmarkGroup, BenchmarkId, Criterion, criterion_group, criterion_main};
+use deform_core::arap::subspace::{SubspaceParams, SubspaceSettings, SubspaceSolver};
 use deform_core::arap::{Acceleration, ArapOperators, ArapOptions, ArapParams, ArapSolver};
 use deform_core::linalg::Parallelism;
 
@@ -205,5 +210,69 @@ fn handle_set_changed(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench, rotation_fit, handle_set_changed);
+/// The subspace solver beside the full one, one thread, on the bars (see the file's doc).
+fn subspace(c: &mut Criterion) {
+    let mut group = c.benchmark_group("subspace");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_secs(1));
+    for (name, mesh) in meshes().into_iter().filter(|m| m.0.starts_with("bar")) {
+        let (hs, motion) = handles(&mesh);
+        let ops = Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+        let full = ArapSolver::new(ops.clone(), &hs, Parallelism::Sequential).unwrap();
+        let mut targets = full.targets();
+        targets.set_transform(1, &motion).unwrap();
+        let params = ArapParams {
+            max_iterations: 10,
+            tolerance: 0.0,
+            ..Default::default()
+        };
+        let mut ws = full.workspace(&params);
+        let mut x = mesh.positions().to_vec();
+        group.bench_function(BenchmarkId::new("full_10_iterations", name), |b| {
+            b.iter(|| {
+                x.copy_from_slice(mesh.positions());
+                black_box(full.solve(&targets, &mut x, &mut ws, &params).unwrap())
+            })
+        });
+        for (m, clusters) in [(24, 100), (40, 150)] {
+            let settings = SubspaceSettings {
+                functions: m,
+                clusters,
+                ..Default::default()
+            };
+            let label = format!("m{m}_c{clusters}");
+            if name == "bar20k" {
+                group.bench_function(BenchmarkId::new(format!("precompute_{label}"), name), |b| {
+                    b.iter(|| {
+                        let ops =
+                            Arc::new(ArapOperators::new(&mesh, ArapOptions::default()).unwrap());
+                        black_box(SubspaceSolver::for_handles(&mesh, ops, &hs, &settings).unwrap())
+                    })
+                });
+            }
+            let solver = SubspaceSolver::for_handles(&mesh, ops.clone(), &hs, &settings).unwrap();
+            let mut t = solver.targets();
+            t.set_transform(1, &motion).unwrap();
+            let sp = SubspaceParams {
+                max_iterations: 10,
+                tolerance: 0.0,
+            };
+            let mut sws = solver.workspace(&sp);
+            group.bench_function(
+                BenchmarkId::new(format!("10_iterations_{label}"), name),
+                |b| {
+                    b.iter(|| {
+                        sws.reset();
+                        black_box(solver.solve(&t, &mut sws, &sp).unwrap())
+                    })
+                },
+            );
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench, rotation_fit, handle_set_changed, subspace);
 criterion_main!(benches);

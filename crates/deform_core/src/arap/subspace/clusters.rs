@@ -7,8 +7,9 @@ use super::error::SubspaceError;
 use super::weights::Subspace;
 use super::{MAX_CLUSTERS, SplitMix64};
 
-/// Most k-means (Lloyd) rounds; they stop sooner when no vertex changes cluster.
-const MOST_ROUNDS: usize = 30;
+/// Most k-means (Lloyd) rounds; they stop sooner when under one vertex in two hundred changes
+/// cluster.
+const MOST_ROUNDS: usize = 20;
 
 /// Which rotation cluster each vertex's cell belongs to. Build once per subspace (it depends on
 /// the weights only) with [`k_means`](Self::k_means), or give your own labels
@@ -21,7 +22,8 @@ pub struct RotationClusters {
 
 impl RotationClusters {
     /// `count` clusters of the vertices of `subspace` by k-means on their weight vectors
-    /// (k-means++ seeding from `seed`, then up to 30 Lloyd rounds): the same seed gives the
+    /// (k-means++ seeding from `seed`, then up to 20 Lloyd rounds, until under one vertex in two
+    /// hundred changes cluster): the same seed gives the
     /// same clusters. Every cluster holds at least one vertex; vertices with equal weights are
     /// split between clusters when there are fewer distinct weight vectors than clusters.
     pub fn k_means(subspace: &Subspace, count: usize, seed: u64) -> Result<Self, SubspaceError> {
@@ -36,7 +38,9 @@ impl RotationClusters {
             let changed = assign(subspace, &centers, &mut cluster_of, &mut distance);
             let sizes = recenter(subspace, &cluster_of, &mut centers, m);
             let refilled = refill_empty(subspace, &sizes, &mut cluster_of, &distance, &mut centers);
-            if !changed && !refilled {
+            // a round that moves under one vertex in two hundred changes the clusters no more
+            // than the seeding's chance does
+            if !refilled && changed * 200 <= n {
                 break;
             }
         }
@@ -155,27 +159,48 @@ fn norm2(c: &[f64]) -> f64 {
 }
 
 /// Each vertex to its nearest center (ties to the lower index, and to its own cluster); its
-/// squared distance into `distance`. Returns whether any vertex changed cluster.
+/// squared distance into `distance`. Returns how many vertices changed cluster. The centers are
+/// read function by function (`‖w‖² + ‖c_k‖² − 2 Σ_f w_f c_k[f]` for every `k` at once), so
+/// that a vertex costs its non-zero weights times `C`, in vector lanes.
 fn assign(
     subspace: &Subspace,
     centers: &[Vec<f64>],
     cluster_of: &mut [u32],
     distance: &mut [f64],
-) -> bool {
+) -> usize {
+    let count = centers.len();
+    let m = subspace.function_count();
     let norms: Vec<f64> = centers.iter().map(|c| norm2(c)).collect();
-    let mut changed = false;
+    let mut by_function = vec![0.0; m * count];
+    for (k, c) in centers.iter().enumerate() {
+        for (f, x) in c.iter().enumerate() {
+            by_function[f * count + k] = *x;
+        }
+    }
+    let mut d = vec![0.0; count];
+    let mut changed = 0;
     for v in 0..cluster_of.len() {
-        let own = cluster_of[v];
-        let mut best = (f64::INFINITY, own);
-        for (k, c) in centers.iter().enumerate() {
-            let d = distance2(subspace, v, c, norms[k]);
-            if d < best.0 || (d == best.0 && k as u32 == own) {
-                best = (d, k as u32);
+        let row = subspace.weights(v);
+        let w2: f64 = row.iter().map(|e| e.1 * e.1).sum();
+        for (dk, nk) in d.iter_mut().zip(&norms) {
+            *dk = w2 + nk;
+        }
+        for &(f, w) in row {
+            let column = &by_function[f as usize * count..(f as usize + 1) * count];
+            for (dk, ck) in d.iter_mut().zip(column) {
+                *dk -= 2.0 * w * ck;
             }
         }
-        changed |= best.1 != own;
+        let own = cluster_of[v];
+        let mut best = (f64::INFINITY, own);
+        for (k, &dk) in d.iter().enumerate() {
+            if dk < best.0 || (dk == best.0 && k as u32 == own) {
+                best = (dk, k as u32);
+            }
+        }
+        changed += usize::from(best.1 != own);
         cluster_of[v] = best.1;
-        distance[v] = best.0;
+        distance[v] = best.0.max(0.0);
     }
     changed
 }
