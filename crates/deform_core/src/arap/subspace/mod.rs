@@ -97,7 +97,7 @@
 //!
 //! # Handles
 //!
-//! Handles are the full solver's ([`Handle`](super::Handle)): vertex sets, hard or soft, with
+//! Handles are the full solver's ([`Handle`]): vertex sets, hard or soft, with
 //! targets per vertex ([`HandleTargets`](super::HandleTargets)). The subspace cannot in general
 //! place a vertex exactly, so a hard handle is a **stiff penalty** (`hard_weight` times the
 //! vertex's stiffness); a handle region that has its own function (an anchor) and moves rigidly
