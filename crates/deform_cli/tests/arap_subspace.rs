@@ -65,7 +65,8 @@ fn spot_meets_the_bounds_and_its_report_says_so() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(e.len(), iterations + 1);
-    assert!(e.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-9)), "{e:?}");
+    // never rising past the round-off of single-precision positions
+    assert!(e.windows(2).all(|w| w[1] <= w[0] * (1.0 + 1e-7)), "{e:?}");
     let c = &r["certificate"];
     assert_eq!(c["compared"], true);
     assert_eq!(c["within_bounds"], true, "{c}");

@@ -8,7 +8,7 @@ use glam::Vec3;
 
 use super::snapshots::{DIHEDRAL, Snapshots, axis_weights};
 use super::{Axis, ReducedInterpolator, ReducedOptions};
-use crate::interpolation::{InterpolationError, PoseInterpolator};
+use crate::interpolation::{InterpolationError, InterpolationWorkspace, PoseInterpolator};
 
 /// What a reduced model's certificate found when it was built: the largest errors against the
 /// full (converged) dihedral blend over every weight it checked, and where the model holds.
@@ -109,6 +109,9 @@ impl ReducedInterpolator {
         snapshots: &mut Snapshots,
     ) -> Result<(Self, ReducedCertificate), InterpolationError> {
         let mut checks = Vec::new();
+        // one workspace for every check, each blend warm-started from the last
+        let mut ws = interp.workspace();
+        ws.set_dihedral_params(options.snapshot_params);
         for a in 0..snapshots.axes.len() {
             let axis = &snapshots.axes[a];
             let mut at: Vec<f64> = axis
@@ -122,13 +125,10 @@ impl ReducedInterpolator {
                 }
             }
             at.retain(|&t| t > axis.lower && t < axis.upper && !is_knot(axis, t));
+            at.sort_by(f64::total_cmp);
             for t in at {
-                checks.push(Check::new(
-                    interp,
-                    options,
-                    axis_weights(interp.pose_count(), a, t),
-                    Some(a),
-                )?);
+                let w = axis_weights(interp.pose_count(), a, t);
+                checks.push(Check::new(interp, &mut ws, w, Some(a))?);
             }
         }
         for &([a, b], _) in &snapshots.pairs {
@@ -144,7 +144,7 @@ impl ReducedInterpolator {
             ] {
                 let mut w = vec![0.0; interp.pose_count()];
                 (w[a as usize], w[b as usize]) = (u, v);
-                checks.push(Check::new(interp, options, w, None)?);
+                checks.push(Check::new(interp, &mut ws, w, None)?);
             }
         }
         let mut refinements = 0;
@@ -173,7 +173,7 @@ impl ReducedInterpolator {
                 return Err(uncertified(&checks[c], &found[c]));
             }
             let worst = uncertified(&checks[failing[0]], &found[failing[0]]);
-            let added = refine(interp, options, snapshots, &mut checks, &failing)?;
+            let added = refine(interp, options, &mut ws, snapshots, &mut checks, &failing)?;
             refinements += added.0;
             checked += added.1;
             if snapshots.positions.len() > Self::MAX_SNAPSHOTS {
@@ -225,16 +225,15 @@ impl ReducedInterpolator {
 }
 
 impl Check {
+    /// The full blend at `weights` (with `ws`, warm-started from its last blend).
     fn new(
         interp: &PoseInterpolator,
-        options: &ReducedOptions,
+        ws: &mut InterpolationWorkspace,
         weights: Vec<f64>,
         axis: Option<usize>,
     ) -> Result<Self, InterpolationError> {
-        let mut ws = interp.workspace();
-        ws.set_dihedral_params(options.snapshot_params);
         let mut full = vec![Vec3::ZERO; interp.vertex_count()];
-        interp.blend(DIHEDRAL, &weights, &mut full, &mut ws)?;
+        interp.blend(DIHEDRAL, &weights, &mut full, ws)?;
         let full_error = interp.edge_length_error(&weights, &full)?;
         let (lo, hi) = full.iter().fold(
             (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
@@ -256,6 +255,7 @@ impl Check {
 fn refine(
     interp: &PoseInterpolator,
     options: &ReducedOptions,
+    ws: &mut InterpolationWorkspace,
     snapshots: &mut Snapshots,
     checks: &mut Vec<Check>,
     failing: &[usize],
@@ -301,7 +301,7 @@ fn refine(
             if checks.iter().any(|c| c.weights == w) {
                 continue;
             }
-            checks.push(Check::new(interp, options, w, Some(a))?);
+            checks.push(Check::new(interp, ws, w, Some(a))?);
             added.1 += 1;
         }
     }

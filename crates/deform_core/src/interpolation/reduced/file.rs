@@ -270,6 +270,11 @@ impl ReducedInterpolator {
                 "the sizes differ from the poses'",
             ));
         }
+        // a basis has at most a mode per snapshot, and a model at most MAX_SNAPSHOTS snapshots
+        // (and the refinement's last round)
+        if s_count == 0 || s_count > 2 * Self::MAX_SNAPSHOTS || modes > s_count {
+            return Err(ReducedFileError::Inconsistent("the snapshot or mode count"));
+        }
         let mut model = Self::read_arrays(&mut r, k, modes, n, s_count)?;
         model.reference = reference;
         model.certificate = read_certificate(&mut r, k)?;
@@ -299,7 +304,7 @@ impl ReducedInterpolator {
             .map(|_| vec3(r, "the mean"))
             .collect::<Result<Vec<_>, _>>()?;
         let basis_len = r.count(4, "the basis")?;
-        if basis_len != 3 * n * modes {
+        if Some(basis_len) != n.checked_mul(3 * modes) {
             return Err(ReducedFileError::Inconsistent("the basis's size"));
         }
         let basis = (0..basis_len)
@@ -320,7 +325,7 @@ impl ReducedInterpolator {
             .map(|_| (0..k).map(|_| r.f64("the snapshots' weights")).collect())
             .collect::<Result<Vec<Vec<f64>>, _>>()?;
         let coefficients = r.f64s("the coefficients")?;
-        if coefficients.len() != s_count * modes || s_count == 0 {
+        if coefficients.len() != s_count * modes {
             return Err(ReducedFileError::Inconsistent("the coefficients' size"));
         }
         let axes = (0..k)
@@ -347,7 +352,7 @@ impl ReducedInterpolator {
             .map(|_| vec3(r, "the sampled vertices"))
             .collect::<Result<Vec<_>, _>>()?;
         let sampled_basis = r.f64s("the sampled basis")?;
-        if sampled_basis.len() != 3 * m * modes {
+        if Some(sampled_basis.len()) != m.checked_mul(3 * modes) {
             return Err(ReducedFileError::Inconsistent("the sampled basis's size"));
         }
         let e_count = r.count(16, "the sampled edges")?;
@@ -361,7 +366,7 @@ impl ReducedInterpolator {
             })
             .collect::<Result<Vec<_>, ReducedFileError>>()?;
         let edge_values = r.f64s("the edges' lengths")?;
-        if edge_values.len() != e_count * k {
+        if Some(edge_values.len()) != e_count.checked_mul(k) {
             return Err(ReducedFileError::Inconsistent("the edges' lengths"));
         }
         let h_count = r.count(40, "the sampled hinges")?;
@@ -380,7 +385,7 @@ impl ReducedInterpolator {
             })
             .collect::<Result<Vec<_>, ReducedFileError>>()?;
         let hinge_values = r.f64s("the hinges' angles")?;
-        if hinge_values.len() != h_count * k {
+        if Some(hinge_values.len()) != h_count.checked_mul(k) {
             return Err(ReducedFileError::Inconsistent("the hinges' angles"));
         }
         let coefficient_scale = r.f64("the scale")?;
