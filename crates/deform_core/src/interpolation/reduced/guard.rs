@@ -11,7 +11,14 @@ impl ReducedInterpolator {
     ///
     /// [`PoseInterpolator::edge_length_error`]: crate::interpolation::PoseInterpolator::edge_length_error
     pub(super) fn guard_error(&self, weights: &[f64], q: &[f64], ws: &mut ReducedWorkspace) -> f64 {
-        self.place(q, ws);
+        // the sampled edges' ends come first among the sampled vertices
+        let ends = self
+            .edges
+            .iter()
+            .map(|e| e.ends[0].max(e.ends[1]) as usize + 1)
+            .max()
+            .unwrap_or(0);
+        self.place_first(ends, q, ws);
         let (k, reference) = (self.pose_count, self.reference);
         let mut sum = 0.0;
         for (e, term) in self.edges.iter().enumerate() {

@@ -114,8 +114,13 @@ impl ReducedInterpolator {
 
     /// The sampled vertices' positions for coefficients `q`, into `ws.x`.
     pub(super) fn place(&self, q: &[f64], ws: &mut ReducedWorkspace) {
+        self.place_first(ws.x.len(), q, ws);
+    }
+
+    /// The first `count` sampled vertices' positions for coefficients `q`, into `ws.x`.
+    pub(super) fn place_first(&self, count: usize, q: &[f64], ws: &mut ReducedWorkspace) {
         let r = self.modes;
-        for (i, x) in ws.x.iter_mut().enumerate() {
+        for (i, x) in ws.x.iter_mut().enumerate().take(count) {
             let rows = &self.sampled_basis[3 * i * r..3 * (i + 1) * r];
             let d = |c: usize| -> f64 {
                 rows[c * r..(c + 1) * r]
