@@ -347,17 +347,12 @@ impl ArapSolver {
 
     /// Targets at the handles' rest positions, to be moved each frame.
     pub fn targets(&self) -> HandleTargets {
-        let rest: Vec<Vec3> = self
-            .layout
-            .handles
-            .iter()
-            .flat_map(|h| {
-                h.vertices
-                    .iter()
-                    .map(|&v| self.ops.rest[v as usize].as_vec3())
-            })
-            .collect();
-        HandleTargets::new(self.id, self.layout.offsets.clone(), rest)
+        HandleTargets::at_rest(
+            self.id,
+            &self.layout.handles,
+            self.layout.offsets.clone(),
+            &self.ops.rest,
+        )
     }
 
     /// A workspace for [`solve`](Self::solve): every buffer a solve needs, allocated once.

@@ -16,6 +16,21 @@ pub struct HandleTargets {
 
 impl HandleTargets {
     /// Targets at `rest` for the solver `solver_id`, handle `k` at `rest[offsets[k]..offsets[k + 1]]`.
+    /// Targets at `handles`' vertices in `rest` (the operators' rest shape), for the solver
+    /// `solver_id`.
+    pub(super) fn at_rest(
+        solver_id: u64,
+        handles: &[super::Handle],
+        offsets: Vec<usize>,
+        rest: &[glam::DVec3],
+    ) -> Self {
+        let rest = handles
+            .iter()
+            .flat_map(|h| h.vertices.iter().map(|&v| rest[v as usize].as_vec3()))
+            .collect();
+        Self::new(solver_id, offsets, rest)
+    }
+
     pub(super) fn new(solver_id: u64, offsets: Vec<usize>, rest: Vec<Vec3>) -> Self {
         Self {
             solver_id,

@@ -19,7 +19,7 @@ pub struct CertificateBounds {
 }
 
 impl Default for CertificateBounds {
-    /// 2 % of the diagonal, 1.5× the energy.
+    /// The bounds of full-space ARAP's quality goal for a subspace.
     fn default() -> Self {
         Self {
             max_distance: 0.02,

@@ -81,19 +81,17 @@
 //! energy, which pays for any such lobe, and Wang et al. 2015 show the unbounded
 //! (linear-precision) biharmonic space giving ARAP shapes as good or better. We chose the
 //! linear solve: it meets the precomputation goal with room to spare, and the shapes meet the
-//! certificate's bounds on the bundled Spot with its head turned (40 functions, 150 clusters:
-//! 1.6 % of the diagonal, 1.35× the full solver's energy). Sample vertices are grown to small
+//! certificate's bounds on the bundled Spot with its head turned (the figures are in
+//! `docs/benchmarks.md`). Sample vertices are grown to small
 //! patches held at 1 (a flat top rather than a peak). The weights are truncated to the largest
 //! few per vertex ([`BiharmonicDesign::max_influences`]), which keeps the precomputation and
 //! clustering linear in the vertex count.
 //!
 //! **Where they fall short.** The bundled bar, its top twisted a quarter turn and bent 45°, is
-//! out of reach at the sizes a frame affords: 16 % of the diagonal and 3.1× the full solver's
-//! energy with 24 functions, 8.3 % and 2.3× with 64, 5.5 % and 1.7× with 128 functions and 1,000
-//! clusters. It is not these weights alone: eight hat functions along the bar (weights that vary
-//! along it only) stay at 13.5 % and 3.9×, most likely because the full solution warps the
-//! hollow bar's cross-sections, which a blend of a few dozen affine transforms cannot follow. The
-//! certificate reports such a miss; `tests/arap_subspace.rs` has the figures.
+//! out of the certificate's reach at the sizes a frame affords, with these weights and with
+//! weights that vary along the bar only, most likely because the full solution warps the hollow
+//! bar's cross-sections, which a blend of a few dozen affine transforms cannot follow. The
+//! certificate reports such a miss; `docs/benchmarks.md` has the figures.
 //!
 //! # Handles
 //!

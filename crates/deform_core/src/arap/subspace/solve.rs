@@ -122,16 +122,7 @@ impl SubspaceSolver {
     /// Targets at the handles' rest positions, to be moved each frame (the same type as the
     /// full solver's; these belong to this solver).
     pub fn targets(&self) -> HandleTargets {
-        let rest = self
-            .handles
-            .iter()
-            .flat_map(|h| {
-                h.vertices
-                    .iter()
-                    .map(|&v| self.ops.rest[v as usize].as_vec3())
-            })
-            .collect();
-        HandleTargets::new(self.id, self.offsets.clone(), rest)
+        HandleTargets::at_rest(self.id, &self.handles, self.offsets.clone(), &self.ops.rest)
     }
 
     /// A workspace at the rest shape: every buffer a solve needs, allocated once.
