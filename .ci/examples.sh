@@ -7,7 +7,7 @@
 # user would start it, and two screenshots of the X display, taken seconds apart, are checked the
 # same way (not blank, and different: the bar sways).
 #
-# The examples are built with the `render` feature, so the pictures show what the direct upload
+# The examples are built with the `examples` feature (which holds `render`), so the pictures show what the direct upload
 # of deformed vertices puts on screen (bounds and culling included).
 #
 # Installs Debian's xvfb, mesa-vulkan-drivers and imagemagick when they are missing.
@@ -28,12 +28,12 @@ mkdir -p "$out"
 examples="${*:-minimal arap_drag gltf_deform many_instances pose_blend deformation_transfer skinned_fox}"
 for ex in $examples; do
   echo "== example $ex"
-  cargo build --locked -q --features render --example "$ex"
+  cargo build --locked -q --features examples --example "$ex"
   if [ "$ex" = minimal ]; then
     WGPU_BACKEND=vulkan xvfb-run -a -s "-screen 0 1280x720x24" bash .ci/screenshot_minimal.sh "$out"
   else
     DEFORM_CAPTURE="$out" WGPU_BACKEND=vulkan \
-      xvfb-run -a -s "-screen 0 1280x720x24" timeout 600 cargo run --locked -q --features render --example "$ex"
+      xvfb-run -a -s "-screen 0 1280x720x24" timeout 600 cargo run --locked -q --features examples --example "$ex"
   fi
 done
 echo "screenshots in $out"

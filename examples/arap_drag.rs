@@ -3,7 +3,7 @@
 //! method, energy, iterations, tolerance, acceleration and handle radius, and shows live
 //! statistics. Arrow keys orbit the camera.
 //!
-//! `cargo run --release --example arap_drag` (Spot and a bar from `assets/`; `--demo` plays a
+//! `cargo run --release --features examples --example arap_drag` (Spot and a bar from `assets/`; `--demo` plays a
 //! scripted drag, as CI does).
 
 mod common;

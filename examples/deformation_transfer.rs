@@ -6,7 +6,7 @@
 //! through a marker-driven correspondence, at build time: `deform transfer --markers` or a
 //! `.transfer` recipe (see the README).
 //!
-//! `cargo run --release --example deformation_transfer`
+//! `cargo run --release --features examples --example deformation_transfer`
 
 mod common;
 

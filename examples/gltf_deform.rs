@@ -2,7 +2,7 @@
 //! deformed by handles: the feet pinned, the front of the body nodding and turning. Seams are
 //! welded for the solve, so nothing tears, and the normals are rotated, so shading stays right.
 //!
-//! `cargo run --release --example gltf_deform`
+//! `cargo run --release --features examples --example gltf_deform`
 
 mod common;
 

@@ -2,7 +2,7 @@
 //! share one set of operators and one factorization; each further instance costs memory in
 //! proportion to its vertex count. The window shows frame statistics and bytes per instance.
 //!
-//! `cargo run --release --example many_instances`
+//! `cargo run --release --features examples --example many_instances`
 
 mod common;
 

@@ -1,5 +1,5 @@
 //! The smallest app: a bar with a handle at each end; the top one sways and turns, and the bar
-//! bends as rigidly as possible to follow it. `cargo run --example minimal`
+//! bends as rigidly as possible to follow it. `cargo run --features examples --example minimal`
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
 

@@ -5,7 +5,7 @@
 //! (built in the background once; the dihedral blend stands in until then); each bar's method can
 //! be switched in the panel.
 //!
-//! `cargo run --release --example pose_blend`
+//! `cargo run --release --features examples --example pose_blend`
 
 mod common;
 

@@ -7,7 +7,7 @@
 //! Click the right Fox's visible (animated) surface and drag to pull that region; the panel turns
 //! the customisation on and off and shows when the solver runs.
 //!
-//! `cargo run --release --example skinned_fox`
+//! `cargo run --release --features examples --example skinned_fox`
 
 mod common;
 
