@@ -1,7 +1,7 @@
 //! The plugin's own cost, in a headless app (`cargo bench --bench plugin`):
 //!
 //! 1. a 20k-vertex mesh with two moving handles at 4 iterations per frame: frame time against
-//!    the core solver's time for those iterations (`DeformStats::solve_ms`); the difference is
+//!    the core solver's time for those iterations (`DeformableStats::solve_ms`); the difference is
 //!    the plugin's own cost (reading targets, writing positions and normals back);
 //! 2. a handle added to a 50k-vertex mesh and taken away again, eight times (one of about 1100
 //!    vertices, refactorized; one of 16, held through the factor in use; and that one in the
@@ -30,7 +30,7 @@
 //!    uploaded directly (`DeformSettings::direct_upload`, with the `render` feature) and through
 //!    the asset, against the same scene held still. The render world's extra time while the
 //!    meshes change is what their extraction and upload cost; the plugin's share (its sets plus
-//!    that extra) is compared with the core solve's time (`DeformStats::solve_ms`).
+//!    that extra) is compared with the core solve's time (`DeformableStats::solve_ms`).
 //!
 //! `cargo bench --bench plugin -- 2 3` runs only the cases named.
 
@@ -125,12 +125,12 @@ fn wait_solving(app: &mut App, e: Entity, top: Entity) {
         app.update();
         let ready = app
             .world()
-            .get::<DeformerState>(e)
+            .get::<DeformableState>(e)
             .is_some_and(|s| s.is_ready() && !s.is_rebuilding());
         if ready
             && app
                 .world()
-                .get::<DeformStats>(e)
+                .get::<DeformableStats>(e)
                 .is_some_and(|s| s.iterations > 0)
         {
             break;
@@ -308,7 +308,7 @@ fn spawn_crowd(app: &mut App, n: usize, vertices: u32) -> (Vec<Entity>, Vec<Enti
         let world = app.world();
         if bodies.iter().all(|&e| {
             world
-                .get::<DeformerState>(e)
+                .get::<DeformableState>(e)
                 .is_some_and(|s| s.is_ready() && !s.is_rebuilding())
         }) {
             break;
@@ -350,7 +350,7 @@ fn overhead() {
     let (e, top) = spawn(&mut app, 20_000, 4);
     let vertices = app
         .world()
-        .get::<DeformStats>(e)
+        .get::<DeformableStats>(e)
         .map_or(0, |s| s.solver_vertices);
     let (mut frame, mut solve) = (Vec::new(), Vec::new());
     for k in 0..240 {
@@ -363,7 +363,7 @@ fn overhead() {
         let clock = Instant::now();
         app.update();
         frame.push(clock.elapsed().as_secs_f64() * 1e3);
-        solve.push(app.world().get::<DeformStats>(e).unwrap().solve_ms as f64);
+        solve.push(app.world().get::<DeformableStats>(e).unwrap().solve_ms as f64);
     }
     let (f, s) = (
         median(&mut frame[40..].to_vec()),
@@ -498,14 +498,14 @@ fn patches_added_in_turn(at: Option<f32>) {
         let mut frames = None;
         for k in 1..=40 {
             let ms = run_frame(&mut app);
-            let state = app.world().get::<DeformerState>(e).unwrap();
+            let state = app.world().get::<DeformableState>(e).unwrap();
             if state.is_rebuilding() {
                 building.push(ms);
             } else {
                 steady.push(ms);
             }
             if trace {
-                let stats = app.world().get::<DeformStats>(e).unwrap();
+                let stats = app.world().get::<DeformableStats>(e).unwrap();
                 eprintln!(
                     "patch {n}, frame {k}: {ms:.1} ms, {} iterations, solve {:.1} ms{}",
                     stats.iterations,
@@ -574,11 +574,19 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
         // a thread that ended during the frame takes its wait with it
         let waited = waited.zip(cpu_wait_ms()).map(|(a, b)| (b - a).max(0.0));
         let kind = match kind {
-            "change" if app.world().get::<DeformerState>(e).unwrap().is_rebuilding() => "during",
+            "change"
+                if app
+                    .world()
+                    .get::<DeformableState>(e)
+                    .unwrap()
+                    .is_rebuilding() =>
+            {
+                "during"
+            }
             "change" => "took-up",
             kind => kind,
         };
-        let stats = app.world().get::<DeformStats>(e).unwrap();
+        let stats = app.world().get::<DeformableStats>(e).unwrap();
         marker.write(format_args!(
             "deform-bench frame {frame} end {ms:.3} {kind} iterations {} solve {:.3}",
             stats.iterations, stats.solve_ms
@@ -625,7 +633,7 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
                 _ => {}
             }
             if trace {
-                let stats = app.world().get::<DeformStats>(e).unwrap();
+                let stats = app.world().get::<DeformableStats>(e).unwrap();
                 eprintln!(
                     "change {n}, frame {k}: {ms:.1} ms, {} iterations, solve {:.1} ms, waited for a core {:.1} ms{}",
                     stats.iterations,
@@ -634,9 +642,13 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
                     if rebuilding { " (during)" } else { "" }
                 );
             }
-            rebuilding &= app.world().get::<DeformerState>(e).unwrap().is_rebuilding();
+            rebuilding &= app
+                .world()
+                .get::<DeformableState>(e)
+                .unwrap()
+                .is_rebuilding();
         }
-        let state = app.world().get::<DeformerState>(e).unwrap();
+        let state = app.world().get::<DeformableState>(e).unwrap();
         let through = state.held_after_factorization() + state.freed_after_factorization();
         corrected.0 += usize::from(through > 0);
         corrected.1 = corrected.1.max(through);
@@ -775,7 +787,13 @@ fn skinned() {
         .translation;
     for _ in 0..600 {
         skinned.update();
-        if skinned.world().get::<DeformStats>(e).unwrap().iterations == 0 {
+        if skinned
+            .world()
+            .get::<DeformableStats>(e)
+            .unwrap()
+            .iterations
+            == 0
+        {
             break;
         }
     }
@@ -786,7 +804,11 @@ fn skinned() {
         r.translation = Vec3::new(t.sin(), -1.0, 0.0);
     };
     let still = plugin_ms(&mut skinned, 240, animate);
-    let iterations = skinned.world().get::<DeformStats>(e).unwrap().iterations;
+    let iterations = skinned
+        .world()
+        .get::<DeformableStats>(e)
+        .unwrap()
+        .iterations;
     // the same frames with the systems run one after another on this thread: the plugin's own
     // CPU time, without the multi-threaded executor's cost of handing each system to a thread
     skinned.edit_schedule(PostUpdate, |s| {
@@ -815,7 +837,7 @@ fn crowd() {
         bodies
             .iter()
             .fold((0u32, 0u32, 0.0f64), |(it, wait, energy), &e| {
-                let s = app.world().get::<DeformStats>(e).unwrap();
+                let s = app.world().get::<DeformableStats>(e).unwrap();
                 (
                     it + s.iterations,
                     wait.max(s.waiting_frames),
@@ -933,7 +955,7 @@ fn render_frame(app: &mut App, bodies: &[Entity]) -> [f64; 4] {
     let clock = world.resource::<PluginClock>();
     let core: f64 = bodies
         .iter()
-        .map(|&e| world.get::<DeformStats>(e).unwrap().solve_ms as f64)
+        .map(|&e| world.get::<DeformableStats>(e).unwrap().solve_ms as f64)
         .sum();
     [render_ms, clock.ms, clock.solve_ms, core]
 }

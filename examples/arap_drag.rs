@@ -443,7 +443,7 @@ fn draw_handles(
     mut gizmos: Gizmos,
     editor: Res<Editor>,
     handles: Query<(Entity, &GlobalTransform), With<DeformHandle>>,
-    states: Query<&DeformerState>,
+    states: Query<&DeformableState>,
 ) {
     let state = editor.mesh.and_then(|m| states.get(m).ok());
     for (e, g) in &handles {
@@ -461,7 +461,7 @@ fn draw_handles(
     }
 }
 
-fn record_stats(time: Res<Time>, mut editor: ResMut<Editor>, stats: Query<&DeformStats>) {
+fn record_stats(time: Res<Time>, mut editor: ResMut<Editor>, stats: Query<&DeformableStats>) {
     let Some(mesh) = editor.mesh else {
         return;
     };
@@ -480,8 +480,8 @@ fn panel(
     mut contexts: EguiContexts,
     mut editor: ResMut<Editor>,
     mut commands: Commands,
-    stats: Query<&DeformStats>,
-    states: Query<&DeformerState>,
+    stats: Query<&DeformableStats>,
+    states: Query<&DeformableState>,
     handles: Query<Entity, With<DeformHandle>>,
     mut deformables: Query<&mut Deformable>,
 ) -> Result {

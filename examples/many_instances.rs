@@ -6,8 +6,8 @@
 
 mod common;
 
+use bevy::diagnostic::DiagnosticsStore;
 use bevy::prelude::*;
-use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use common::{DemoClock, ExampleHarness, spawn_camera_and_light};
@@ -100,8 +100,8 @@ fn sway(
 fn stats(
     mut contexts: EguiContexts,
     time: Res<Time>,
-    cache: Res<DeformCache>,
-    deformers: Query<(&DeformerState, Option<&DeformStats>)>,
+    diagnostics: Res<DiagnosticsStore>,
+    deformers: Query<(&DeformableState, Option<&DeformableStats>)>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
     let (mut ready, mut solve_ms, mut own, mut factor) = (0, 0.0, 0, 0);
@@ -123,7 +123,11 @@ fn stats(
         ui.monospace(format!(
             "solves, summed   {solve_ms:6.2} ms (run in parallel)"
         ));
-        ui.monospace(format!("factorizations   {}", cache.solver_count()));
+        let solvers = diagnostics
+            .get(&DeformDiagnostics::SHARED_SOLVERS)
+            .and_then(|d| d.value())
+            .unwrap_or(0.0);
+        ui.monospace(format!("factorizations   {solvers}"));
         ui.monospace(format!(
             "shared factor    {:6.1} KiB",
             factor as f64 / 1024.0

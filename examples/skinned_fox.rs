@@ -266,7 +266,7 @@ fn dominant_joints(mesh: &Mesh) -> Option<Vec<usize>> {
 /// seen its handles at rest (their rest placements are where they are when first seen).
 fn customise(
     time: Res<Time>,
-    states: Query<&DeformerState>,
+    states: Query<&DeformableState>,
     mut customisation: ResMut<Customisation>,
 ) {
     let seen = customisation
@@ -422,7 +422,7 @@ fn drag(
 }
 
 /// Keeps the last 120 frames' iteration counts for the panel.
-fn count_solves(stats: Query<&DeformStats>, mut customisation: ResMut<Customisation>) {
+fn count_solves(stats: Query<&DeformableStats>, mut customisation: ResMut<Customisation>) {
     let Some(entity) = customisation.mesh else {
         return;
     };

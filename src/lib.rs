@@ -33,33 +33,59 @@
 //! ```
 #![warn(missing_docs)]
 
-pub mod components;
 pub mod convert;
-pub mod plugin;
+pub mod deform;
 pub mod pose_blend;
-pub mod pose_driver;
+mod runtime;
 pub mod skinning;
 #[cfg(feature = "transfer_asset")]
 pub mod transfer_asset;
+
+use bevy::app::{PluginGroup, PluginGroupBuilder};
 
 /// The Bevy-free geometry core, re-exported so that apps need no second dependency.
 pub use deform_core;
 
 /// Everything a user needs.
 pub mod prelude {
-    pub use crate::components::{
-        ArapSettings, DeformEnergy, DeformHandle, DeformHandles, DeformMethod, DeformStats,
-        Deformable, HandleConstraint, HandleOf, HandleRegion,
-    };
-    pub use crate::plugin::{
-        DeformError, DeformPlugin, DeformPlugins, DeformSettings, DeformStage, DeformSystems,
-        DeformableDefaults, DeformableFailed, DeformableReady, DeformerState,
+    pub use crate::DeformPlugins;
+    pub use crate::deform::{
+        ArapSettings, DeformDiagnostics, DeformEnergy, DeformHandle, DeformHandles, DeformMethod,
+        DeformPlugin, DeformSettings, DeformSystems, Deformable, DeformableDefaults,
+        DeformableError, DeformableFailed, DeformableReady, DeformableStage, DeformableState,
+        DeformableStats, HandleConstraint, HandleOf, HandleRegion,
     };
     pub use crate::pose_blend::{
         BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendPlugin, PoseBlendReady,
-        PoseBlendState, PoseSet, PoseSource,
+        PoseBlendStage, PoseBlendState, PoseBlendSystems, PoseDriver, PoseSet, PoseSource,
+        PoseTarget,
     };
-    pub use crate::pose_driver::{PoseDriver, PoseTarget};
     #[cfg(feature = "transfer_asset")]
     pub use crate::transfer_asset::TransferAssetPlugin;
+}
+
+/// Every plugin of the crate: [`DeformPlugin`](deform::DeformPlugin) (handles), the
+/// [`PoseBlendPlugin`](crate::pose_blend::PoseBlendPlugin) and, with the `transfer_asset`
+/// feature, the [`TransferAssetPlugin`](crate::transfer_asset::TransferAssetPlugin).
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_deform::prelude::*;
+/// App::new().add_plugins((
+///     MinimalPlugins,
+///     DeformPlugins.set(DeformPlugin::default().with_parallel_local_step(false)),
+/// ));
+/// ```
+#[derive(Debug, Clone, Copy, Default)]
+pub struct DeformPlugins;
+
+impl PluginGroup for DeformPlugins {
+    fn build(self) -> PluginGroupBuilder {
+        let group = PluginGroupBuilder::start::<Self>()
+            .add(deform::DeformPlugin::default())
+            .add(crate::pose_blend::PoseBlendPlugin);
+        #[cfg(feature = "transfer_asset")]
+        let group = group.add(crate::transfer_asset::TransferAssetPlugin);
+        group
+    }
 }

@@ -1,12 +1,12 @@
 //! Skinned meshes: deformation in bind space under Bevy's GPU skinning.
 //!
-//! A [`Deformable`](crate::components::Deformable) or a [`PoseBlend`](crate::pose_blend::PoseBlend)
+//! A [`Deformable`](crate::deform::Deformable) or a [`PoseBlend`](crate::pose_blend::PoseBlend)
 //! on an entity with a [`SkinnedMesh`] works in the mesh's bind space: its copy of the mesh keeps
 //! `ATTRIBUTE_JOINT_INDEX` and `ATTRIBUTE_JOINT_WEIGHT`, so Bevy's skinning and the animation play
 //! on top of the deformed shape, and its `SkinnedMeshBounds` are recomputed from the deformed
 //! positions whenever they are written, so culling stays right.
 //!
-//! A [`DeformHandle`](crate::components::DeformHandle) whose parent (`ChildOf`) is one of the
+//! A [`DeformHandle`](crate::deform::DeformHandle) whose parent (`ChildOf`) is one of the
 //! skin's joints follows that joint: its placement in bind space is
 //!
 //! ```text

@@ -8,7 +8,7 @@ use deform_core::arap::{ArapOperators, ArapSolver, Constraint, Handle as CoreHan
 use deform_core::poisson::{BoundaryDeformer, PoissonOperator};
 use deform_core::weld::WeldedMesh;
 
-use crate::components::{DeformEnergy, DeformMethod, Deformable};
+use crate::deform::{DeformEnergy, DeformMethod, Deformable};
 
 /// Operators and factorizations shared between deformables: entities that showed the same mesh
 /// asset with the same method and energy share one set of operators ([`ArapOperators`] or
@@ -20,14 +20,14 @@ use crate::components::{DeformEnergy, DeformMethod, Deformable};
 /// adds and removes handles keeps as many entries as it has live layouts. A mesh asset edited
 /// in place loses its entries at once: new instances are built from its new geometry.
 #[derive(Resource, Default)]
-pub struct DeformCache {
+pub(crate) struct DeformCache {
     pub(super) operators: HashMap<OperatorsKey, (Weak<WeldedMesh>, WeakOperators)>,
     pub(super) solvers: HashMap<SolverKey, WeakSolver>,
     /// Computations in flight, with the entity computing them.
     pub(super) pending_operators: HashMap<OperatorsKey, Entity>,
     pub(super) pending_solvers: HashMap<SolverKey, Entity>,
     /// How many handle sets have been factorized for themselves since the start (a correction
-    /// full, [`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)): the
+    /// full, [`DeformSettings::refactorize_correction_at`](crate::deform::DeformSettings)): the
     /// instances that share such a set's solver move to the new factor when it changes.
     pub(super) refactorized: u64,
     /// The private mesh copies the plugin made (their edits are the plugin's own, not a user's
@@ -54,7 +54,7 @@ pub(super) type SolverKey = (usize, Vec<(Vec<u32>, u64)>);
 
 impl DeformCache {
     /// Number of live shared factorizations.
-    pub fn solver_count(&self) -> usize {
+    pub(super) fn solver_count(&self) -> usize {
         self.solvers
             .values()
             .filter(|w| w.upgrade().is_some())
@@ -63,16 +63,11 @@ impl DeformCache {
 
     /// Number of entries of every kind (shared operators, shared solvers, computations in
     /// flight): bounded by what live deformables use.
-    pub fn len(&self) -> usize {
+    pub(super) fn len(&self) -> usize {
         self.operators.len()
             + self.solvers.len()
             + self.pending_operators.len()
             + self.pending_solvers.len()
-    }
-
-    /// Whether the cache holds nothing.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 
     /// Forgets the computations `entity` had in flight (it finished, gave up or went away), so

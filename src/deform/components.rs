@@ -4,8 +4,7 @@ use bevy::ecs::lifecycle::HookContext;
 use bevy::ecs::world::DeferredWorld;
 use bevy::prelude::*;
 
-use crate::plugin::{DeformCache, DeformError, DeformStage, DeformableFailed, DeformerState};
-use crate::pose_blend::PoseBlend;
+use super::{DeformCache, DeformableState};
 
 /// The deformation energy, as in [`deform_core::arap::ArapEnergy`].
 #[derive(Debug, Clone, Copy, PartialEq, Reflect, Default)]
@@ -70,13 +69,6 @@ pub struct ArapSettings {
     pub accelerate: bool,
 }
 
-/// A budget in milliseconds as a duration: `None` for none, or for a value that is not a finite
-/// non-negative number of milliseconds (or too long for a `Duration`).
-pub(crate) fn time_budget(ms: Option<f32>) -> Option<std::time::Duration> {
-    ms.filter(|ms| ms.is_finite() && *ms >= 0.0)
-        .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok())
-}
-
 impl Default for ArapSettings {
     fn default() -> Self {
         Self {
@@ -97,11 +89,11 @@ impl Default for ArapSettings {
 /// The mesh must keep its data in the main world (`RenderAssetUsages::MAIN_WORLD`, the default
 /// for meshes built in code and for glTF loaded with default settings).
 ///
-/// The plugin manages [`DeformerState`] and [`DeformStats`] beside it (required components),
+/// The plugin manages [`DeformableState`] and [`DeformableStats`] beside it (required components),
 /// and removes them with it. An entity is deformed by handles or blended between poses, not
 /// both: a `Deformable` added to an entity with a
-/// [`PoseBlend`] is refused (removed again, with a
-/// [`DeformableFailed`] event).
+/// [`PoseBlend`](crate::pose_blend::PoseBlend) is refused (removed again, with a
+/// [`DeformableFailed`](super::DeformableFailed) event).
 ///
 /// Once ready, the entity's `Mesh3d` holds its private copy of the mesh. Editing the mesh asset
 /// it started from in place, or putting another mesh in `Mesh3d`, rebuilds it from that mesh:
@@ -109,8 +101,8 @@ impl Default for ArapSettings {
 /// ready.
 #[derive(Component, Debug, Clone, PartialEq, Reflect)]
 #[reflect(Component, Default)]
-#[require(DeformerState, DeformStats)]
-#[component(on_add = refuse_beside_pose_blend, on_remove = remove_managed_state)]
+#[require(DeformableState, DeformableStats)]
+#[component(on_remove = remove_managed_state)]
 pub struct Deformable {
     /// The method and its settings; changing the method or the ARAP energy rebuilds the
     /// operators.
@@ -155,22 +147,6 @@ impl Deformable {
     }
 }
 
-fn refuse_beside_pose_blend(mut world: DeferredWorld, context: HookContext) {
-    if world.get::<PoseBlend>(context.entity).is_some() {
-        let entity = context.entity;
-        warn!("{}", DeformError::BesidePoseBlend);
-        world
-            .commands()
-            .entity(entity)
-            .try_remove::<(Deformable, DeformerState, DeformStats)>();
-        world.commands().trigger(DeformableFailed {
-            entity,
-            stage: DeformStage::Refused,
-            error: DeformError::BesidePoseBlend,
-        });
-    }
-}
-
 fn remove_managed_state(mut world: DeferredWorld, context: HookContext) {
     if let Some(mut cache) = world.get_resource_mut::<DeformCache>() {
         cache.release(context.entity);
@@ -178,7 +154,7 @@ fn remove_managed_state(mut world: DeferredWorld, context: HookContext) {
     world
         .commands()
         .entity(context.entity)
-        .try_remove::<(DeformerState, DeformStats)>();
+        .try_remove::<(DeformableState, DeformableStats)>();
 }
 
 /// Which vertices a [`DeformHandle`] holds, as indices into the mesh's own vertex list.
@@ -298,7 +274,7 @@ impl DeformHandles {
 /// by [`Deformable`]).
 #[derive(Component, Debug, Clone, Copy, PartialEq, Default, Reflect)]
 #[reflect(Component)]
-pub struct DeformStats {
+pub struct DeformableStats {
     /// ARAP energy after the frame's iterations (0 for [`DeformMethod::Poisson`]).
     pub energy: f64,
     /// Iterations run this frame (1 for a Poisson solve, 0 when nothing moved).
@@ -308,6 +284,6 @@ pub struct DeformStats {
     /// Solver vertices (after welding).
     pub solver_vertices: u32,
     /// Frames this deformable has waited for an iteration under the plugin's frame budget
-    /// ([`DeformSettings::frame_budget_ms`](crate::plugin::DeformSettings::frame_budget_ms)).
+    /// ([`DeformSettings::frame_budget_ms`](crate::deform::DeformSettings::frame_budget_ms)).
     pub waiting_frames: u32,
 }

@@ -14,8 +14,8 @@ use deform_core::poisson::{BoundaryDeformer, BoundaryWorkspace, HandleTransform,
 use deform_core::weld::WeldedMesh;
 
 use super::cache::{Operators, SharedSolver};
-use super::events::DeformError;
-use crate::components::{DeformEnergy, DeformMethod, Deformable};
+use super::events::DeformableError;
+use crate::deform::{DeformEnergy, DeformMethod, Deformable};
 
 /// One instance's use of a shared solver: its per-frame data.
 pub(super) enum Engine {
@@ -180,7 +180,7 @@ impl Engine {
         }
     }
 
-    pub(super) fn solve(&mut self, positions: &mut [Vec3]) -> Result<FrameSolve, DeformError> {
+    pub(super) fn solve(&mut self, positions: &mut [Vec3]) -> Result<FrameSolve, DeformableError> {
         match self {
             Engine::Arap {
                 solver,
@@ -339,9 +339,9 @@ pub(super) fn same_placement(a: &Affine3A, b: &Affine3A) -> bool {
 }
 
 /// `Ok` when every position is finite.
-fn finite(positions: &[Vec3]) -> Result<(), DeformError> {
+fn finite(positions: &[Vec3]) -> Result<(), DeformableError> {
     match positions.iter().position(|p| !p.is_finite()) {
-        Some(vertex) => Err(DeformError::NonFiniteShape { vertex }),
+        Some(vertex) => Err(DeformableError::NonFiniteShape { vertex }),
         None => Ok(()),
     }
 }
@@ -357,7 +357,7 @@ pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
         max_iterations: (s.iterations_per_frame as usize).min(ArapParams::MAX_ITERATIONS),
         tolerance: s.tolerance as f64,
         acceleration: s.accelerate.then_some(Acceleration::DEFAULT),
-        time_budget: crate::components::time_budget(s.time_budget_ms),
+        time_budget: crate::runtime::budget::time_budget(s.time_budget_ms),
         parallelism: if parallel {
             Parallelism::available()
         } else {
@@ -381,7 +381,7 @@ pub(super) fn energy_of(e: DeformEnergy) -> ArapEnergy {
 pub(super) fn build_operators(
     welded: &WeldedMesh,
     d: &Deformable,
-) -> Result<Operators, DeformError> {
+) -> Result<Operators, DeformableError> {
     Ok(match d.method {
         DeformMethod::Arap(s) => {
             let options = ArapOptions {
@@ -403,7 +403,7 @@ pub(super) fn build_solver(
     welded: &WeldedMesh,
     handles: &[CoreHandle],
     current: Option<&SharedSolver>,
-) -> Result<SharedSolver, DeformError> {
+) -> Result<SharedSolver, DeformableError> {
     match ops {
         Operators::Arap(ops) => Ok(SharedSolver::Arap(Arc::new(match current {
             Some(SharedSolver::Arap(current)) if Arc::ptr_eq(current.operators(), ops) => {

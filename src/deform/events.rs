@@ -1,4 +1,4 @@
-//! The events a [`Deformable`](crate::components::Deformable) triggers, and its error type.
+//! The events a [`Deformable`](crate::deform::Deformable) triggers, and its error type.
 
 use bevy::prelude::*;
 use deform_core::arap::ArapError;
@@ -23,16 +23,16 @@ pub struct DeformableFailed {
     /// The deformable.
     pub entity: Entity,
     /// What failed.
-    pub stage: DeformStage,
+    pub stage: DeformableStage,
     /// Why.
-    pub error: DeformError,
+    pub error: DeformableError,
 }
 
 /// What failed, in [`DeformableFailed`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Reflect)]
-pub enum DeformStage {
+pub enum DeformableStage {
     /// Reading the mesh or precomputing its operators: the entity is left as it was
-    /// ([`DeformerState::error`](super::DeformerState::error) says why) and is tried again when
+    /// ([`DeformableState::error`](super::DeformableState::error) says why) and is tried again when
     /// its `Deformable`, its mesh or its handles change. After a rebuild, the previous mesh goes on
     /// being deformed.
     Precompute,
@@ -47,7 +47,7 @@ pub enum DeformStage {
 
 /// Everything that can go wrong for one deformable.
 #[derive(Debug, Clone, Error)]
-pub enum DeformError {
+pub enum DeformableError {
     /// The mesh cannot be read.
     #[error("mesh: {0}")]
     Mesh(#[from] MeshConversionError),

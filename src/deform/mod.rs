@@ -1,5 +1,5 @@
-//! [`DeformPlugin`] and the [`DeformPlugins`] group: settings, system sets, events, the shared
-//! cache and the systems.
+//! [`DeformPlugin`]: [`Deformable`] meshes dragged by [`DeformHandle`]s, with its settings,
+//! system sets, events and systems.
 //!
 //! The per-frame path of a deformable, one file per step:
 //! 1. `systems::prepare`: reads new meshes, starts and collects precomputations (operators,
@@ -8,61 +8,34 @@
 //! 2. `systems::sync`: reads each handle's transform into its deformable's targets;
 //! 3. `systems::solve`: runs the solves, in parallel across deformables;
 //! 4. `systems::write_back`: writes the positions, normals and tangents into the meshes, and
-//!    on to the GPU as `upload` describes (with the `render` feature, `render` copies them into
-//!    the renderer's vertex buffers during extraction); then `systems::prepare::start_queued`
-//!    starts the precomputations and refactorizations the frame asked for, after its solve (and
-//!    the pose-blend plugin's `start_blend_builds` those of pose blends, after their blends).
+//!    on to the GPU (the crate's `runtime::upload`; with the `render` feature `runtime::render`
+//!    copies them into the renderer's vertex buffers during extraction); then
+//!    `systems::prepare::start_queued` starts the precomputations and refactorizations the frame
+//!    asked for, after its solve.
 //!
-//! The state each step keeps is in `state` (per deformable) and `cache` (shared), the
-//! per-method solver in `engine`.
+//! The components are in `components`, the state each step keeps in `state` (per deformable) and
+//! `cache` (shared between deformables), the per-method solver in `engine`, the events and the
+//! error in `events`.
 
-mod budget;
 mod cache;
+mod components;
+mod diagnostics;
 mod engine;
 mod events;
-#[cfg(feature = "render")]
-mod render;
 mod state;
-pub(crate) mod systems;
-pub(crate) mod upload;
+mod systems;
 
-use bevy::app::PluginGroupBuilder;
 use bevy::asset::AssetEventSystems;
 use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
 use bevy::prelude::*;
 
-pub use cache::DeformCache;
-pub use events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
-pub use state::DeformerState;
-pub(crate) use state::{Job, drop_off_frame};
+pub(crate) use cache::DeformCache;
+pub use components::*;
+pub use diagnostics::DeformDiagnostics;
+pub use events::{DeformableError, DeformableFailed, DeformableReady, DeformableStage};
+pub use state::DeformableState;
 
-use crate::components::*;
-
-/// Every plugin of the crate: [`DeformPlugin`] (handles), the
-/// [`PoseBlendPlugin`](crate::pose_blend::PoseBlendPlugin) and, with the `transfer_asset`
-/// feature, the [`TransferAssetPlugin`](crate::transfer_asset::TransferAssetPlugin).
-///
-/// ```no_run
-/// # use bevy::prelude::*;
-/// # use bevy_deform::prelude::*;
-/// App::new().add_plugins((
-///     MinimalPlugins,
-///     DeformPlugins.set(DeformPlugin::default().with_parallel_local_step(false)),
-/// ));
-/// ```
-#[derive(Debug, Clone, Copy, Default)]
-pub struct DeformPlugins;
-
-impl PluginGroup for DeformPlugins {
-    fn build(self) -> PluginGroupBuilder {
-        let group = PluginGroupBuilder::start::<Self>()
-            .add(DeformPlugin::default())
-            .add(crate::pose_blend::PoseBlendPlugin);
-        #[cfg(feature = "transfer_asset")]
-        let group = group.add(crate::transfer_asset::TransferAssetPlugin);
-        group
-    }
-}
+use crate::runtime::upload;
 
 /// Deformation of [`Deformable`] meshes by [`DeformHandle`]s, and the system sets and settings
 /// the crate's other plugins share (add it first; [`DeformPlugins`] does).
@@ -75,18 +48,14 @@ impl PluginGroup for DeformPlugins {
 #[derive(Debug, Clone)]
 pub struct DeformPlugin {
     schedule: InternedScheduleLabel,
-    parallel: bool,
-    frame_budget_ms: Option<f32>,
-    defaults: Deformable,
+    settings: DeformSettings,
 }
 
 impl Default for DeformPlugin {
     fn default() -> Self {
         Self {
             schedule: PostUpdate.intern(),
-            parallel: true,
-            frame_budget_ms: None,
-            defaults: Deformable::default(),
+            settings: DeformSettings::default(),
         }
     }
 }
@@ -102,13 +71,13 @@ impl DeformPlugin {
     /// Whether each deformable's local step uses rayon (default true). Deformables are always
     /// solved in parallel with each other.
     pub fn with_parallel_local_step(mut self, parallel: bool) -> Self {
-        self.parallel = parallel;
+        self.settings.parallel_local_step = parallel;
         self
     }
 
     /// A frame budget all deformables share ([`DeformSettings::frame_budget_ms`]).
     pub fn with_frame_budget_ms(mut self, ms: f32) -> Self {
-        self.frame_budget_ms = Some(ms);
+        self.settings.frame_budget_ms = Some(ms);
         self
     }
 
@@ -116,16 +85,24 @@ impl DeformPlugin {
     /// `Deformable::default()`), so an app sets its method, energy, iteration count and budget
     /// once.
     pub fn with_defaults(mut self, defaults: Deformable) -> Self {
-        self.defaults = defaults;
+        self.settings.defaults = defaults;
+        self
+    }
+
+    /// Starts with these settings (the builder methods above set single fields of them); the
+    /// app can change the [`DeformSettings`] resource at any time after.
+    pub fn with_settings(mut self, settings: DeformSettings) -> Self {
+        self.settings = settings;
         self
     }
 }
 
-/// Settings shared by every deformable, from the plugin's builder.
+/// Settings shared by every deformable, from the plugin's builder ([`DeformPlugin::with_settings`]
+/// and the methods beside it); a resource the app may change while it runs.
 #[derive(Resource, Debug, Clone, Reflect)]
 #[reflect(Resource)]
 pub struct DeformSettings {
-    /// Whether a deformable's local step uses rayon.
+    /// Whether a deformable's local step uses rayon (default true).
     pub parallel_local_step: bool,
     /// Milliseconds of the frame all deformables share for their solves (`None`: each runs its
     /// own `iterations_per_frame`, within its own `time_budget_ms`). Each frame the ARAP
@@ -135,7 +112,7 @@ pub struct DeformSettings {
     /// `iterations_per_frame`. The budget is wall time on the compute pool: the expected costs
     /// add up to at most this times the threads the deformables are spread over. One iteration
     /// is dealt every frame something is due; a Poisson solve is dealt whole.
-    /// [`DeformStats::waiting_frames`] shows who waits.
+    /// [`DeformableStats::waiting_frames`] shows who waits.
     pub frame_budget_ms: Option<f32>,
     /// What [`DeformableDefaults`] inserts ([`DeformPlugin::with_defaults`]).
     pub defaults: Deformable,
@@ -149,20 +126,32 @@ pub struct DeformSettings {
     /// events.
     pub direct_upload: bool,
     /// How full a handle set's correction may get before that set is factorized for itself
-    /// (default `Some(0.5)`; `None`, or a value over 1 or NaN: never; 0: any correction). A handle added to or taken away from the set a
-    /// factor was computed for is solved through that factor, by a correction of each solve,
-    /// with no factorization, up to a limit ([`ArapSolver::correction_load`] is 1 there); a
-    /// change past it is factorized before it is in use (5 to 11 frames on a 50k-vertex mesh,
-    /// against 2 or 3). Once a correction in use is this full, its set is factorized on the
-    /// async pool, as a changed set is, and taken up when done (the same shape, up to
-    /// round-off), so that the changes after it are small again against the new factor. A change
-    /// made meanwhile that goes back to the set the factor in use was computed for (a handle
-    /// just added taken away again) is in use in its frame, as ever, and that factorization is
-    /// dropped; another waits for it, then goes through the new factor. Instances that share the
-    /// corrected solver move to the new factor in the frame it is in.
+    /// (default `Some(0.5)`; `None`, a value over 1, or NaN: never; 0: any correction).
+    ///
+    /// A handle added to or taken away from the set a factor was computed for is solved
+    /// through that factor, by a low-rank correction of each solve, with no factorization and in
+    /// the frame it is made, up to a limit
+    /// ([`ArapSolver::correction_load`] is 1 there); a change past it is factorized on the
+    /// async pool before it is in use. Once a correction in use is this full, its set is
+    /// factorized on the async pool and taken up when done (the same shape, up to round-off),
+    /// so that the changes after it are small again. A change that goes back to the set the
+    /// factor in use was computed for is in use in its frame, and drops that factorization.
+    /// Instances that share the corrected solver move to the new factor together.
     ///
     /// [`ArapSolver::correction_load`]: deform_core::arap::ArapSolver::correction_load
     pub refactorize_correction_at: Option<f32>,
+}
+
+impl Default for DeformSettings {
+    fn default() -> Self {
+        Self {
+            parallel_local_step: true,
+            frame_budget_ms: None,
+            defaults: Deformable::default(),
+            direct_upload: true,
+            refactorize_correction_at: Some(0.5),
+        }
+    }
 }
 
 /// The schedule the crate's systems run in, chosen by [`DeformPlugin::in_schedule`].
@@ -189,15 +178,16 @@ fn insert_defaults(
     }
 }
 
-/// The crate's systems, in the order they run (chained), by default in `PostUpdate` after
+/// The deformation systems, in the order they run (chained), by default in `PostUpdate` after
 /// [`TransformSystems::Propagate`] and before [`AssetEventSystems`], so that handle transforms are
-/// final and the mesh's bounds are recomputed in the same frame. A frame pays only for the
-/// systems that have work: with no deformable only `Prepare` runs, with every shape settled no
-/// `Solve` runs, with no new shape no write-back, and with no pose blend none of its systems.
+/// final and the mesh's bounds are recomputed in the same frame. The crate's other plugins order
+/// their sets by these ([`PoseBlendSystems`](crate::pose_blend::PoseBlendSystems)). A frame pays
+/// only for the systems that have work: with no deformable only `Prepare` runs, with every shape
+/// settled no `Solve` runs, and with no new shape no write-back.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DeformSystems {
-    /// Asks for the precomputation of new deformables and pose blends (started on the async
-    /// compute pool at the end of `Writeback`), collects finished precomputations and
+    /// Asks for the precomputation of new deformables (started on the async compute pool at the
+    /// end of `Writeback`), collects finished precomputations and
     /// refactorizations, and asks for them again when a setting, the mesh or the handle set
     /// changed. Run systems that add or remove handles before this.
     Prepare,
@@ -207,9 +197,9 @@ pub enum DeformSystems {
     /// not final, in parallel across deformables, and triggers `DeformableFailed` for a failed
     /// solve.
     Solve,
-    /// Writes positions, normals and tangents into each deformable's mesh, in place, and blends
-    /// and writes every pose blend whose weights changed; then starts, on the async compute
-    /// pool, the precomputations and refactorizations that `Prepare` asked for this frame.
+    /// Writes positions, normals and tangents into each deformable's mesh, in place; then
+    /// starts, on the async compute pool, the precomputations and refactorizations that
+    /// `Prepare` asked for this frame.
     Writeback,
 }
 
@@ -221,20 +211,15 @@ impl Plugin for DeformPlugin {
             .register_type::<DeformHandle>()
             .register_type::<HandleOf>()
             .register_type::<DeformHandles>()
-            .register_type::<DeformStats>()
+            .register_type::<DeformableStats>()
             .register_type::<DeformSettings>()
             .register_type::<DeformableDefaults>()
             .init_resource::<DeformCache>()
-            .insert_resource(DeformSettings {
-                parallel_local_step: self.parallel,
-                frame_budget_ms: self.frame_budget_ms,
-                defaults: self.defaults.clone(),
-                direct_upload: true,
-                refactorize_correction_at: Some(0.5),
-            })
+            .insert_resource(self.settings.clone())
             .init_resource::<upload::VertexUploads>()
             .insert_resource(DeformSchedule(self.schedule))
             .add_observer(insert_defaults);
+        diagnostics::register(app);
         let sets = (
             DeformSystems::Prepare,
             DeformSystems::SyncHandles,
@@ -273,6 +258,10 @@ impl Plugin for DeformPlugin {
                 )
                     // an app with no deformable pays for none of the frame's systems
                     .run_if(any_with_component::<Deformable>),
+                // always: an empty cache is measured too
+                diagnostics::measure
+                    .after(systems::prepare::start_queued)
+                    .in_set(DeformSystems::Writeback),
             ),
         );
     }
@@ -280,7 +269,7 @@ impl Plugin for DeformPlugin {
     fn finish(&self, _app: &mut App) {
         // after every plugin's build, so the render app exists whatever the plugins' order
         #[cfg(feature = "render")]
-        render::add_direct_upload(_app);
+        crate::runtime::render::add_direct_upload(_app);
     }
 }
 

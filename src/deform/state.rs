@@ -1,4 +1,4 @@
-//! [`DeformerState`]: what the plugin keeps per deformable, in three lifetimes: per mesh
+//! [`DeformableState`]: what the plugin keeps per deformable, in three lifetimes: per mesh
 //! ([`Built`]: the mesh as read and its operators), per handle layout ([`ActiveSolver`]) and per
 //! frame (the positions and the engine's workspace).
 
@@ -8,25 +8,24 @@ use std::sync::Arc;
 use bevy::math::Affine3A;
 use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
-use bevy::tasks::futures::check_ready;
-use bevy::tasks::{AsyncComputeTaskPool, Task};
 use deform_core::arap::{ArapSolver, Handle as CoreHandle};
 use deform_core::weld::WeldedMesh;
 
-use super::budget::SolveEstimate;
 use super::cache::{DeformCache, Operators, OperatorsKey, SolverKey, operators_key};
 use super::engine::{Engine, build_operators};
-use super::events::DeformError;
-use crate::components::{DeformHandle, DeformStats, Deformable};
+use super::events::DeformableError;
+use super::{DeformHandle, Deformable, DeformableStats};
 use crate::convert::mesh_triangles;
+use crate::runtime::budget::SolveEstimate;
+use crate::runtime::job::{Job, drop_off_frame};
 
 /// Per-deformable state, managed by the plugin (a required component of [`Deformable`]).
 #[derive(Component, Default)]
-pub struct DeformerState {
+pub struct DeformableState {
     pub(super) phase: Phase,
 }
 
-impl DeformerState {
+impl DeformableState {
     /// Whether this frame's solve has work: a solver whose shape is not final.
     pub(crate) fn solve_due(&self) -> bool {
         match &self.phase {
@@ -117,7 +116,7 @@ impl DeformerState {
     /// How full the correction of the factor this instance solves with is, from 0 (the factor
     /// is the handle set's own, or the method is Poisson) to 1, where the next change is
     /// factorized ([`ArapSolver::correction_load`];
-    /// [`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings) says when
+    /// [`DeformSettings::refactorize_correction_at`](crate::deform::DeformSettings) says when
     /// the set is factorized for itself).
     pub fn correction_load(&self) -> f64 {
         self.arap_solver().map_or(0.0, ArapSolver::correction_load)
@@ -137,7 +136,7 @@ impl DeformerState {
     }
 
     /// The failure, if the deformable failed before it was ever ready.
-    pub fn error(&self) -> Option<&DeformError> {
+    pub fn error(&self) -> Option<&DeformableError> {
         match &self.phase {
             Phase::Failed(e) => Some(e),
             _ => None,
@@ -156,7 +155,7 @@ pub(super) enum Phase {
     /// Reading the mesh and precomputing its operators for the first time.
     Starting(Build),
     Ready(Box<Ready>),
-    Failed(DeformError),
+    Failed(DeformableError),
 }
 
 /// A precomputation of one mesh's operators, step by step.
@@ -175,7 +174,7 @@ pub(super) enum BuildStep {
     /// while another computes them, or asks for them itself.
     Read(Arc<Source>),
     /// Computing on the async pool (from the end of the frame that asked for it).
-    Running(Job<Built>),
+    Running(Job<Built, DeformableError>),
 }
 
 impl Build {
@@ -221,7 +220,7 @@ impl Build {
         entity: Entity,
         meshes: &mut Assets<Mesh>,
         cache: &mut DeformCache,
-    ) -> Option<Result<Built, DeformError>> {
+    ) -> Option<Result<Built, DeformableError>> {
         let key = self.key();
         if let BuildStep::Loading(mesh) = &self.step {
             // the entity's private copy, made an asset only once the mesh reads
@@ -252,7 +251,7 @@ impl Build {
             self.step = BuildStep::Running(Job::queue(move || {
                 let welded =
                     WeldedMesh::new(&source.positions, &source.triangles, d.weld_tolerance)
-                        .map_err(|e| DeformError::Mesh(e.into()))?;
+                        .map_err(|e| DeformableError::Mesh(e.into()))?;
                 let ops = build_operators(&welded, &d)?;
                 Ok(Built {
                     source,
@@ -283,7 +282,7 @@ pub(super) struct Source {
     pub(super) normals: Option<Vec<Vec3>>,
     pub(super) tangents: Option<Vec<Vec4>>,
     /// Scalar vertex attributes by name (for
-    /// [`HandleRegion::Attribute`](crate::components::HandleRegion::Attribute)).
+    /// [`HandleRegion::Attribute`](crate::deform::HandleRegion::Attribute)).
     pub(super) groups: HashMap<&'static str, Vec<f32>>,
     /// The entity's private copy of the mesh asset.
     pub(super) mesh: Handle<Mesh>,
@@ -297,7 +296,7 @@ impl Source {
         mesh: &Mesh,
         source_id: AssetId<Mesh>,
         copy: Handle<Mesh>,
-    ) -> Result<Source, DeformError> {
+    ) -> Result<Source, DeformableError> {
         let (positions, triangles) = mesh_triangles(mesh)?;
         let normals = match mesh.attribute(Mesh::ATTRIBUTE_NORMAL) {
             Some(VertexAttributeValues::Float32x3(n)) => {
@@ -358,60 +357,6 @@ pub(super) struct LayoutEntry {
     pub(super) handle: DeformHandle,
 }
 
-/// Drops `value` on the async compute pool, off the frame: a solver's factor and workspace, a
-/// mesh's operators or a pose blend's systems are tens of megabytes on a large mesh, whose
-/// release would otherwise take a millisecond or more of the frame that lets them go.
-pub(crate) fn drop_off_frame<T: Send + 'static>(value: T) {
-    AsyncComputeTaskPool::get()
-        .spawn(async move { drop(value) })
-        .detach();
-}
-
-/// Work for the async pool (a build of the operators, a refactorization for a new handle
-/// layout, a pose blend's precomputation or its reduced model): asked for during
-/// [`DeformSystems::Prepare`](crate::plugin::DeformSystems::Prepare) and started once the
-/// frame's solve and blends are over, at the end of
-/// [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)
-/// ([`start_queued`](super::systems::prepare::start_queued) and its pose-blend counterpart);
-/// started at once, it would run beside them from its first, heaviest moments (its ordering,
-/// its first allocations).
-pub(crate) enum Job<T, E = DeformError> {
-    /// Asked for this frame (`None` only while it is being started).
-    Queued(Option<QueuedWork<T, E>>),
-    Running(Task<Result<T, E>>),
-}
-
-/// The work of a [`Job`] not started yet.
-pub(crate) type QueuedWork<T, E> = Box<dyn FnOnce() -> Result<T, E> + Send + Sync>;
-
-impl<T: Send + 'static, E: Send + 'static> Job<T, E> {
-    /// A job to start at the end of this frame.
-    pub(crate) fn queue(work: impl FnOnce() -> Result<T, E> + Send + Sync + 'static) -> Self {
-        Job::Queued(Some(Box::new(work)))
-    }
-
-    pub(super) fn is_queued(&self) -> bool {
-        matches!(self, Job::Queued(_))
-    }
-
-    /// Spawns a queued job on the async compute pool; a running one is left as it is.
-    pub(crate) fn start(&mut self) {
-        if let Job::Queued(work) = self
-            && let Some(work) = work.take()
-        {
-            *self = Job::Running(AsyncComputeTaskPool::get().spawn(async move { work() }));
-        }
-    }
-
-    /// The result, once the job has run.
-    pub(crate) fn poll(&mut self) -> Option<Result<T, E>> {
-        match self {
-            Job::Running(task) => check_ready(task),
-            Job::Queued(_) => None,
-        }
-    }
-}
-
 /// The factorized solver of one handle layout, in use.
 pub(super) struct ActiveSolver {
     pub(super) engine: Engine,
@@ -446,9 +391,9 @@ impl ActiveSolver {
 
 /// A solver being made on the async pool.
 pub(super) struct PendingSolver {
-    pub(super) job: Job<ActiveSolver>,
+    pub(super) job: Job<ActiveSolver, DeformableError>,
     /// Whether it is the layout in use factorized for itself, its correction being full
-    /// ([`DeformSettings::refactorize_correction_at`](crate::plugin::DeformSettings)), rather
+    /// ([`DeformSettings::refactorize_correction_at`](crate::deform::DeformSettings)), rather
     /// than a changed layout's solver.
     pub(super) refactorization: bool,
 }
@@ -489,7 +434,7 @@ pub(super) struct Ready {
     /// Whether the positions changed since they were last written into the mesh.
     pub(super) needs_write: bool,
     /// The last solve's failure, until it is reported (once per run of failing frames).
-    pub(super) solve_failure: Option<DeformError>,
+    pub(super) solve_failure: Option<DeformableError>,
     /// Whether the last solve failed.
     pub(super) failing: bool,
     /// What the frame budget knows of this deformable's solves.
@@ -543,8 +488,8 @@ impl Ready {
     }
 
     /// Statistics before the first solve: the solver's vertex count, nothing solved yet.
-    pub(super) fn initial_stats(&self) -> DeformStats {
-        DeformStats {
+    pub(super) fn initial_stats(&self) -> DeformableStats {
+        DeformableStats {
             solver_vertices: self.positions.len() as u32,
             ..Default::default()
         }

@@ -3,7 +3,7 @@
 
 use bevy::prelude::*;
 
-use crate::pose_blend::PoseBlend;
+use super::PoseBlend;
 
 /// Put beside a [`PoseBlend`]: sets its weights from joint rotations every frame: each
 /// [`PoseTarget`] names a pose (an index into the weights), a joint entity and the joint's

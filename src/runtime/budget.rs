@@ -16,10 +16,17 @@
 //! deformable is due). One iteration is dealt every frame something is due, budget or not. A
 //! Poisson deformable's solve is not iterative: it is always dealt, and its cost counts.
 //!
-//! [`DeformSettings::frame_budget_ms`]: crate::plugin::DeformSettings::frame_budget_ms
+//! [`DeformSettings::frame_budget_ms`]: crate::deform::DeformSettings::frame_budget_ms
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+
+/// A budget in milliseconds as a duration: `None` for none, or for a value that is not a finite
+/// non-negative number of milliseconds (or too long for a `Duration`).
+pub(crate) fn time_budget(ms: Option<f32>) -> Option<std::time::Duration> {
+    ms.filter(|ms| ms.is_finite() && *ms >= 0.0)
+        .and_then(|ms| std::time::Duration::try_from_secs_f32(ms / 1e3).ok())
+}
 
 /// Frames a due deformable waits without an iteration before it is served ahead of the rest.
 pub(crate) const STARVING_FRAMES: u32 = 4;

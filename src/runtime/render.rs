@@ -11,7 +11,7 @@ use bevy::render::render_resource::{BufferSize, COPY_BUFFER_ALIGNMENT};
 use bevy::render::renderer::RenderQueue;
 use bevy::render::{ExtractSchedule, MainWorld, RenderApp};
 
-use crate::plugin::upload::VertexUploads;
+use crate::runtime::upload::VertexUploads;
 
 /// Lets the main world write deformed meshes untracked when the app renders.
 pub(super) fn add_direct_upload(app: &mut App) {

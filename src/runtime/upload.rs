@@ -9,7 +9,7 @@
 //! plugin then keeps the entity's `Aabb` itself. A mesh the render world cannot write that way
 //! (not uploaded yet, or its slab gone) is handed back and re-uploaded whole on the next frame.
 //!
-//! [`DeformSettings::direct_upload`]: crate::plugin::DeformSettings::direct_upload
+//! [`DeformSettings::direct_upload`]: crate::deform::DeformSettings::direct_upload
 
 use bevy::asset::{AssetId, Assets};
 use bevy::camera::primitives::{Aabb, MeshAabb};

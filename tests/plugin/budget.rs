@@ -25,9 +25,9 @@ fn bent_bars(app: &mut App, n: usize, by: impl Fn(usize) -> Vec3) -> Vec<Entity>
     bars.into_iter().map(|(bar, _)| bar).collect()
 }
 
-fn stats(app: &App, bars: &[Entity]) -> Vec<DeformStats> {
+fn stats(app: &App, bars: &[Entity]) -> Vec<DeformableStats> {
     bars.iter()
-        .map(|&b| *app.world().get::<DeformStats>(b).unwrap())
+        .map(|&b| *app.world().get::<DeformableStats>(b).unwrap())
         .collect()
 }
 
@@ -44,7 +44,7 @@ fn a_budget_of_nothing_deals_one_iteration_a_frame_and_every_deformable_converge
         longest_wait = longest_wait.max(s.iter().map(|s| s.waiting_frames).max().unwrap());
         let due = bars.iter().any(|&b| {
             app.world()
-                .get::<DeformerState>(b)
+                .get::<DeformableState>(b)
                 .is_some_and(|s| s.is_ready() && !s.is_settled())
         });
         if !due {
@@ -64,7 +64,7 @@ fn a_budget_of_nothing_deals_one_iteration_a_frame_and_every_deformable_converge
     until(&mut free, "convergence without a budget", |w| {
         free_bars
             .iter()
-            .all(|&b| w.get::<DeformerState>(b).unwrap().is_settled())
+            .all(|&b| w.get::<DeformableState>(b).unwrap().is_settled())
     });
     for (&b, &f) in bars.iter().zip(&free_bars) {
         let d = max_distance(&positions(&app, b), &positions(&free, f));

@@ -4,6 +4,7 @@
 use std::time::Duration;
 
 use bevy::app::Plugins;
+use bevy::diagnostic::{DiagnosticPath, DiagnosticsStore};
 use bevy::mesh::{MeshPlugin, VertexAttributeValues};
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
@@ -53,7 +54,7 @@ pub fn until(app: &mut App, what: &str, mut done: impl FnMut(&mut World) -> bool
 pub fn until_idle(app: &mut App) {
     until(app, "the plugin to be idle", |world| {
         let deformers = world
-            .query::<&DeformerState>()
+            .query::<&DeformableState>()
             .iter(world)
             .all(|s| (s.is_ready() || s.error().is_some()) && !s.is_rebuilding());
         let blends = world
@@ -92,6 +93,16 @@ pub fn record<E: EntityEvent + Clone>(app: &mut App) {
 /// How many events `E` were seen.
 pub fn seen<E: Send + Sync + 'static>(app: &App) -> usize {
     app.world().resource::<Seen<E>>().0.len()
+}
+
+/// The last value of one of the plugin's diagnostics (`DeformDiagnostics`), as a count.
+pub fn diagnostic(world: &World, path: &DiagnosticPath) -> usize {
+    let value = world
+        .resource::<DiagnosticsStore>()
+        .get(path)
+        .and_then(|d| d.value())
+        .unwrap_or_else(|| panic!("{path} was not measured"));
+    value as usize
 }
 
 pub fn bar_mesh() -> Mesh {
@@ -330,7 +341,7 @@ struct HoldPoolOnceInUse {
     hold: Option<AsyncPoolHold>,
 }
 
-fn hold_once_in_use(hold: Option<ResMut<HoldPoolOnceInUse>>, states: Query<&DeformerState>) {
+fn hold_once_in_use(hold: Option<ResMut<HoldPoolOnceInUse>>, states: Query<&DeformableState>) {
     let Some(mut hold) = hold else {
         return;
     };

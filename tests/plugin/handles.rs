@@ -1,6 +1,5 @@
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
-use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -10,7 +9,7 @@ fn moving_a_handle_moves_its_vertices_and_leaves_the_shared_asset_alone() {
     let mut app = app();
     let (e, _bottom, top, original) = spawn_bar(&mut app);
     settle(&mut app, 10);
-    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert!(app.world().get::<DeformableState>(e).unwrap().is_ready());
     let rest = positions(&app, e);
     app.world_mut()
         .get_mut::<Transform>(top)
@@ -49,7 +48,7 @@ fn moving_a_handle_moves_its_vertices_and_leaves_the_shared_asset_alone() {
     };
     assert_eq!(p, &built);
     // once converged, with no handle moving, the solve stops (and the mesh is not rewritten)
-    let stats = app.world().get::<DeformStats>(e).unwrap();
+    let stats = app.world().get::<DeformableStats>(e).unwrap();
     assert!(
         stats.iterations == 0 && stats.energy.is_finite(),
         "{stats:?}"
@@ -136,14 +135,20 @@ fn removing_every_handle_keeps_the_shape_and_lets_the_solver_go() {
     nudge(&mut app, top, Vec3::new(0.4, 0.0, 0.0));
     settle(&mut app, 10);
     let bent = positions(&app, e);
-    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    assert_eq!(
+        diagnostic(app.world(), &DeformDiagnostics::SHARED_SOLVERS),
+        1
+    );
     app.world_mut().entity_mut(top).despawn();
     app.world_mut().entity_mut(bottom).despawn();
     settle(&mut app, 10);
     // nothing holds the mesh or pulls it: it stays as it was, and its factor is given up
     assert_eq!(positions(&app, e), bent);
-    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 0);
-    assert_eq!(app.world().get::<DeformStats>(e).unwrap().iterations, 0);
+    assert_eq!(
+        diagnostic(app.world(), &DeformDiagnostics::SHARED_SOLVERS),
+        0
+    );
+    assert_eq!(app.world().get::<DeformableStats>(e).unwrap().iterations, 0);
 }
 
 #[test]
@@ -232,7 +237,7 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
     settle(&mut app, 2);
     nudge(&mut app, top, Vec3::X * 0.3);
     until(&mut app, "convergence", |w| {
-        w.get::<DeformStats>(e).unwrap().iterations == 0
+        w.get::<DeformableStats>(e).unwrap().iterations == 0
     });
     let copy = app.world().get::<Mesh3d>(e).unwrap().0.id();
     app.world_mut().resource_mut::<Modified>().0.clear();
@@ -241,11 +246,11 @@ fn a_converged_shape_with_no_handle_moving_is_neither_solved_nor_rewritten() {
         !app.world().resource::<Modified>().0.contains(&copy),
         "the mesh was rewritten with nothing moving"
     );
-    assert_eq!(app.world().get::<DeformStats>(e).unwrap().iterations, 0);
+    assert_eq!(app.world().get::<DeformableStats>(e).unwrap().iterations, 0);
     // a handle that moves again is followed at once
     nudge(&mut app, top, Vec3::X * 0.1);
     app.update();
-    assert!(app.world().get::<DeformStats>(e).unwrap().iterations > 0);
+    assert!(app.world().get::<DeformableStats>(e).unwrap().iterations > 0);
     frames(&mut app, 1);
     assert!(app.world().resource::<Modified>().0.contains(&copy));
 }
@@ -284,7 +289,7 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     let added_middle = middle(&mut app, added);
     settle(&mut app, 2);
     let state = |app: &App, e: Entity| {
-        let state = app.world().get::<DeformerState>(e).unwrap();
+        let state = app.world().get::<DeformableState>(e).unwrap();
         (
             state.held_after_factorization(),
             state.freed_after_factorization(),
@@ -356,7 +361,7 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
             .refactorize_correction_at = at;
     };
     let state = |app: &App, e: Entity| {
-        let state = app.world().get::<DeformerState>(e).unwrap();
+        let state = app.world().get::<DeformableState>(e).unwrap();
         (
             state.held_after_factorization(),
             state.freed_after_factorization(),
@@ -381,7 +386,7 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     let refactorized_side = patch(&mut app, refactorized, side);
     app.update();
     let in_use = |world: &World, handle: Entity| {
-        let state = world.get::<DeformerState>(refactorized).unwrap();
+        let state = world.get::<DeformableState>(refactorized).unwrap();
         state.is_handle_in_use(handle)
     };
     assert!(
@@ -406,7 +411,7 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
         in_use(world, third)
     });
     let rebuilding = |app: &App| {
-        let state = app.world().get::<DeformerState>(refactorized).unwrap();
+        let state = app.world().get::<DeformableState>(refactorized).unwrap();
         state.is_rebuilding()
     };
     assert!(state(&app, refactorized).0 > 0 && rebuilding(&app));

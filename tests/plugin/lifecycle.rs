@@ -1,6 +1,5 @@
 use bevy::asset::RenderAssetUsages;
 use bevy::prelude::*;
-use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -35,7 +34,7 @@ fn a_bad_mesh_fails_with_an_event_and_no_panic() {
     assert!(failures[0].contains("TriangleList"), "{failures:?}");
     assert!(
         app.world()
-            .get::<DeformerState>(e)
+            .get::<DeformableState>(e)
             .unwrap()
             .error()
             .is_some()
@@ -51,7 +50,7 @@ fn a_mesh_that_is_not_loaded_yet_is_waited_for() {
         .spawn((Mesh3d(handle), Deformable::default()))
         .id();
     frames(&mut app, 3);
-    let state = app.world().get::<DeformerState>(e).unwrap();
+    let state = app.world().get::<DeformableState>(e).unwrap();
     assert!(!state.is_ready() && state.error().is_none());
 }
 
@@ -65,13 +64,13 @@ fn a_failed_deformable_tries_again_when_its_settings_change() {
     let (e, _, _, _) = spawn_bar(&mut app);
     set_energy(&mut app, e, DeformEnergy::SmoothRotations { alpha: -1.0 });
     settle(&mut app, 20);
-    let state = app.world().get::<DeformerState>(e).unwrap();
+    let state = app.world().get::<DeformableState>(e).unwrap();
     assert!(state.error().is_some(), "a negative alpha must fail");
     // left alone, a failure is not retried every frame
     assert_eq!(app.world().resource::<Failures>().0, 1);
     set_energy(&mut app, e, DeformEnergy::SmoothRotations { alpha: 0.01 });
     settle(&mut app, 20);
-    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert!(app.world().get::<DeformableState>(e).unwrap().is_ready());
     assert_eq!(app.world().resource::<Failures>().0, 1);
 }
 
@@ -96,17 +95,20 @@ fn the_cache_keeps_only_the_layouts_in_use_while_handles_come_and_go() {
             ))
             .id();
         app.update();
-        let size = app.world().resource::<DeformCache>().len();
+        let size = diagnostic(app.world(), &DeformDiagnostics::CACHE_ENTRIES);
         if frame >= 10 {
             most = most.max(size);
         }
     }
     until_idle(&mut app);
-    let cache = app.world().resource::<DeformCache>();
+    let entries = diagnostic(app.world(), &DeformDiagnostics::CACHE_ENTRIES);
     // one operator set and the solver in use, with at most one more computing
     assert!(most <= 4, "cache grew to {most} entries");
-    assert!(cache.len() <= 2, "{} entries once idle", cache.len());
-    assert_eq!(cache.solver_count(), 1);
+    assert!(entries <= 2, "{entries} entries once idle");
+    assert_eq!(
+        diagnostic(app.world(), &DeformDiagnostics::SHARED_SOLVERS),
+        1
+    );
 }
 
 #[test]
@@ -127,8 +129,8 @@ fn a_rejected_handle_set_is_an_event_and_the_previous_one_stays() {
     settle(&mut app, 5);
     let failures = &app.world().resource::<Seen<DeformableFailed>>().0;
     assert_eq!(failures.len(), 1, "{failures:?}");
-    assert_eq!(failures[0].stage, DeformStage::Handles);
-    assert!(matches!(failures[0].error, DeformError::Arap(_)));
+    assert_eq!(failures[0].stage, DeformableStage::Handles);
+    assert!(matches!(failures[0].error, DeformableError::Arap(_)));
     // the two handles still hold the bent bar
     let now = positions(&app, e);
     let drift = now
@@ -177,7 +179,7 @@ fn a_failed_solve_is_an_event_once_the_last_good_shape_stays_and_later_frames_re
     frames(&mut app, 20);
     let failures = &app.world().resource::<Seen<DeformableFailed>>().0;
     assert_eq!(failures.len(), 1, "once, not every frame: {failures:?}");
-    assert_eq!(failures[0].stage, DeformStage::Solve);
+    assert_eq!(failures[0].stage, DeformableStage::Solve);
     assert_eq!(positions(&app, e), good, "the last good shape stays");
     // back to a sane placement: the next frames solve again
     {
@@ -225,7 +227,7 @@ fn a_deformable_and_a_pose_blend_on_one_entity_are_refused() {
     settle(&mut app, 1);
     assert!(app.world().get::<PoseBlend>(e).is_none());
     assert!(app.world().get::<PoseBlendState>(e).is_none());
-    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert!(app.world().get::<DeformableState>(e).unwrap().is_ready());
     assert_eq!(seen::<PoseBlendFailed>(&app), 1);
     // a deformable added to a pose blend: the deformable is refused
     let b = app
@@ -236,11 +238,11 @@ fn a_deformable_and_a_pose_blend_on_one_entity_are_refused() {
     app.world_mut().entity_mut(b).insert(Deformable::default());
     settle(&mut app, 1);
     assert!(app.world().get::<Deformable>(b).is_none());
-    assert!(app.world().get::<DeformerState>(b).is_none());
+    assert!(app.world().get::<DeformableState>(b).is_none());
     assert!(app.world().get::<PoseBlendState>(b).unwrap().is_ready());
     let refused = &app.world().resource::<Seen<DeformableFailed>>().0;
     assert_eq!(refused.len(), 1);
-    assert_eq!(refused[0].stage, DeformStage::Refused);
+    assert_eq!(refused[0].stage, DeformableStage::Refused);
 }
 
 #[test]
@@ -248,13 +250,13 @@ fn managed_state_comes_and_goes_with_its_component_and_handles_with_their_mesh()
     let mut app = app();
     let (e, bottom, top, _) = spawn_bar(&mut app);
     // required components: there from the first frame, not a frame late
-    assert!(app.world().get::<DeformerState>(e).is_some());
-    assert!(app.world().get::<DeformStats>(e).is_some());
+    assert!(app.world().get::<DeformableState>(e).is_some());
+    assert!(app.world().get::<DeformableStats>(e).is_some());
     settle(&mut app, 2);
     app.world_mut().entity_mut(e).remove::<Deformable>();
     app.update();
-    assert!(app.world().get::<DeformerState>(e).is_none());
-    assert!(app.world().get::<DeformStats>(e).is_none());
+    assert!(app.world().get::<DeformableState>(e).is_none());
+    assert!(app.world().get::<DeformableStats>(e).is_none());
     // handles despawn with their deformable (linked_spawn)
     app.world_mut().entity_mut(e).despawn();
     app.update();
@@ -263,7 +265,7 @@ fn managed_state_comes_and_goes_with_its_component_and_handles_with_their_mesh()
     // the cache forgets them once the last user is gone (a computation that was still running on
     // the async pool when its entity went lets go of them when it ends)
     until(&mut app, "an empty cache", |w| {
-        w.resource::<DeformCache>().is_empty()
+        diagnostic(w, &DeformDiagnostics::CACHE_ENTRIES) == 0
     });
 }
 

@@ -110,7 +110,7 @@ fn a_failed_rebuild_keeps_the_deformation_going_and_a_good_setting_rebuilds() {
     assert_eq!(seen::<DeformableFailed>(&app), 1, "reported once");
     assert_eq!(
         app.world().resource::<Seen<DeformableFailed>>().0[0].stage,
-        DeformStage::Precompute
+        DeformableStage::Precompute
     );
     // the handles still drag the bar with the operators it had
     let before = positions(&app, e);
@@ -119,7 +119,12 @@ fn a_failed_rebuild_keeps_the_deformation_going_and_a_good_setting_rebuilds() {
     assert_ne!(positions(&app, e), before);
     set_energy(&mut app, e, DeformEnergy::SpokesAndRims);
     settle(&mut app, 10);
-    assert!(!app.world().get::<DeformerState>(e).unwrap().is_rebuilding());
+    assert!(
+        !app.world()
+            .get::<DeformableState>(e)
+            .unwrap()
+            .is_rebuilding()
+    );
     assert_eq!(seen::<DeformableFailed>(&app), 1);
 }
 

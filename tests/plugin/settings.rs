@@ -9,7 +9,7 @@ fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
     let (e, _bottom, top, _) = spawn_bar(&mut app);
     app.world_mut().get_mut::<Deformable>(e).unwrap().method = DeformMethod::Poisson;
     settle(&mut app, 10);
-    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert!(app.world().get::<DeformableState>(e).unwrap().is_ready());
     let rest = positions(&app, e);
     // a quarter turn about y and a scale of 1.2 at the top handle (rotation about the handle)
     let turn = Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
@@ -41,7 +41,7 @@ fn the_poisson_method_follows_the_same_handles_and_switches_at_run_time() {
             "middle vertex {i} turned {angle}"
         );
     }
-    let stats = *app.world().get::<DeformStats>(e).unwrap();
+    let stats = *app.world().get::<DeformableStats>(e).unwrap();
     assert_eq!(
         stats.iterations, 0,
         "nothing moved in the last frame: no solve"
@@ -108,7 +108,7 @@ fn a_time_budget_too_long_for_a_duration_is_no_budget() {
         .translation += Vec3::new(0.3, 0.0, 0.0);
     let rest = positions(&app, e);
     settle(&mut app, 1);
-    let stats = app.world().get::<DeformStats>(e).unwrap();
+    let stats = app.world().get::<DeformableStats>(e).unwrap();
     assert!(
         stats.iterations > 0 && stats.energy.is_finite(),
         "{stats:?}"
@@ -134,7 +134,7 @@ fn a_nan_weld_tolerance_builds_once_instead_of_every_frame() {
         .unwrap()
         .weld_tolerance = f32::NAN;
     settle(&mut app, 40);
-    assert!(app.world().get::<DeformerState>(e).unwrap().is_ready());
+    assert!(app.world().get::<DeformableState>(e).unwrap().is_ready());
     assert_eq!(
         app.world().resource::<Readies>().0,
         1,

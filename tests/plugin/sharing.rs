@@ -1,5 +1,4 @@
 use bevy::prelude::*;
-use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -76,15 +75,18 @@ fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
         deformables.push(e);
     }
     settle(&mut app, 20);
-    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    assert_eq!(
+        diagnostic(app.world(), &DeformDiagnostics::SHARED_SOLVERS),
+        1
+    );
     let factor = app
         .world()
-        .get::<DeformerState>(deformables[0])
+        .get::<DeformableState>(deformables[0])
         .unwrap()
         .shared_factor_bytes();
     assert!(factor > 0);
     for &e in &deformables {
-        let state = app.world().get::<DeformerState>(e).unwrap();
+        let state = app.world().get::<DeformableState>(e).unwrap();
         assert_eq!(state.shared_factor_bytes(), factor);
         assert!(state.instance_bytes() > 0);
     }
@@ -128,7 +130,10 @@ fn instances_sharing_a_correction_follow_its_refactorization() {
         })
         .collect();
     settle(&mut app, 2);
-    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    assert_eq!(
+        diagnostic(app.world(), &DeformDiagnostics::SHARED_SOLVERS),
+        1
+    );
     // the same patch on each, in the same frame: one of them makes its solver, the others share
     // it; its refactorization is held back until they do (the async pool held from the frame it
     // is asked for)
@@ -141,25 +146,28 @@ fn instances_sharing_a_correction_follow_its_refactorization() {
         deformables
             .iter()
             .map(|&e| {
-                let state = app.world().get::<DeformerState>(e).unwrap();
+                let state = app.world().get::<DeformableState>(e).unwrap();
                 (state.held_after_factorization(), state.correction_load())
             })
             .collect::<Vec<_>>()
     };
     until(&mut app, "the patch in use on all three", |world| {
         deformables.iter().all(|&e| {
-            let state = world.get::<DeformerState>(e).unwrap();
+            let state = world.get::<DeformableState>(e).unwrap();
             state.held_after_factorization() > 0
         })
     });
     release_pool(&mut app);
     settle(&mut app, 2);
     assert_eq!(sharing(&app), vec![(0, 0.0); 3]);
-    assert_eq!(app.world().resource::<DeformCache>().solver_count(), 1);
+    assert_eq!(
+        diagnostic(app.world(), &DeformDiagnostics::SHARED_SOLVERS),
+        1
+    );
     let bytes: Vec<usize> = deformables
         .iter()
         .map(|&e| {
-            let state = app.world().get::<DeformerState>(e).unwrap();
+            let state = app.world().get::<DeformableState>(e).unwrap();
             state.shared_factor_bytes()
         })
         .collect();

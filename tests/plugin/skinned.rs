@@ -202,7 +202,7 @@ fn a_rigid_motion_of_the_whole_skeleton_leaves_the_bind_shape_at_rest() {
     assert!(max_distance(&positions(&app, bar.entity), &rest) < 1e-5);
     assert_eq!(
         app.world()
-            .get::<DeformStats>(bar.entity)
+            .get::<DeformableStats>(bar.entity)
             .unwrap()
             .iterations,
         0
@@ -219,7 +219,7 @@ fn an_animation_frame_with_no_handle_moved_relative_to_its_joint_runs_no_solve_a
     // a deformation, held by the handles, then converged
     nudge(&mut app, bar.top, Vec3::Z * 0.25);
     until(&mut app, "convergence", |w| {
-        w.get::<DeformStats>(bar.entity).unwrap().iterations == 0
+        w.get::<DeformableStats>(bar.entity).unwrap().iterations == 0
     });
     let deformed = positions(&app, bar.entity);
     let copy = app.world().get::<Mesh3d>(bar.entity).unwrap().0.id();
@@ -230,7 +230,7 @@ fn an_animation_frame_with_no_handle_moved_relative_to_its_joint_runs_no_solve_a
         app.update();
         assert_eq!(
             app.world()
-                .get::<DeformStats>(bar.entity)
+                .get::<DeformableStats>(bar.entity)
                 .unwrap()
                 .iterations,
             0,
@@ -469,12 +469,12 @@ fn a_skin_that_cannot_drive_its_mesh_fails_with_the_reason_and_leaves_the_mesh_a
         let source = app.world().get::<Mesh3d>(entity).unwrap().0.clone();
         let rest = mesh_positions(app.world().resource::<Assets<Mesh>>().get(&source).unwrap());
         until(&mut app, what, |w| {
-            w.get::<DeformerState>(entity).unwrap().error().is_some()
+            w.get::<DeformableState>(entity).unwrap().error().is_some()
         });
         frames(&mut app, 5);
-        let state = app.world().get::<DeformerState>(entity).unwrap();
+        let state = app.world().get::<DeformableState>(entity).unwrap();
         match state.error() {
-            Some(DeformError::Skin(e)) if expected(e) => {}
+            Some(DeformableError::Skin(e)) if expected(e) => {}
             other => panic!("{what}: {other:?}"),
         }
         assert_eq!(seen::<DeformableFailed>(&app), 1, "{what}: reported once");
@@ -499,7 +499,7 @@ fn a_skin_that_cannot_drive_its_mesh_fails_with_the_reason_and_leaves_the_mesh_a
             .unwrap()
             .inverse_bindposes = mended;
         until(&mut app, "the mended skin", |w| {
-            w.get::<DeformerState>(entity).unwrap().is_ready()
+            w.get::<DeformableState>(entity).unwrap().is_ready()
         });
     }
 }
@@ -517,7 +517,7 @@ fn a_joint_despawned_at_run_time_leaves_the_deformable_running() {
     until_idle(&mut app);
     frames(&mut app, 30);
     assert!(app.world().get_entity(bar.top).is_err());
-    let state = app.world().get::<DeformerState>(bar.entity).unwrap();
+    let state = app.world().get::<DeformableState>(bar.entity).unwrap();
     assert!(state.is_ready() && state.error().is_none());
     assert_eq!(seen::<DeformableFailed>(&app), 0);
     // the handle left still drives the bar

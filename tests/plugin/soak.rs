@@ -5,7 +5,6 @@
 
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
-use bevy_deform::plugin::DeformCache;
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -145,11 +144,11 @@ fn soak_ten_thousand_frames_of_random_edits() {
             );
         }
         for &e in &deformables {
-            let energy = app.world().get::<DeformStats>(e).unwrap().energy;
+            let energy = app.world().get::<DeformableStats>(e).unwrap().energy;
             assert!(energy.is_finite(), "frame {frame}: energy {energy}");
             energies[frame / 1000] = energies[frame / 1000].max(energy);
         }
-        let cache = app.world().resource::<DeformCache>().len();
+        let cache = diagnostic(app.world(), &DeformDiagnostics::CACHE_ENTRIES);
         if frame == WARM_UP {
             (warm_cache, warm_memory) = (cache, resident_bytes());
         }
@@ -158,7 +157,7 @@ fn soak_ten_thousand_frames_of_random_edits() {
         }
     }
     let end_memory = resident_bytes();
-    let cache = app.world().resource::<DeformCache>().len();
+    let cache = diagnostic(app.world(), &DeformDiagnostics::CACHE_ENTRIES);
     println!(
         "soak: {FRAMES} frames; cache entries {warm_cache} after warm-up, at most {most_cache}, \
          {cache} at the end; resident memory {:.1} MiB after warm-up, {:.1} MiB at the end; \

@@ -1,4 +1,4 @@
-//! [`DeformSystems::Prepare`](crate::plugin::DeformSystems::Prepare): every deformable's
+//! [`DeformSystems::Prepare`](crate::deform::DeformSystems::Prepare): every deformable's
 //! precomputation, one small function per phase:
 //! 1. [`note_edits`]: which source meshes were edited in place since the last frame;
 //! 2. [`start`]: the first precomputation of a new deformable (the mesh read, its operators
@@ -24,15 +24,14 @@ use bevy::prelude::*;
 use deform_core::arap::Handle as CoreHandle;
 use deform_core::weld::WeldedMesh;
 
-use crate::components::*;
-use crate::plugin::DeformSettings;
-use crate::plugin::cache::{DeformCache, SharedSolver, SolverKey, operators_key, solver_key};
-use crate::plugin::engine::{Engine, build_solver, params_of};
-use crate::plugin::events::{DeformError, DeformStage, DeformableFailed, DeformableReady};
-use crate::plugin::state::{
-    ActiveSolver, Build, BuildStep, DeformerState, Job, LayoutEntry, PendingSolver, Phase, Ready,
-    ResolvedLayout, RestPlacements, Source, drop_off_frame,
+use crate::deform::cache::{DeformCache, SharedSolver, SolverKey, operators_key, solver_key};
+use crate::deform::engine::{Engine, build_solver, params_of};
+use crate::deform::state::{
+    ActiveSolver, Build, BuildStep, LayoutEntry, PendingSolver, Phase, Ready, ResolvedLayout,
+    RestPlacements, Source,
 };
+use crate::deform::*;
+use crate::runtime::job::{Job, drop_off_frame};
 use crate::skinning::{BindSpace, check_skin};
 
 /// What [`prepare_deformers`] reads and writes per deformable.
@@ -40,8 +39,8 @@ type DeformableItem<'a> = (
     Entity,
     Ref<'a, Deformable>,
     &'a mut Mesh3d,
-    &'a mut DeformerState,
-    &'a mut DeformStats,
+    &'a mut DeformableState,
+    &'a mut DeformableStats,
     Option<Ref<'a, DeformHandles>>,
     (&'a GlobalTransform, Option<Ref<'a, SkinnedMesh>>),
 );
@@ -100,7 +99,7 @@ pub(crate) fn prepare_deformers(
                         Ok(true) => {}
                         Ok(false) => continue,
                         Err(error) => {
-                            let error = DeformError::Skin(error);
+                            let error = DeformableError::Skin(error);
                             fail(&mut commands, entity, error.clone());
                             *state = Phase::Failed(error);
                             continue;
@@ -282,7 +281,7 @@ fn collect_rebuild(
             warn!("deformable {entity}: rebuild failed, the previous mesh stays: {error}");
             commands.trigger(DeformableFailed {
                 entity,
-                stage: DeformStage::Precompute,
+                stage: DeformableStage::Precompute,
                 error,
             });
         }
@@ -383,7 +382,7 @@ fn collect_solver(
             warn!("deformable {entity}: handle set rejected, the previous one stays: {error}");
             commands.trigger(DeformableFailed {
                 entity,
-                stage: DeformStage::Handles,
+                stage: DeformableStage::Handles,
                 error,
             });
         }
@@ -614,11 +613,11 @@ fn retire(cache: &mut DeformCache, old: ActiveSolver, next: Option<&SolverKey>) 
     drop_off_frame(old);
 }
 
-fn fail(commands: &mut Commands, entity: Entity, error: DeformError) {
+fn fail(commands: &mut Commands, entity: Entity, error: DeformableError) {
     warn!("deformable {entity} cannot be deformed: {error}");
     commands.trigger(DeformableFailed {
         entity,
-        stage: DeformStage::Precompute,
+        stage: DeformableStage::Precompute,
         error,
     });
 }
@@ -676,10 +675,10 @@ fn resolve_layout(
 
 /// 2, 3 and 5. Starts the builds and refactorizations asked for this frame on the async pool,
 /// once the frame's solve is over (at the end of
-/// [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback)), so that their first
+/// [`DeformSystems::Writeback`](crate::deform::DeformSystems::Writeback)), so that their first
 /// moments, an ordering and the first allocations, do not run beside the solve of the frame
 /// that asked for them: that frame solves as a steady one.
-pub(crate) fn start_queued(mut deformables: Query<&mut DeformerState>) {
+pub(crate) fn start_queued(mut deformables: Query<&mut DeformableState>) {
     for mut state in &mut deformables {
         match &mut state.bypass_change_detection().phase {
             Phase::Starting(build) => build.start(),

@@ -1,4 +1,4 @@
-//! [`DeformSystems::Solve`](crate::plugin::DeformSystems::Solve): the frame's solve of every
+//! [`DeformSystems::Solve`](crate::deform::DeformSystems::Solve): the frame's solve of every
 //! ready deformable, in parallel across deformables, and the report of failed solves.
 
 use std::time::Instant;
@@ -7,11 +7,11 @@ use bevy::ecs::batching::BatchingStrategy;
 use bevy::prelude::*;
 use bevy::tasks::ComputeTaskPool;
 
-use crate::components::DeformStats;
-use crate::plugin::DeformSettings;
-use crate::plugin::budget::{Candidate, Dealer};
-use crate::plugin::events::{DeformStage, DeformableFailed};
-use crate::plugin::state::{DeformerState, Phase};
+use crate::deform::state::Phase;
+use crate::deform::{
+    DeformSettings, DeformableFailed, DeformableStage, DeformableState, DeformableStats,
+};
+use crate::runtime::budget::{Candidate, Dealer};
 
 /// Runs the ARAP iterations (or the Poisson solve) of every ready deformable whose shape is not
 /// final, within the frame budget when there is one, and triggers [`DeformableFailed`] once for
@@ -19,7 +19,7 @@ use crate::plugin::state::{DeformerState, Phase};
 /// starts the next frame from the rest shape.
 pub(crate) fn solve_deformers(
     mut commands: Commands,
-    mut deformables: Query<(Entity, &mut DeformerState, &mut DeformStats)>,
+    mut deformables: Query<(Entity, &mut DeformableState, &mut DeformableStats)>,
     settings: Res<DeformSettings>,
     mut dealer: Local<Dealer>,
     mut due: Local<Vec<Entity>>,
@@ -69,7 +69,7 @@ pub(crate) fn solve_deformers(
                             .steady
                             .record(energies, seconds, solve_ms, report.iterations);
                     }
-                    *stats = DeformStats {
+                    *stats = DeformableStats {
                         energy: report.energy,
                         iterations: report.iterations as u32,
                         solve_ms,
@@ -93,17 +93,17 @@ pub(crate) fn solve_deformers(
             warn!("deformable {entity}: solve failed, the last good shape stays: {error}");
             commands.trigger(DeformableFailed {
                 entity,
-                stage: DeformStage::Solve,
+                stage: DeformableStage::Solve,
                 error,
             });
         }
     }
 }
 
-/// Deals the frame budget among the deformables due (see [`crate::plugin::budget`]): each gets
+/// Deals the frame budget among the deformables due (see [`crate::runtime::budget`]): each gets
 /// its share in `allotment`.
 fn deal(
-    deformables: &mut Query<(Entity, &mut DeformerState, &mut DeformStats)>,
+    deformables: &mut Query<(Entity, &mut DeformableState, &mut DeformableStats)>,
     budget_ms: f32,
     dealer: &mut Dealer,
     due: &mut Vec<Entity>,
@@ -139,6 +139,6 @@ fn deal(
 
 /// The run condition of [`solve_deformers`]: some deformable's shape is not final (a frame where
 /// every shape is settled costs no system at all).
-pub(crate) fn any_solve_due(deformables: Query<&DeformerState>) -> bool {
-    deformables.iter().any(DeformerState::solve_due)
+pub(crate) fn any_solve_due(deformables: Query<&DeformableState>) -> bool {
+    deformables.iter().any(DeformableState::solve_due)
 }

@@ -1,4 +1,4 @@
-//! [`DeformSystems::SyncHandles`](crate::plugin::DeformSystems::SyncHandles): each handle's
+//! [`DeformSystems::SyncHandles`](crate::deform::DeformSystems::SyncHandles): each handle's
 //! transform relative to its rest placement, read into its deformable's targets.
 
 use std::collections::HashSet;
@@ -7,18 +7,17 @@ use std::time::Duration;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 
-use crate::components::{DeformHandle, DeformStats, Deformable};
-use crate::plugin::DeformSettings;
-use crate::plugin::engine::{params_of, same_placement};
-use crate::plugin::state::{DeformerState, Phase};
+use crate::deform::engine::{params_of, same_placement};
+use crate::deform::state::Phase;
+use crate::deform::{DeformHandle, DeformSettings, Deformable, DeformableState, DeformableStats};
 use crate::skinning::BindSpace;
 
 /// What [`sync_handles`] reads and writes per deformable.
 type DeformableItem<'a> = (
     Entity,
     &'a GlobalTransform,
-    &'a mut DeformerState,
-    &'a mut DeformStats,
+    &'a mut DeformableState,
+    &'a mut DeformableStats,
     &'a Deformable,
     Option<&'a SkinnedMesh>,
 );

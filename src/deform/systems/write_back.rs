@@ -1,4 +1,4 @@
-//! [`DeformSystems::Writeback`](crate::plugin::DeformSystems::Writeback): positions, normals
+//! [`DeformSystems::Writeback`](crate::deform::DeformSystems::Writeback): positions, normals
 //! and tangents written into each deformable's copy of its mesh, in place (only when the solve
 //! changed them; the index buffer is never touched), and on to the GPU as `upload` describes.
 
@@ -6,16 +6,16 @@ use bevy::camera::primitives::Aabb;
 use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 
-use crate::plugin::DeformSettings;
-use crate::plugin::state::{DeformerState, Phase};
-use crate::plugin::upload::{KeptBounds, VertexUploads, refresh_bounds};
+use crate::deform::state::Phase;
+use crate::deform::{DeformSettings, DeformableState};
+use crate::runtime::upload::{KeptBounds, VertexUploads, refresh_bounds};
 
 /// Writes every changed deformable's shape into its mesh.
 pub(crate) fn write_back(
     settings: Res<DeformSettings>,
     mut uploads: ResMut<VertexUploads>,
     mut meshes: ResMut<Assets<Mesh>>,
-    mut deformables: Query<(Entity, &mut DeformerState)>,
+    mut deformables: Query<(Entity, &mut DeformableState)>,
     mut bounds: Query<&mut Aabb, KeptBounds>,
 ) {
     for (entity, mut state) in &mut deformables {
@@ -71,6 +71,6 @@ pub(crate) fn write_back(
 }
 
 /// The run condition of [`write_back`]: some deformable has a new shape.
-pub(crate) fn any_write_due(deformables: Query<&DeformerState>) -> bool {
-    deformables.iter().any(DeformerState::write_due)
+pub(crate) fn any_write_due(deformables: Query<&DeformableState>) -> bool {
+    deformables.iter().any(DeformableState::write_due)
 }

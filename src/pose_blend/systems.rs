@@ -1,0 +1,353 @@
+//! The pose-blend systems, in the order they run: [`PoseBlendSystems::Prepare`] starts and
+//! collects precomputations; [`PoseBlendSystems::Blend`] drives the weights (from joints and
+//! morph weights), blends and writes; [`PoseBlendSystems::Start`] starts the precomputations the
+//! frame asked for on the async pool.
+//!
+//! [`PoseBlendSystems::Prepare`]: super::PoseBlendSystems::Prepare
+//! [`PoseBlendSystems::Blend`]: super::PoseBlendSystems::Blend
+//! [`PoseBlendSystems::Start`]: super::PoseBlendSystems::Start
+
+use bevy::camera::primitives::Aabb;
+use bevy::mesh::morph::{MeshMorphWeights, MorphWeights};
+use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
+use bevy::prelude::*;
+use deform_core::interpolation::{DihedralParams, InterpolationError, ReducedParams};
+
+use super::bake::copy_without_morph_targets;
+use super::state::{BlendPhase, ReducedPhase, build};
+use super::{
+    BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendReady, PoseBlendStage,
+    PoseBlendState, PoseSet, PoseSource,
+};
+use crate::convert::mesh_triangles;
+use crate::deform::DeformSettings;
+use crate::runtime::job::{Job, drop_off_frame};
+use crate::runtime::upload::{KeptBounds, VertexUploads, refresh_bounds};
+
+/// What [`prepare_blends`] reads and writes per entity.
+type BlendEntity<'a> = (
+    Entity,
+    Ref<'a, PoseBlend>,
+    &'a mut Mesh3d,
+    &'a mut PoseBlendState,
+    Option<&'a MeshMorphWeights>,
+);
+
+/// Starts and collects the precomputation of every [`PoseBlend`], and starts it again when its
+/// poses, its reference or its mesh change (or, after a failure, when anything of it changes).
+/// Nothing on the entity changes until a precomputation succeeds: then it shows its own copy of
+/// the mesh, and a morph-target blend takes the morph weights off it (so the GPU does not morph
+/// the blend again).
+pub(super) fn prepare_blends(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    sets: Res<Assets<PoseSet>>,
+    mut set_events: MessageReader<AssetEvent<PoseSet>>,
+    mut blends: Query<BlendEntity>,
+) {
+    let edited_sets = set_events
+        .read()
+        .filter_map(|e| match e {
+            AssetEvent::Modified { id } => Some(*id),
+            _ => None,
+        })
+        .collect::<Vec<_>>();
+    for (entity, blend, mut mesh3d, mut state, morph_weights) in &mut blends {
+        let set = match &blend.poses {
+            PoseSource::Set(h) => Some(h.id()),
+            PoseSource::MorphTargets => None,
+        };
+        let set_edited = set.is_some_and(|id| edited_sets.contains(&id));
+        let state = &mut *state;
+        match &state.phase {
+            BlendPhase::Ready(ready) if mesh3d.0 != ready.mesh => {
+                // another mesh: blend it from now on
+                state.source = None;
+                drop_off_frame(std::mem::take(&mut state.phase));
+            }
+            BlendPhase::Ready(ready)
+                if ready.poses != set
+                    || (set.is_some() && ready.reference != blend.reference)
+                    || set_edited =>
+            {
+                drop_off_frame(std::mem::take(&mut state.phase));
+            }
+            BlendPhase::Failed if blend.is_changed() || mesh3d.is_changed() || set_edited => {
+                if mesh3d.is_changed() {
+                    state.source = None;
+                }
+                state.phase = BlendPhase::Waiting;
+            }
+            _ => {}
+        }
+        match &mut state.phase {
+            BlendPhase::Waiting => {
+                let handle = state.source.clone().unwrap_or_else(|| mesh3d.0.clone());
+                let Some(source) = meshes.get(&handle) else {
+                    continue;
+                };
+                let (positions, triangles) = match mesh_triangles(source) {
+                    Ok(v) => v,
+                    Err(e) => {
+                        fail(&mut commands, entity, &mut state.phase, e.into());
+                        continue;
+                    }
+                };
+                let (poses, reference, copy) = match &blend.poses {
+                    PoseSource::Set(handle) => {
+                        let Some(set) = sets.get(handle) else {
+                            continue;
+                        };
+                        (set.poses.clone(), blend.reference, source.clone())
+                    }
+                    PoseSource::MorphTargets => {
+                        let made = morph_target_poses(source, &positions).and_then(|poses| {
+                            let copy = copy_without_morph_targets(source)
+                                .map_err(|e| PoseBlendError::Mesh(e.into()))?;
+                            Ok((poses, copy))
+                        });
+                        match made {
+                            Ok((poses, copy)) => (poses, 0, copy),
+                            Err(e) => {
+                                fail(&mut commands, entity, &mut state.phase, e);
+                                continue;
+                            }
+                        }
+                    }
+                };
+                state.source = Some(handle);
+                state.phase = BlendPhase::Building(Job::queue(move || {
+                    build(positions, triangles, poses, reference).map(|mut ready| {
+                        ready.poses = set;
+                        ready.morph_targets = set.is_none();
+                        (ready, copy)
+                    })
+                }));
+            }
+            BlendPhase::Building(job) => {
+                let Some(result) = job.poll() else {
+                    continue;
+                };
+                match result {
+                    Ok((mut ready, copy)) => {
+                        // the entity's own copy of the mesh, shown from now on
+                        ready.mesh = meshes.add(copy);
+                        mesh3d.0 = ready.mesh.clone();
+                        if ready.morph_targets
+                            && let Some(weights) = morph_weights
+                        {
+                            state.morph_weights = Some(weights.clone());
+                            commands.entity(entity).try_remove::<MeshMorphWeights>();
+                        }
+                        state.phase = BlendPhase::Ready(ready);
+                        commands.trigger(PoseBlendReady { entity });
+                    }
+                    Err(e) => fail(&mut commands, entity, &mut state.phase, e),
+                }
+            }
+            BlendPhase::Ready(ready) => {
+                if blend.method == BlendMethod::Reduced {
+                    ready.reduce(&mut commands, entity);
+                }
+            }
+            BlendPhase::Failed => {}
+        }
+    }
+}
+
+/// Starts the precomputations and reduced models asked for this frame on the async pool, once
+/// the frame's solves and blends are over (the last of
+/// [`DeformSystems::Writeback`]'s pose-blend systems),
+/// so that their first moments do not run beside them.
+pub(super) fn start_blend_builds(mut blends: Query<&mut PoseBlendState>) {
+    for mut state in &mut blends {
+        match &mut state.bypass_change_detection().phase {
+            BlendPhase::Building(job) => job.start(),
+            BlendPhase::Ready(ready) => {
+                if let ReducedPhase::Building(job) = &mut ready.reduced {
+                    job.start();
+                }
+            }
+            BlendPhase::Waiting | BlendPhase::Failed => {}
+        }
+    }
+}
+
+/// The mesh and, for each of its morph targets, the mesh moved by the target's position deltas.
+fn morph_target_poses(mesh: &Mesh, positions: &[Vec3]) -> Result<Vec<Vec<Vec3>>, PoseBlendError> {
+    let targets = match mesh.try_morph_targets() {
+        Ok(t) if !t.is_empty() => t,
+        _ => return Err(PoseBlendError::NoMorphTargets),
+    };
+    let n = positions.len();
+    if n == 0 || targets.len() % n != 0 {
+        return Err(PoseBlendError::MorphTargetLayout {
+            found: targets.len(),
+            vertices: n,
+        });
+    }
+    // target-major, as bevy_gltf lays them out: entry k·V + v
+    Ok(std::iter::once(positions.to_vec())
+        .chain(targets.chunks(n).map(|target| {
+            positions
+                .iter()
+                .zip(target)
+                .map(|(p, t)| *p + t.position)
+                .collect()
+        }))
+        .collect())
+}
+
+fn fail(commands: &mut Commands, entity: Entity, phase: &mut BlendPhase, error: PoseBlendError) {
+    warn!("pose blend {entity} cannot blend: {error}");
+    commands.trigger(PoseBlendFailed {
+        entity,
+        stage: PoseBlendStage::Precompute,
+        error,
+    });
+    *phase = BlendPhase::Failed;
+}
+
+/// Whether two weight vectors are the same setting, bit for bit (so refused NaN weights are the
+/// same weights next frame, not new ones to try again).
+fn same_weights(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+/// Copies morph weights into the [`PoseBlend`]s that follow them.
+pub(super) fn follow_morph_weights(
+    mut blends: Query<(&mut PoseBlend, &PoseBlendState, Option<&MorphWeights>)>,
+    weights: Query<&MorphWeights>,
+) {
+    for (mut blend, state, own) in &mut blends {
+        if !blend.follow_morph_weights {
+            continue;
+        }
+        let from_mesh = match &state.morph_weights {
+            Some(MeshMorphWeights::Reference(e)) => weights.get(*e).ok().map(|w| w.weights()),
+            Some(MeshMorphWeights::Value { weights }) => Some(weights.as_slice()),
+            None => None,
+        };
+        if let Some(w) = from_mesh.or(own.map(MorphWeights::weights))
+            && blend.weights != w
+        {
+            let weights = &mut blend.weights;
+            weights.clear();
+            weights.extend_from_slice(w);
+        }
+    }
+}
+
+/// Blends and writes every [`PoseBlend`] whose weights or method changed.
+pub(super) fn apply_blends(
+    mut commands: Commands,
+    settings: Res<DeformSettings>,
+    mut uploads: ResMut<VertexUploads>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut blends: Query<(Entity, &PoseBlend, &mut PoseBlendState)>,
+    mut bounds: Query<&mut Aabb, KeptBounds>,
+) {
+    for (entity, blend, mut state) in &mut blends {
+        let BlendPhase::Ready(ready) = &mut state.phase else {
+            continue;
+        };
+        if ready.shown_method == Some(blend.method)
+            && same_weights(&ready.shown_weights, &blend.weights)
+        {
+            continue;
+        }
+        ready.workspace.set_dihedral_params(DihedralParams {
+            time_budget: crate::runtime::budget::time_budget(blend.time_budget_ms),
+            ..DihedralParams::default()
+        });
+        let mut weights = std::mem::take(&mut ready.weights);
+        let mut result = ready.pose_weights(&blend.weights, &mut weights);
+        let ready = &mut **ready;
+        // the reduced model once built; the dihedral blend (or the method's own) until then
+        let reduced = match (&mut ready.reduced, blend.method) {
+            (ReducedPhase::Ready(model), BlendMethod::Reduced) => Some(model),
+            _ => None,
+        };
+        let mut full = reduced.is_none();
+        if result.is_ok() {
+            result = match reduced {
+                Some(model) => {
+                    let (model, ws) = &mut **model;
+                    match model.blend(&weights, &ReducedParams::default(), &mut ready.out, ws) {
+                        // weights the model's guard refuses: the full blend this frame
+                        Err(error @ InterpolationError::ReducedGuard { .. }) => {
+                            if !ready.guard_warned {
+                                ready.guard_warned = true;
+                                warn!("pose blend {entity}: {error}; the dihedral blend stands in");
+                            }
+                            full = true;
+                            ready.interp.blend(
+                                blend.method.core(),
+                                &weights,
+                                &mut ready.out,
+                                &mut ready.workspace,
+                            )
+                        }
+                        other => other.map(|_| ()),
+                    }
+                }
+                None => ready.interp.blend(
+                    blend.method.core(),
+                    &weights,
+                    &mut ready.out,
+                    &mut ready.workspace,
+                ),
+            }
+            .map_err(PoseBlendError::from);
+        }
+        ready.weights = weights;
+        ready.shown_weights.clone_from(&blend.weights);
+        ready.shown_method = Some(blend.method);
+        if let Err(error) = result {
+            // the previous blend stays in the mesh; the same weights are not retried
+            warn!("pose blend {entity}: {error}");
+            commands.trigger(PoseBlendFailed {
+                entity,
+                stage: PoseBlendStage::Blend,
+                error,
+            });
+            continue;
+        }
+        // a dihedral frame solve that ran out of iterations goes on from here next frame
+        if full
+            && matches!(blend.method, BlendMethod::Dihedral | BlendMethod::Reduced)
+            && ready
+                .workspace
+                .dihedral_report()
+                .is_some_and(|r| !r.converged)
+        {
+            ready.shown_method = None;
+        }
+        let Some((mesh, keep_bounds)) =
+            uploads.mesh_mut(&mut meshes, ready.mesh.id(), settings.direct_upload)
+        else {
+            continue;
+        };
+        let map = ready.welded.to_welded();
+        if let Ok(VertexAttributeValues::Float32x3(p)) =
+            mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
+        {
+            for (dst, &w) in p.iter_mut().zip(map) {
+                *dst = ready.out[w as usize].to_array();
+            }
+        }
+        deform_core::mesh::vertex_normals_into(
+            &ready.out,
+            ready.welded.mesh().triangles(),
+            &mut ready.normals,
+        );
+        if let Ok(VertexAttributeValues::Float32x3(n)) =
+            mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
+        {
+            for (dst, &w) in n.iter_mut().zip(map) {
+                *dst = ready.normals[w as usize].to_array();
+            }
+        }
+        refresh_bounds(mesh, keep_bounds, bounds.get_mut(entity).ok());
+    }
+}
