@@ -1,8 +1,8 @@
 //! With the `render` feature, in an app that renders (headless, on whatever GPU adapter the
 //! machine has): a deformed mesh reaches the vertex buffer the renderer holds for it, read back
 //! from the GPU, by a direct write (`DeformSettings::direct_upload`, no `AssetEvent::Modified`,
-//! its slabs kept, its bounds kept by the plugin) or through the asset. Without an adapter the
-//! tests say so and pass.
+//! its slabs kept, its bounds kept by the plugin) or through the asset. When Bevy's renderer
+//! finds no GPU adapter the tests say so and pass; any other failure to start fails them.
 
 #[path = "plugin/common.rs"]
 #[allow(dead_code)]
@@ -42,9 +42,21 @@ fn render_app(direct_upload: bool) -> Option<App> {
         ));
         app
     });
-    let Ok(mut app) = app else {
-        eprintln!("skipped: no GPU adapter on this machine");
-        return None;
+    let mut app = match app {
+        Ok(app) => app,
+        // only the renderer's "no adapter" is a skip; any other panic fails the test
+        Err(panic) => {
+            let message = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or_default();
+            if message.contains("Unable to find a GPU") {
+                eprintln!("skipped: no GPU adapter on this machine");
+                return None;
+            }
+            std::panic::resume_unwind(panic);
+        }
     };
     app.sub_app_mut(RenderApp)
         .insert_resource(MeshAllocatorSettings {

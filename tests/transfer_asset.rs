@@ -2,12 +2,15 @@
 //! (`AssetMode::Processed`), both giving the target at rest and the source's pose transferred:
 //! between bundled cylinders, and horse → camel behind `DEFORM_RESEARCH_DATA`.
 
-use std::time::{Duration, Instant};
-
 use bevy::asset::{AssetMode, LoadState};
 use bevy::mesh::MeshPlugin;
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
+
+/// The most frames a load may take: the processor's transfer runs on the IO pool while the
+/// frames (each a few microseconds here) go on, so this is far more than any machine needs, only
+/// so that a load that never ends fails instead of hanging.
+const MAX_FRAMES: usize = 50_000_000;
 
 /// Which characters a recipe carries poses between.
 #[derive(Clone, Copy)]
@@ -89,18 +92,21 @@ fn load(plugin: AssetPlugin) -> PoseSet {
         .world()
         .resource::<AssetServer>()
         .load("characters/target.transfer");
-    let start = Instant::now();
-    loop {
+    // frames, not time: a transfer takes as long as the machine needs, and a load that never
+    // ends fails after far more frames than any of these needs
+    let mut loaded = false;
+    for _ in 0..MAX_FRAMES {
         app.update();
-        let server = app.world().resource::<AssetServer>();
-        match server.load_state(&handle) {
-            LoadState::Loaded => break,
+        match app.world().resource::<AssetServer>().load_state(&handle) {
+            LoadState::Loaded => {
+                loaded = true;
+                break;
+            }
             LoadState::Failed(e) => panic!("{e}"),
-            _ => {}
+            _ => std::thread::yield_now(),
         }
-        assert!(start.elapsed() < Duration::from_secs(120), "not loaded");
-        std::thread::sleep(Duration::from_millis(5));
     }
+    assert!(loaded, "not loaded after {MAX_FRAMES} frames");
     app.world()
         .resource::<Assets<PoseSet>>()
         .get(&handle)

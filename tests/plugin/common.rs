@@ -277,34 +277,42 @@ pub fn record_modified(app: &mut App) {
 /// plugin starts there meanwhile waits in the pool's queue: a test's way to catch a job while it
 /// is pending, whatever the machine's speed.
 pub struct AsyncPoolHold {
-    release: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    gate: std::sync::Arc<Gate>,
     _tasks: Vec<bevy::tasks::Task<()>>,
+}
+
+/// How many threads hold the pool, and whether they may go.
+#[derive(Default)]
+struct Gate {
+    state: std::sync::Mutex<(usize, bool)>,
+    changed: std::sync::Condvar,
 }
 
 impl AsyncPoolHold {
     /// Occupies every thread of the pool, and returns once each runs one of the holding tasks.
     pub fn new() -> Self {
-        use std::sync::Arc;
-        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
         let pool = bevy::tasks::AsyncComputeTaskPool::get();
-        let release = Arc::new(AtomicBool::new(false));
-        let holding = Arc::new(AtomicUsize::new(0));
+        let gate = std::sync::Arc::new(Gate::default());
         let tasks = (0..pool.thread_num())
             .map(|_| {
-                let (release, holding) = (release.clone(), holding.clone());
+                let gate = gate.clone();
                 pool.spawn(async move {
-                    holding.fetch_add(1, Ordering::SeqCst);
-                    while !release.load(Ordering::SeqCst) {
-                        std::thread::sleep(Duration::from_millis(1));
+                    let mut state = gate.state.lock().unwrap();
+                    state.0 += 1;
+                    gate.changed.notify_all();
+                    while !state.1 {
+                        state = gate.changed.wait(state).unwrap();
                     }
                 })
             })
             .collect();
-        while holding.load(Ordering::SeqCst) < pool.thread_num() {
-            std::thread::sleep(Duration::from_millis(1));
+        let mut state = gate.state.lock().unwrap();
+        while state.0 < pool.thread_num() {
+            state = gate.changed.wait(state).unwrap();
         }
+        drop(state);
         Self {
-            release,
+            gate,
             _tasks: tasks,
         }
     }
@@ -312,8 +320,8 @@ impl AsyncPoolHold {
 
 impl Drop for AsyncPoolHold {
     fn drop(&mut self) {
-        self.release
-            .store(true, std::sync::atomic::Ordering::SeqCst);
+        self.gate.state.lock().unwrap().1 = true;
+        self.gate.changed.notify_all();
     }
 }
 

@@ -335,13 +335,12 @@ fn a_reduced_blend_follows_the_converged_dihedral_blend_from_its_first_frame() {
     fn state(app: &App, e: Entity) -> &PoseBlendState {
         app.world().get::<PoseBlendState>(e).unwrap()
     }
-    let mut frames = 0;
-    while state(&app, reduced).reduced_report().is_none() {
-        app.update();
-        std::thread::sleep(std::time::Duration::from_millis(2));
-        frames += 1;
-        assert!(frames < 5000, "the reduced model was never built");
-    }
+    until(&mut app, "the reduced model", |w| {
+        w.get::<PoseBlendState>(reduced)
+            .unwrap()
+            .reduced_report()
+            .is_some()
+    });
     // a full turn's weights animated as a game does, and a jump: each one blend
     for w in [0.3, 0.33, 0.36, 0.9, 0.1] {
         for e in [reduced, dihedral] {
