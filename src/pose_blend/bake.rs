@@ -5,7 +5,7 @@ use bevy::mesh::morph::{MAX_MORPH_WEIGHTS, MorphAttributes};
 use bevy::prelude::*;
 use deform_core::interpolation::{DihedralParams, InterpolationMethod};
 
-use super::state::BlendPhase;
+use super::state::{BlendPhase, BlendReady};
 use super::{BlendMethod, PoseBlendError, PoseBlendState};
 use crate::convert::MeshConversionError;
 
@@ -29,38 +29,8 @@ impl PoseBlendState {
                 count: samples.len(),
             });
         }
-        let triangles = ready.welded.mesh().triangles();
+        let (base, base_normals, targets) = sample(ready, method, samples)?;
         let map = ready.welded.to_welded();
-        let mut ws = ready.interp.workspace();
-        // offline: the frame solve runs to convergence, not to a frame's budget
-        ws.set_dihedral_params(DihedralParams::converged());
-        let mut out = vec![Vec3::ZERO; ready.interp.vertex_count()];
-        let reference = ready.interp.reference();
-        let mut base_weights = vec![0.0; ready.interp.pose_count()];
-        base_weights[reference] = 1.0;
-        ready.interp.blend(
-            InterpolationMethod::Linear,
-            &base_weights,
-            &mut out,
-            &mut ws,
-        )?;
-        let base = out.clone();
-        let base_normals = deform_core::mesh::vertex_normals(&base, triangles);
-        let mut targets = Vec::with_capacity(samples.len() * map.len());
-        let mut w = Vec::new();
-        for weights in samples {
-            ready.pose_weights(weights, &mut w)?;
-            ready.interp.blend(method.core(), &w, &mut out, &mut ws)?;
-            let normals = deform_core::mesh::vertex_normals(&out, triangles);
-            targets.extend(map.iter().map(|&v| {
-                let v = v as usize;
-                MorphAttributes {
-                    position: out[v] - base[v],
-                    normal: normals[v] - base_normals[v],
-                    ..Default::default()
-                }
-            }));
-        }
         let mut baked = copy_without_morph_targets(mesh).map_err(MeshConversionError::from)?;
         let (positions, normals): (Vec<[f32; 3]>, Vec<[f32; 3]>) = map
             .iter()
@@ -85,6 +55,52 @@ impl PoseBlendState {
         );
         Ok(baked)
     }
+}
+
+/// What [`sample`] gives: the reference pose's welded positions and normals, and the morph
+/// targets.
+type Samples = (Vec<Vec3>, Vec<Vec3>, Vec<MorphAttributes>);
+
+/// The reference pose's positions and normals (welded), and one morph target per mesh vertex
+/// and sample, target-major: the blend of each weight vector in `samples`, converged.
+fn sample(
+    ready: &BlendReady,
+    method: BlendMethod,
+    samples: &[Vec<f32>],
+) -> Result<Samples, PoseBlendError> {
+    let triangles = ready.welded.mesh().triangles();
+    let map = ready.welded.to_welded();
+    let mut ws = ready.interp.workspace();
+    // offline: the frame solve runs to convergence, not to a frame's budget
+    ws.set_dihedral_params(DihedralParams::converged());
+    let mut out = vec![Vec3::ZERO; ready.interp.vertex_count()];
+    let reference = ready.interp.reference();
+    let mut base_weights = vec![0.0; ready.interp.pose_count()];
+    base_weights[reference] = 1.0;
+    ready.interp.blend(
+        InterpolationMethod::Linear,
+        &base_weights,
+        &mut out,
+        &mut ws,
+    )?;
+    let base = out.clone();
+    let base_normals = deform_core::mesh::vertex_normals(&base, triangles);
+    let mut targets = Vec::with_capacity(samples.len() * map.len());
+    let mut w = Vec::new();
+    for weights in samples {
+        ready.pose_weights(weights, &mut w)?;
+        ready.interp.blend(method.core(), &w, &mut out, &mut ws)?;
+        let normals = deform_core::mesh::vertex_normals(&out, triangles);
+        targets.extend(map.iter().map(|&v| {
+            let v = v as usize;
+            MorphAttributes {
+                position: out[v] - base[v],
+                normal: normals[v] - base_normals[v],
+                ..Default::default()
+            }
+        }));
+    }
+    Ok((base, base_normals, targets))
 }
 
 /// `mesh`'s attributes and indices in a new mesh, without its morph targets.

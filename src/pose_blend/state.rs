@@ -8,13 +8,14 @@ use bevy::mesh::Mesh;
 use bevy::mesh::morph::MeshMorphWeights;
 use bevy::prelude::*;
 use deform_core::interpolation::{
-    DihedralReport, InterpolationError, InterpolationWorkspace, PoseInterpolator,
-    ReducedInterpolator, ReducedOptions, ReducedReport, ReducedWorkspace,
+    DihedralParams, DihedralReport, InterpolationError, InterpolationWorkspace, PoseInterpolator,
+    ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport, ReducedWorkspace,
 };
 use deform_core::weld::WeldedMesh;
 
-use super::{BlendMethod, PoseBlendError, PoseBlendFailed, PoseBlendStage, PoseSet};
+use super::{BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendStage, PoseSet};
 use crate::runtime::job::Job;
+use crate::runtime::upload::{write_normals, write_positions};
 
 /// Per-entity state of a [`PoseBlend`], managed by the plugin.
 #[derive(Component, Default)]
@@ -70,10 +71,13 @@ pub(super) enum BlendPhase {
     #[default]
     Waiting,
     /// Precomputing, with the entity's copy of the mesh to show once it is done.
-    Building(Job<(Box<BlendReady>, Mesh), PoseBlendError>),
+    Building(BuildJob),
     Ready(Box<BlendReady>),
     Failed,
 }
+
+/// A blend's precomputation, with the entity's copy of the mesh to show once it is done.
+pub(super) type BuildJob = Job<(Box<BlendReady>, Mesh), PoseBlendError>;
 
 /// The reduced model of a ready blend: not asked for yet, building, built (with its
 /// workspace) or failed.
@@ -130,6 +134,76 @@ impl BlendReady {
         }
         out.extend(weights.iter().map(|&w| w as f64));
         Ok(())
+    }
+
+    /// Blends `blend`'s weights into `out` with its method: the reduced model once built (the
+    /// dihedral blend where its guard refuses the weights, or until it is built), and records
+    /// what is shown. A dihedral frame solve that ran out of iterations goes on next frame.
+    pub(super) fn blend(
+        &mut self,
+        entity: Entity,
+        blend: &PoseBlend,
+    ) -> Result<(), PoseBlendError> {
+        self.workspace.set_dihedral_params(DihedralParams {
+            time_budget: crate::runtime::budget::time_budget(blend.time_budget_ms),
+            ..DihedralParams::default()
+        });
+        let mut weights = std::mem::take(&mut self.weights);
+        let result = self
+            .pose_weights(&blend.weights, &mut weights)
+            .and_then(|()| self.blend_weights(entity, blend.method, &weights));
+        self.weights = weights;
+        self.shown_weights.clone_from(&blend.weights);
+        self.shown_method = Some(blend.method);
+        let full = result?;
+        if full
+            && matches!(blend.method, BlendMethod::Dihedral | BlendMethod::Reduced)
+            && self
+                .workspace
+                .dihedral_report()
+                .is_some_and(|r| !r.converged)
+        {
+            self.shown_method = None;
+        }
+        Ok(())
+    }
+
+    /// Blends `weights` (one per pose) into `out`; true when the full method blended (not the
+    /// reduced model).
+    fn blend_weights(
+        &mut self,
+        entity: Entity,
+        method: BlendMethod,
+        weights: &[f64],
+    ) -> Result<bool, PoseBlendError> {
+        if let (ReducedPhase::Ready(model), BlendMethod::Reduced) = (&mut self.reduced, method) {
+            let (model, ws) = &mut **model;
+            match model.blend(weights, &ReducedParams::default(), &mut self.out, ws) {
+                // weights the model's guard refuses: the full blend this frame
+                Err(error @ InterpolationError::ReducedGuard { .. }) => {
+                    if !self.guard_warned {
+                        self.guard_warned = true;
+                        warn!("pose blend {entity}: {error}; the dihedral blend stands in");
+                    }
+                }
+                other => return other.map(|_| false).map_err(PoseBlendError::from),
+            }
+        }
+        self.interp
+            .blend(method.core(), weights, &mut self.out, &mut self.workspace)?;
+        Ok(true)
+    }
+
+    /// Writes the blend's positions and smooth normals into `mesh`, the entity's copy.
+    pub(super) fn write(&mut self, mesh: &mut Mesh) {
+        let map = self.welded.to_welded();
+        write_positions(mesh, map, &self.out);
+        deform_core::mesh::vertex_normals_into(
+            &self.out,
+            self.welded.mesh().triangles(),
+            &mut self.normals,
+        );
+        write_normals(mesh, map, &self.normals);
     }
 
     /// Starts building the reduced model, or takes it up once built (the next blend then uses

@@ -9,12 +9,11 @@
 
 use bevy::camera::primitives::Aabb;
 use bevy::mesh::morph::{MeshMorphWeights, MorphWeights};
-use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
+use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
-use deform_core::interpolation::{DihedralParams, InterpolationError, ReducedParams};
 
 use super::bake::copy_without_morph_targets;
-use super::state::{BlendPhase, ReducedPhase, build};
+use super::state::{BlendPhase, BuildJob, ReducedPhase, build};
 use super::{
     BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendReady, PoseBlendStage,
     PoseBlendState, PoseSet, PoseSource,
@@ -59,92 +58,40 @@ pub(super) fn prepare_blends(
         };
         let set_edited = set.is_some_and(|id| edited_sets.contains(&id));
         let state = &mut *state;
-        match &state.phase {
-            BlendPhase::Ready(ready) if mesh3d.0 != ready.mesh => {
-                // another mesh: blend it from now on
-                state.source = None;
-                drop_off_frame(std::mem::take(&mut state.phase));
-            }
-            BlendPhase::Ready(ready)
-                if ready.poses != set
-                    || (set.is_some() && ready.reference != blend.reference)
-                    || set_edited =>
-            {
-                drop_off_frame(std::mem::take(&mut state.phase));
-            }
-            BlendPhase::Failed if blend.is_changed() || mesh3d.is_changed() || set_edited => {
-                if mesh3d.is_changed() {
-                    state.source = None;
-                }
-                state.phase = BlendPhase::Waiting;
-            }
-            _ => {}
-        }
+        forget_outdated(state, &blend, &mesh3d, set, set_edited);
         match &mut state.phase {
             BlendPhase::Waiting => {
                 let handle = state.source.clone().unwrap_or_else(|| mesh3d.0.clone());
                 let Some(source) = meshes.get(&handle) else {
                     continue;
                 };
-                let (positions, triangles) = match mesh_triangles(source) {
-                    Ok(v) => v,
-                    Err(e) => {
-                        fail(&mut commands, entity, &mut state.phase, e.into());
-                        continue;
+                match queue_build(source, &blend, &sets, set) {
+                    Ok(Some(job)) => {
+                        state.source = Some(handle);
+                        state.phase = BlendPhase::Building(job);
                     }
-                };
-                let (poses, reference, copy) = match &blend.poses {
-                    PoseSource::Set(handle) => {
-                        let Some(set) = sets.get(handle) else {
-                            continue;
-                        };
-                        (set.poses.clone(), blend.reference, source.clone())
-                    }
-                    PoseSource::MorphTargets => {
-                        let made = morph_target_poses(source, &positions).and_then(|poses| {
-                            let copy = copy_without_morph_targets(source)
-                                .map_err(|e| PoseBlendError::Mesh(e.into()))?;
-                            Ok((poses, copy))
-                        });
-                        match made {
-                            Ok((poses, copy)) => (poses, 0, copy),
-                            Err(e) => {
-                                fail(&mut commands, entity, &mut state.phase, e);
-                                continue;
-                            }
-                        }
-                    }
-                };
-                state.source = Some(handle);
-                state.phase = BlendPhase::Building(Job::queue(move || {
-                    build(positions, triangles, poses, reference).map(|mut ready| {
-                        ready.poses = set;
-                        ready.morph_targets = set.is_none();
-                        (ready, copy)
-                    })
-                }));
-            }
-            BlendPhase::Building(job) => {
-                let Some(result) = job.poll() else {
-                    continue;
-                };
-                match result {
-                    Ok((mut ready, copy)) => {
-                        // the entity's own copy of the mesh, shown from now on
-                        ready.mesh = meshes.add(copy);
-                        mesh3d.0 = ready.mesh.clone();
-                        if ready.morph_targets
-                            && let Some(weights) = morph_weights
-                        {
-                            state.morph_weights = Some(weights.clone());
-                            commands.entity(entity).try_remove::<MeshMorphWeights>();
-                        }
-                        state.phase = BlendPhase::Ready(ready);
-                        commands.trigger(PoseBlendReady { entity });
-                    }
+                    // the pose set is not loaded yet
+                    Ok(None) => {}
                     Err(e) => fail(&mut commands, entity, &mut state.phase, e),
                 }
             }
+            BlendPhase::Building(job) => match job.poll() {
+                Some(Ok((mut ready, copy))) => {
+                    // the entity's own copy of the mesh, shown from now on
+                    ready.mesh = meshes.add(copy);
+                    mesh3d.0 = ready.mesh.clone();
+                    if ready.morph_targets
+                        && let Some(weights) = morph_weights
+                    {
+                        state.morph_weights = Some(weights.clone());
+                        commands.entity(entity).try_remove::<MeshMorphWeights>();
+                    }
+                    state.phase = BlendPhase::Ready(ready);
+                    commands.trigger(PoseBlendReady { entity });
+                }
+                Some(Err(e)) => fail(&mut commands, entity, &mut state.phase, e),
+                None => {}
+            },
             BlendPhase::Ready(ready) => {
                 if blend.method == BlendMethod::Reduced {
                     ready.reduce(&mut commands, entity);
@@ -153,6 +100,70 @@ pub(super) fn prepare_blends(
             BlendPhase::Failed => {}
         }
     }
+}
+
+/// Lets go of a ready blend whose mesh, poses or reference changed (its precomputation is made
+/// again), and makes a failed one wait to be tried again when anything of it changed.
+fn forget_outdated(
+    state: &mut PoseBlendState,
+    blend: &Ref<PoseBlend>,
+    mesh3d: &Mut<Mesh3d>,
+    set: Option<AssetId<PoseSet>>,
+    set_edited: bool,
+) {
+    match &state.phase {
+        BlendPhase::Ready(ready) if mesh3d.0 != ready.mesh => {
+            // another mesh: blend it from now on
+            state.source = None;
+            drop_off_frame(std::mem::take(&mut state.phase));
+        }
+        BlendPhase::Ready(ready)
+            if ready.poses != set
+                || (set.is_some() && ready.reference != blend.reference)
+                || set_edited =>
+        {
+            drop_off_frame(std::mem::take(&mut state.phase));
+        }
+        BlendPhase::Failed if blend.is_changed() || mesh3d.is_changed() || set_edited => {
+            if mesh3d.is_changed() {
+                state.source = None;
+            }
+            state.phase = BlendPhase::Waiting;
+        }
+        _ => {}
+    }
+}
+
+/// The precomputation of `blend` on `source` (the user's mesh), to start at the end of the
+/// frame; `None` while its pose set is not loaded.
+fn queue_build(
+    source: &Mesh,
+    blend: &PoseBlend,
+    sets: &Assets<PoseSet>,
+    set: Option<AssetId<PoseSet>>,
+) -> Result<Option<BuildJob>, PoseBlendError> {
+    let (positions, triangles) = mesh_triangles(source)?;
+    let (poses, reference, copy) = match &blend.poses {
+        PoseSource::Set(handle) => {
+            let Some(poses) = sets.get(handle) else {
+                return Ok(None);
+            };
+            (poses.poses.clone(), blend.reference, source.clone())
+        }
+        PoseSource::MorphTargets => {
+            let poses = morph_target_poses(source, &positions)?;
+            let copy =
+                copy_without_morph_targets(source).map_err(|e| PoseBlendError::Mesh(e.into()))?;
+            (poses, 0, copy)
+        }
+    };
+    Ok(Some(Job::queue(move || {
+        build(positions, triangles, poses, reference).map(|mut ready| {
+            ready.poses = set;
+            ready.morph_targets = set.is_none();
+            (ready, copy)
+        })
+    })))
 }
 
 /// Starts the precomputations and reduced models asked for this frame on the async pool, once
@@ -256,54 +267,7 @@ pub(super) fn apply_blends(
         {
             continue;
         }
-        ready.workspace.set_dihedral_params(DihedralParams {
-            time_budget: crate::runtime::budget::time_budget(blend.time_budget_ms),
-            ..DihedralParams::default()
-        });
-        let mut weights = std::mem::take(&mut ready.weights);
-        let mut result = ready.pose_weights(&blend.weights, &mut weights);
-        let ready = &mut **ready;
-        // the reduced model once built; the dihedral blend (or the method's own) until then
-        let reduced = match (&mut ready.reduced, blend.method) {
-            (ReducedPhase::Ready(model), BlendMethod::Reduced) => Some(model),
-            _ => None,
-        };
-        let mut full = reduced.is_none();
-        if result.is_ok() {
-            result = match reduced {
-                Some(model) => {
-                    let (model, ws) = &mut **model;
-                    match model.blend(&weights, &ReducedParams::default(), &mut ready.out, ws) {
-                        // weights the model's guard refuses: the full blend this frame
-                        Err(error @ InterpolationError::ReducedGuard { .. }) => {
-                            if !ready.guard_warned {
-                                ready.guard_warned = true;
-                                warn!("pose blend {entity}: {error}; the dihedral blend stands in");
-                            }
-                            full = true;
-                            ready.interp.blend(
-                                blend.method.core(),
-                                &weights,
-                                &mut ready.out,
-                                &mut ready.workspace,
-                            )
-                        }
-                        other => other.map(|_| ()),
-                    }
-                }
-                None => ready.interp.blend(
-                    blend.method.core(),
-                    &weights,
-                    &mut ready.out,
-                    &mut ready.workspace,
-                ),
-            }
-            .map_err(PoseBlendError::from);
-        }
-        ready.weights = weights;
-        ready.shown_weights.clone_from(&blend.weights);
-        ready.shown_method = Some(blend.method);
-        if let Err(error) = result {
+        if let Err(error) = ready.blend(entity, blend) {
             // the previous blend stays in the mesh; the same weights are not retried
             warn!("pose blend {entity}: {error}");
             commands.trigger(PoseBlendFailed {
@@ -313,41 +277,12 @@ pub(super) fn apply_blends(
             });
             continue;
         }
-        // a dihedral frame solve that ran out of iterations goes on from here next frame
-        if full
-            && matches!(blend.method, BlendMethod::Dihedral | BlendMethod::Reduced)
-            && ready
-                .workspace
-                .dihedral_report()
-                .is_some_and(|r| !r.converged)
-        {
-            ready.shown_method = None;
-        }
         let Some((mesh, keep_bounds)) =
             uploads.mesh_mut(&mut meshes, ready.mesh.id(), settings.direct_upload)
         else {
             continue;
         };
-        let map = ready.welded.to_welded();
-        if let Ok(VertexAttributeValues::Float32x3(p)) =
-            mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
-        {
-            for (dst, &w) in p.iter_mut().zip(map) {
-                *dst = ready.out[w as usize].to_array();
-            }
-        }
-        deform_core::mesh::vertex_normals_into(
-            &ready.out,
-            ready.welded.mesh().triangles(),
-            &mut ready.normals,
-        );
-        if let Ok(VertexAttributeValues::Float32x3(n)) =
-            mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
-        {
-            for (dst, &w) in n.iter_mut().zip(map) {
-                *dst = ready.normals[w as usize].to_array();
-            }
-        }
+        ready.write(mesh);
         refresh_bounds(mesh, keep_bounds, bounds.get_mut(entity).ok());
     }
 }

@@ -13,7 +13,7 @@
 
 use bevy::asset::{AssetId, Assets};
 use bevy::camera::primitives::{Aabb, MeshAabb};
-use bevy::mesh::Mesh;
+use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 
 /// The meshes written this frame for the render world to copy into their vertex slabs, and the
@@ -90,4 +90,27 @@ pub(crate) fn reupload_refused(
 /// The run condition of [`reupload_refused`].
 pub(crate) fn any_refused(uploads: Res<VertexUploads>) -> bool {
     !uploads.refused.is_empty()
+}
+
+/// Writes a welded shape's positions into `mesh`: vertex `v` of the mesh takes
+/// `positions[map[v]]` (seams welded in the solve stay closed). A mesh without `Float32x3`
+/// positions is left alone.
+pub(crate) fn write_positions(mesh: &mut Mesh, map: &[u32], positions: &[Vec3]) {
+    if let Ok(VertexAttributeValues::Float32x3(p)) =
+        mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
+    {
+        for (dst, &w) in p.iter_mut().zip(map) {
+            *dst = positions[w as usize].to_array();
+        }
+    }
+}
+
+/// Writes welded normals into `mesh`, as [`write_positions`] does positions.
+pub(crate) fn write_normals(mesh: &mut Mesh, map: &[u32], normals: &[Vec3]) {
+    if let Ok(VertexAttributeValues::Float32x3(n)) = mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
+    {
+        for (dst, &w) in n.iter_mut().zip(map) {
+            *dst = normals[w as usize].to_array();
+        }
+    }
 }

@@ -8,7 +8,7 @@ use bevy::prelude::*;
 
 use crate::deform::state::Phase;
 use crate::deform::{DeformSettings, DeformableState};
-use crate::runtime::upload::{KeptBounds, VertexUploads, refresh_bounds};
+use crate::runtime::upload::{KeptBounds, VertexUploads, refresh_bounds, write_positions};
 
 /// Writes every changed deformable's shape into its mesh.
 pub(crate) fn write_back(
@@ -38,13 +38,7 @@ pub(crate) fn write_back(
         };
         let welded = &ready.built.welded;
         let map = welded.to_welded();
-        if let Ok(VertexAttributeValues::Float32x3(p)) =
-            mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
-        {
-            for (dst, &w) in p.iter_mut().zip(map) {
-                *dst = ready.positions[w as usize].to_array();
-            }
-        }
+        write_positions(mesh, map, &ready.positions);
         let rotations = active.engine.rotations();
         if let Some(rest) = &ready.built.source.normals
             && let Ok(VertexAttributeValues::Float32x3(n)) =
