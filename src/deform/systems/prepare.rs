@@ -17,6 +17,8 @@
 use std::collections::HashSet;
 use std::sync::Arc;
 
+use bevy::ecs::query::QueryItem;
+use bevy::ecs::system::SystemParam;
 use bevy::math::Affine3A;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{Mesh, Mesh3d};
@@ -56,106 +58,138 @@ type HandleQuery<'w, 's> = Query<
     ),
 >;
 
+/// What [`prepare_deformers`] uses besides the deformables themselves.
+#[derive(SystemParam)]
+pub(crate) struct PrepareContext<'w, 's> {
+    commands: Commands<'w, 's>,
+    meshes: ResMut<'w, Assets<Mesh>>,
+    settings: Res<'w, DeformSettings>,
+    cache: ResMut<'w, DeformCache>,
+    handles: HandleQuery<'w, 's>,
+    globals: Query<'w, 's, &'static GlobalTransform>,
+    bindposes: Res<'w, Assets<SkinnedMeshInverseBindposes>>,
+}
+
 /// Starts, collects and restarts the precomputations of every deformable.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn prepare_deformers(
-    mut commands: Commands,
-    mut meshes: ResMut<Assets<Mesh>>,
     mut mesh_events: MessageReader<AssetEvent<Mesh>>,
     mut edited: Local<HashSet<AssetId<Mesh>>>,
-    settings: Res<DeformSettings>,
-    mut cache: ResMut<DeformCache>,
     mut deformables: Query<DeformableItem>,
-    handles: HandleQuery,
-    globals: Query<&GlobalTransform>,
-    bindposes: Res<Assets<SkinnedMeshInverseBindposes>>,
+    mut cx: PrepareContext,
 ) {
-    note_edits(&mut mesh_events, &mut cache, &mut edited);
-    for (entity, deformable, mut mesh3d, mut state, mut stats, handle_list, (global, skin)) in
-        &mut deformables
-    {
-        // a change the user made since the last frame (a failed deformable starts over on one)
-        let changed = deformable.is_changed()
-            || mesh3d.is_changed()
-            || handle_list.as_ref().is_some_and(Ref::is_changed)
-            || skin.as_ref().is_some_and(Ref::is_changed)
-            || edited.contains(&mesh3d.0.id());
-        let state = &mut state.phase;
-        match state {
-            Phase::New => *state = Phase::Starting(Build::load(mesh3d.0.clone(), &deformable)),
-            Phase::Failed(_) if changed => {
-                *state = Phase::Starting(Build::load(mesh3d.0.clone(), &deformable));
+    note_edits(&mut mesh_events, &mut cx.cache, &mut edited);
+    for item in &mut deformables {
+        prepare(&mut cx, &edited, item);
+    }
+    cx.cache.prune();
+}
+
+/// One deformable's step: its precomputation started again after a change that follows a
+/// failure, moved on while it builds, and once ready the changes of its source, settings and
+/// handles followed.
+fn prepare(
+    cx: &mut PrepareContext,
+    edited: &HashSet<AssetId<Mesh>>,
+    item: QueryItem<DeformableItem<'static>>,
+) {
+    let (entity, deformable, mut mesh3d, mut state, mut stats, handle_list, (global, skin)) = item;
+    // a change the user made since the last frame (a failed deformable starts over on one)
+    let changed = deformable.is_changed()
+        || mesh3d.is_changed()
+        || handle_list.as_ref().is_some_and(Ref::is_changed)
+        || skin.as_ref().is_some_and(Ref::is_changed)
+        || edited.contains(&mesh3d.0.id());
+    let state = &mut state.phase;
+    if matches!(state, Phase::New) || matches!(state, Phase::Failed(_)) && changed {
+        *state = Phase::Starting(Build::load(mesh3d.0.clone(), &deformable));
+    }
+    match state {
+        Phase::Starting(build) => {
+            let skin = skin.as_deref();
+            if let Some(next) =
+                start_step(cx, edited, entity, build, &deformable, &mut mesh3d, skin)
+            {
+                announce(&mut cx.commands, entity, &next, &mut stats);
+                *state = next;
             }
-            _ => {}
         }
-        match state {
-            Phase::Starting(build) => {
-                // a skin is checked before the mesh is touched: a broken one leaves it as it was
-                if let (Some(skin), BuildStep::Loading(_)) = (&skin, &build.step) {
-                    let Some(mesh) = meshes.get(&mesh3d.0) else {
-                        continue;
-                    };
-                    match check_skin(skin, mesh, &bindposes, &globals) {
-                        Ok(true) => {}
-                        Ok(false) => continue,
-                        Err(error) => {
-                            let error = DeformableError::Skin(error);
-                            fail(&mut commands, entity, error.clone());
-                            *state = Phase::Failed(error);
-                            continue;
-                        }
-                    }
-                }
-                if let Some(next) = start(
-                    entity,
-                    build,
-                    &deformable,
-                    &mut mesh3d,
-                    &mut meshes,
-                    &mut cache,
-                    &edited,
-                ) {
-                    match &next {
-                        Phase::Ready(ready) => {
-                            *stats = ready.initial_stats();
-                            commands.trigger(DeformableReady { entity });
-                        }
-                        Phase::Failed(error) => fail(&mut commands, entity, error.clone()),
-                        _ => {}
-                    }
-                    *state = next;
-                }
+        Phase::Ready(ready) => {
+            track_source(
+                entity,
+                ready,
+                &deformable,
+                &mut mesh3d,
+                &mut cx.meshes,
+                &mut cx.cache,
+                edited,
+            );
+            collect_rebuild(
+                &mut cx.commands,
+                entity,
+                ready,
+                &mut mesh3d,
+                &mut cx.meshes,
+                &mut cx.cache,
+            );
+            let space = BindSpace::new(global, skin.as_deref(), &cx.bindposes);
+            track_layout(
+                ready,
+                handle_list.as_ref(),
+                &cx.handles,
+                &space,
+                &cx.globals,
+            );
+            if collect_solver(&mut cx.commands, entity, ready, &mut cx.cache) {
+                refactorize_if_full(ready, &deformable, &cx.settings);
             }
-            Phase::Ready(ready) => {
-                track_source(
-                    entity,
-                    ready,
-                    &deformable,
-                    &mut mesh3d,
-                    &mut meshes,
-                    &mut cache,
-                    &edited,
-                );
-                collect_rebuild(
-                    &mut commands,
-                    entity,
-                    ready,
-                    &mut mesh3d,
-                    &mut meshes,
-                    &mut cache,
-                );
-                let space = BindSpace::new(global, skin.as_deref(), &bindposes);
-                track_layout(ready, handle_list.as_ref(), &handles, &space, &globals);
-                if collect_solver(&mut commands, entity, ready, &mut cache) {
-                    refactorize_if_full(ready, &deformable, &settings);
-                }
-                follow_refactorization(ready, &cache);
-                start_solver(entity, ready, &deformable, &settings, &mut cache);
-            }
-            Phase::New | Phase::Failed(_) => {}
+            follow_refactorization(ready, &cx.cache);
+            start_solver(entity, ready, &deformable, &cx.settings, &mut cx.cache);
+        }
+        Phase::New | Phase::Failed(_) => {}
+    }
+}
+
+/// A build's next step ([`start`]), once a skin on the entity is checked (before the mesh is
+/// touched: a broken one leaves it as it was); `None` while it waits.
+fn start_step(
+    cx: &mut PrepareContext,
+    edited: &HashSet<AssetId<Mesh>>,
+    entity: Entity,
+    build: &mut Build,
+    deformable: &Deformable,
+    mesh3d: &mut Mesh3d,
+    skin: Option<&SkinnedMesh>,
+) -> Option<Phase> {
+    if let (Some(skin), BuildStep::Loading(_)) = (skin, &build.step) {
+        let mesh = cx.meshes.get(&mesh3d.0)?;
+        match check_skin(skin, mesh, &cx.bindposes, &cx.globals) {
+            Ok(true) => {}
+            Ok(false) => return None,
+            Err(error) => return Some(Phase::Failed(DeformableError::Skin(error))),
         }
     }
-    cache.prune();
+    start(
+        entity,
+        build,
+        deformable,
+        mesh3d,
+        &mut cx.meshes,
+        &mut cx.cache,
+        edited,
+    )
+}
+
+/// A build's end: a ready deformable's first stats and its [`DeformableReady`], or a failure's
+/// [`DeformableFailed`].
+fn announce(commands: &mut Commands, entity: Entity, next: &Phase, stats: &mut DeformableStats) {
+    match next {
+        Phase::Ready(ready) => {
+            *stats = ready.initial_stats();
+            commands.trigger(DeformableReady { entity });
+        }
+        Phase::Failed(error) => fail(commands, entity, error.clone()),
+        _ => {}
+    }
 }
 
 /// 1. The source meshes edited in place since the last frame (not the plugin's own copies),
@@ -481,22 +515,7 @@ fn start_solver(
     }
     let refactorizing = ready.pending.as_ref().is_some_and(|p| !p.job.is_queued());
     ready.dirty = false;
-    let ops = ready.built.ops.clone();
-    // (resolved once however many frames this waits: another instance's build, or the layout in
-    // use factorized for itself)
-    let resolved = ready
-        .resolved
-        .get_or_insert_with(|| {
-            let resolved = resolve_layout(&ready.layout, &ready.built.welded, &ready.built.source);
-            let (entities, handles): (Vec<Entity>, Vec<CoreHandle>) = resolved.into_iter().unzip();
-            let key = solver_key(&ops, &handles);
-            Arc::new(ResolvedLayout {
-                entities,
-                handles,
-                key,
-            })
-        })
-        .clone();
+    let resolved = resolved_layout(ready);
     if resolved.handles.is_empty() {
         // the last handle went: the mesh keeps its shape, and the solver goes
         drop_refactorization(ready);
@@ -523,27 +542,7 @@ fn start_solver(
         ready.dirty = true;
         return;
     }
-    // back to the set the factor in use was computed for (a handle held through it taken away,
-    // or one freed through it put back), which the handles alone tell: nothing to compute (the
-    // factor keeps its own set's layout; 0.2-0.4 ms in all on a 50k-vertex mesh, a pass over the
-    // mesh when the handles come in another order), so in this frame and in the engine's own
-    // workspace. Vertices held or freed against that set need their correction's setup
-    // (milliseconds), which goes to the async pool below.
-    if let Some(active) = ready.active.as_mut()
-        && let Some(solver) = active.engine.factor_own_set(&ops, &resolved.handles)
-        && let Some(replaced) = active.rebind(solver)
-    {
-        if Arc::strong_count(&replaced) == 1 {
-            cache.solvers.remove(&active.key);
-        }
-        cache
-            .solvers
-            .insert(key.clone(), active.engine.shared().downgrade());
-        active.key = key.clone();
-        active.handles = placements_of(&resolved, &ready.rest_placements);
-        drop_off_frame(replaced);
-        ready.fresh = true;
-        drop_refactorization(ready);
+    if back_to_own_set(ready, cache, &resolved) {
         return;
     }
     if refactorizing {
@@ -554,6 +553,7 @@ fn start_solver(
     }
     drop_refactorization(ready);
     cache.pending_solvers.insert(key.clone(), entity);
+    let ops = ready.built.ops.clone();
     let welded = ready.built.welded.clone();
     // the solver in use, whose factor a set that holds or frees a few vertices is solved through
     let current = ready.active.as_ref().map(|a| a.engine.shared());
@@ -570,6 +570,63 @@ fn start_solver(
         job,
         refactorization: false,
     });
+}
+
+/// 5. The handles of the layout in use resolved to solver vertices, with the solver's cache key:
+///    resolved once however many frames the layout waits (another instance's build, or the
+///    layout in use factorized for itself).
+fn resolved_layout(ready: &mut Ready) -> Arc<ResolvedLayout> {
+    let Ready {
+        resolved,
+        layout,
+        built,
+        ..
+    } = ready;
+    resolved
+        .get_or_insert_with(|| {
+            let resolved = resolve_layout(layout, &built.welded, &built.source);
+            let (entities, handles): (Vec<Entity>, Vec<CoreHandle>) = resolved.into_iter().unzip();
+            let key = solver_key(&built.ops, &handles);
+            Arc::new(ResolvedLayout {
+                entities,
+                handles,
+                key,
+            })
+        })
+        .clone()
+}
+
+/// 5. Back to the set the factor in use was computed for (a handle held through it taken away,
+///    or one freed through it put back), which the handles alone tell: nothing to compute (the
+///    factor keeps its own set's layout), so in this frame and in the engine's own workspace.
+///    Vertices held or freed against that set need their correction's setup, which goes to the
+///    async pool instead. True when the layout is in use.
+fn back_to_own_set(ready: &mut Ready, cache: &mut DeformCache, resolved: &ResolvedLayout) -> bool {
+    let key = &resolved.key;
+    let Some(active) = ready.active.as_mut() else {
+        return false;
+    };
+    let Some(solver) = active
+        .engine
+        .factor_own_set(&ready.built.ops, &resolved.handles)
+    else {
+        return false;
+    };
+    let Some(replaced) = active.rebind(solver) else {
+        return false;
+    };
+    if Arc::strong_count(&replaced) == 1 {
+        cache.solvers.remove(&active.key);
+    }
+    cache
+        .solvers
+        .insert(key.clone(), active.engine.shared().downgrade());
+    active.key = key.clone();
+    active.handles = placements_of(resolved, &ready.rest_placements);
+    drop_off_frame(replaced);
+    ready.fresh = true;
+    drop_refactorization(ready);
+    true
 }
 
 /// 5. The handles of `resolved` with their rest placements and no transform given yet (unset,
