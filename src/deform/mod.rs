@@ -220,6 +220,21 @@ impl Plugin for DeformPlugin {
             .insert_resource(DeformSchedule(self.schedule))
             .add_observer(insert_defaults);
         diagnostics::register(app);
+        self.configure_sets(app);
+        self.add_systems(app);
+    }
+
+    fn finish(&self, _app: &mut App) {
+        // after every plugin's build, so the render app exists whatever the plugins' order
+        #[cfg(feature = "render")]
+        crate::runtime::render::add_direct_upload(_app);
+    }
+}
+
+impl DeformPlugin {
+    /// The sets, chained, after transform propagation and before the asset events in
+    /// `PostUpdate`.
+    fn configure_sets(&self, app: &mut App) {
         let sets = (
             DeformSystems::Prepare,
             DeformSystems::SyncHandles,
@@ -236,6 +251,9 @@ impl Plugin for DeformPlugin {
         } else {
             app.configure_sets(self.schedule, sets);
         }
+    }
+
+    fn add_systems(&self, app: &mut App) {
         app.add_systems(
             self.schedule,
             (
@@ -264,12 +282,6 @@ impl Plugin for DeformPlugin {
                     .in_set(DeformSystems::Writeback),
             ),
         );
-    }
-
-    fn finish(&self, _app: &mut App) {
-        // after every plugin's build, so the render app exists whatever the plugins' order
-        #[cfg(feature = "render")]
-        crate::runtime::render::add_direct_upload(_app);
     }
 }
 

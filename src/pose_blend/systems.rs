@@ -13,7 +13,7 @@ use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
 
 use super::bake::copy_without_morph_targets;
-use super::state::{BlendPhase, BuildJob, ReducedPhase, build};
+use super::state::{BlendPhase, BlendReady, BuildJob, ReducedPhase, build};
 use super::{
     BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendReady, PoseBlendStage,
     PoseBlendState, PoseSet, PoseSource,
@@ -44,13 +44,7 @@ pub(super) fn prepare_blends(
     mut set_events: MessageReader<AssetEvent<PoseSet>>,
     mut blends: Query<BlendEntity>,
 ) {
-    let edited_sets = set_events
-        .read()
-        .filter_map(|e| match e {
-            AssetEvent::Modified { id } => Some(*id),
-            _ => None,
-        })
-        .collect::<Vec<_>>();
+    let edited_sets: Vec<_> = set_events.read().filter_map(modified).collect();
     for (entity, blend, mut mesh3d, mut state, morph_weights) in &mut blends {
         let set = match &blend.poses {
             PoseSource::Set(h) => Some(h.id()),
@@ -76,18 +70,17 @@ pub(super) fn prepare_blends(
                 }
             }
             BlendPhase::Building(job) => match job.poll() {
-                Some(Ok((mut ready, copy))) => {
-                    // the entity's own copy of the mesh, shown from now on
-                    ready.mesh = meshes.add(copy);
-                    mesh3d.0 = ready.mesh.clone();
-                    if ready.morph_targets
-                        && let Some(weights) = morph_weights
-                    {
-                        state.morph_weights = Some(weights.clone());
-                        commands.entity(entity).try_remove::<MeshMorphWeights>();
-                    }
-                    state.phase = BlendPhase::Ready(ready);
-                    commands.trigger(PoseBlendReady { entity });
+                Some(Ok((ready, copy))) => {
+                    let copy = meshes.add(copy);
+                    take_up(
+                        &mut commands,
+                        entity,
+                        state,
+                        ready,
+                        copy,
+                        &mut mesh3d,
+                        morph_weights,
+                    );
                 }
                 Some(Err(e)) => fail(&mut commands, entity, &mut state.phase, e),
                 None => {}
@@ -100,6 +93,38 @@ pub(super) fn prepare_blends(
             BlendPhase::Failed => {}
         }
     }
+}
+
+/// The asset an event says was modified.
+fn modified(event: &AssetEvent<PoseSet>) -> Option<AssetId<PoseSet>> {
+    match event {
+        AssetEvent::Modified { id } => Some(*id),
+        _ => None,
+    }
+}
+
+/// A finished precomputation in use: the entity shows its own copy of the mesh from now on, and
+/// a morph-target blend takes the morph weights off it (so the GPU does not morph the blend
+/// again).
+fn take_up(
+    commands: &mut Commands,
+    entity: Entity,
+    state: &mut PoseBlendState,
+    mut ready: Box<BlendReady>,
+    copy: Handle<Mesh>,
+    mesh3d: &mut Mesh3d,
+    morph_weights: Option<&MeshMorphWeights>,
+) {
+    mesh3d.0 = copy.clone();
+    ready.mesh = copy;
+    if ready.morph_targets
+        && let Some(weights) = morph_weights
+    {
+        state.morph_weights = Some(weights.clone());
+        commands.entity(entity).try_remove::<MeshMorphWeights>();
+    }
+    state.phase = BlendPhase::Ready(ready);
+    commands.trigger(PoseBlendReady { entity });
 }
 
 /// Lets go of a ready blend whose mesh, poses or reference changed (its precomputation is made

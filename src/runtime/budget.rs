@@ -197,8 +197,16 @@ impl Dealer {
             f32::MAX
         };
         let capacity = budget * threads.clamp(1, n.max(1)) as f32;
+        let used = self.deal_starving(capacity);
+        self.deal_by_value(capacity, used);
+        &self.allotted
+    }
+
+    /// 1. The starving, longest waiting first, while they fit (the first always does): the
+    ///    milliseconds used, `None` when nothing was dealt.
+    fn deal_starving(&mut self, capacity: f32) -> Option<f32> {
+        let n = self.candidates.len();
         let (mut used, mut any_dealt) = (0.0f32, false);
-        // 1. the starving, longest waiting first
         let mut starving = std::mem::take(&mut self.starving);
         starving.clear();
         starving.extend((0..n).filter(|&i| {
@@ -216,8 +224,14 @@ impl Dealer {
             any_dealt = true;
         }
         self.starving = starving;
-        // 2. the rest by value, one iteration at a time
-        for i in 0..n {
+        any_dealt.then_some(used)
+    }
+
+    /// 2. The rest by value, one iteration at a time, while they fit after `used` (the first
+    ///    always does when nothing was dealt yet).
+    fn deal_by_value(&mut self, capacity: f32, used: Option<f32>) {
+        let (mut used, mut any_dealt) = (used.unwrap_or(0.0), used.is_some());
+        for i in 0..self.candidates.len() {
             let c = &self.candidates[i];
             if self.allotted[i] < c.most {
                 self.offers.push(Offer {
@@ -251,7 +265,6 @@ impl Dealer {
                 });
             }
         }
-        &self.allotted
     }
 }
 

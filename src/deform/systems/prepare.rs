@@ -23,7 +23,7 @@ use bevy::math::Affine3A;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
-use deform_core::arap::Handle as CoreHandle;
+use deform_core::arap::{ArapParams, Handle as CoreHandle};
 use deform_core::weld::WeldedMesh;
 
 use crate::deform::cache::{DeformCache, SharedSolver, SolverKey, operators_key, solver_key};
@@ -114,23 +114,8 @@ fn prepare(
             }
         }
         Phase::Ready(ready) => {
-            track_source(
-                entity,
-                ready,
-                &deformable,
-                &mut mesh3d,
-                &mut cx.meshes,
-                &mut cx.cache,
-                edited,
-            );
-            collect_rebuild(
-                &mut cx.commands,
-                entity,
-                ready,
-                &mut mesh3d,
-                &mut cx.meshes,
-                &mut cx.cache,
-            );
+            track_source(cx, edited, entity, ready, &deformable, &mut mesh3d);
+            collect_rebuild(cx, entity, ready, &mut mesh3d);
             let space = BindSpace::new(global, skin.as_deref(), &cx.bindposes);
             track_layout(
                 ready,
@@ -246,13 +231,12 @@ fn start(
 ///    showing its copy until the rebuild is done), the source mesh edited in place, or settings
 ///    the operators depend on (method, energy, weld tolerance).
 fn track_source(
+    cx: &mut PrepareContext,
+    edited: &HashSet<AssetId<Mesh>>,
     entity: Entity,
     ready: &mut Ready,
     deformable: &Deformable,
     mesh3d: &mut Mesh3d,
-    meshes: &mut Assets<Mesh>,
-    cache: &mut DeformCache,
-    edited: &HashSet<AssetId<Mesh>>,
 ) {
     let copy = ready.built.source.mesh.id();
     let source_id = ready
@@ -263,7 +247,7 @@ fn track_source(
         let swapped = std::mem::replace(&mut mesh3d.0, ready.built.source.mesh.clone());
         Some(Build::load(swapped, deformable))
     } else if edited.contains(&source_id) {
-        meshes
+        cx.meshes
             .get_strong_handle(source_id)
             .map(|mesh| Build::load(mesh, deformable))
     } else if ready.rebuild.is_none()
@@ -276,7 +260,7 @@ fn track_source(
     };
     if let Some(next) = next {
         if ready.rebuild.is_some() {
-            cache.release(entity);
+            cx.cache.release(entity);
         }
         ready.rebuild = Some(next);
     }
@@ -284,18 +268,16 @@ fn track_source(
 
 /// 3. A finished rebuild replaces the operators (a failed one leaves the current ones).
 fn collect_rebuild(
-    commands: &mut Commands,
+    cx: &mut PrepareContext,
     entity: Entity,
     ready: &mut Ready,
     mesh3d: &mut Mesh3d,
-    meshes: &mut Assets<Mesh>,
-    cache: &mut DeformCache,
 ) {
     let Some(build) = &mut ready.rebuild else {
         return;
     };
     let key = build.key();
-    let Some(result) = build.advance(entity, meshes, cache) else {
+    let Some(result) = build.advance(entity, &mut cx.meshes, &mut cx.cache) else {
         return;
     };
     ready.rebuild = None;
@@ -303,17 +285,17 @@ fn collect_rebuild(
     match result {
         Ok(built) => {
             if ready.pending.is_some() {
-                cache.release(entity);
+                cx.cache.release(entity);
             }
             ready.adopt(built);
             if mesh3d.0 != ready.built.source.mesh {
                 mesh3d.0 = ready.built.source.mesh.clone();
             }
-            commands.trigger(DeformableReady { entity });
+            cx.commands.trigger(DeformableReady { entity });
         }
         Err(error) => {
             warn!("deformable {entity}: rebuild failed, the previous mesh stays: {error}");
-            commands.trigger(DeformableFailed {
+            cx.commands.trigger(DeformableFailed {
                 entity,
                 stage: DeformableStage::Precompute,
                 error,
@@ -553,9 +535,14 @@ fn start_solver(
     }
     drop_refactorization(ready);
     cache.pending_solvers.insert(key.clone(), entity);
+    queue_solver(ready, resolved, params);
+}
+
+/// 5. The solver of `resolved` built on the async pool: through the factor in use for a set that
+///    holds or frees a few vertices against it, otherwise factorized.
+fn queue_solver(ready: &mut Ready, resolved: Arc<ResolvedLayout>, params: ArapParams) {
     let ops = ready.built.ops.clone();
     let welded = ready.built.welded.clone();
-    // the solver in use, whose factor a set that holds or frees a few vertices is solved through
     let current = ready.active.as_ref().map(|a| a.engine.shared());
     let placements = placements_of(&resolved, &ready.rest_placements);
     let job = Job::queue(move || {

@@ -7,7 +7,7 @@ use bevy::ecs::batching::BatchingStrategy;
 use bevy::prelude::*;
 use bevy::tasks::ComputeTaskPool;
 
-use crate::deform::state::Phase;
+use crate::deform::state::{Phase, Ready};
 use crate::deform::{
     DeformSettings, DeformableFailed, DeformableStage, DeformableState, DeformableStats,
 };
@@ -33,56 +33,8 @@ pub(crate) fn solve_deformers(
         // land in one batch on one thread
         .batching_strategy(BatchingStrategy::fixed(1))
         .for_each(|(_, mut state, mut stats)| {
-            let Phase::Ready(ready) = &mut state.phase else {
-                return;
-            };
-            // a frame beside a build, or the first of a new solver, is not a steady one
-            let unsteady = ready.is_building() || std::mem::take(&mut ready.fresh);
-            let Some(active) = &mut ready.active else {
-                return;
-            };
-            match ready.allotment.take() {
-                Some(0) => {
-                    ready.estimate.skipped();
-                    stats.waiting_frames = ready.estimate.waited;
-                    return;
-                }
-                Some(n) => active.engine.limit_iterations(n),
-                None => {}
-            }
-            let clock = Instant::now();
-            match active.engine.solve(&mut ready.positions) {
-                Ok(report) => {
-                    ready.failing = false;
-                    // a solve that found the shape at its minimum changed nothing: the mesh is
-                    // not rewritten (and not re-uploaded)
-                    ready.needs_write |= report.iterations > 0;
-                    let solve_ms = clock.elapsed().as_secs_f32() * 1e3;
-                    let (energies, seconds) =
-                        (active.engine.energies(), active.engine.iteration_seconds());
-                    ready
-                        .estimate
-                        .record(energies, seconds, solve_ms, report.iterations);
-                    // what a solve costs with the cores to itself, for the frames during a build
-                    if !unsteady {
-                        ready
-                            .steady
-                            .record(energies, seconds, solve_ms, report.iterations);
-                    }
-                    *stats = DeformableStats {
-                        energy: report.energy,
-                        iterations: report.iterations as u32,
-                        solve_ms,
-                        solver_vertices: ready.positions.len() as u32,
-                        waiting_frames: 0,
-                    };
-                }
-                Err(error) => {
-                    ready.reset_to_rest();
-                    if !std::mem::replace(&mut ready.failing, true) {
-                        ready.solve_failure = Some(error);
-                    }
-                }
+            if let Phase::Ready(ready) = &mut state.phase {
+                solve_one(ready, &mut stats);
             }
         });
     for (entity, mut state, _) in &mut deformables {
@@ -98,6 +50,59 @@ pub(crate) fn solve_deformers(
             });
         }
     }
+}
+
+/// One ready deformable's solve of the frame, within its allotment of the frame budget: its
+/// stats and estimates recorded, or its failure kept to be reported (once) and the next frame
+/// started from the rest shape.
+fn solve_one(ready: &mut Ready, stats: &mut DeformableStats) {
+    // a frame beside a build, or the first of a new solver, is not a steady one
+    let unsteady = ready.is_building() || std::mem::take(&mut ready.fresh);
+    let Some(active) = &mut ready.active else {
+        return;
+    };
+    match ready.allotment.take() {
+        Some(0) => {
+            ready.estimate.skipped();
+            stats.waiting_frames = ready.estimate.waited;
+            return;
+        }
+        Some(n) => active.engine.limit_iterations(n),
+        None => {}
+    }
+    let clock = Instant::now();
+    let report = match active.engine.solve(&mut ready.positions) {
+        Ok(report) => report,
+        Err(error) => {
+            ready.reset_to_rest();
+            if !std::mem::replace(&mut ready.failing, true) {
+                ready.solve_failure = Some(error);
+            }
+            return;
+        }
+    };
+    ready.failing = false;
+    // a solve that found the shape at its minimum changed nothing: the mesh is not rewritten
+    // (and not re-uploaded)
+    ready.needs_write |= report.iterations > 0;
+    let solve_ms = clock.elapsed().as_secs_f32() * 1e3;
+    let (energies, seconds) = (active.engine.energies(), active.engine.iteration_seconds());
+    ready
+        .estimate
+        .record(energies, seconds, solve_ms, report.iterations);
+    // what a solve costs with the cores to itself, for the frames during a build
+    if !unsteady {
+        ready
+            .steady
+            .record(energies, seconds, solve_ms, report.iterations);
+    }
+    *stats = DeformableStats {
+        energy: report.energy,
+        iterations: report.iterations as u32,
+        solve_ms,
+        solver_vertices: ready.positions.len() as u32,
+        waiting_frames: 0,
+    };
 }
 
 /// Deals the frame budget among the deformables due (see [`crate::runtime::budget`]): each gets

@@ -8,7 +8,7 @@ use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 
 use crate::deform::engine::{params_of, same_placement};
-use crate::deform::state::Phase;
+use crate::deform::state::{ActiveSolver, Phase};
 use crate::deform::{DeformHandle, DeformSettings, Deformable, DeformableState, DeformableStats};
 use crate::skinning::BindSpace;
 
@@ -68,20 +68,32 @@ pub(crate) fn sync_handles(
                  their last targets"
             );
         }
-        for (h, (handle, rest, last)) in active.handles.iter_mut().enumerate() {
-            // a despawned handle, or one under a joint that is gone, holds its last target
-            let Ok((g, parent)) = handles.get(*handle) else {
-                continue;
-            };
-            let Some(placement) = space.placement(g, parent, &globals) else {
-                continue;
-            };
-            let delta = placement * rest.inverse();
-            // a handle that holds still is not set again (so a converged shape stays settled)
-            if !same_placement(last, &delta) {
-                *last = delta;
-                active.engine.set_transform(h, &delta);
-            }
+        set_targets(active, &handles, &space, &globals);
+    }
+}
+
+/// Sets the targets of the handles that moved (a despawned handle, or one under a joint that is
+/// gone, holds its last target; one that holds still is not set again, so a converged shape
+/// stays settled).
+fn set_targets(
+    active: &mut ActiveSolver,
+    handles: &Query<(&GlobalTransform, Option<&ChildOf>), With<DeformHandle>>,
+    space: &BindSpace,
+    globals: &Query<&GlobalTransform>,
+) {
+    for (h, (handle, rest, last)) in active.handles.iter_mut().enumerate() {
+        // a despawned handle, or one under a joint that is gone, holds its last target
+        let Ok((g, parent)) = handles.get(*handle) else {
+            continue;
+        };
+        let Some(placement) = space.placement(g, parent, globals) else {
+            continue;
+        };
+        let delta = placement * rest.inverse();
+        // a handle that holds still is not set again (so a converged shape stays settled)
+        if !same_placement(last, &delta) {
+            *last = delta;
+            active.engine.set_transform(h, &delta);
         }
     }
 }
