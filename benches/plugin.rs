@@ -519,9 +519,9 @@ fn patches_added_in_turn(at: Option<f32>) {
             }
             if frames.is_none() && state.is_handle_in_use(patch) {
                 frames = Some(k);
-                let through = state.held_after_factorization() > 0;
+                let through = state.solver().held_after_factorization > 0;
                 how.push(if through {
-                    format!("held, load {:.2}", state.correction_load())
+                    format!("held, load {:.2}", state.solver().correction_load)
                 } else {
                     "factorized".to_string()
                 });
@@ -649,7 +649,7 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
                 .is_rebuilding();
         }
         let state = app.world().get::<DeformableState>(e).unwrap();
-        let through = state.held_after_factorization() + state.freed_after_factorization();
+        let through = state.solver().held_after_factorization + state.solver().freed_after_factorization;
         corrected.0 += usize::from(through > 0);
         corrected.1 = corrected.1.max(through);
         changes.push(during);

@@ -578,12 +578,12 @@ fn panel(
         if let Some(state) = editor.mesh.and_then(|m| states.get(m).ok()) {
             ui.monospace(format!(
                 "after factor {:3} held, {:3} freed",
-                state.held_after_factorization(),
-                state.freed_after_factorization()
+                state.solver().held_after_factorization,
+                state.solver().freed_after_factorization
             ));
             ui.monospace(format!(
                 "correction {:8.0} % full",
-                100.0 * state.correction_load()
+                100.0 * state.solver().correction_load
             ));
         }
         ui.label("energy, last 240 frames");

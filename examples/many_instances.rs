@@ -111,7 +111,7 @@ fn stats(
         }
         solve_ms += stats.map_or(0.0, |s| s.solve_ms);
         own += state.instance_bytes();
-        factor = factor.max(state.shared_factor_bytes());
+        factor = factor.max(state.solver().shared_factor_bytes);
     }
     let count = deformers.iter().count().max(1);
     egui::Window::new("many instances").show(ctx, |ui| {

@@ -33,7 +33,7 @@ pub(crate) use cache::DeformCache;
 pub use components::*;
 pub use diagnostics::DeformDiagnostics;
 pub use events::{DeformableError, DeformableFailed, DeformableReady, DeformableStage};
-pub use state::DeformableState;
+pub use state::{DeformableState, SolverInfo};
 
 use crate::runtime::upload;
 
@@ -212,6 +212,7 @@ impl Plugin for DeformPlugin {
             .register_type::<HandleOf>()
             .register_type::<DeformHandles>()
             .register_type::<DeformableStats>()
+            .register_type::<SolverInfo>()
             .register_type::<DeformSettings>()
             .register_type::<DeformableDefaults>()
             .init_resource::<DeformCache>()

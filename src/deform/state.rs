@@ -65,7 +65,7 @@ impl DeformableState {
 
     /// Heap bytes this instance holds on its own (positions, handle targets, solver workspace,
     /// its copy of the source data), excluding the operators and the factorization it may share
-    /// with other instances (see [`DeformCache`]).
+    /// with other instances ([`SolverInfo::shared_factor_bytes`]).
     pub fn instance_bytes(&self) -> usize {
         let Phase::Ready(ready) = &self.phase else {
             return 0;
@@ -79,30 +79,6 @@ impl DeformableState {
         own + ready.active.as_ref().map_or(0, |a| a.engine.heap_bytes())
     }
 
-    /// Bytes of the numeric factor this instance uses (shared with every instance of the same
-    /// mesh and handle layout).
-    pub fn shared_factor_bytes(&self) -> usize {
-        self.active().map_or(0, |a| a.engine.factor_bytes())
-    }
-
-    /// Vertices this instance's handles hold through a correction of the factor it solves with
-    /// rather than in the factor itself: a handle added on top of the set the factor was computed
-    /// for is taken up that way, with no new factorization (each solve then costs a little more).
-    /// 0 when the factor is the handle set's own.
-    pub fn held_after_factorization(&self) -> usize {
-        self.arap_solver()
-            .map_or(0, ArapSolver::held_after_factorization)
-    }
-
-    /// Vertices this instance leaves free that the factor it solves with holds: a handle taken
-    /// away from the set the factor was computed for is freed that way, with no new
-    /// factorization (each solve then costs a little more). 0 when the factor is the handle
-    /// set's own.
-    pub fn freed_after_factorization(&self) -> usize {
-        self.arap_solver()
-            .map_or(0, ArapSolver::freed_after_factorization)
-    }
-
     /// Whether the solver in use holds `handle`'s vertices: a handle just added is not in use
     /// until its set's solver is taken up (2 or 3 frames later when it is held through the
     /// factor in use, more when its set is factorized), and one taken away stays in use, where
@@ -113,13 +89,19 @@ impl DeformableState {
             .is_some_and(|a| a.handles.iter().any(|h| h.0 == handle))
     }
 
-    /// How full the correction of the factor this instance solves with is, from 0 (the factor
-    /// is the handle set's own, or the method is Poisson) to 1, where the next change is
-    /// factorized ([`ArapSolver::correction_load`];
-    /// [`DeformSettings::refactorize_correction_at`](crate::deform::DeformSettings) says when
-    /// the set is factorized for itself).
-    pub fn correction_load(&self) -> f64 {
-        self.arap_solver().map_or(0.0, ArapSolver::correction_load)
+    /// What the solver this instance uses holds and shares, for a profiler or a debug panel
+    /// (all zero before it has one).
+    pub fn solver(&self) -> SolverInfo {
+        let Some(active) = self.active() else {
+            return SolverInfo::default();
+        };
+        let arap = active.engine.arap_solver();
+        SolverInfo {
+            shared_factor_bytes: active.engine.factor_bytes(),
+            held_after_factorization: arap.map_or(0, ArapSolver::held_after_factorization),
+            freed_after_factorization: arap.map_or(0, ArapSolver::freed_after_factorization),
+            correction_load: arap.map_or(0.0, ArapSolver::correction_load),
+        }
     }
 
     /// The solver this instance uses, once it has one.
@@ -130,11 +112,6 @@ impl DeformableState {
         }
     }
 
-    /// The ARAP solver this instance uses, once it has one.
-    fn arap_solver(&self) -> Option<&ArapSolver> {
-        self.active().and_then(|a| a.engine.arap_solver())
-    }
-
     /// The failure, if the deformable failed before it was ever ready.
     pub fn error(&self) -> Option<&DeformableError> {
         match &self.phase {
@@ -142,6 +119,31 @@ impl DeformableState {
             _ => None,
         }
     }
+}
+
+/// What a deformable's solver holds and shares ([`DeformableState::solver`]): how a handle set
+/// is being solved, for a profiler or a debug panel. Nothing here needs to be read to use the
+/// plugin.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Reflect)]
+pub struct SolverInfo {
+    /// Bytes of the numeric factor (shared with every instance of the same mesh and handle
+    /// layout).
+    pub shared_factor_bytes: usize,
+    /// Vertices held through a correction of the factor rather than in the factor itself: a
+    /// handle added on top of the set the factor was computed for is taken up that way, with
+    /// no new factorization (each solve then costs a little more). 0 when the factor is the
+    /// handle set's own.
+    pub held_after_factorization: usize,
+    /// Vertices left free that the factor holds: a handle taken away from the set the factor
+    /// was computed for is freed that way, with no new factorization. 0 when the factor is the
+    /// handle set's own.
+    pub freed_after_factorization: usize,
+    /// How full the factor's correction is, from 0 (the factor is the handle set's own, or the
+    /// method is Poisson) to 1, where the next change is factorized
+    /// ([`ArapSolver::correction_load`];
+    /// [`DeformSettings::refactorize_correction_at`](crate::deform::DeformSettings) says when
+    /// the set is factorized for itself).
+    pub correction_load: f64,
 }
 
 /// Each handle's placement relative to its deformable when first seen.

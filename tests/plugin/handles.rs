@@ -291,8 +291,8 @@ fn a_handle_added_or_taken_away_is_solved_through_the_factor_in_use() {
     let state = |app: &App, e: Entity| {
         let state = app.world().get::<DeformableState>(e).unwrap();
         (
-            state.held_after_factorization(),
-            state.freed_after_factorization(),
+            state.solver().held_after_factorization,
+            state.solver().freed_after_factorization,
             state.is_rebuilding(),
         )
     };
@@ -363,9 +363,9 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     let state = |app: &App, e: Entity| {
         let state = app.world().get::<DeformableState>(e).unwrap();
         (
-            state.held_after_factorization(),
-            state.freed_after_factorization(),
-            state.correction_load(),
+            state.solver().held_after_factorization,
+            state.solver().freed_after_factorization,
+            state.solver().correction_load,
         )
     };
     let (kept, _, kept_top, _) = spawn_bar_of(&mut app, fine_bar(), ArapSettings::default());

@@ -83,11 +83,11 @@ fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
         .world()
         .get::<DeformableState>(deformables[0])
         .unwrap()
-        .shared_factor_bytes();
+        .solver().shared_factor_bytes;
     assert!(factor > 0);
     for &e in &deformables {
         let state = app.world().get::<DeformableState>(e).unwrap();
-        assert_eq!(state.shared_factor_bytes(), factor);
+        assert_eq!(state.solver().shared_factor_bytes, factor);
         assert!(state.instance_bytes() > 0);
     }
     // each instance still deforms on its own
@@ -147,14 +147,14 @@ fn instances_sharing_a_correction_follow_its_refactorization() {
             .iter()
             .map(|&e| {
                 let state = app.world().get::<DeformableState>(e).unwrap();
-                (state.held_after_factorization(), state.correction_load())
+                (state.solver().held_after_factorization, state.solver().correction_load)
             })
             .collect::<Vec<_>>()
     };
     until(&mut app, "the patch in use on all three", |world| {
         deformables.iter().all(|&e| {
             let state = world.get::<DeformableState>(e).unwrap();
-            state.held_after_factorization() > 0
+            state.solver().held_after_factorization > 0
         })
     });
     release_pool(&mut app);
@@ -168,7 +168,7 @@ fn instances_sharing_a_correction_follow_its_refactorization() {
         .iter()
         .map(|&e| {
             let state = app.world().get::<DeformableState>(e).unwrap();
-            state.shared_factor_bytes()
+            state.solver().shared_factor_bytes
         })
         .collect();
     assert!(bytes.iter().all(|&b| b == bytes[0]), "{bytes:?}");
