@@ -649,7 +649,8 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
                 .is_rebuilding();
         }
         let state = app.world().get::<DeformableState>(e).unwrap();
-        let through = state.solver().held_after_factorization + state.solver().freed_after_factorization;
+        let through =
+            state.solver().held_after_factorization + state.solver().freed_after_factorization;
         corrected.0 += usize::from(through > 0);
         corrected.1 = corrected.1.max(through);
         changes.push(during);

@@ -53,7 +53,7 @@ pub mod prelude {
         ArapSettings, DeformDiagnostics, DeformEnergy, DeformHandle, DeformHandles, DeformMethod,
         DeformPlugin, DeformSettings, DeformSystems, Deformable, DeformableDefaults,
         DeformableError, DeformableFailed, DeformableReady, DeformableStage, DeformableState,
-        DeformableStats, HandleConstraint, SolverInfo, HandleOf, HandleRegion,
+        DeformableStats, HandleConstraint, HandleOf, HandleRegion, SolverInfo,
     };
     pub use crate::pose_blend::{
         BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendPlugin, PoseBlendReady,

@@ -83,7 +83,8 @@ fn instances_with_the_same_mesh_and_layout_share_one_factorization() {
         .world()
         .get::<DeformableState>(deformables[0])
         .unwrap()
-        .solver().shared_factor_bytes;
+        .solver()
+        .shared_factor_bytes;
     assert!(factor > 0);
     for &e in &deformables {
         let state = app.world().get::<DeformableState>(e).unwrap();
@@ -147,7 +148,10 @@ fn instances_sharing_a_correction_follow_its_refactorization() {
             .iter()
             .map(|&e| {
                 let state = app.world().get::<DeformableState>(e).unwrap();
-                (state.solver().held_after_factorization, state.solver().correction_load)
+                (
+                    state.solver().held_after_factorization,
+                    state.solver().correction_load,
+                )
             })
             .collect::<Vec<_>>()
     };

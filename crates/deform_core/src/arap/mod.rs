@@ -90,6 +90,8 @@
 //! a handle holds them. The factorization is therefore never singular and no NaN can appear.
 
 mod anderson;
+mod factored;
+mod layout;
 mod lbfgs;
 mod local_step;
 mod operators;

@@ -1,9 +1,11 @@
 //! Per-handle-set and per-frame ARAP: [`ArapSolver`], built once per handle set, and its solve.
 //!
-//! The steps of a solve, one file each beside this one: the handle targets (`targets`), the
-//! per-instance workspace (`workspace`), the local step (`local_step`: rotations fitted per
-//! vertex); the global step (the back-substitution of the constrained Laplacian) and the
-//! iteration loop with its accelerators are here.
+//! What it is built from, one file each beside this one: the handle set's vertex roles and
+//! layout (`layout`), the factorized system and the corrections through it (`factored`). The
+//! steps of a solve, also one file each: the handle targets (`targets`), the per-instance
+//! workspace (`workspace`), the local step (`local_step`: rotations fitted per vertex); the
+//! global step (the back-substitution of the constrained Laplacian) and the iteration loop with
+//! its accelerators are here.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -12,33 +14,18 @@ use std::time::Instant;
 use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 
+use super::factored::{Changes, FactoredSystem, MOST_CHANGED};
+use super::layout::{HandleLayout, Role, assign_roles, handle_set};
 use super::local_step::{chunks_energy, local_step, refit_chunks};
 use super::operators::ArapOperators;
 use super::targets::HandleTargets;
 use super::workspace::{AccelState, ArapWorkspace, ScratchRows, SolveScratch};
-use super::{ArapError, ArapParams, Constraint, Handle, InitialGuess};
+use super::{ArapError, ArapParams, Handle, InitialGuess};
 use crate::linalg::dot;
-use crate::linalg::{ChangedRows, CholeskyFactor, FreedRows, Parallelism, flat3, flat3_mut};
+use crate::linalg::{ChangedRows, Parallelism, flat3, flat3_mut};
 use crate::rotation::{LANES, fit_rotation};
 
 pub(super) static NEXT_SOLVER_ID: AtomicU64 = AtomicU64::new(1);
-
-/// How the solver treats a vertex.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) enum Role {
-    Free,
-    /// Exactly at `targets[slot]`.
-    Hard {
-        slot: u32,
-    },
-    /// Pulled towards `targets[slot]` with diagonal weight `d` (energy `κ d ‖x − t‖²`).
-    Soft {
-        slot: u32,
-        d: f64,
-    },
-    /// In a component without handles: held at its rest position.
-    Pinned,
-}
 
 /// The per-handle-set ARAP solver: which vertices are held and how, and the numeric Cholesky
 /// factor of the constrained system. Build it when the handle set changes (not when targets
@@ -60,65 +47,6 @@ pub struct ArapSolver {
     /// the system is its own).
     changes: Changes,
 }
-
-/// A handle set as the solve reads it: which vertices are held or soft, with their target slots,
-/// and the regions of held vertices.
-#[derive(Debug)]
-struct HandleLayout {
-    handles: Vec<Handle>,
-    offsets: Vec<usize>,
-    /// Vertices held at their targets or rest positions, with their target slot (`u32::MAX` for pinned).
-    held: Vec<(u32, u32)>,
-    soft: Vec<(u32, u32, f64)>,
-    pinned_count: usize,
-    /// Per vertex, the region of held vertices (connected through mesh edges) it belongs to,
-    /// `u32::MAX` for vertices that are not held.
-    vertex_region: Vec<u32>,
-    region_count: usize,
-}
-
-/// The vertices a handle set holds that its factor has free, and those it frees that its
-/// factor holds, taken up by a correction of each solve ([`ChangedRows`]); and what the
-/// right-hand side and the gradient need for the freed ones.
-#[derive(Debug)]
-struct Changes {
-    rows: ChangedRows,
-    /// The freed vertices, in `rows`' order of freed rows.
-    freed: Vec<u32>,
-    /// `(free row i, held vertex c, L_ic)`: the couplings moved to the right-hand side under
-    /// this handle set (the factor's own, less those of the freed vertices, plus those of the
-    /// freed vertices to the vertices still held).
-    couplings: Arc<[(u32, u32, f64)]>,
-    /// `(row, column, value)`: the matrix's entries in the freed vertices' rows and columns that
-    /// the factor's matrix has as identity rows (for the L-BFGS gradient).
-    freed_entries: Vec<(u32, u32, f64)>,
-}
-
-/// The constrained system a factor was computed for: one per factorization, shared by the
-/// solvers that hold or free a few more vertices through it ([`ChangedRows`]).
-#[derive(Debug)]
-struct FactoredSystem {
-    /// Per vertex, how the factor's matrix treats it (the slots are those of the handle set it
-    /// was factorized for).
-    roles: Vec<Role>,
-    /// `(free row i, held vertex c, L_ic)`: the coupling moved to the right-hand side.
-    couplings: Arc<[(u32, u32, f64)]>,
-    factor: CholeskyFactor,
-    /// The constrained matrix's values (lower triangle), for the L-BFGS gradient.
-    values: Vec<f64>,
-    /// Per vertex, its position in the factor (`u32::MAX` when it is not a row of it).
-    position: Vec<u32>,
-    /// The layout of the handle set the factor was computed for, in the order it was given.
-    layout: Arc<HandleLayout>,
-}
-
-/// At most this many vertices are held or freed after factorization
-/// ([`ArapSolver::with_handles`]): the correction's setup grows with their square.
-const MOST_CHANGED: usize = 256;
-
-/// The correction for vertices held or freed after factorization may read at most this share
-/// of the factor's values per solve (its values, read twice, against the factor's, read twice).
-const CHANGED_SHARE: usize = 8;
 
 impl ArapSolver {
     /// Validates `handles` against the operators' mesh and factorizes the constrained system.
@@ -930,292 +858,6 @@ impl ArapSolver {
         for &(v, _) in &self.layout.held {
             rhs[v as usize] = x[v as usize];
         }
-    }
-}
-
-/// Each vertex's role under `handles` (validated against the operators' mesh), and where each
-/// handle's targets start.
-pub(super) fn assign_roles(
-    ops: &ArapOperators,
-    handles: &[Handle],
-) -> Result<(Vec<Role>, Vec<usize>), ArapError> {
-    let n = ops.vertex_count();
-    let mut roles = vec![Role::Free; n];
-    let mut owner = vec![u32::MAX; n];
-    let mut offsets = Vec::with_capacity(handles.len() + 1);
-    offsets.push(0);
-    let mut slot = 0u32;
-    for (h, handle) in handles.iter().enumerate() {
-        if handle.vertices.is_empty() {
-            return Err(ArapError::EmptyHandle { handle: h });
-        }
-        if let Constraint::Soft { weight } = handle.constraint
-            && (!weight.is_finite() || weight <= 0.0)
-        {
-            return Err(ArapError::InvalidSoftWeight { handle: h, weight });
-        }
-        for &v in &handle.vertices {
-            if v as usize >= n {
-                return Err(ArapError::HandleVertexOutOfRange {
-                    handle: h,
-                    vertex: v,
-                    vertex_count: n,
-                });
-            }
-            if owner[v as usize] != u32::MAX {
-                return Err(ArapError::OverlappingHandles {
-                    vertex: v,
-                    first: owner[v as usize] as usize,
-                    second: h,
-                });
-            }
-            owner[v as usize] = h as u32;
-            roles[v as usize] = match handle.constraint {
-                Constraint::Hard => Role::Hard { slot },
-                Constraint::Soft { weight } => {
-                    let diag = ops.laplacian[ops.pattern.diagonal_slot(v as usize)];
-                    let stiffness = diag
-                        .abs()
-                        .max(1e-3 * ops.mean_diagonal)
-                        .max(f64::MIN_POSITIVE);
-                    Role::Soft {
-                        slot,
-                        d: weight * stiffness,
-                    }
-                }
-            };
-            slot += 1;
-        }
-        offsets.push(slot as usize);
-    }
-    // components without any handle are pinned at rest
-    let mut has_handle = vec![false; ops.component_count];
-    for (v, r) in roles.iter().enumerate() {
-        if *r != Role::Free {
-            has_handle[ops.component[v] as usize] = true;
-        }
-    }
-    for (v, role) in roles.iter_mut().enumerate() {
-        if !has_handle[ops.component[v] as usize] {
-            *role = Role::Pinned;
-        }
-    }
-    Ok((roles, offsets))
-}
-
-/// `handles` as a set of vertices each with its constraint (`u64::MAX` for hard, the soft
-/// weight's bits otherwise), sorted by vertex.
-fn handle_set(handles: &[Handle]) -> Vec<(u32, u64)> {
-    let mut set: Vec<(u32, u64)> = handles
-        .iter()
-        .flat_map(|h| {
-            let constraint = match h.constraint {
-                Constraint::Hard => u64::MAX,
-                Constraint::Soft { weight } => weight.to_bits(),
-            };
-            h.vertices.iter().map(move |&v| (v, constraint))
-        })
-        .collect();
-    set.sort_unstable();
-    set
-}
-
-impl HandleLayout {
-    /// The layout of `handles`, whose vertices have `roles` (targets starting at `offsets`).
-    fn new(ops: &ArapOperators, handles: &[Handle], offsets: Vec<usize>, roles: &[Role]) -> Self {
-        let n = roles.len();
-        let mut held = Vec::new();
-        let mut soft = Vec::new();
-        let mut pinned_count = 0;
-        for (v, role) in roles.iter().enumerate() {
-            match *role {
-                Role::Free => {}
-                Role::Soft { slot, d } => soft.push((v as u32, slot, d)),
-                Role::Hard { slot } => held.push((v as u32, slot)),
-                Role::Pinned => {
-                    held.push((v as u32, u32::MAX));
-                    pinned_count += 1;
-                }
-            }
-        }
-        // regions of held vertices, for InitialGuess::PropagatedRotations
-        let mut uf = crate::mesh::UnionFind::new(n);
-        for &(v, _) in &held {
-            for &(_, other) in ops.vertex_slots.of(v as usize) {
-                if roles[other as usize].is_held() {
-                    uf.union(v as usize, other as usize);
-                }
-            }
-        }
-        let mut region_of_root = vec![u32::MAX; n];
-        let mut region_count = 0usize;
-        let mut vertex_region = vec![u32::MAX; n];
-        for &(v, _) in &held {
-            let root = uf.find(v as usize);
-            if region_of_root[root] == u32::MAX {
-                region_of_root[root] = region_count as u32;
-                region_count += 1;
-            }
-            vertex_region[v as usize] = region_of_root[root];
-        }
-        Self {
-            handles: handles.to_vec(),
-            offsets,
-            held,
-            soft,
-            pinned_count,
-            vertex_region,
-            region_count,
-        }
-    }
-}
-
-impl Role {
-    /// Whether the vertex is held (at a target or at rest), out of the factor.
-    fn is_held(self) -> bool {
-        matches!(self, Role::Hard { .. } | Role::Pinned)
-    }
-}
-
-impl FactoredSystem {
-    /// The matrix for `roles` (the Laplacian, the soft handles' diagonal terms, identity rows for
-    /// held vertices, whose couplings move to the right-hand side) and the factor of its free
-    /// vertices' block.
-    fn new(
-        ops: &ArapOperators,
-        roles: Vec<Role>,
-        layout: Arc<HandleLayout>,
-        par: Parallelism,
-    ) -> Result<Self, ArapError> {
-        let pattern = &ops.pattern;
-        let mut values = ops.laplacian.clone();
-        let mut couplings = Vec::new();
-        for (v, role) in roles.iter().enumerate() {
-            match *role {
-                Role::Free => {}
-                Role::Soft { d, .. } => values[pattern.diagonal_slot(v)] += d,
-                Role::Hard { .. } | Role::Pinned => {
-                    for &(s, other) in ops.vertex_slots.of(v) {
-                        let lic = ops.laplacian[s as usize];
-                        if lic != 0.0 && !roles[other as usize].is_held() {
-                            couplings.push((other, v as u32, lic));
-                        }
-                        values[s as usize] = 0.0;
-                    }
-                    values[pattern.diagonal_slot(v)] = 1.0;
-                }
-            }
-        }
-        couplings.sort_unstable_by_key(|c| c.0);
-        let couplings = couplings.into();
-        // the held rows are identity rows: the factor is the free vertices' block alone
-        let free: Vec<bool> = roles.iter().map(|r| !r.is_held()).collect();
-        let factor = CholeskyFactor::of_principal(pattern, &values, &free, par)?;
-        let mut position = vec![u32::MAX; roles.len()];
-        for (k, &p) in factor.permutation().iter().enumerate() {
-            position[p as usize] = k as u32;
-        }
-        Ok(Self {
-            roles,
-            couplings,
-            factor,
-            values,
-            position,
-            layout,
-        })
-    }
-
-    /// The most values a correction of this system's factor may have (`CHANGED_SHARE`).
-    fn most_correction_values(&self) -> usize {
-        self.factor.nnz() / CHANGED_SHARE
-    }
-
-    /// The correction with which this system's factor solves for `roles`, when it can: `roles`
-    /// keep its matrix on the vertices both leave free (the same soft handles there), and hold
-    /// or free at most `most` (and at most `MOST_CHANGED`) vertices against its own, whose
-    /// correction reads at most a `CHANGED_SHARE`th of the factor's values. A correction that
-    /// round-off makes fail is `None` too: a factorization.
-    fn changes(&self, ops: &ArapOperators, roles: &[Role], most: usize) -> Option<Changes> {
-        let mut positions = Vec::new();
-        // the freed vertices, with the soft diagonal term they take
-        let mut freed: Vec<(u32, f64)> = Vec::new();
-        for (v, (&factored, &wanted)) in self.roles.iter().zip(roles).enumerate() {
-            match (factored, wanted) {
-                (f, w) if f.is_held() && w.is_held() => {}
-                (f, w) if !f.is_held() && w.is_held() => positions.push(self.position[v]),
-                (f, Role::Free) if f.is_held() => freed.push((v as u32, 0.0)),
-                (f, Role::Soft { d, .. }) if f.is_held() => freed.push((v as u32, d)),
-                (Role::Free, Role::Free) => {}
-                (Role::Soft { d: a, .. }, Role::Soft { d: b, .. }) if a == b => {}
-                _ => return None,
-            }
-        }
-        if positions.len() + freed.len() > most.min(MOST_CHANGED) {
-            return None;
-        }
-        let kr = freed.len();
-        let (mut block, mut linked) = (vec![0.0; kr * kr], Vec::new());
-        let mut changes = Changes {
-            rows: ChangedRows::default(),
-            freed: freed.iter().map(|f| f.0).collect(),
-            couplings: self.couplings.clone(),
-            freed_entries: Vec::new(),
-        };
-        if kr > 0 {
-            let mut index = vec![u32::MAX; roles.len()];
-            for (b, &(v, _)) in freed.iter().enumerate() {
-                index[v as usize] = b as u32;
-            }
-            // the couplings of the vertices still held to those freed no longer move over
-            let mut couplings: Vec<_> = self
-                .couplings
-                .iter()
-                .filter(|c| index[c.1 as usize] == u32::MAX)
-                .copied()
-                .collect();
-            let entries = &mut changes.freed_entries;
-            for (b, &(r, d)) in freed.iter().enumerate() {
-                let diagonal = ops.laplacian[ops.pattern.diagonal_slot(r as usize)] + d;
-                block[b * kr + b] = diagonal;
-                entries.push((r, r, diagonal));
-                for &(s, j) in ops.vertex_slots.of(r as usize) {
-                    let l = ops.laplacian[s as usize];
-                    if l == 0.0 {
-                        continue;
-                    }
-                    if roles[j as usize].is_held() && self.roles[j as usize].is_held() {
-                        // still held: its coupling to the freed vertex moves over
-                        couplings.push((r, j, l));
-                        continue;
-                    }
-                    entries.push((r, j, l));
-                    match index[j as usize] {
-                        u32::MAX => {
-                            // a row of the factor
-                            linked.push((b as u32, self.position[j as usize], l));
-                            entries.push((j, r, l));
-                        }
-                        other => block[b * kr + other as usize] = l,
-                    }
-                }
-            }
-            couplings.sort_unstable_by_key(|c| c.0);
-            changes.couplings = couplings.into();
-        }
-        let freed = FreedRows {
-            count: kr,
-            couplings: &linked,
-            block: &block,
-        };
-        changes.rows = ChangedRows::new(
-            &self.factor,
-            &positions,
-            freed,
-            self.most_correction_values(),
-        )
-        .ok()
-        .flatten()?;
-        Some(changes)
     }
 }
 

@@ -24,7 +24,8 @@ use glam::{DMat3, DVec3};
 use super::clusters::RotationClusters;
 use super::error::SubspaceError;
 use super::weights::Subspace;
-use crate::arap::solver::{NEXT_SOLVER_ID, Role, assign_roles};
+use crate::arap::layout::{Role, assign_roles};
+use crate::arap::solver::NEXT_SOLVER_ID;
 use crate::arap::{ArapOperators, Handle};
 use crate::linalg::{LinalgError, cholesky_in_place, cholesky_solve_in_place};
 
