@@ -15,9 +15,7 @@
 //!    refactorized (`DeformSettings::refactorize_correction_at`): the frames until each is in
 //!    use, and through what; and, as the machine's own spread, the core's solve of a 50k-vertex
 //!    bar alone, with no Bevy and no change (how many of its frames take over 1.25x the median);
-//!    `DEFORM_BENCH_FRAMES=1` prints each frame, and `DEFORM_BENCH_TRACE_MARKER=<path>` writes
-//!    each frame's start and end to that file, the kernel's `trace_marker` (see
-//!    `tools/frame-causes.sh`, which names what each slow frame waited for);
+//!    `DEFORM_BENCH_FRAMES=1` prints each frame;
 //! 3. a skinned 20k-vertex mesh (two joints, handles glued to them): the plugin's per-frame time
 //!    (its system sets, timed from inside the schedule) with moving handles against the same
 //!    mesh without a skin, and with the skeleton animated but no handle moving relative to its
@@ -561,42 +559,21 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
     let mut added = from_start.then(|| small(&mut app, 0.0));
     wait_solving(&mut app, e, top);
     let trace = std::env::var_os("DEFORM_BENCH_FRAMES").is_some();
-    let mut marker = TraceMarker::from_env();
     let mut frame = 0usize;
-    let mut run_frame = |app: &mut App, kind: &str| {
+    let mut run_frame = |app: &mut App| {
         sway_top(app, top, frame);
         frame += 1;
         let waited = cpu_wait_ms();
-        marker.write(format_args!("deform-bench frame {frame} start"));
         let clock = Instant::now();
         app.update();
         let ms = clock.elapsed().as_secs_f64() * 1e3;
         // a thread that ended during the frame takes its wait with it
         let waited = waited.zip(cpu_wait_ms()).map(|(a, b)| (b - a).max(0.0));
-        let kind = match kind {
-            "change"
-                if app
-                    .world()
-                    .get::<DeformableState>(e)
-                    .unwrap()
-                    .is_rebuilding() =>
-            {
-                "during"
-            }
-            "change" => "took-up",
-            kind => kind,
-        };
-        let stats = app.world().get::<DeformableStats>(e).unwrap();
-        marker.write(format_args!(
-            "deform-bench frame {frame} end {ms:.3} {kind} iterations {} solve {:.3}",
-            stats.iterations, stats.solve_ms
-        ));
         (ms, waited)
     };
     // the frames without a build (the machine's own spread), and per change of the handle set
     // the frames while its refactorization ran and the one that took the new factor up
-    let mut steady: Vec<(f64, Option<f64>)> =
-        (0..60).map(|_| run_frame(&mut app, "steady")).collect();
+    let mut steady: Vec<(f64, Option<f64>)> = (0..60).map(|_| run_frame(&mut app)).collect();
     let mut changes: Vec<Vec<(f64, Option<f64>)>> = Vec::new();
     // changes taken up through the factor in use with a correction, and the most vertices so
     let mut corrected = (0, 0);
@@ -626,7 +603,7 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
                 // the first two frames after it still catch the shape up
                 "catching-up"
             };
-            let (ms, waited) = run_frame(&mut app, kind);
+            let (ms, waited) = run_frame(&mut app);
             match kind {
                 "change" => during.push((ms, waited)),
                 "steady" => steady.push((ms, waited)),
@@ -700,32 +677,6 @@ fn handle_set_changed_with(radius: f32, what: &str, from_start: bool) {
         p95(&during),
         p95(&steady)
     );
-}
-
-/// Lines written to the kernel's trace buffer (`DEFORM_BENCH_TRACE_MARKER`, the tracefs
-/// `trace_marker` file), beside the scheduler's events, so that a trace shows which thread ran
-/// on which core during each frame: one write per line, as the kernel takes each write as one
-/// entry.
-struct TraceMarker(Option<std::fs::File>);
-
-impl TraceMarker {
-    fn from_env() -> Self {
-        let file = std::env::var_os("DEFORM_BENCH_TRACE_MARKER").map(|path| {
-            std::fs::OpenOptions::new()
-                .write(true)
-                .open(&path)
-                .unwrap_or_else(|e| panic!("DEFORM_BENCH_TRACE_MARKER {path:?}: {e}"))
-        });
-        Self(file)
-    }
-
-    fn write(&mut self, line: std::fmt::Arguments) {
-        if let Some(file) = &mut self.0 {
-            use std::io::Write;
-            // the trace is a diagnosis: a full buffer loses a line, not the run
-            let _ = file.write_all(line.to_string().as_bytes());
-        }
-    }
 }
 
 /// The time this process's threads have spent ready to run but waiting for a core (Linux's

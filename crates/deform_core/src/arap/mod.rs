@@ -77,10 +77,9 @@
 //! away, or both) and keeps the soft handles on the vertices both leave free, the new solver
 //! shares that factor: the vertices it holds that the factor has free, and those it frees that
 //! the factor holds, are taken up by an exact correction of each back-substitution (the bordered
-//! system's Schur complements on them, factorized once): no factorization. On a 50k-vertex bar
-//! the setup takes 1.3–2.1 ms for 22 vertices added and 2.2–2.8 ms for 22 taken away, 6.4–12.4
-//! ms for 196 added, where the factorization takes 50–90 ms, and an iteration costs about what it costs
-//! with a factor of its own (`cargo bench -p deform_core --bench arap -- handle_set_changed`).
+//! system's Schur complements on them, factorized once): no factorization. The setup costs a small
+//! fraction of a factorization, and an iteration about what it costs with a factor of its own
+//! (`cargo bench -p deform_core --bench arap -- handle_set_changed`; docs/benchmarks.md).
 //! Larger changes, and those whose correction would read more than an eighth of the factor per
 //! solve, are factorized.
 //!

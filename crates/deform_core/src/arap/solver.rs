@@ -68,9 +68,9 @@ impl ArapSolver {
     /// this one's factor: the vertices it holds that the factor has free, and those it frees
     /// that the factor holds, are taken up by an exact correction of each back-substitution (the
     /// Schur complements of the bordered system on them), with no factorization
-    /// ([`held_through`](Self::held_through), with up to 256 vertices so). That takes
-    /// milliseconds where a refactorization of a 50k-vertex mesh takes a tenth of a second, and
-    /// each solve then costs up to an eighth more; its result is that of [`new`](Self::new), up
+    /// ([`held_through`](Self::held_through), with up to 256 vertices so). Its setup costs
+    /// a small fraction of a factorization, and each solve then reads up to an eighth more of
+    /// the factor (docs/benchmarks.md has the measurements); its result is that of [`new`](Self::new), up
     /// to round-off. Otherwise this factorizes as [`new`](Self::new) does (with `par`).
     pub fn with_handles(&self, handles: &[Handle], par: Parallelism) -> Result<Self, ArapError> {
         if let Some(own) = self.factor_own(handles) {
@@ -88,10 +88,9 @@ impl ArapSolver {
     /// `handles` change a soft handle on a vertex the factor keeps free, when they hold or free
     /// more than `most` vertices (at most 256) against the factor's set, or when the correction
     /// for them would read more than an eighth of the factor's values per solve (or round-off
-    /// makes it fail). Past the mesh's own passes (about a millisecond on 50k vertices), its
+    /// makes it fail). Past the mesh's own passes, its
     /// setup is one pass over the factor's columns on the paths to the root of the elimination
-    /// tree of the vertices held and of the freed vertices' neighbours: 1.3–1.9 ms in all for 22
-    /// vertices added on a 50k-vertex bar, 7–12 ms for 196. The set the factor was computed for,
+    /// tree of the vertices held and of the freed vertices' neighbours. The set the factor was computed for,
     /// in the order it was given, takes none of that: its layout is the factor's own.
     pub fn held_through(&self, handles: &[Handle], most: usize) -> Result<Option<Self>, ArapError> {
         if let Some(own) = self.factor_own(handles) {
@@ -305,7 +304,7 @@ impl ArapSolver {
     ///
     /// With parallelism, called from outside the rayon pool, the solve runs on one of the pool's
     /// threads while the caller waits (so that its parallel steps share their work directly,
-    /// which on two cores makes a 20k-vertex frame about 1.5 ms faster).
+    /// with no hand-off between the caller's thread and the pool's).
     pub fn solve(
         &self,
         targets: &HandleTargets,

@@ -218,7 +218,7 @@ impl PoseInterpolator {
     /// on pose `reference` and every triangle's rotation and stretch towards each pose; for the
     /// dihedral method every edge's length and hinge's angle in each pose and two
     /// factorizations (the hinge-graph Laplacian and the position Laplacian). About twice the
-    /// Poisson precomputation alone (81 ms on the horse, one thread).
+    /// Poisson precomputation alone.
     pub fn new(
         poses: &[Vec<Vec3>],
         triangles: &[[u32; 3]],

@@ -265,9 +265,9 @@ impl SymbolicCholesky {
 /// compressed columns (the diagonal's reciprocal first in each column, then the run of rows right
 /// below it, which within a supernode needs no row index, then `u32` row indices shared by the
 /// supernode's columns) and solved by our own kernels, which run the forward and backward
-/// substitutions on several interleaved right-hand sides in one pass over the factor. On the 80k
-/// bar this solves three columns in about 60 % of faer's supernodal solve time (before the shared
-/// indices, which took another 20–34 % off), without changing faer's fast factorization.
+/// substitutions on several interleaved right-hand sides in one pass over the factor, faster
+/// than faer's supernodal solve for ARAP's three columns (docs/benchmarks.md), without changing
+/// faer's factorization.
 #[derive(Debug, Clone)]
 pub struct CholeskyFactor {
     symbolic: SymbolicCholesky,
