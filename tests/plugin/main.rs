@@ -2,6 +2,7 @@
 //! transforms, one file per concept.
 
 mod budget;
+mod churn;
 mod common;
 mod handles;
 mod lifecycle;

@@ -12,7 +12,7 @@ use crate::common::*;
 
 /// The bar with a two-joint skin: joint 0 at the bottom end, joint 1 (its child) at the top
 /// end, weights blending with height.
-fn skinned_bar_mesh() -> Mesh {
+pub(crate) fn skinned_bar_mesh() -> Mesh {
     let mut mesh = bar_mesh();
     let rest = mesh_positions(&mesh);
     let joints: Vec<[u16; 4]> = rest.iter().map(|_| [0, 1, 0, 0]).collect();
