@@ -212,7 +212,8 @@ pub struct SkinnedHit {
 /// The first triangle of a skinned mesh that the ray from `origin` along `direction` (world
 /// space) meets, tested on the skinned positions (`skinned`, as [`skin_positions`] gives them)
 /// rather than the bind pose that Bevy's mesh picking tests; `bind` are the same vertices in
-/// bind space and `triangles` the mesh's triangles. `None` when the ray misses.
+/// bind space and `triangles` the mesh's triangles. `None` when the ray misses. The core's
+/// [`pick_posed`](deform_core::pick::pick_posed) on skinned positions.
 pub fn pick_skinned(
     origin: Vec3,
     direction: Vec3,
@@ -220,40 +221,13 @@ pub fn pick_skinned(
     skinned: &[Vec3],
     bind: &[Vec3],
 ) -> Option<SkinnedHit> {
-    let mut best: Option<SkinnedHit> = None;
-    for (t, tri) in triangles.iter().enumerate() {
-        let [Some(a), Some(b), Some(c)] = tri.map(|i| skinned.get(i as usize)) else {
-            continue;
-        };
-        // Möller–Trumbore, both faces
-        let (e1, e2) = (*b - *a, *c - *a);
-        let p = direction.cross(e2);
-        let det = e1.dot(p);
-        if det.abs() < f32::EPSILON * e1.length() * e2.length() * direction.length() {
-            continue;
-        }
-        let s = origin - *a;
-        let u = s.dot(p) / det;
-        let q = s.cross(e1);
-        let v = direction.dot(q) / det;
-        if u < 0.0 || v < 0.0 || u + v > 1.0 {
-            continue;
-        }
-        let distance = e2.dot(q) / det;
-        if distance < 0.0 || best.is_some_and(|h| h.distance <= distance) {
-            continue;
-        }
-        let [Some(ba), Some(bb), Some(bc)] = tri.map(|i| bind.get(i as usize)) else {
-            continue;
-        };
-        best = Some(SkinnedHit {
-            triangle: t,
-            distance,
-            world: origin + direction * distance,
-            bind: *ba * (1.0 - u - v) + *bb * u + *bc * v,
-        });
-    }
-    best
+    let hit = deform_core::pick::pick_posed(origin, direction, triangles, skinned, bind)?;
+    Some(SkinnedHit {
+        triangle: hit.triangle,
+        distance: hit.distance,
+        world: hit.posed,
+        bind: hit.rest,
+    })
 }
 
 /// Recomputes the `SkinnedMeshBounds` of a skinned mesh from its positions (when it has them).

@@ -3,6 +3,7 @@
 use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Weak};
 
+use bevy::mesh::Indices;
 use bevy::prelude::*;
 use deform_core::arap::{ArapOperators, ArapSolver, Constraint, Handle as CoreHandle};
 use deform_core::poisson::{BoundaryDeformer, PoissonOperator};
@@ -33,6 +34,10 @@ pub(crate) struct DeformCache {
     /// The private mesh copies the plugin made (their edits are the plugin's own, not a user's
     /// edit of a source mesh).
     pub(crate) copies: HashSet<AssetId<Mesh>>,
+    /// What each source mesh held when it was last read ([`mesh_fingerprint`]): an
+    /// `AssetEvent::Modified` that leaves it the same (a scene or an animation loading beside
+    /// it, a `get_mut` that writes nothing) is not an edit.
+    pub(super) fingerprints: HashMap<AssetId<Mesh>, u64>,
 }
 
 impl std::fmt::Debug for DeformCache {
@@ -104,6 +109,22 @@ impl DeformCache {
         self.operators
             .retain(|_, (w, o)| w.strong_count() > 0 && o.upgrade().is_some());
         self.solvers.retain(|_, s| s.upgrade().is_some());
+        let (operators, pending) = (&self.operators, &self.pending_operators);
+        self.fingerprints.retain(|id, _| {
+            operators
+                .keys()
+                .chain(pending.keys())
+                .any(|(source, _)| source == id)
+        });
+    }
+
+    /// Whether `mesh`, the source asset `id` after an `AssetEvent::Modified`, differs from what
+    /// was read of it (a source never read counts as changed).
+    pub(super) fn is_edit(&self, id: AssetId<Mesh>, mesh: Option<&Mesh>) -> bool {
+        match (self.fingerprints.get(&id), mesh) {
+            (Some(&read), Some(mesh)) => mesh_fingerprint(mesh) != Some(read),
+            _ => true,
+        }
     }
 
     /// Forgets the operators of a mesh asset that was edited in place.
@@ -185,4 +206,22 @@ pub(super) fn solver_key(ops: &Operators, handles: &[CoreHandle]) -> SolverKey {
         })
         .collect();
     (ops.id(), layout)
+}
+
+/// A hash of everything a mesh holds that precomputation reads: its topology, its indices and
+/// every vertex attribute's bytes; `None` for a mesh whose data left the main world.
+pub(super) fn mesh_fingerprint(mesh: &Mesh) -> Option<u64> {
+    use std::hash::{Hash, Hasher};
+    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    format!("{:?}", mesh.primitive_topology()).hash(&mut hasher);
+    match mesh.try_indices().ok() {
+        Some(Indices::U16(i)) => i.hash(&mut hasher),
+        Some(Indices::U32(i)) => i.hash(&mut hasher),
+        None => 0u8.hash(&mut hasher),
+    }
+    for (attribute, values) in mesh.try_attributes().ok()? {
+        attribute.id.hash(&mut hasher);
+        values.get_bytes().hash(&mut hasher);
+    }
+    Some(hasher.finish())
 }

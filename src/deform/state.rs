@@ -11,7 +11,9 @@ use bevy::prelude::*;
 use deform_core::arap::{ArapSolver, Handle as CoreHandle};
 use deform_core::weld::WeldedMesh;
 
-use super::cache::{DeformCache, Operators, OperatorsKey, SolverKey, operators_key};
+use super::cache::{
+    DeformCache, Operators, OperatorsKey, SolverKey, mesh_fingerprint, operators_key,
+};
 use super::engine::{Engine, build_operators};
 use super::events::DeformableError;
 use super::{DeformHandle, Deformable, DeformableStats};
@@ -232,6 +234,9 @@ impl Build {
                 Ok(source) => source,
                 Err(e) => return Some(Err(e)),
             };
+            if let Some(fingerprint) = mesh_fingerprint(&data) {
+                cache.fingerprints.insert(self.source_id, fingerprint);
+            }
             meshes.insert(copy.id(), data).ok()?;
             cache.copies.insert(copy.id());
             self.step = BuildStep::Read(Arc::new(source));

@@ -59,6 +59,47 @@ fn a_mesh_edited_in_place_is_deformed_from_its_new_geometry() {
 }
 
 #[test]
+fn a_modified_event_that_leaves_the_mesh_as_it_was_rebuilds_nothing() {
+    // a scene or an animation loading beside a glTF mesh makes Bevy send Modified for it: that
+    // was taken for an edit, with a rebuild, a second copy and a second DeformableReady
+    let mut app = app();
+    record::<DeformableReady>(&mut app);
+    let mesh = app
+        .world_mut()
+        .resource_mut::<Assets<Mesh>>()
+        .add(bar_mesh());
+    let e = app
+        .world_mut()
+        .spawn((Mesh3d(mesh.clone()), Deformable::default()))
+        .id();
+    let top = spawn_handle(&mut app, e, Vec3::Y, Vec3::Y);
+    settle(&mut app, 5);
+    let meshes = app.world().resource::<Assets<Mesh>>().len();
+    let copy = app.world().get::<Mesh3d>(e).unwrap().0.id();
+    for _ in 0..3 {
+        // Modified, with the same data
+        scale_in_place(&mut app, &mesh, 1.0);
+        nudge(&mut app, top, Vec3::X * 0.05);
+        app.update();
+        assert!(
+            !app.world()
+                .get::<DeformableState>(e)
+                .unwrap()
+                .is_rebuilding()
+        );
+    }
+    settle(&mut app, 5);
+    assert_eq!(seen::<DeformableReady>(&app), 1);
+    assert_eq!(app.world().resource::<Assets<Mesh>>().len(), meshes);
+    assert_eq!(app.world().get::<Mesh3d>(e).unwrap().0.id(), copy);
+    // and a real edit still rebuilds
+    scale_in_place(&mut app, &mesh, 1.5);
+    until(&mut app, "the rebuild", |w| {
+        w.resource::<Seen<DeformableReady>>().0.len() == 2
+    });
+}
+
+#[test]
 fn another_mesh_in_mesh3d_is_deformed_from_then_on() {
     // a swapped Mesh3d was ignored: the entity showed the new mesh, undeformed for good
     let mut app = app();

@@ -36,6 +36,7 @@ pub mod io;
 pub mod linalg;
 pub mod mesh;
 pub mod operators;
+pub mod pick;
 pub mod poisson;
 pub mod rotation;
 pub mod shapes;

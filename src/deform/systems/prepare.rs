@@ -77,7 +77,7 @@ pub(crate) fn prepare_deformers(
     mut deformables: Query<DeformableItem>,
     mut cx: PrepareContext,
 ) {
-    note_edits(&mut mesh_events, &mut cx.cache, &mut edited);
+    note_edits(&mut mesh_events, &cx.meshes, &mut cx.cache, &mut edited);
     for item in &mut deformables {
         prepare(&mut cx, &edited, item);
     }
@@ -177,21 +177,25 @@ fn announce(commands: &mut Commands, entity: Entity, next: &Phase, stats: &mut D
     }
 }
 
-/// 1. The source meshes edited in place since the last frame (not the plugin's own copies),
-///    whose cached operators are forgotten.
+/// 1. The source meshes edited in place since the last frame (not the plugin's own copies, and
+///    not a `Modified` that left the mesh as it was read), whose cached operators are forgotten.
 fn note_edits(
     events: &mut MessageReader<AssetEvent<Mesh>>,
+    meshes: &Assets<Mesh>,
     cache: &mut DeformCache,
     edited: &mut HashSet<AssetId<Mesh>>,
 ) {
     edited.clear();
     for event in events.read() {
         match *event {
-            AssetEvent::Modified { id } if !cache.copies.contains(&id) => {
+            AssetEvent::Modified { id }
+                if !cache.copies.contains(&id) && cache.is_edit(id, meshes.get(id)) =>
+            {
                 edited.insert(id);
             }
             AssetEvent::Removed { id } => {
                 cache.copies.remove(&id);
+                cache.fingerprints.remove(&id);
             }
             _ => {}
         }
