@@ -65,6 +65,68 @@ pub enum SkinningError {
         /// The joint's index in the skin.
         joint: usize,
     },
+    /// No joint of the skin has this [`Name`].
+    #[error("the skin has no joint named `{name}`")]
+    NoJointNamed {
+        /// The name asked for.
+        name: String,
+    },
+    /// The entity is not a joint of the skin.
+    #[error("{entity} is not a joint of the skin")]
+    NotAJoint {
+        /// The entity given.
+        entity: Entity,
+    },
+    /// The skin's inverse bind poses are not loaded yet.
+    #[error("the skin's inverse bind poses are not loaded")]
+    BindposesNotLoaded,
+}
+
+/// The joint of `skin` whose [`Name`] is `name` (`names` the query of joint names, such as
+/// `Query<&Name>`): its entity, for [`HandleRegion::Joint`](crate::deform::HandleRegion::Joint)
+/// and for a handle's `ChildOf`.
+pub fn find_joint(
+    skin: &SkinnedMesh,
+    names: &Query<&Name>,
+    name: &str,
+) -> Result<Entity, SkinningError> {
+    skin.joints
+        .iter()
+        .copied()
+        .find(|&joint| names.get(joint).is_ok_and(|n| n.as_str() == name))
+        .ok_or_else(|| SkinningError::NoJointNamed {
+            name: name.to_owned(),
+        })
+}
+
+/// The transform, relative to `joint`, of a handle glued to it whose placement in bind space is
+/// `bind` (a point or a frame of the mesh as it is authored): spawn the handle with it and
+/// `ChildOf(joint)`, and it follows the joint through the animation while the region it holds
+/// stays where `bind` puts it in bind space. Its rest placement is where it is when the
+/// deformable first sees it; to change the region's shape later (scaled about the handle, say),
+/// set its transform to `glue_to_joint(.., bind * change)`.
+pub fn glue_to_joint(
+    skin: &SkinnedMesh,
+    bindposes: &Assets<SkinnedMeshInverseBindposes>,
+    joint: Entity,
+    bind: Transform,
+) -> Result<Transform, SkinningError> {
+    let index = skin
+        .joints
+        .iter()
+        .position(|&j| j == joint)
+        .ok_or(SkinningError::NotAJoint { entity: joint })?;
+    let inverse = bindposes
+        .get(&skin.inverse_bindposes)
+        .ok_or(SkinningError::BindposesNotLoaded)?;
+    let inverse = inverse.get(index).ok_or(SkinningError::BindposeCount {
+        joints: skin.joints.len(),
+        bindposes: inverse.len(),
+    })?;
+    if !inverse.is_finite() || inverse.determinant().abs() <= f32::EPSILON {
+        return Err(SkinningError::SingularBindpose { joint: index });
+    }
+    Ok(Transform::from_matrix(*inverse * bind.to_matrix()))
 }
 
 /// The skinning matrix of each joint of `skin` (its global transform times its inverse bind
@@ -277,6 +339,14 @@ impl<'a> BindSpace<'a> {
             return Some(skinning.inverse() * handle.affine());
         }
         Some(self.to_local * handle.affine())
+    }
+
+    /// `joint`'s index in the skin's joint list (`None` without a skin or when it is not one of
+    /// its joints).
+    pub(crate) fn joint_index(&self, joint: Entity) -> Option<u16> {
+        let (joints, _) = self.skin?;
+        let index = joints.iter().position(|&e| e == joint)?;
+        u16::try_from(index).ok()
     }
 
     /// The first joint of the skin that is no longer an entity with a transform.

@@ -179,6 +179,18 @@ pub enum HandleRegion {
         /// The smallest value that selects a vertex.
         threshold: f32,
     },
+    /// The vertices a joint of the deformable's skin moves: those whose skin weights for
+    /// `joint` (an entity of its `SkinnedMesh::joints`, found by name with
+    /// [`skinning::find_joint`](crate::skinning::find_joint)) add up to at least `min_weight`,
+    /// in (0, 1] (0.5: the vertices weighted mostly to it). A joint that is not one of the skin's,
+    /// a mesh without skin weights, a `min_weight` outside (0, 1] or a joint that moves no
+    /// vertex that much are a [`RegionError`](super::RegionError): the handle holds nothing.
+    Joint {
+        /// The joint.
+        joint: Entity,
+        /// The least total weight for `joint` that selects a vertex.
+        min_weight: f32,
+    },
 }
 
 /// How a [`DeformHandle`] holds its vertices, as the core's
@@ -236,6 +248,19 @@ impl DeformHandle {
             region: HandleRegion::Attribute {
                 name: name.into(),
                 threshold: 0.5,
+            },
+            constraint: HandleConstraint::Hard,
+        }
+    }
+
+    /// A hard handle on the vertices weighted mostly to `joint` (an entity of the deformable's
+    /// `SkinnedMesh::joints`; [`HandleRegion::Joint`] with `min_weight` 0.5). Spawn it under the
+    /// joint (`ChildOf(joint)`) so that it follows the animation.
+    pub fn joint(joint: Entity) -> Self {
+        Self {
+            region: HandleRegion::Joint {
+                joint,
+                min_weight: 0.5,
             },
             constraint: HandleConstraint::Hard,
         }

@@ -36,7 +36,9 @@ pub enum DeformableStage {
     /// its `Deformable`, its mesh or its handles change. After a rebuild, the previous mesh goes on
     /// being deformed.
     Precompute,
-    /// The handle set was rejected by the solver: the previous handle set stays in force.
+    /// The handle set was rejected by the solver: the previous handle set stays in force. Or a
+    /// handle's region selects no vertex ([`DeformableError::Region`]): that handle holds
+    /// nothing and the others are solved for.
     Handles,
     /// A frame's solve failed or gave a non-finite shape: the last good shape stays in the mesh
     /// and the next frame starts again from the rest shape.
@@ -74,4 +76,43 @@ pub enum DeformableError {
         "the entity also has a PoseBlend: an entity is deformed by handles or blended between poses, not both"
     )]
     BesidePoseBlend,
+    /// A handle's region selects no vertex, for the reason given: the handle holds nothing and
+    /// the others go on.
+    #[error("handle {handle}: {error}")]
+    Region {
+        /// The handle.
+        handle: Entity,
+        /// Why its region is empty.
+        error: RegionError,
+    },
+}
+
+/// Why a [`DeformHandle`](super::DeformHandle)'s region selects no vertex.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum RegionError {
+    /// No vertex of the mesh lies in it (a sphere away from the mesh, vertex indices past the
+    /// mesh's, or vertices all claimed by handles before it).
+    #[error("its region holds no vertex of the mesh")]
+    Empty,
+    /// The mesh has no scalar vertex attribute of this name.
+    #[error("the mesh has no scalar vertex attribute named `{name}`")]
+    NoAttribute {
+        /// The name asked for.
+        name: String,
+    },
+    /// The entity is not a joint of the deformable's `SkinnedMesh` (or it has none).
+    #[error("{joint} is not a joint of the deformable's skin")]
+    NotAJoint {
+        /// The entity asked for.
+        joint: Entity,
+    },
+    /// The mesh has no `Uint16x4` joint indices with `Float32x4` joint weights.
+    #[error("the mesh has no skin weights")]
+    NoSkinWeights,
+    /// `min_weight` is not in (0, 1].
+    #[error("min_weight {min_weight} is not in (0, 1]")]
+    MinWeight {
+        /// The value given.
+        min_weight: f32,
+    },
 }

@@ -32,7 +32,9 @@ use bevy::prelude::*;
 pub(crate) use cache::DeformCache;
 pub use components::*;
 pub use diagnostics::DeformDiagnostics;
-pub use events::{DeformableError, DeformableFailed, DeformableReady, DeformableStage};
+pub use events::{
+    DeformableError, DeformableFailed, DeformableReady, DeformableStage, RegionError,
+};
 pub use state::{DeformableState, SolverInfo};
 
 use crate::runtime::upload;

@@ -15,7 +15,7 @@ use super::cache::{
     DeformCache, Operators, OperatorsKey, SolverKey, mesh_fingerprint, operators_key,
 };
 use super::engine::{Engine, build_operators};
-use super::events::DeformableError;
+use super::events::{DeformableError, RegionError};
 use super::{DeformHandle, Deformable, DeformableStats};
 use crate::convert::mesh_triangles;
 use crate::runtime::budget::SolveEstimate;
@@ -291,6 +291,9 @@ pub(super) struct Source {
     /// Scalar vertex attributes by name (for
     /// [`HandleRegion::Attribute`](crate::deform::HandleRegion::Attribute)).
     pub(super) groups: HashMap<&'static str, Vec<f32>>,
+    /// Each vertex's four joint indices and weights, when the mesh has a skin's (for
+    /// [`HandleRegion::Joint`](crate::deform::HandleRegion::Joint)).
+    pub(super) skin_weights: Option<Vec<([u16; 4], [f32; 4])>>,
     /// The entity's private copy of the mesh asset.
     pub(super) mesh: Handle<Mesh>,
     /// The asset it was read from (entities sharing it share operators).
@@ -329,12 +332,29 @@ impl Source {
                 Some((attribute.name, v))
             })
             .collect();
+        let skin_weights = match (
+            mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX),
+            mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT),
+        ) {
+            (
+                Some(VertexAttributeValues::Uint16x4(joints)),
+                Some(VertexAttributeValues::Float32x4(weights)),
+            ) => Some(
+                joints
+                    .iter()
+                    .copied()
+                    .zip(weights.iter().copied())
+                    .collect(),
+            ),
+            _ => None,
+        };
         let source = Source {
             positions,
             triangles,
             normals,
             tangents,
             groups,
+            skin_weights,
             mesh: copy,
             source_id,
         };
@@ -362,6 +382,9 @@ impl Built {
 pub(super) struct LayoutEntry {
     pub(super) entity: Entity,
     pub(super) handle: DeformHandle,
+    /// For a [`HandleRegion::Joint`](crate::deform::HandleRegion::Joint): the joint's index in
+    /// the deformable's skin, `None` when it is not one of its joints.
+    pub(super) joint: Option<u16>,
 }
 
 /// The factorized solver of one handle layout, in use.
@@ -442,6 +465,9 @@ pub(super) struct Ready {
     pub(super) needs_write: bool,
     /// The last solve's failure, until it is reported (once per run of failing frames).
     pub(super) solve_failure: Option<DeformableError>,
+    /// The handles whose regions the layout's last resolution found empty, until reported
+    /// (once per layout).
+    pub(super) region_failures: Vec<(Entity, RegionError)>,
     /// Whether the last solve failed.
     pub(super) failing: bool,
     /// What the frame budget knows of this deformable's solves.
@@ -486,6 +512,7 @@ impl Ready {
             dirty: true,
             needs_write: false,
             solve_failure: None,
+            region_failures: Vec::new(),
             failing: false,
             estimate: SolveEstimate::default(),
             steady: SolveEstimate::default(),

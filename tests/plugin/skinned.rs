@@ -6,7 +6,9 @@ use bevy::mesh::VertexAttributeValues;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshBounds, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 use bevy_deform::prelude::*;
-use bevy_deform::skinning::{SkinningError, joint_matrices, pick_skinned, skin_positions};
+use bevy_deform::skinning::{
+    SkinningError, find_joint, glue_to_joint, joint_matrices, pick_skinned, skin_positions,
+};
 
 use crate::common::*;
 
@@ -530,4 +532,173 @@ fn a_joint_despawned_at_run_time_leaves_the_deformable_running() {
         .min_by(|&a, &b| before[a].y.total_cmp(&before[b].y))
         .unwrap();
     assert!((after[bottom] - before[bottom] - Vec3::X * 0.1).length() < 1e-2);
+}
+
+/// The skinned bar's joints named, and the bar with no handle yet.
+fn spawn_named_skinned_bar(app: &mut App) -> SkinnedBar {
+    let bar = spawn_skinned_bar(app);
+    for handle in [bar.bottom, bar.top] {
+        app.world_mut().despawn(handle);
+    }
+    app.world_mut()
+        .entity_mut(bar.root)
+        .insert(Name::new("root"));
+    app.world_mut().entity_mut(bar.tip).insert(Name::new("tip"));
+    bar
+}
+
+/// A handle on the vertices weighted mostly to the joint named `name`, glued to it at
+/// bind-space placement `bind`.
+fn spawn_joint_handle(app: &mut App, bar: &SkinnedBar, name: &str, bind: Transform) -> Entity {
+    let mut state: SystemState<(
+        Query<&SkinnedMesh>,
+        Query<&Name>,
+        Res<Assets<SkinnedMeshInverseBindposes>>,
+    )> = SystemState::new(app.world_mut());
+    let (skins, names, bindposes) = state.get(app.world());
+    let skin = skins.get(bar.entity).unwrap();
+    let joint = find_joint(skin, &names, name).unwrap();
+    let local = glue_to_joint(skin, &bindposes, joint, bind).unwrap();
+    app.world_mut()
+        .spawn((
+            DeformHandle::joint(joint),
+            local,
+            HandleOf(bar.entity),
+            ChildOf(joint),
+        ))
+        .id()
+}
+
+#[test]
+fn a_joint_region_holds_the_vertices_weighted_mostly_to_its_joint() {
+    let mut app = app();
+    record::<DeformableFailed>(&mut app);
+    let bar = spawn_named_skinned_bar(&mut app);
+    let bottom = spawn_joint_handle(&mut app, &bar, "root", Transform::IDENTITY);
+    let top = spawn_joint_handle(&mut app, &bar, "tip", Transform::from_translation(Vec3::Y));
+    settle(&mut app, 2);
+    let rest = positions(&app, bar.entity);
+    // the top joint's region moved 0.2 along x in bind space, with the skeleton at rest
+    let mut state: SystemState<(
+        Query<&SkinnedMesh>,
+        Res<Assets<SkinnedMeshInverseBindposes>>,
+    )> = SystemState::new(app.world_mut());
+    let (skins, bindposes) = state.get(app.world());
+    let moved = glue_to_joint(
+        skins.get(bar.entity).unwrap(),
+        &bindposes,
+        bar.tip,
+        Transform::from_translation(Vec3::Y + Vec3::X * 0.2),
+    )
+    .unwrap();
+    *app.world_mut().get_mut::<Transform>(top).unwrap() = moved;
+    settle(&mut app, 60);
+    let shown = positions(&app, bar.entity);
+    // the weights blend with height: the top joint has at least half of every vertex above
+    // the middle, the bottom one of every vertex below it
+    for (i, (r, p)) in rest.iter().zip(&shown).enumerate() {
+        if r.y > 0.01 {
+            assert!((*p - *r - Vec3::X * 0.2).length() < 1e-4, "top vertex {i}");
+        } else if r.y < -0.01 {
+            assert!(p.distance(*r) < 1e-4, "bottom vertex {i}");
+        }
+    }
+    assert_eq!(seen::<DeformableFailed>(&app), 0);
+    let state = app.world().get::<DeformableState>(bar.entity).unwrap();
+    assert!(state.is_handle_in_use(bottom) && state.is_handle_in_use(top));
+}
+
+#[test]
+fn a_region_that_selects_nothing_is_reported_once_with_its_reason_and_holds_nothing() {
+    let mut app = app();
+    record::<DeformableFailed>(&mut app);
+    let bar = spawn_named_skinned_bar(&mut app);
+    let held = spawn_joint_handle(&mut app, &bar, "root", Transform::IDENTITY);
+    let stranger = app.world_mut().spawn(Transform::default()).id();
+    let owner = HandleOf(bar.entity);
+    let regions = [
+        (
+            HandleRegion::Joint {
+                joint: stranger,
+                min_weight: 0.5,
+            },
+            RegionError::NotAJoint { joint: stranger },
+        ),
+        (
+            HandleRegion::Joint {
+                joint: bar.tip,
+                min_weight: 1.5,
+            },
+            RegionError::MinWeight { min_weight: 1.5 },
+        ),
+        (
+            HandleRegion::Joint {
+                joint: bar.tip,
+                min_weight: f32::NAN,
+            },
+            RegionError::MinWeight {
+                min_weight: f32::NAN,
+            },
+        ),
+        (
+            HandleRegion::Sphere {
+                center: Vec3::X * 10.0,
+                radius: 0.5,
+            },
+            RegionError::Empty,
+        ),
+        (
+            HandleRegion::Attribute {
+                name: "no such group".into(),
+                threshold: 0.5,
+            },
+            RegionError::NoAttribute {
+                name: "no such group".into(),
+            },
+        ),
+    ];
+    let mut expected = Vec::new();
+    for (region, error) in regions {
+        let handle = DeformHandle {
+            region,
+            constraint: HandleConstraint::Hard,
+        };
+        let e = app.world_mut().spawn((handle, owner)).id();
+        expected.push((e, error));
+    }
+    settle(&mut app, 20);
+    let failures = &app.world().resource::<Seen<DeformableFailed>>().0;
+    assert_eq!(failures.len(), expected.len(), "{failures:?}");
+    for (handle, error) in &expected {
+        let reported = failures.iter().any(|f| {
+            f.stage == DeformableStage::Handles
+                && matches!(&f.error, DeformableError::Region { handle: h, error: e }
+                    if h == handle && format!("{e:?}") == format!("{error:?}"))
+        });
+        assert!(reported, "{handle}: {error}");
+    }
+    // the handle that holds something is solved for; the mesh is at rest
+    let state = app.world().get::<DeformableState>(bar.entity).unwrap();
+    assert!(state.is_ready() && state.is_handle_in_use(held));
+    let rest = mesh_positions(&skinned_bar_mesh());
+    assert!(max_distance(&positions(&app, bar.entity), &rest) < 1e-5);
+    // a joint asked for by a name the skin does not have, or glued to an entity that is no
+    // joint, is an error naming it
+    let mut state: SystemState<(
+        Query<&SkinnedMesh>,
+        Query<&Name>,
+        Res<Assets<SkinnedMeshInverseBindposes>>,
+    )> = SystemState::new(app.world_mut());
+    let (skins, names, bindposes) = state.get(app.world());
+    let skin = skins.get(bar.entity).unwrap();
+    assert_eq!(
+        find_joint(skin, &names, "head"),
+        Err(SkinningError::NoJointNamed {
+            name: "head".into()
+        })
+    );
+    assert_eq!(
+        glue_to_joint(skin, &bindposes, stranger, Transform::IDENTITY),
+        Err(SkinningError::NotAJoint { entity: stranger })
+    );
 }

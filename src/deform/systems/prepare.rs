@@ -129,6 +129,7 @@ fn prepare(
             }
             follow_refactorization(ready, &cx.cache);
             start_solver(entity, ready, &deformable, &cx.settings, &mut cx.cache);
+            report_regions(&mut cx.commands, entity, ready);
         }
         Phase::New | Phase::Failed(_) => {}
     }
@@ -333,9 +334,14 @@ fn track_layout(
         .iter()
         .filter_map(|&e| {
             let (h, ..) = handles.get(e).ok()?;
+            let joint = match h.region {
+                HandleRegion::Joint { joint, .. } => space.joint_index(joint),
+                _ => None,
+            };
             Some(LayoutEntry {
                 entity: e,
                 handle: (*h).clone(),
+                joint,
             })
         })
         .collect();
@@ -571,11 +577,13 @@ fn resolved_layout(ready: &mut Ready) -> Arc<ResolvedLayout> {
         resolved,
         layout,
         built,
+        region_failures,
         ..
     } = ready;
     resolved
         .get_or_insert_with(|| {
-            let resolved = resolve_layout(layout, &built.welded, &built.source);
+            let (resolved, failures) = resolve_layout(layout, &built.welded, &built.source);
+            *region_failures = failures;
             let (entities, handles): (Vec<Entity>, Vec<CoreHandle>) = resolved.into_iter().unzip();
             let key = solver_key(&built.ops, &handles);
             Arc::new(ResolvedLayout {
@@ -661,6 +669,19 @@ fn retire(cache: &mut DeformCache, old: ActiveSolver, next: Option<&SolverKey>) 
     drop_off_frame(old);
 }
 
+/// 5. The handles the layout's resolution found holding no vertex, reported once per layout.
+fn report_regions(commands: &mut Commands, entity: Entity, ready: &mut Ready) {
+    for (handle, error) in ready.region_failures.drain(..) {
+        let error = DeformableError::Region { handle, error };
+        warn!("deformable {entity}: {error}");
+        commands.trigger(DeformableFailed {
+            entity,
+            stage: DeformableStage::Handles,
+            error,
+        });
+    }
+}
+
 fn fail(commands: &mut Commands, entity: Entity, error: DeformableError) {
     warn!("deformable {entity} cannot be deformed: {error}");
     commands.trigger(DeformableFailed {
@@ -671,45 +692,33 @@ fn fail(commands: &mut Commands, entity: Entity, error: DeformableError) {
 }
 
 /// Resolves handle regions to welded vertex indices; a vertex claimed by two handles stays with
-/// the first. Handles that hold no vertex are skipped.
+/// the first. Handles that hold no vertex are left out, each with why.
 fn resolve_layout(
     layout: &[LayoutEntry],
     welded: &WeldedMesh,
     source: &Source,
-) -> Vec<(Entity, CoreHandle)> {
-    let input_positions = &source.positions;
+) -> (Vec<(Entity, CoreHandle)>, Vec<(Entity, RegionError)>) {
     let mut taken = vec![false; welded.mesh().vertex_count()];
-    let mut out = Vec::new();
+    let (mut out, mut failures) = (Vec::new(), Vec::new());
     for entry in layout {
+        let selected = match region_vertices(entry, source) {
+            Ok(selected) => selected,
+            Err(error) => {
+                failures.push((entry.entity, error));
+                continue;
+            }
+        };
         let mut vertices = Vec::new();
-        let mut take = |input: usize| {
+        for input in selected {
             if let Some(&w) = welded.to_welded().get(input)
                 && !taken[w as usize]
             {
                 taken[w as usize] = true;
                 vertices.push(w);
             }
-        };
-        match &entry.handle.region {
-            HandleRegion::Vertices(v) => v.iter().for_each(|&i| take(i as usize)),
-            HandleRegion::Sphere { center, radius } => input_positions
-                .iter()
-                .enumerate()
-                .filter(|(_, p)| p.distance(*center) <= *radius)
-                .for_each(|(i, _)| take(i)),
-            HandleRegion::Attribute { name, threshold } => match source.groups.get(name.as_str()) {
-                Some(values) => values
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, v)| **v >= *threshold)
-                    .for_each(|(i, _)| take(i)),
-                None => warn!(
-                    "handle {}: the mesh has no scalar vertex attribute named `{name}`",
-                    entry.entity
-                ),
-            },
         }
         if vertices.is_empty() {
+            failures.push((entry.entity, RegionError::Empty));
             continue;
         }
         let handle = match entry.handle.constraint {
@@ -718,7 +727,42 @@ fn resolve_layout(
         };
         out.push((entry.entity, handle));
     }
-    out
+    (out, failures)
+}
+
+/// The mesh's own vertex indices a handle's region selects (before welding).
+fn region_vertices(entry: &LayoutEntry, source: &Source) -> Result<Vec<usize>, RegionError> {
+    let indices = |keep: &dyn Fn(usize) -> bool| (0..source.positions.len()).filter(|&i| keep(i));
+    Ok(match &entry.handle.region {
+        HandleRegion::Vertices(v) => v.iter().map(|&i| i as usize).collect(),
+        HandleRegion::Sphere { center, radius } => {
+            indices(&|i| source.positions[i].distance(*center) <= *radius).collect()
+        }
+        HandleRegion::Attribute { name, threshold } => {
+            let values = source
+                .groups
+                .get(name.as_str())
+                .ok_or_else(|| RegionError::NoAttribute { name: name.clone() })?;
+            indices(&|i| values.get(i).is_some_and(|v| v >= threshold)).collect()
+        }
+        &HandleRegion::Joint { joint, min_weight } => {
+            if !(min_weight > 0.0 && min_weight <= 1.0) {
+                return Err(RegionError::MinWeight { min_weight });
+            }
+            let index = entry.joint.ok_or(RegionError::NotAJoint { joint })?;
+            let weights = source
+                .skin_weights
+                .as_ref()
+                .ok_or(RegionError::NoSkinWeights)?;
+            let weight_of = |(joints, weights): &([u16; 4], [f32; 4])| -> f32 {
+                (0..4)
+                    .filter(|&k| joints[k] == index)
+                    .map(|k| weights[k])
+                    .sum()
+            };
+            indices(&|i| weights.get(i).is_some_and(|w| weight_of(w) >= min_weight)).collect()
+        }
+    })
 }
 
 /// 2, 3 and 5. Starts the builds and refactorizations asked for this frame on the async pool,
