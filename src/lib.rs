@@ -1,8 +1,8 @@
 //! # bevy_deform
 //!
-//! As-Rigid-As-Possible deformation for Bevy: put [`Deformable`](components::Deformable) on a
-//! mesh entity and [`DeformHandle`](components::DeformHandle)s on entities related to it with
-//! [`HandleOf`](components::HandleOf); move or rotate the handles and the surface follows as
+//! As-Rigid-As-Possible deformation for Bevy: put [`Deformable`](deform::Deformable) on a
+//! mesh entity and [`DeformHandle`](deform::DeformHandle)s on entities related to it with
+//! [`HandleOf`](deform::HandleOf); move or rotate the handles and the surface follows as
 //! rigidly as possible, solved every frame by [`deform_core`], the Bevy-free geometry core.
 //!
 //! ```no_run

@@ -165,7 +165,7 @@ pub type TransferProcessor =
 /// Registers the loaders and the processor.
 /// The `.transfer` recipe and `.poses` loaders, and the recipe's asset processor (which needs
 /// [`PoseBlendPlugin`](crate::pose_blend::PoseBlendPlugin) or another registration of the
-/// [`PoseSet`] asset). Part of [`DeformPlugins`](crate::deform::DeformPlugins).
+/// [`PoseSet`] asset). Part of [`DeformPlugins`](crate::DeformPlugins).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TransferAssetPlugin;
 

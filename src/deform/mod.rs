@@ -40,7 +40,7 @@ pub use state::{DeformableState, SolverInfo};
 use crate::runtime::upload;
 
 /// Deformation of [`Deformable`] meshes by [`DeformHandle`]s, and the system sets and settings
-/// the crate's other plugins share (add it first; [`DeformPlugins`] does).
+/// the crate's other plugins share (add it first; [`DeformPlugins`](crate::DeformPlugins) does).
 ///
 /// ```no_run
 /// # use bevy::prelude::*;

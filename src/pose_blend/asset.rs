@@ -10,10 +10,10 @@ pub struct PoseSet {
     pub poses: Vec<Vec<Vec3>>,
 }
 
-/// Where a [`PoseBlend`]'s poses come from.
+/// Where a [`PoseBlend`](super::PoseBlend)'s poses come from.
 #[derive(Debug, Clone, PartialEq, Reflect)]
 pub enum PoseSource {
-    /// A [`PoseSet`] asset: one weight per pose; [`PoseBlend::reference`] names the pose that
+    /// A [`PoseSet`] asset: one weight per pose; [`PoseBlend::reference`](super::PoseBlend::reference) names the pose that
     /// takes what the weights leave.
     Set(Handle<PoseSet>),
     /// The mesh's own morph targets (as a glTF file brings them): pose k is the mesh moved by

@@ -10,7 +10,7 @@ use super::{BlendMethod, PoseBlendError, PoseBlendState};
 use crate::convert::MeshConversionError;
 
 impl PoseBlendState {
-    /// Samples blends into morph targets: a copy of `mesh` (the [`PoseBlend`]'s mesh, as the
+    /// Samples blends into morph targets: a copy of `mesh` (the [`PoseBlend`](super::PoseBlend)'s mesh, as the
     /// entity's `Mesh3d` now holds it) at the reference pose, with one morph target (position and
     /// normal deltas) per weight vector in `samples`, named after its weights. Play it back with
     /// Bevy's `MorphWeights` (and `MeshMorphWeights`) at no CPU cost: weight 1 on target k shows

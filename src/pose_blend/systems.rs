@@ -193,7 +193,7 @@ fn queue_build(
 
 /// Starts the precomputations and reduced models asked for this frame on the async pool, once
 /// the frame's solves and blends are over (the last of
-/// [`DeformSystems::Writeback`]'s pose-blend systems),
+/// [`DeformSystems::Writeback`](crate::deform::DeformSystems::Writeback)'s pose-blend systems),
 /// so that their first moments do not run beside them.
 pub(super) fn start_blend_builds(mut blends: Query<&mut PoseBlendState>) {
     for mut state in &mut blends {

@@ -1,4 +1,4 @@
-//! [`DeformSystems::Prepare`](crate::deform::DeformSystems::Prepare): every deformable's
+//! [`DeformSystems::Prepare`]: every deformable's
 //! precomputation, one small function per phase:
 //! 1. [`note_edits`]: which source meshes were edited in place since the last frame;
 //! 2. [`start`]: the first precomputation of a new deformable (the mesh read, its operators
@@ -767,7 +767,7 @@ fn region_vertices(entry: &LayoutEntry, source: &Source) -> Result<Vec<usize>, R
 
 /// 2, 3 and 5. Starts the builds and refactorizations asked for this frame on the async pool,
 /// once the frame's solve is over (at the end of
-/// [`DeformSystems::Writeback`](crate::deform::DeformSystems::Writeback)), so that their first
+/// [`DeformSystems::Writeback`]), so that their first
 /// moments, an ordering and the first allocations, do not run beside the solve of the frame
 /// that asked for them: that frame solves as a steady one.
 pub(crate) fn start_queued(mut deformables: Query<&mut DeformableState>) {
