@@ -53,12 +53,12 @@ pub mod prelude {
         ArapSettings, DeformDiagnostics, DeformEnergy, DeformHandle, DeformHandles, DeformMethod,
         DeformPlugin, DeformSettings, DeformSystems, Deformable, DeformableDefaults,
         DeformableError, DeformableFailed, DeformableReady, DeformableStage, DeformableState,
-        DeformableStats, HandleConstraint, HandleOf, HandleRegion, SolverInfo,
+        DeformableStats, HandleConstraint, HandleOf, HandleRegion, RegionError, SolverInfo,
     };
     pub use crate::pose_blend::{
         BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendPlugin, PoseBlendReady,
         PoseBlendStage, PoseBlendState, PoseBlendSystems, PoseDriver, PoseSet, PoseSource,
-        PoseTarget,
+        PoseTarget, ReducedModel,
     };
     #[cfg(feature = "transfer_asset")]
     pub use crate::transfer_asset::TransferAssetPlugin;

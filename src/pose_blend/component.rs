@@ -5,7 +5,7 @@ use bevy::ecs::world::DeferredWorld;
 use bevy::prelude::*;
 use deform_core::interpolation::InterpolationMethod;
 
-use super::{PoseBlendState, PoseSource};
+use super::{PoseBlendState, PoseSource, ReducedModel};
 
 /// How [`PoseBlend`] blends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Reflect)]
@@ -94,6 +94,14 @@ pub struct PoseBlend {
     /// 40 iterations a frame of `DihedralParams::default()`. The rest of a blend (blending,
     /// positions, placement) is a fixed cost on top.
     pub time_budget_ms: Option<f32>,
+    /// For [`BlendMethod::Reduced`]: a saved model of these poses (a `.reduced` file, or one
+    /// made with [`ReducedModel::new`]), taken up instead of building one. It is checked against
+    /// the poses first: one made for other poses, truncated or not finite is refused (a
+    /// [`PoseBlendFailed`](super::PoseBlendFailed) with [`PoseBlendError::SavedModel`]) and the
+    /// model is built. While it loads, the dihedral blend stands in.
+    ///
+    /// [`PoseBlendError::SavedModel`]: super::PoseBlendError::SavedModel
+    pub reduced_model: Option<Handle<ReducedModel>>,
 }
 
 impl PoseBlend {
@@ -106,6 +114,7 @@ impl PoseBlend {
             reference: 0,
             follow_morph_weights: false,
             time_budget_ms: None,
+            reduced_model: None,
         }
     }
 
@@ -126,6 +135,14 @@ impl PoseBlend {
     /// The same with another reference pose.
     pub fn with_reference(mut self, reference: usize) -> Self {
         self.reference = reference;
+        self
+    }
+
+    /// The same blended with [`BlendMethod::Reduced`] from a saved model
+    /// ([`PoseBlend::reduced_model`]).
+    pub fn with_reduced_model(mut self, model: Handle<ReducedModel>) -> Self {
+        self.method = BlendMethod::Reduced;
+        self.reduced_model = Some(model);
         self
     }
 

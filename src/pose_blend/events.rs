@@ -2,7 +2,7 @@
 
 use bevy::mesh::morph::MAX_MORPH_WEIGHTS;
 use bevy::prelude::*;
-use deform_core::interpolation::InterpolationError;
+use deform_core::interpolation::{InterpolationError, ReducedFileError};
 use thiserror::Error;
 
 use crate::convert::MeshConversionError;
@@ -59,6 +59,11 @@ pub enum PoseBlendError {
         /// Samples asked for.
         count: usize,
     },
+    /// The saved reduced model ([`PoseBlend::reduced_model`](super::PoseBlend::reduced_model))
+    /// cannot be used with these poses (made for others, truncated, not finite): the model is
+    /// built instead.
+    #[error("the saved reduced model is refused, and built instead: {0}")]
+    SavedModel(#[from] ReducedFileError),
 }
 
 /// Triggered on a [`PoseBlend`](super::PoseBlend) entity when its precomputation finished and it blends (again
@@ -89,7 +94,9 @@ pub enum PoseBlendStage {
     /// mesh or its pose set change.
     Precompute,
     /// The reduced model of [`BlendMethod::Reduced`](super::BlendMethod::Reduced) was not built
-    /// or was refused by its certificate: the full dihedral blend stays in its place.
+    /// or was refused by its certificate: the full dihedral blend stays in its place. Or the
+    /// saved model it was given was refused ([`PoseBlendError::SavedModel`]): the model is built
+    /// instead.
     ReducedModel,
     /// The weights were refused (not finite, or a wrong count): the last blend stays shown, and
     /// the same weights are not tried again.

@@ -15,6 +15,7 @@ mod bake;
 mod component;
 mod driver;
 mod events;
+mod model;
 mod state;
 mod systems;
 
@@ -26,6 +27,7 @@ pub use asset::{PoseSet, PoseSource};
 pub use component::{BlendMethod, PoseBlend};
 pub use driver::{PoseDriver, PoseTarget};
 pub use events::{PoseBlendError, PoseBlendFailed, PoseBlendReady, PoseBlendStage};
+pub use model::{ReducedModel, ReducedModelLoader};
 pub use state::PoseBlendState;
 
 use crate::deform::{DeformSystems, Deformable, deform_schedule};
@@ -59,6 +61,8 @@ impl Plugin for PoseBlendPlugin {
     fn build(&self, app: &mut App) {
         let schedule = deform_schedule(app, "PoseBlendPlugin");
         init_pose_sets(app);
+        app.init_asset::<ReducedModel>()
+            .init_asset_loader::<ReducedModelLoader>();
         app.register_type::<PoseBlend>()
             .register_type::<PoseSource>()
             .register_type::<BlendMethod>()

@@ -9,12 +9,15 @@ use bevy::mesh::morph::MeshMorphWeights;
 use bevy::prelude::*;
 use deform_core::interpolation::{
     DihedralParams, DihedralReport, InterpolationError, InterpolationWorkspace, PoseInterpolator,
-    ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport, ReducedWorkspace,
+    ReducedFileError, ReducedInterpolator, ReducedOptions, ReducedParams, ReducedReport,
+    ReducedWorkspace,
 };
 use deform_core::weld::WeldedMesh;
 
-use super::{BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendStage, PoseSet};
-use crate::runtime::job::Job;
+use super::{
+    BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendStage, PoseSet, ReducedModel,
+};
+use crate::runtime::job::{Job, drop_off_frame};
 use crate::runtime::upload::{write_normals, write_positions};
 
 /// Per-entity state of a [`PoseBlend`], managed by the plugin.
@@ -56,9 +59,31 @@ impl PoseBlendState {
     /// What the last blend with the reduced model of [`BlendMethod::Reduced`] did (`None`
     /// before the model is built and has blended).
     pub fn reduced_report(&self) -> Option<ReducedReport> {
+        self.reduced().and_then(|model| model.workspace.report())
+    }
+
+    /// Whether the reduced model in use was taken from [`PoseBlend::reduced_model`] (false when
+    /// it was built, or before there is one).
+    pub fn is_reduced_model_loaded(&self) -> bool {
+        self.reduced().is_some_and(|model| model.loaded)
+    }
+
+    /// The reduced model in use, saved (as a `.reduced` file holds it, for
+    /// [`PoseBlend::reduced_model`]); `None` before there is one.
+    pub fn reduced_model_bytes(&self) -> Option<Vec<u8>> {
+        let BlendPhase::Ready(ready) = &self.phase else {
+            return None;
+        };
+        let ReducedPhase::Ready(model) = &ready.reduced else {
+            return None;
+        };
+        Some(model.model.to_bytes(&ready.interp))
+    }
+
+    fn reduced(&self) -> Option<&ReadyModel> {
         match &self.phase {
             BlendPhase::Ready(r) => match &r.reduced {
-                ReducedPhase::Ready(model) => model.1.report(),
+                ReducedPhase::Ready(model) => Some(model),
                 _ => None,
             },
             _ => None,
@@ -79,21 +104,49 @@ pub(super) enum BlendPhase {
 /// A blend's precomputation, with the entity's copy of the mesh to show once it is done.
 pub(super) type BuildJob = Job<(Box<BlendReady>, Mesh), PoseBlendError>;
 
-/// The reduced model of a ready blend: not asked for yet, building, built (with its
-/// workspace) or failed.
+/// The reduced model of a ready blend: not asked for yet, building (or reading a saved one),
+/// in use (with its workspace) or failed.
 #[derive(Default)]
 pub(super) enum ReducedPhase {
     #[default]
     None,
-    Building(Job<ReducedInterpolator, InterpolationError>),
-    Ready(Box<(ReducedInterpolator, ReducedWorkspace)>),
+    Building(Job<MadeModel, InterpolationError>),
+    Ready(Box<ReadyModel>),
     Failed,
+}
+
+/// A reduced model as its job made it: read from a saved one, or built (with why the saved
+/// one, if any, was refused).
+pub(super) struct MadeModel {
+    model: ReducedInterpolator,
+    loaded: bool,
+    refused: Option<ReducedFileError>,
+}
+
+/// A reduced model in use.
+pub(super) struct ReadyModel {
+    model: ReducedInterpolator,
+    workspace: ReducedWorkspace,
+    /// Whether it was read from a saved model.
+    loaded: bool,
+}
+
+/// What a [`PoseBlend`] gives of a saved reduced model this frame.
+pub(super) enum SavedModel {
+    /// None: the model is built.
+    None,
+    /// One that is still loading: the dihedral blend stands in meanwhile.
+    Loading,
+    /// One loaded, with its asset.
+    Loaded(AssetId<ReducedModel>, Arc<[u8]>),
 }
 
 pub(super) struct BlendReady {
     /// Shared with the reduced model's build.
     pub(super) interp: Arc<PoseInterpolator>,
     pub(super) reduced: ReducedPhase,
+    /// The saved model the reduced model was asked of (`None`: built without one).
+    pub(super) reduced_from: Option<AssetId<ReducedModel>>,
     /// Whether the reduced model's guard has refused a blend (warned once).
     pub(super) guard_warned: bool,
     /// Whether pose 0 is the mesh itself and the weights are the morph targets' (1..K).
@@ -176,8 +229,8 @@ impl BlendReady {
         method: BlendMethod,
         weights: &[f64],
     ) -> Result<bool, PoseBlendError> {
-        if let (ReducedPhase::Ready(model), BlendMethod::Reduced) = (&mut self.reduced, method) {
-            let (model, ws) = &mut **model;
+        if let (ReducedPhase::Ready(ready), BlendMethod::Reduced) = (&mut self.reduced, method) {
+            let (model, ws) = (&ready.model, &mut ready.workspace);
             match model.blend(weights, &ReducedParams::default(), &mut self.out, ws) {
                 // weights the model's guard refuses: the full blend this frame
                 Err(error @ InterpolationError::ReducedGuard { .. }) => {
@@ -206,22 +259,26 @@ impl BlendReady {
         write_normals(mesh, map, &self.normals);
     }
 
-    /// Starts building the reduced model, or takes it up once built (the next blend then uses
-    /// it); a failure is reported as a [`PoseBlendFailed`] and the dihedral blend stays.
-    pub(super) fn reduce(&mut self, commands: &mut Commands, entity: Entity) {
-        match &mut self.reduced {
-            ReducedPhase::None => {
-                let interp = self.interp.clone();
-                self.reduced = ReducedPhase::Building(Job::queue(move || {
-                    ReducedInterpolator::new(&interp, &ReducedOptions::default())
-                }));
+    /// Starts reading the saved model (`saved`) or building the reduced model, or takes it up
+    /// once made (the next blend then uses it); a failure, or a saved model refused, is
+    /// reported as a [`PoseBlendFailed`]. A model made from another saved model than `saved` is
+    /// made again.
+    pub(super) fn reduce(&mut self, commands: &mut Commands, entity: Entity, saved: SavedModel) {
+        let asked = match &saved {
+            SavedModel::Loaded(id, _) => Some(*id),
+            SavedModel::None | SavedModel::Loading => None,
+        };
+        if !matches!(self.reduced, ReducedPhase::None) && asked != self.reduced_from {
+            if !matches!(saved, SavedModel::Loading) {
+                drop_off_frame(std::mem::take(&mut self.reduced));
+                self.shown_method = None;
             }
+            return;
+        }
+        match &mut self.reduced {
+            ReducedPhase::None => self.queue_model(saved),
             ReducedPhase::Building(job) => match job.poll() {
-                Some(Ok(model)) => {
-                    let ws = model.workspace();
-                    self.reduced = ReducedPhase::Ready(Box::new((model, ws)));
-                    self.shown_method = None;
-                }
+                Some(Ok(made)) => self.take_up_model(commands, entity, made),
                 Some(Err(e)) => {
                     self.reduced = ReducedPhase::Failed;
                     let error = PoseBlendError::from(e);
@@ -236,6 +293,56 @@ impl BlendReady {
             },
             ReducedPhase::Ready(_) | ReducedPhase::Failed => {}
         }
+    }
+
+    /// Queues the reduced model's job: the saved model read (and checked against the poses),
+    /// or, without one or when it is refused, built.
+    fn queue_model(&mut self, saved: SavedModel) {
+        let interp = self.interp.clone();
+        let (from, bytes) = match saved {
+            SavedModel::Loading => return,
+            SavedModel::None => (None, None),
+            SavedModel::Loaded(id, bytes) => (Some(id), Some(bytes)),
+        };
+        self.reduced_from = from;
+        self.reduced = ReducedPhase::Building(Job::queue(move || {
+            let refused = match bytes.map(|b| ReducedInterpolator::from_bytes(&b, &interp)) {
+                Some(Ok(model)) => {
+                    return Ok(MadeModel {
+                        model,
+                        loaded: true,
+                        refused: None,
+                    });
+                }
+                Some(Err(e)) => Some(e),
+                None => None,
+            };
+            let model = ReducedInterpolator::new(&interp, &ReducedOptions::default())?;
+            Ok(MadeModel {
+                model,
+                loaded: false,
+                refused,
+            })
+        }));
+    }
+
+    fn take_up_model(&mut self, commands: &mut Commands, entity: Entity, made: MadeModel) {
+        if let Some(refused) = made.refused {
+            let error = PoseBlendError::SavedModel(refused);
+            warn!("pose blend {entity}: {error}");
+            commands.trigger(PoseBlendFailed {
+                entity,
+                stage: PoseBlendStage::ReducedModel,
+                error,
+            });
+        }
+        let workspace = made.model.workspace();
+        self.reduced = ReducedPhase::Ready(Box::new(ReadyModel {
+            model: made.model,
+            workspace,
+            loaded: made.loaded,
+        }));
+        self.shown_method = None;
     }
 }
 
@@ -266,6 +373,7 @@ pub(super) fn build(
     Ok(Box::new(BlendReady {
         interp: Arc::new(interp),
         reduced: ReducedPhase::None,
+        reduced_from: None,
         guard_warned: false,
         morph_targets: false,
         welded,

@@ -7,16 +7,18 @@
 //! [`PoseBlendSystems::Blend`]: super::PoseBlendSystems::Blend
 //! [`PoseBlendSystems::Start`]: super::PoseBlendSystems::Start
 
+use bevy::asset::LoadState;
 use bevy::camera::primitives::Aabb;
+use bevy::ecs::system::SystemParam;
 use bevy::mesh::morph::{MeshMorphWeights, MorphWeights};
 use bevy::mesh::{Mesh, Mesh3d};
 use bevy::prelude::*;
 
 use super::bake::copy_without_morph_targets;
-use super::state::{BlendPhase, BlendReady, BuildJob, ReducedPhase, build};
+use super::state::{BlendPhase, BlendReady, BuildJob, ReducedPhase, SavedModel, build};
 use super::{
     BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendReady, PoseBlendStage,
-    PoseBlendState, PoseSet, PoseSource,
+    PoseBlendState, PoseSet, PoseSource, ReducedModel,
 };
 use crate::convert::mesh_triangles;
 use crate::deform::DeformSettings;
@@ -41,6 +43,7 @@ pub(super) fn prepare_blends(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     sets: Res<Assets<PoseSet>>,
+    models: SavedModels,
     mut set_events: MessageReader<AssetEvent<PoseSet>>,
     mut blends: Query<BlendEntity>,
 ) {
@@ -87,10 +90,37 @@ pub(super) fn prepare_blends(
             },
             BlendPhase::Ready(ready) => {
                 if blend.method == BlendMethod::Reduced {
-                    ready.reduce(&mut commands, entity);
+                    ready.reduce(&mut commands, entity, models.saved(&blend));
                 }
             }
             BlendPhase::Failed => {}
+        }
+    }
+}
+
+/// The saved reduced models and their loads.
+#[derive(SystemParam)]
+pub(super) struct SavedModels<'w> {
+    models: Res<'w, Assets<ReducedModel>>,
+    server: Res<'w, AssetServer>,
+}
+
+impl SavedModels<'_> {
+    /// What `blend` gives of a saved reduced model: none (or one whose load failed, with a
+    /// warning), one still loading, or its bytes.
+    fn saved(&self, blend: &PoseBlend) -> SavedModel {
+        let Some(handle) = &blend.reduced_model else {
+            return SavedModel::None;
+        };
+        if let Some(model) = self.models.get(handle) {
+            return SavedModel::Loaded(handle.id(), model.shared_bytes());
+        }
+        match self.server.get_load_state(handle.id()) {
+            Some(LoadState::Failed(error)) => {
+                warn_once!("a saved reduced model did not load ({error}): it is built instead");
+                SavedModel::None
+            }
+            _ => SavedModel::Loading,
         }
     }
 }

@@ -1,5 +1,6 @@
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
+use bevy_deform::deform_core::interpolation::ReducedFileError;
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -356,4 +357,70 @@ fn a_reduced_blend_follows_the_converged_dihedral_blend_from_its_first_frame() {
         // measured in the core at most 1.3e-3 of the diagonal; this bar's diagonal is about 2.1
         assert!(d < 1e-2, "at {w}: {d} from the dihedral blend");
     }
+}
+
+/// A saved reduced model: the one a blend built, saved and given to a new blend of the same
+/// poses, is taken up without a build and blends the same; one of other poses, or truncated, is
+/// refused once with its reason and the model is built instead.
+#[test]
+fn a_saved_reduced_model_is_taken_up_and_one_that_does_not_fit_is_refused_and_built() {
+    let mut app = app();
+    record::<PoseBlendFailed>(&mut app);
+    let half_turn = std::f32::consts::PI;
+    let built = spawn_twist_blend(&mut app, half_turn, |set| {
+        PoseBlend::new(set, vec![0.4, 0.6]).with_method(BlendMethod::Reduced)
+    });
+    let model_of = |app: &mut App, e: Entity| {
+        until(app, "the reduced model", |w| {
+            w.get::<PoseBlendState>(e)
+                .unwrap()
+                .reduced_report()
+                .is_some()
+        });
+        app.world().get::<PoseBlendState>(e).unwrap()
+    };
+    let state = model_of(&mut app, built);
+    assert!(!state.is_reduced_model_loaded());
+    let bytes = state.reduced_model_bytes().expect("a model");
+    let add = |app: &mut App, bytes: &[u8]| {
+        app.world_mut()
+            .resource_mut::<Assets<ReducedModel>>()
+            .add(ReducedModel::new(bytes.to_vec()))
+    };
+    let saved = add(&mut app, &bytes);
+    let truncated = add(&mut app, &bytes[..bytes.len() / 2]);
+    let other_poses = add(&mut app, &bytes);
+    let loaded = spawn_twist_blend(&mut app, half_turn, |set| {
+        PoseBlend::new(set, vec![0.4, 0.6]).with_reduced_model(saved)
+    });
+    let cut = spawn_twist_blend(&mut app, half_turn, |set| {
+        PoseBlend::new(set, vec![0.4, 0.6]).with_reduced_model(truncated)
+    });
+    // a quarter turn's poses are not the ones the model was made of
+    let other = spawn_twist_blend(&mut app, half_turn / 2.0, |set| {
+        PoseBlend::new(set, vec![0.4, 0.6]).with_reduced_model(other_poses)
+    });
+    assert!(model_of(&mut app, loaded).is_reduced_model_loaded());
+    for e in [cut, other] {
+        assert!(!model_of(&mut app, e).is_reduced_model_loaded());
+    }
+    frames(&mut app, 5);
+    assert!(max_distance(&positions(&app, loaded), &positions(&app, built)) < 1e-5);
+    let failures = &app.world().resource::<Seen<PoseBlendFailed>>().0;
+    assert_eq!(failures.len(), 2, "{failures:?}");
+    let refused = |e: Entity, expected: fn(&ReducedFileError) -> bool| {
+        failures.iter().any(|f| {
+            f.entity == e
+                && f.stage == PoseBlendStage::ReducedModel
+                && matches!(&f.error, PoseBlendError::SavedModel(reason) if expected(reason))
+        })
+    };
+    assert!(refused(cut, |r| matches!(
+        r,
+        ReducedFileError::Truncated(_)
+    )));
+    assert!(refused(other, |r| matches!(
+        r,
+        ReducedFileError::OtherPoses { .. }
+    )));
 }
