@@ -14,7 +14,7 @@ use bevy::render::{ExtractSchedule, MainWorld, RenderApp};
 use crate::runtime::upload::VertexUploads;
 
 /// Lets the main world write deformed meshes untracked when the app renders.
-pub(super) fn add_direct_upload(app: &mut App) {
+pub(crate) fn add_direct_upload(app: &mut App) {
     let Some(render_app) = app.get_sub_app_mut(RenderApp) else {
         return;
     };

@@ -252,7 +252,10 @@ impl Churn {
             }
             let (handle, owner) = self.handles[k];
             let by = Vec3::new(
-                self.hostile(self.random.range(-0.4, 0.4)),
+                {
+                    let usual = self.random.range(-0.4, 0.4);
+                    self.hostile(usual)
+                },
                 self.random.range(-0.2, 0.2),
                 self.random.range(-0.4, 0.4),
             );
@@ -290,7 +293,10 @@ impl Churn {
                 self.app.world_mut().entity_mut(entity).insert(blend);
             }
             _ => {
-                let at = self.hostile(self.random.range(-3.0, 3.0));
+                let at = {
+                    let usual = self.random.range(-3.0, 3.0);
+                    self.hostile(usual)
+                };
                 if let Some(mut transform) = self.app.world_mut().get_mut::<Transform>(entity) {
                     transform.translation.x = at;
                 }
@@ -336,7 +342,10 @@ impl Churn {
                 }
             }
             _ => {
-                let weight = self.hostile(self.random.range(-0.5, 1.5));
+                let weight = {
+                    let usual = self.random.range(-0.5, 1.5);
+                    self.hostile(usual)
+                };
                 if let Some(mut blend) = self.app.world_mut().get_mut::<PoseBlend>(entity) {
                     blend.weights = vec![0.0, weight];
                 }
@@ -351,15 +360,17 @@ impl Churn {
         let (handle, rest) = self.sources[which].clone();
         let edit = self.random.below(3);
         let vertex = self.random.below(rest.len());
-        let mut meshes = self.app.world_mut().resource_mut::<Assets<Mesh>>();
-        let mut mesh = meshes.get_mut(&handle).unwrap();
-        if let Ok(VertexAttributeValues::Float32x3(p)) =
-            mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
         {
-            match edit {
-                0 => p.iter_mut().for_each(|v| v[1] *= 1.05),
-                1 => p[vertex][0] = f32::NAN,
-                _ => p.iter_mut().zip(&rest).for_each(|(v, r)| *v = r.to_array()),
+            let mut meshes = self.app.world_mut().resource_mut::<Assets<Mesh>>();
+            let mut mesh = meshes.get_mut(&handle).unwrap();
+            if let Ok(VertexAttributeValues::Float32x3(p)) =
+                mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
+            {
+                match edit {
+                    0 => p.iter_mut().for_each(|v| v[1] *= 1.05),
+                    1 => p[vertex][0] = f32::NAN,
+                    _ => p.iter_mut().zip(&rest).for_each(|(v, r)| *v = r.to_array()),
+                }
             }
         }
         // every entity that shows it (or once did) may rebuild
@@ -379,7 +390,10 @@ impl Churn {
                 entity.despawn();
             }
         } else {
-            let angle = self.hostile(self.random.range(-1.0, 1.0));
+            let angle = {
+                let usual = self.random.range(-1.0, 1.0);
+                self.hostile(usual)
+            };
             if let Some(mut transform) = self.app.world_mut().get_mut::<Transform>(joint) {
                 transform.rotation = Quat::from_rotation_z(angle);
             }

@@ -370,7 +370,7 @@ fn a_saved_reduced_model_is_taken_up_and_one_that_does_not_fit_is_refused_and_bu
     let built = spawn_twist_blend(&mut app, half_turn, |set| {
         PoseBlend::new(set, vec![0.4, 0.6]).with_method(BlendMethod::Reduced)
     });
-    let model_of = |app: &mut App, e: Entity| {
+    fn model_of(app: &mut App, e: Entity) -> &PoseBlendState {
         until(app, "the reduced model", |w| {
             w.get::<PoseBlendState>(e)
                 .unwrap()
@@ -378,7 +378,7 @@ fn a_saved_reduced_model_is_taken_up_and_one_that_does_not_fit_is_refused_and_bu
                 .is_some()
         });
         app.world().get::<PoseBlendState>(e).unwrap()
-    };
+    }
     let state = model_of(&mut app, built);
     assert!(!state.is_reduced_model_loaded());
     let bytes = state.reduced_model_bytes().expect("a model");

@@ -534,6 +534,13 @@ fn a_joint_despawned_at_run_time_leaves_the_deformable_running() {
     assert!((after[bottom] - before[bottom] - Vec3::X * 0.1).length() < 1e-2);
 }
 
+/// What finding and gluing to a joint reads.
+type SkinLookup = (
+    Query<'static, 'static, &'static SkinnedMesh>,
+    Query<'static, 'static, &'static Name>,
+    Res<'static, Assets<SkinnedMeshInverseBindposes>>,
+);
+
 /// The skinned bar's joints named, and the bar with no handle yet.
 fn spawn_named_skinned_bar(app: &mut App) -> SkinnedBar {
     let bar = spawn_skinned_bar(app);
@@ -550,12 +557,8 @@ fn spawn_named_skinned_bar(app: &mut App) -> SkinnedBar {
 /// A handle on the vertices weighted mostly to the joint named `name`, glued to it at
 /// bind-space placement `bind`.
 fn spawn_joint_handle(app: &mut App, bar: &SkinnedBar, name: &str, bind: Transform) -> Entity {
-    let mut state: SystemState<(
-        Query<&SkinnedMesh>,
-        Query<&Name>,
-        Res<Assets<SkinnedMeshInverseBindposes>>,
-    )> = SystemState::new(app.world_mut());
-    let (skins, names, bindposes) = state.get(app.world());
+    let mut state: SystemState<SkinLookup> = SystemState::new(app.world_mut());
+    let (skins, names, bindposes) = state.get(app.world()).unwrap();
     let skin = skins.get(bar.entity).unwrap();
     let joint = find_joint(skin, &names, name).unwrap();
     let local = glue_to_joint(skin, &bindposes, joint, bind).unwrap();
@@ -583,7 +586,7 @@ fn a_joint_region_holds_the_vertices_weighted_mostly_to_its_joint() {
         Query<&SkinnedMesh>,
         Res<Assets<SkinnedMeshInverseBindposes>>,
     )> = SystemState::new(app.world_mut());
-    let (skins, bindposes) = state.get(app.world());
+    let (skins, bindposes) = state.get(app.world()).unwrap();
     let moved = glue_to_joint(
         skins.get(bar.entity).unwrap(),
         &bindposes,
@@ -684,12 +687,8 @@ fn a_region_that_selects_nothing_is_reported_once_with_its_reason_and_holds_noth
     assert!(max_distance(&positions(&app, bar.entity), &rest) < 1e-5);
     // a joint asked for by a name the skin does not have, or glued to an entity that is no
     // joint, is an error naming it
-    let mut state: SystemState<(
-        Query<&SkinnedMesh>,
-        Query<&Name>,
-        Res<Assets<SkinnedMeshInverseBindposes>>,
-    )> = SystemState::new(app.world_mut());
-    let (skins, names, bindposes) = state.get(app.world());
+    let mut state: SystemState<SkinLookup> = SystemState::new(app.world_mut());
+    let (skins, names, bindposes) = state.get(app.world()).unwrap();
     let skin = skins.get(bar.entity).unwrap();
     assert_eq!(
         find_joint(skin, &names, "head"),

@@ -691,13 +691,16 @@ fn fail(commands: &mut Commands, entity: Entity, error: DeformableError) {
     });
 }
 
+/// The handles whose regions select no vertex, each with why.
+type RegionFailures = Vec<(Entity, RegionError)>;
+
 /// Resolves handle regions to welded vertex indices; a vertex claimed by two handles stays with
 /// the first. Handles that hold no vertex are left out, each with why.
 fn resolve_layout(
     layout: &[LayoutEntry],
     welded: &WeldedMesh,
     source: &Source,
-) -> (Vec<(Entity, CoreHandle)>, Vec<(Entity, RegionError)>) {
+) -> (Vec<(Entity, CoreHandle)>, RegionFailures) {
     let mut taken = vec![false; welded.mesh().vertex_count()];
     let (mut out, mut failures) = (Vec::new(), Vec::new());
     for entry in layout {
@@ -732,18 +735,20 @@ fn resolve_layout(
 
 /// The mesh's own vertex indices a handle's region selects (before welding).
 fn region_vertices(entry: &LayoutEntry, source: &Source) -> Result<Vec<usize>, RegionError> {
-    let indices = |keep: &dyn Fn(usize) -> bool| (0..source.positions.len()).filter(|&i| keep(i));
+    let select = |keep: &dyn Fn(usize) -> bool| -> Vec<usize> {
+        (0..source.positions.len()).filter(|&i| keep(i)).collect()
+    };
     Ok(match &entry.handle.region {
         HandleRegion::Vertices(v) => v.iter().map(|&i| i as usize).collect(),
         HandleRegion::Sphere { center, radius } => {
-            indices(&|i| source.positions[i].distance(*center) <= *radius).collect()
+            select(&|i| source.positions[i].distance(*center) <= *radius)
         }
         HandleRegion::Attribute { name, threshold } => {
             let values = source
                 .groups
                 .get(name.as_str())
                 .ok_or_else(|| RegionError::NoAttribute { name: name.clone() })?;
-            indices(&|i| values.get(i).is_some_and(|v| v >= threshold)).collect()
+            select(&|i| values.get(i).is_some_and(|v| v >= threshold))
         }
         &HandleRegion::Joint { joint, min_weight } => {
             if !(min_weight > 0.0 && min_weight <= 1.0) {
@@ -760,7 +765,7 @@ fn region_vertices(entry: &LayoutEntry, source: &Source) -> Result<Vec<usize>, R
                     .map(|k| weights[k])
                     .sum()
             };
-            indices(&|i| weights.get(i).is_some_and(|w| weight_of(w) >= min_weight)).collect()
+            select(&|i| weights.get(i).is_some_and(|w| weight_of(w) >= min_weight))
         }
     })
 }
