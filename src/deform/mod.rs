@@ -22,6 +22,7 @@ mod components;
 mod diagnostics;
 mod engine;
 mod events;
+mod slot;
 mod state;
 mod systems;
 

@@ -16,6 +16,7 @@ use super::cache::{
 };
 use super::engine::{Engine, build_operators};
 use super::events::{DeformableError, RegionError};
+use super::slot::SolverSlot;
 use super::{DeformHandle, Deformable, DeformableStats};
 use crate::convert::mesh_triangles;
 use crate::runtime::budget::SolveEstimate;
@@ -31,7 +32,7 @@ impl DeformableState {
     /// Whether this frame's solve has work: a solver whose shape is not final.
     pub(crate) fn solve_due(&self) -> bool {
         match &self.phase {
-            Phase::Ready(ready) => ready.active.as_ref().is_some_and(|a| !a.engine.is_idle()),
+            Phase::Ready(ready) => ready.solver.active().is_some_and(|a| !a.engine.is_idle()),
             _ => false,
         }
     }
@@ -39,7 +40,7 @@ impl DeformableState {
     /// Whether the shape is final: the last solve converged (or, for Poisson, was solved) and
     /// no handle moved since, so no solve runs until one does.
     pub fn is_settled(&self) -> bool {
-        matches!(&self.phase, Phase::Ready(ready) if ready.active.as_ref().is_some_and(|a| a.engine.is_idle()))
+        matches!(&self.phase, Phase::Ready(ready) if ready.solver.active().is_some_and(|a| a.engine.is_idle()))
     }
 
     /// Whether the mesh has a new shape to be written.
@@ -59,7 +60,7 @@ impl DeformableState {
     pub fn is_rebuilding(&self) -> bool {
         match &self.phase {
             Phase::Ready(r) => {
-                r.pending.is_some() || r.rebuild.is_some() || r.layout_stale || r.dirty
+                r.solver.pending().is_some() || r.rebuild.is_some() || r.layout_stale || r.dirty
             }
             _ => false,
         }
@@ -78,7 +79,7 @@ impl DeformableState {
             + source.triangles.len() * 12
             + source.normals.as_ref().map_or(0, |n| n.len() * 12)
             + source.tangents.as_ref().map_or(0, |t| t.len() * 16);
-        own + ready.active.as_ref().map_or(0, |a| a.engine.heap_bytes())
+        own + ready.solver.active().map_or(0, |a| a.engine.heap_bytes())
     }
 
     /// Whether the solver in use holds `handle`'s vertices: a handle just added is not in use
@@ -109,7 +110,7 @@ impl DeformableState {
     /// The solver this instance uses, once it has one.
     fn active(&self) -> Option<&ActiveSolver> {
         match &self.phase {
-            Phase::Ready(ready) => ready.active.as_ref(),
+            Phase::Ready(ready) => ready.solver.active(),
             _ => None,
         }
     }
@@ -441,12 +442,12 @@ pub(super) struct Ready {
     pub(super) built: Built,
     /// Current welded positions.
     pub(super) positions: Vec<Vec3>,
-    pub(super) active: Option<ActiveSolver>,
+    /// What its solver is doing: none yet, the first being made, one in use, or one in use
+    /// while the next is made.
+    pub(super) solver: SolverSlot,
     pub(super) layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
-    /// A solver for a new handle layout, or the one in use refactorized, on the async pool.
-    pub(super) pending: Option<PendingSolver>,
     /// The current layout resolved (`None` until a solver is asked for it, and again once the
     /// layout or the mesh changes).
     pub(super) resolved: Option<Arc<ResolvedLayout>>,
@@ -477,10 +478,6 @@ pub(super) struct Ready {
     pub(super) steady: SolveEstimate,
     /// This frame's iterations under the frame budget (`None` without one).
     pub(super) allotment: Option<u32>,
-    /// Whether the active solver was taken up this frame: its first solve reads a factor and
-    /// buffers the frame's caches have not seen, so it is held to a steady frame's time, as the
-    /// frames during its build are.
-    pub(super) fresh: bool,
 }
 
 impl Ready {
@@ -488,7 +485,7 @@ impl Ready {
     /// pool (while the current solver goes on deforming it), or waits for another instance's:
     /// not one asked for this frame, which starts once the frame's solve is over.
     pub(super) fn is_building(&self) -> bool {
-        self.pending.as_ref().is_some_and(|p| !p.job.is_queued())
+        self.solver.pending().is_some_and(|p| !p.job.is_queued())
             || self
                 .rebuild
                 .as_ref()
@@ -500,10 +497,9 @@ impl Ready {
         Self {
             built,
             positions,
-            active: None,
+            solver: SolverSlot::Empty,
             layout: Vec::new(),
             rest_placements: Default::default(),
-            pending: None,
             resolved: None,
             refactorized_seen: 0,
             rebuild: None,
@@ -517,7 +513,6 @@ impl Ready {
             estimate: SolveEstimate::default(),
             steady: SolveEstimate::default(),
             allotment: None,
-            fresh: false,
         }
     }
 
@@ -535,14 +530,14 @@ impl Ready {
     pub(super) fn adopt(&mut self, built: Built) {
         let same_topology = built.welded.mesh().triangles() == self.built.welded.mesh().triangles();
         drop_off_frame(std::mem::replace(&mut self.built, built));
-        self.pending = None;
+        self.solver.take_pending();
         self.resolved = None;
         self.layout_stale = true;
         self.dirty = true;
         self.failing = false;
         if !same_topology {
             self.positions = self.built.welded.mesh().positions().to_vec();
-            if let Some(old) = self.active.take() {
+            if let Some(old) = self.solver.take_active() {
                 drop_off_frame(old);
             }
             self.needs_write = true;
@@ -553,7 +548,7 @@ impl Ready {
     pub(super) fn reset_to_rest(&mut self) {
         self.positions
             .copy_from_slice(self.built.welded.mesh().positions());
-        if let Some(active) = &mut self.active {
+        if let Some(active) = self.solver.active_mut() {
             active.engine.invalidate();
         }
     }

@@ -289,7 +289,7 @@ fn collect_rebuild(
     ready.refused = result.is_err().then_some(key);
     match result {
         Ok(built) => {
-            if ready.pending.is_some() {
+            if ready.solver.pending().is_some() {
                 cx.cache.release(entity);
             }
             ready.adopt(built);
@@ -379,10 +379,13 @@ fn collect_solver(
     ready: &mut Ready,
     cache: &mut DeformCache,
 ) -> bool {
-    let Some(result) = ready.pending.as_mut().and_then(|p| p.job.poll()) else {
+    let Some(result) = ready.solver.pending_mut().and_then(|p| p.job.poll()) else {
         return false;
     };
-    let refactorized = ready.pending.take().is_some_and(|p| p.refactorization);
+    let refactorized = ready
+        .solver
+        .take_pending()
+        .is_some_and(|p| p.refactorization);
     match result {
         Ok(active) => {
             if refactorized {
@@ -424,7 +427,8 @@ fn collect_solver(
 ///    for it otherwise ([`start_solver`]). (A solver shared from another instance is left to
 ///    that instance.)
 fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &DeformSettings) {
-    let (Some(at), Some(active)) = (settings.refactorize_correction_at, &ready.active) else {
+    let (Some(at), Some(active)) = (settings.refactorize_correction_at, ready.solver.active())
+    else {
         return;
     };
     let Some(solver) = active.engine.arap_solver() else {
@@ -451,7 +455,7 @@ fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &De
             handles: placements,
         })
     });
-    ready.pending = Some(PendingSolver {
+    ready.solver.set_pending(PendingSolver {
         job,
         refactorization: true,
     });
@@ -463,12 +467,12 @@ fn refactorize_if_full(ready: &mut Ready, deformable: &Deformable, settings: &De
 ///    once no one holds it.
 fn follow_refactorization(ready: &mut Ready, cache: &DeformCache) {
     if ready.dirty
-        || ready.pending.is_some()
+        || ready.solver.pending().is_some()
         || std::mem::replace(&mut ready.refactorized_seen, cache.refactorized) == cache.refactorized
     {
         return;
     }
-    let Some(active) = ready.active.as_mut() else {
+    let Some(active) = ready.solver.active_mut() else {
         return;
     };
     let Some(solver) = active.engine.arap_solver() else {
@@ -483,7 +487,7 @@ fn follow_refactorization(ready: &mut Ready, cache: &DeformCache) {
     }
     if let Some(replaced) = active.rebind(own) {
         drop_off_frame(replaced);
-        ready.fresh = true;
+        ready.solver.mark_fresh();
     }
 }
 
@@ -501,17 +505,17 @@ fn start_solver(
 ) {
     // a changed layout's own build is waited for; the layout in use factorized for itself only
     // where the change needs the pool and that factorization has started
-    let changing = ready.pending.as_ref().is_some_and(|p| !p.refactorization);
+    let changing = ready.solver.pending().is_some_and(|p| !p.refactorization);
     if !ready.dirty || changing || ready.rebuild.is_some() {
         return;
     }
-    let refactorizing = ready.pending.as_ref().is_some_and(|p| !p.job.is_queued());
+    let refactorizing = ready.solver.pending().is_some_and(|p| !p.job.is_queued());
     ready.dirty = false;
     let resolved = resolved_layout(ready);
     if resolved.handles.is_empty() {
         // the last handle went: the mesh keeps its shape, and the solver goes
         drop_refactorization(ready);
-        if let Some(old) = ready.active.take() {
+        if let Some(old) = ready.solver.take_active() {
             retire(cache, old, None);
         }
         return;
@@ -553,7 +557,7 @@ fn start_solver(
 fn queue_solver(ready: &mut Ready, resolved: Arc<ResolvedLayout>, params: ArapParams) {
     let ops = ready.built.ops.clone();
     let welded = ready.built.welded.clone();
-    let current = ready.active.as_ref().map(|a| a.engine.shared());
+    let current = ready.solver.active().map(|a| a.engine.shared());
     let placements = placements_of(&resolved, &ready.rest_placements);
     let job = Job::queue(move || {
         let shared = build_solver(&ops, &welded, &resolved.handles, current.as_ref())?;
@@ -563,7 +567,7 @@ fn queue_solver(ready: &mut Ready, resolved: Arc<ResolvedLayout>, params: ArapPa
             handles: placements,
         })
     });
-    ready.pending = Some(PendingSolver {
+    ready.solver.set_pending(PendingSolver {
         job,
         refactorization: false,
     });
@@ -602,7 +606,7 @@ fn resolved_layout(ready: &mut Ready) -> Arc<ResolvedLayout> {
 ///    async pool instead. True when the layout is in use.
 fn back_to_own_set(ready: &mut Ready, cache: &mut DeformCache, resolved: &ResolvedLayout) -> bool {
     let key = &resolved.key;
-    let Some(active) = ready.active.as_mut() else {
+    let Some(active) = ready.solver.active_mut() else {
         return false;
     };
     let Some(solver) = active
@@ -623,7 +627,7 @@ fn back_to_own_set(ready: &mut Ready, cache: &mut DeformCache, resolved: &Resolv
     active.key = key.clone();
     active.handles = placements_of(resolved, &ready.rest_placements);
     drop_off_frame(replaced);
-    ready.fresh = true;
+    ready.solver.mark_fresh();
     drop_refactorization(ready);
     true
 }
@@ -644,20 +648,19 @@ fn placements_of(
 /// 5. The factorization of the layout in use for itself ([`refactorize_if_full`]), out of date
 ///    once the layout changed: dropped, its result unused.
 fn drop_refactorization(ready: &mut Ready) {
-    if ready.pending.as_ref().is_some_and(|p| p.refactorization) {
-        ready.pending = None;
+    if ready.solver.pending().is_some_and(|p| p.refactorization) {
+        ready.solver.take_pending();
     }
 }
 
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
 ///    frames start from the last result and rotations); the replaced one is retired.
 fn take_up(ready: &mut Ready, cache: &mut DeformCache, mut active: ActiveSolver) {
-    if let Some(mut old) = ready.active.take() {
+    if let Some(mut old) = ready.solver.take_active() {
         active.engine.warm_start_from(&mut old.engine);
         retire(cache, old, Some(&active.key));
     }
-    ready.active = Some(active);
-    ready.fresh = true;
+    ready.solver.put_active(active);
 }
 
 /// 5. A solver no longer in use is freed off the frame ([`drop_off_frame`]); the cache forgets
@@ -783,7 +786,7 @@ pub(crate) fn start_queued(mut deformables: Query<&mut DeformableState>) {
                 if let Some(build) = &mut ready.rebuild {
                     build.start();
                 }
-                if let Some(pending) = &mut ready.pending {
+                if let Some(pending) = ready.solver.pending_mut() {
                     pending.job.start();
                 }
             }

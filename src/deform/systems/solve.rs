@@ -57,8 +57,8 @@ pub(crate) fn solve_deformers(
 /// started from the rest shape.
 fn solve_one(ready: &mut Ready, stats: &mut DeformableStats) {
     // a frame beside a build, or the first of a new solver, is not a steady one
-    let unsteady = ready.is_building() || std::mem::take(&mut ready.fresh);
-    let Some(active) = &mut ready.active else {
+    let unsteady = ready.is_building() || ready.solver.take_fresh();
+    let Some(active) = ready.solver.active_mut() else {
         return;
     };
     match ready.allotment.take() {
@@ -119,7 +119,7 @@ fn deal(
         let Phase::Ready(ready) = &state.phase else {
             continue;
         };
-        let Some(active) = ready.active.as_ref().filter(|a| !a.engine.is_idle()) else {
+        let Some(active) = ready.solver.active().filter(|a| !a.engine.is_idle()) else {
             continue;
         };
         dealer.learn(&ready.estimate, ready.positions.len());

@@ -41,8 +41,8 @@ pub(crate) fn sync_handles(
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
-        let building = ready.is_building();
-        let Some(active) = &mut ready.active else {
+        let (building, fresh) = (ready.is_building(), ready.solver.is_fresh());
+        let Some(active) = ready.solver.active_mut() else {
             continue;
         };
         // while a refactorization or rebuild runs on the async pool, the local step stays on one
@@ -52,7 +52,7 @@ pub(crate) fn sync_handles(
         // once the new solver is in). So does the frame that takes a new solver up, whose first
         // solve reads memory the caches have not seen (measured: up to 1.7x the median)
         let mut params = params_of(deformable, settings.parallel_local_step && !building);
-        if (building || ready.fresh)
+        if (building || fresh)
             && let Some(ms) = ready.steady.solve_ms(params.max_iterations as u32)
             && let Ok(steady) = Duration::try_from_secs_f32(ms / 1e3)
         {

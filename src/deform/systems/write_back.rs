@@ -26,7 +26,7 @@ pub(crate) fn write_back(
             continue;
         }
         let ready = &**ready;
-        let Some(active) = &ready.active else {
+        let Some(active) = ready.solver.active() else {
             continue;
         };
         let Some((mesh, keep_bounds)) = uploads.mesh_mut(

@@ -44,7 +44,7 @@ pub(super) struct FactoredSystem {
 }
 
 /// At most this many vertices are held or freed after factorization
-/// ([`ArapSolver::with_handles`]): the correction's setup grows with their square.
+/// ([`ArapSolver::with_handles`](super::ArapSolver::with_handles)): the correction's setup grows with their square.
 pub(super) const MOST_CHANGED: usize = 256;
 
 /// The correction for vertices held or freed after factorization may read at most this share

@@ -759,7 +759,7 @@ impl ArapSolver {
     /// The back-substitution on the scratch's rows (in the factor's order, three columns
     /// interleaved, solved in one pass over the factor, with the correction for the vertices held
     /// or freed after factorization between its forward and backward halves); with parallelism,
-    /// each half of the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`]).
+    /// each half of the factor on its own thread ([`CholeskyFactor::solve_permuted_parallel`](crate::linalg::CholeskyFactor::solve_permuted_parallel)).
     fn substitute(&self, scratch: &mut SolveScratch, par: Parallelism) {
         self.changes.rows.solve_permuted(
             &self.system.factor,
