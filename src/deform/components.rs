@@ -212,8 +212,13 @@ pub enum HandleConstraint {
 /// Spawn it related to the deformable with [`HandleOf`] (for example with
 /// `commands.spawn((DeformHandle::vertices([..]), Transform::from_translation(c), HandleOf(mesh)))`).
 /// The handle's transform relative to the deformable, when the handle is first seen, is its rest
-/// placement; afterwards the change from that placement is applied to the region's rest
-/// positions: moving the handle translates them, rotating it rotates them about the handle.
+/// placement; afterwards the change from that placement is applied to the region's positions as
+/// they were when the handle was taken into the solve (its rest shape for a handle there from the
+/// start, the shape as shown for one added later): moving the handle translates them, rotating it
+/// rotates them about the handle, and a grab that does not move changes nothing. A vertex that
+/// two handles' regions hold is held by the newer one (first seen later); a handle whose whole
+/// region newer handles hold holds nothing and is reported
+/// ([`RegionError::Claimed`](super::RegionError::Claimed)).
 #[derive(Component, Debug, Clone, PartialEq, Reflect)]
 #[reflect(Component)]
 #[require(Transform)]

@@ -144,6 +144,34 @@ impl Engine {
         }
     }
 
+    /// Whether both are ARAP engines on the same operators.
+    pub(super) fn same_operators(&self, other: &Engine) -> bool {
+        match (self.arap_solver(), other.arap_solver()) {
+            (Some(a), Some(b)) => Arc::ptr_eq(a.operators(), b.operators()),
+            _ => false,
+        }
+    }
+
+    /// Handle `h`'s base: the positions of its vertices its transform moves (ARAP; `None` for
+    /// Poisson, whose handles move their regions' rest shape).
+    pub(super) fn base(&self, h: usize) -> Option<&[Vec3]> {
+        match self {
+            Engine::Arap { targets, .. } => targets.rest(h).ok(),
+            Engine::Poisson { .. } => None,
+        }
+    }
+
+    /// Makes `base` handle `h`'s base ([`HandleTargets::set_base`]; ARAP only).
+    pub(super) fn set_base(&mut self, h: usize, base: &[Vec3]) {
+        if let Engine::Arap {
+            targets, settled, ..
+        } = self
+            && targets.set_base(h, base).is_ok()
+        {
+            *settled = false;
+        }
+    }
+
     /// Sets handle `h`'s transform relative to its rest placement; a degenerate one is ignored
     /// (the handle keeps its previous targets).
     pub(super) fn set_transform(&mut self, h: usize, delta: &Affine3A) {

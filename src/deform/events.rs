@@ -90,10 +90,14 @@ pub enum DeformableError {
 /// Why a [`DeformHandle`](super::DeformHandle)'s region selects no vertex.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum RegionError {
-    /// No vertex of the mesh lies in it (a sphere away from the mesh, vertex indices past the
-    /// mesh's, or vertices all claimed by handles before it).
+    /// No vertex of the mesh lies in it (a sphere away from the mesh, or vertex indices past
+    /// the mesh's).
     #[error("its region holds no vertex of the mesh")]
     Empty,
+    /// Every vertex of its region is held by newer handles (of two handles claiming a vertex,
+    /// the one first seen later holds it).
+    #[error("every vertex of its region is held by newer handles")]
+    Claimed,
     /// The mesh has no scalar vertex attribute of this name.
     #[error("the mesh has no scalar vertex attribute named `{name}`")]
     NoAttribute {

@@ -386,7 +386,13 @@ pub(super) struct LayoutEntry {
     /// For a [`HandleRegion::Joint`](crate::deform::HandleRegion::Joint): the joint's index in
     /// the deformable's skin, `None` when it is not one of its joints.
     pub(super) joint: Option<u16>,
+    /// When the handle was first seen, in the deformable's own count: of two handles claiming a
+    /// vertex, the newer holds it.
+    pub(super) seen: u64,
 }
+
+/// Each handle's entity, vertices and base, as [`ActiveSolver::bases`] gives them.
+pub(super) type Bases = Vec<(Entity, Vec<u32>, Vec<Vec3>)>;
 
 /// The factorized solver of one handle layout, in use.
 pub(super) struct ActiveSolver {
@@ -406,6 +412,56 @@ impl ActiveSolver {
             .iter()
             .map(|&(e, rest, _)| (e, rest, Affine3A::NAN))
             .collect()
+    }
+
+    /// Each handle's vertices and base (the positions its transform moves), to carry over to
+    /// the solver that replaces this one ([`carry_bases`](Self::carry_bases)).
+    pub(super) fn bases(&self) -> Bases {
+        let Some(solver) = self.engine.arap_solver() else {
+            return Vec::new();
+        };
+        self.handles
+            .iter()
+            .zip(solver.handles())
+            .enumerate()
+            .filter_map(|(h, (&(entity, ..), handle))| {
+                let base = self.engine.base(h)?.to_vec();
+                Some((entity, handle.vertices.clone(), base))
+            })
+            .collect()
+    }
+
+    /// Each handle holds its region where the shape shows it: one the replaced solver had, on
+    /// the same vertices, keeps its base there (`old`, from [`bases`](Self::bases)); one new to
+    /// the set takes its region as `positions` have it now, not its rest shape, so that a grab
+    /// let go of without a move changes nothing.
+    pub(super) fn carry_bases(&mut self, old: &Bases, positions: &[Vec3]) {
+        let Some(solver) = self.engine.arap_solver() else {
+            return;
+        };
+        let bases: Vec<Vec<Vec3>> = self
+            .handles
+            .iter()
+            .zip(solver.handles())
+            .map(|(&(entity, ..), handle)| {
+                let kept = old
+                    .iter()
+                    .find(|(e, vertices, _)| *e == entity && *vertices == handle.vertices);
+                match kept {
+                    Some((_, _, base)) => base.clone(),
+                    None => handle
+                        .vertices
+                        .iter()
+                        .map(|&v| positions.get(v as usize).copied().unwrap_or(Vec3::NAN))
+                        .collect(),
+                }
+            })
+            .collect();
+        for (h, base) in bases.iter().enumerate() {
+            if base.iter().all(|p| p.is_finite()) {
+                self.engine.set_base(h, base);
+            }
+        }
     }
 
     /// Switches the engine to `new`, a solver of the same layout on the same operators
@@ -448,6 +504,9 @@ pub(super) struct Ready {
     pub(super) layout: Vec<LayoutEntry>,
     /// Each handle's placement relative to the deformable when first seen.
     pub(super) rest_placements: RestPlacements,
+    /// When each handle was first seen ([`LayoutEntry::seen`]), and the next number to give.
+    pub(super) first_seen: HashMap<Entity, u64>,
+    pub(super) next_seen: u64,
     /// The current layout resolved (`None` until a solver is asked for it, and again once the
     /// layout or the mesh changes).
     pub(super) resolved: Option<Arc<ResolvedLayout>>,
@@ -500,6 +559,8 @@ impl Ready {
             solver: SolverSlot::Empty,
             layout: Vec::new(),
             rest_placements: Default::default(),
+            first_seen: HashMap::new(),
+            next_seen: 0,
             resolved: None,
             refactorized_seen: 0,
             rebuild: None,

@@ -59,6 +59,15 @@ pub enum PoseBlendError {
         /// Samples asked for.
         count: usize,
     },
+    /// The blend of these weights is not finite (weights so far outside the poses that the
+    /// shape overflows): the last blend stays shown.
+    #[error(
+        "the blend is not finite at vertex {vertex}: the weights lie too far outside the poses"
+    )]
+    NonFiniteBlend {
+        /// The first vertex that is not finite.
+        vertex: usize,
+    },
     /// The saved reduced model ([`PoseBlend::reduced_model`](super::PoseBlend::reduced_model))
     /// cannot be used with these poses (made for others, truncated, not finite): the model is
     /// built instead.

@@ -209,6 +209,10 @@ impl BlendReady {
         self.shown_weights.clone_from(&blend.weights);
         self.shown_method = Some(blend.method);
         let full = result?;
+        // weights far enough out (1e30, finite) overflow: nothing that is not finite is shown
+        if let Some(vertex) = self.out.iter().position(|p| !p.is_finite()) {
+            return Err(PoseBlendError::NonFiniteBlend { vertex });
+        }
         if full
             && matches!(blend.method, BlendMethod::Dihedral | BlendMethod::Reduced)
             && self

@@ -3,7 +3,8 @@
 //! in place (poisoned with a NaN and healed again); settings changed; joints of a skinned
 //! deformable moved and despawned; NaN and huge values in transforms, soft weights, pose weights
 //! and budgets; frame budgets of 0 and `f32::MAX`. After every frame: nothing panicked, every mesh
-//! shown is finite, no failure is reported twice while nothing about its entity changed, and the
+//! shown is finite, no failure is reported again and again while nothing about its entity changed
+//! (the test's changes, and the plugin's taking up of a new precomputation, a `*Ready`), and the
 //! cache holds no more than its live deformables use. At the end, with everything despawned, the
 //! cache is empty and every private mesh copy is gone.
 //!
@@ -45,7 +46,11 @@ struct Churn {
     joints: HashMap<Entity, Vec<Entity>>,
     epoch: HashMap<Entity, u64>,
     /// (entity, epoch, what failed and why) → times reported.
-    reported: HashMap<(Entity, u64, String), usize>,
+    reported: HashMap<(Entity, u64, String), Vec<usize>>,
+    /// Per entity, the frames and source lines of the test's changes to it (for a failure's
+    /// message).
+    history: HashMap<Entity, Vec<(usize, u32)>>,
+    frame: usize,
 }
 
 impl Churn {
@@ -53,6 +58,8 @@ impl Churn {
         let mut app = app();
         record::<DeformableFailed>(&mut app);
         record::<PoseBlendFailed>(&mut app);
+        record::<DeformableReady>(&mut app);
+        record::<PoseBlendReady>(&mut app);
         let skinned = skinned_bar_mesh();
         let meshes = [
             bar_mesh(),
@@ -94,11 +101,19 @@ impl Churn {
             joints: HashMap::new(),
             epoch: HashMap::new(),
             reported: HashMap::new(),
+            history: HashMap::new(),
+            frame: 0,
         }
     }
 
+    #[track_caller]
     fn changed(&mut self, entity: Entity) {
         *self.epoch.entry(entity).or_default() += 1;
+        let line = std::panic::Location::caller().line();
+        self.history
+            .entry(entity)
+            .or_default()
+            .push((self.frame, line));
     }
 
     fn changed_all(&mut self) {
@@ -410,6 +425,7 @@ impl Churn {
 
     /// One frame of what a game does, then the frame itself and the checks after it.
     fn frame(&mut self, frame: usize) {
+        self.frame = frame;
         let r = self.random.below(100);
         match r {
             0..=3 if self.deformables.len() < MOST_DEFORMABLES => self.spawn_deformable(),
@@ -450,8 +466,38 @@ impl Churn {
             };
             assert!(
                 mesh_positions(mesh).iter().all(|p| p.is_finite()),
-                "frame {frame}: {entity} shows a non-finite vertex"
+                "frame {frame}: {entity} shows a non-finite vertex (a deformable: {}; the test's \
+                 changes to it, frame and line: {:?})",
+                self.deformables.contains(&entity),
+                self.history
+                    .get(&entity)
+                    .map(|h| &h[h.len().saturating_sub(12)..])
             );
+        }
+        // a precomputation taken up (a rebuild after an edit, new settings) starts afresh
+        let ready: Vec<Entity> = std::mem::take(
+            &mut self
+                .app
+                .world_mut()
+                .resource_mut::<Seen<DeformableReady>>()
+                .0,
+        )
+        .into_iter()
+        .map(|r| r.entity)
+        .chain(
+            std::mem::take(
+                &mut self
+                    .app
+                    .world_mut()
+                    .resource_mut::<Seen<PoseBlendReady>>()
+                    .0,
+            )
+            .into_iter()
+            .map(|r| r.entity),
+        )
+        .collect();
+        for entity in ready {
+            self.changed(entity);
         }
         let deformable_failures: Vec<(Entity, String)> = std::mem::take(
             &mut self
@@ -475,14 +521,19 @@ impl Churn {
         .collect();
         for (entity, what) in deformable_failures.into_iter().chain(blend_failures) {
             let epoch = self.epoch.get(&entity).copied().unwrap_or_default();
-            let count = self
+            let frames = self
                 .reported
                 .entry((entity, epoch, what.clone()))
                 .or_default();
-            *count += 1;
+            frames.push(frame);
+            // a failure may come twice, from an attempt that was in flight and the one after it
+            // (the async pool decides which frames they end in); a third time is a loop
             assert!(
-                *count == 1,
-                "frame {frame}: {entity} reported \"{what}\" {count} times with nothing changed"
+                frames.len() <= 2,
+                "frame {frame}: {entity} reported \"{what}\" in frames {frames:?} with nothing \
+                 changed (a deformable: {}; the test's changes to it, frame and line: {:?})",
+                self.deformables.contains(&entity),
+                self.history.get(&entity)
             );
         }
         let entries = diagnostic(self.app.world(), &DeformDiagnostics::CACHE_ENTRIES);
@@ -517,11 +568,9 @@ impl Churn {
             "the plugin to let go of everything",
             |world| world.resource::<Assets<Mesh>>().len() == sources,
         );
-        frames(&mut self.app, 2);
-        assert_eq!(
-            diagnostic(self.app.world(), &DeformDiagnostics::CACHE_ENTRIES),
-            0
-        );
+        until(&mut self.app, "the cache to empty", |world| {
+            diagnostic(world, &DeformDiagnostics::CACHE_ENTRIES) == 0
+        });
     }
 }
 

@@ -450,3 +450,63 @@ fn a_full_correction_is_factorized_for_its_handle_set() {
     );
     assert_eq!(state(&app, kept), (0, 0, 0.0));
 }
+
+/// A grab takes what the player sees: a handle added on a bent bar holds its region where the
+/// bar shows it (not at rest), so a grab that does not move changes nothing; of two handles on
+/// one vertex the newer holds it, and an older handle whose whole region a newer one holds is
+/// reported.
+#[test]
+fn a_grab_holds_the_shape_as_shown_and_the_newer_of_two_handles_holds_a_shared_vertex() {
+    let mut app = app();
+    record::<DeformableFailed>(&mut app);
+    let (e, _, top, _) = spawn_bar(&mut app);
+    settle(&mut app, 2);
+    nudge(&mut app, top, Vec3::X * 0.6);
+    settle(&mut app, 300);
+    let bent = positions(&app, e);
+    let rest = mesh_positions(&bar_mesh());
+    let side = Vec3::new(0.2, 0.0, 0.0);
+    let moved = bent
+        .iter()
+        .zip(&rest)
+        .filter(|(_, r)| r.distance(side) <= 0.2)
+        .map(|(p, r)| p.distance(*r))
+        .fold(0.0, f32::max);
+    assert!(
+        moved > 0.05,
+        "the side half-way up is far from rest: {moved}"
+    );
+    // the older handle's region lies inside the newer one's
+    let inner = spawn_sphere_handle(&mut app, e, side, 0.1, side);
+    let grab = spawn_sphere_handle(&mut app, e, side, 0.2, side);
+    until(&mut app, "the grab in use", |w| {
+        w.get::<DeformableState>(e).unwrap().is_handle_in_use(grab)
+    });
+    settle(&mut app, 100);
+    // the bar is about 2.1 across its bounding box
+    let d = max_distance(&positions(&app, e), &bent);
+    assert!(d < 2e-4, "a grab with no move changed the shape by {d}");
+    let failures = &app.world().resource::<Seen<DeformableFailed>>().0;
+    assert!(
+        failures.iter().any(|f| matches!(
+            &f.error,
+            DeformableError::Region { handle, error: RegionError::Claimed } if *handle == inner
+        )),
+        "{failures:?}"
+    );
+    // the newer handle drags every vertex of its region, the shared ones included
+    nudge(&mut app, grab, Vec3::Z * 0.1);
+    settle(&mut app, 100);
+    let dragged = positions(&app, e);
+    for (i, _) in rest
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.distance(side) <= 0.2)
+    {
+        let by = dragged[i] - bent[i];
+        assert!(
+            (by - Vec3::Z * 0.1).length() < 1e-4,
+            "vertex {i} moved {by}"
+        );
+    }
+}

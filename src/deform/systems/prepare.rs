@@ -143,7 +143,7 @@ fn start_step(
     entity: Entity,
     build: &mut Build,
     deformable: &Deformable,
-    mesh3d: &mut Mesh3d,
+    mesh3d: &mut Mut<Mesh3d>,
     skin: Option<&SkinnedMesh>,
 ) -> Option<Phase> {
     if let (Some(skin), BuildStep::Loading(_)) = (skin, &build.step) {
@@ -212,7 +212,7 @@ fn start(
     entity: Entity,
     build: &mut Build,
     deformable: &Deformable,
-    mesh3d: &mut Mesh3d,
+    mesh3d: &mut Mut<Mesh3d>,
     meshes: &mut Assets<Mesh>,
     cache: &mut DeformCache,
     edited: &HashSet<AssetId<Mesh>>,
@@ -241,7 +241,7 @@ fn track_source(
     entity: Entity,
     ready: &mut Ready,
     deformable: &Deformable,
-    mesh3d: &mut Mesh3d,
+    mesh3d: &mut Mut<Mesh3d>,
 ) {
     let copy = ready.built.source.mesh.id();
     let source_id = ready
@@ -276,7 +276,7 @@ fn collect_rebuild(
     cx: &mut PrepareContext,
     entity: Entity,
     ready: &mut Ready,
-    mesh3d: &mut Mesh3d,
+    mesh3d: &mut Mut<Mesh3d>,
 ) {
     let Some(build) = &mut ready.rebuild else {
         return;
@@ -330,6 +330,14 @@ fn track_layout(
         return;
     }
     ready.layout_stale = false;
+    for &e in entities {
+        if !ready.first_seen.contains_key(&e) {
+            ready.first_seen.insert(e, ready.next_seen);
+            ready.next_seen += 1;
+        }
+    }
+    ready.first_seen.retain(|e, _| entities.contains(e));
+    let first_seen = &ready.first_seen;
     let mut layout: Vec<LayoutEntry> = entities
         .iter()
         .filter_map(|&e| {
@@ -342,6 +350,7 @@ fn track_layout(
                 entity: e,
                 handle: (*h).clone(),
                 joint,
+                seen: first_seen.get(&e).copied().unwrap_or_default(),
             })
         })
         .collect();
@@ -485,7 +494,9 @@ fn follow_refactorization(ready: &mut Ready, cache: &DeformCache) {
     if solver.correction_load() == 0.0 || own.correction_load() > 0.0 {
         return;
     }
+    let bases = active.bases();
     if let Some(replaced) = active.rebind(own) {
+        active.carry_bases(&bases, &ready.positions);
         drop_off_frame(replaced);
         ready.solver.mark_fresh();
     }
@@ -615,6 +626,7 @@ fn back_to_own_set(ready: &mut Ready, cache: &mut DeformCache, resolved: &Resolv
     else {
         return false;
     };
+    let bases = active.bases();
     let Some(replaced) = active.rebind(solver) else {
         return false;
     };
@@ -626,6 +638,7 @@ fn back_to_own_set(ready: &mut Ready, cache: &mut DeformCache, resolved: &Resolv
         .insert(key.clone(), active.engine.shared().downgrade());
     active.key = key.clone();
     active.handles = placements_of(resolved, &ready.rest_placements);
+    active.carry_bases(&bases, &ready.positions);
     drop_off_frame(replaced);
     ready.solver.mark_fresh();
     drop_refactorization(ready);
@@ -656,7 +669,16 @@ fn drop_refactorization(ready: &mut Ready) {
 /// 5. `active` becomes the solver in use, warm-started from the one it replaces (its first
 ///    frames start from the last result and rotations); the replaced one is retired.
 fn take_up(ready: &mut Ready, cache: &mut DeformCache, mut active: ActiveSolver) {
-    if let Some(mut old) = ready.solver.take_active() {
+    let old = ready.solver.take_active();
+    // a solver on other operators (a rebuilt mesh, other settings) starts from their rest shape
+    if old
+        .as_ref()
+        .is_none_or(|old| old.engine.same_operators(&active.engine))
+    {
+        let bases = old.as_ref().map_or_else(Vec::new, ActiveSolver::bases);
+        active.carry_bases(&bases, &ready.positions);
+    }
+    if let Some(mut old) = old {
         active.engine.warm_start_from(&mut old.engine);
         retire(cache, old, Some(&active.key));
     }
@@ -697,43 +719,64 @@ fn fail(commands: &mut Commands, entity: Entity, error: DeformableError) {
 /// The handles whose regions select no vertex, each with why.
 type RegionFailures = Vec<(Entity, RegionError)>;
 
-/// Resolves handle regions to welded vertex indices; a vertex claimed by two handles stays with
-/// the first. Handles that hold no vertex are left out, each with why.
+/// Resolves handle regions to welded vertex indices, in the layout's order; a vertex two
+/// handles claim is held by the newer (the one first seen later: a grab on top of a region
+/// takes its vertices). Handles that hold no vertex are left out, each with why.
 fn resolve_layout(
     layout: &[LayoutEntry],
     welded: &WeldedMesh,
     source: &Source,
 ) -> (Vec<(Entity, CoreHandle)>, RegionFailures) {
     let mut taken = vec![false; welded.mesh().vertex_count()];
-    let (mut out, mut failures) = (Vec::new(), Vec::new());
-    for entry in layout {
-        let selected = match region_vertices(entry, source) {
-            Ok(selected) => selected,
-            Err(error) => {
-                failures.push((entry.entity, error));
-                continue;
+    let mut newest_first: Vec<usize> = (0..layout.len()).collect();
+    newest_first.sort_by_key(|&k| std::cmp::Reverse(layout[k].seen));
+    let mut resolved: Vec<Option<CoreHandle>> = vec![None; layout.len()];
+    let mut failures = Vec::new();
+    for k in newest_first {
+        let entry = &layout[k];
+        match claim(entry, welded, source, &mut taken) {
+            Ok(vertices) => {
+                resolved[k] = Some(match entry.handle.constraint {
+                    HandleConstraint::Hard => CoreHandle::hard(vertices),
+                    HandleConstraint::Soft { weight } => CoreHandle::soft(vertices, weight as f64),
+                });
             }
-        };
-        let mut vertices = Vec::new();
-        for input in selected {
-            if let Some(&w) = welded.to_welded().get(input)
-                && !taken[w as usize]
-            {
-                taken[w as usize] = true;
-                vertices.push(w);
-            }
+            Err(error) => failures.push((entry.entity, error)),
         }
-        if vertices.is_empty() {
-            failures.push((entry.entity, RegionError::Empty));
-            continue;
-        }
-        let handle = match entry.handle.constraint {
-            HandleConstraint::Hard => CoreHandle::hard(vertices),
-            HandleConstraint::Soft { weight } => CoreHandle::soft(vertices, weight as f64),
-        };
-        out.push((entry.entity, handle));
     }
+    let out = layout
+        .iter()
+        .zip(resolved)
+        .filter_map(|(entry, handle)| Some((entry.entity, handle?)))
+        .collect();
     (out, failures)
+}
+
+/// The welded vertices `entry`'s region selects that no newer handle holds (`taken`), marked
+/// taken; an error when there are none.
+fn claim(
+    entry: &LayoutEntry,
+    welded: &WeldedMesh,
+    source: &Source,
+    taken: &mut [bool],
+) -> Result<Vec<u32>, RegionError> {
+    let selected: Vec<u32> = region_vertices(entry, source)?
+        .into_iter()
+        .filter_map(|input| welded.to_welded().get(input).copied())
+        .collect();
+    if selected.is_empty() {
+        return Err(RegionError::Empty);
+    }
+    let mut vertices = Vec::new();
+    for w in selected {
+        if !std::mem::replace(&mut taken[w as usize], true) {
+            vertices.push(w);
+        }
+    }
+    if vertices.is_empty() {
+        return Err(RegionError::Claimed);
+    }
+    Ok(vertices)
 }
 
 /// The mesh's own vertex indices a handle's region selects (before welding).

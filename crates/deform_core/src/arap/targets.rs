@@ -61,7 +61,8 @@ impl HandleTargets {
         Ok(&self.targets[self.range(handle)?])
     }
 
-    /// The rest positions of `handle`'s vertices.
+    /// The positions of `handle`'s vertices that [`set_transform`](Self::set_transform) moves:
+    /// their rest positions, or the base [`set_base`](Self::set_base) gave them.
     pub fn rest(&self, handle: usize) -> Result<&[Vec3], ArapError> {
         Ok(&self.rest[self.range(handle)?])
     }
@@ -77,6 +78,16 @@ impl HandleTargets {
             });
         }
         self.targets[r].copy_from_slice(targets);
+        Ok(())
+    }
+
+    /// Makes `base` the positions of `handle`'s vertices that [`set_transform`](Self::set_transform)
+    /// moves from now on, and its targets (`base`: #handle vertices): a handle taken up on a shape
+    /// already deformed holds its region where the shape shows it, not at rest.
+    pub fn set_base(&mut self, handle: usize, base: &[Vec3]) -> Result<(), ArapError> {
+        self.set_positions(handle, base)?;
+        let r = self.range(handle)?;
+        self.rest[r].copy_from_slice(base);
         Ok(())
     }
 
