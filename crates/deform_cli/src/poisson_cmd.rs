@@ -6,7 +6,9 @@ use std::time::Instant;
 use deform_core::glam::{DMat4, Vec3};
 use deform_core::io::survey::{self, Selection};
 use deform_core::linalg::Parallelism;
-use deform_core::poisson::{BoundaryDeformer, DenoiseParams, HandleTransform, denoise};
+use deform_core::poisson::{
+    BoundaryDeformer, DenoiseParams, HandleTransform, PoissonError, denoise,
+};
 
 use crate::{DenoiseArgs, PoissonDeformArgs, constraints, input, output};
 
@@ -152,7 +154,13 @@ pub fn run_denoise(args: &DenoiseArgs) -> Result<(), String> {
     };
     let clock = Instant::now();
     let (positions, report) = denoise(welded.mesh(), &params, input::parallelism(args.threads)?)
-        .map_err(|e| format!("{}: {e}", args.mesh.display()))?;
+        .map_err(|e| match e {
+            // the option, not the library's field
+            PoissonError::InvalidParameter { name, reason } => {
+                format!("{}: {reason}", denoise_option(name))
+            }
+            e => format!("{}: {e}", args.mesh.display()),
+        })?;
     let mut staged = output::Staged::default();
     staged.mesh(
         &args.output,
@@ -173,4 +181,12 @@ pub fn run_denoise(args: &DenoiseArgs) -> Result<(), String> {
             .join(", ")
     );
     Ok(())
+}
+
+/// The `denoise` option that sets the `DenoiseParams` field `name`.
+fn denoise_option(name: &str) -> String {
+    match name {
+        "normal_sigma" => "--sigma".to_owned(),
+        other => format!("--{}", other.replace('_', "-")),
+    }
 }

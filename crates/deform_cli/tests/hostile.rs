@@ -1052,6 +1052,26 @@ fn messages_say_what_is_wrong() {
         &[&out],
         &["--normal-iterations"],
     );
+    for (option, value) in [
+        ("--sigma", "0"),
+        ("--spatial-sigma", "-1"),
+        ("--screening", "-1"),
+    ] {
+        refused(
+            &dir,
+            &[
+                os("denoise"),
+                os("--mesh"),
+                spot.as_os_str(),
+                os(&format!("{option}={value}")),
+                os("-o"),
+                out.as_os_str(),
+            ],
+            &[&spot],
+            &[&out],
+            &[option],
+        );
+    }
     // a shear with determinant 1 is invertible
     let bar = fixtures().join("bar5000.obj");
     let cons = fixtures().join("bar5000.txt");

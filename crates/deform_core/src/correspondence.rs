@@ -128,8 +128,9 @@ pub enum CorrespondenceError {
 
 /// Reads marker pairs: one `source_index target_index` per line (0-based; separated by spaces, a
 /// comma or a colon), `#` starting a comment, and an optional first line holding only the count
-/// (as in Sumner's `.cons` files).
+/// (as in Sumner's `.cons` files). A leading UTF-8 byte-order mark is skipped.
 pub fn parse_markers(text: &str) -> Result<Vec<[u32; 2]>, CorrespondenceError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut markers = Vec::new();
     let mut first = true;
     for (k, raw) in text.lines().enumerate() {

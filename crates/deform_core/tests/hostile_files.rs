@@ -359,6 +359,22 @@ fn a_byte_order_mark_does_not_hide_the_first_vertex() {
     assert_eq!(d.positions.len(), 3);
 }
 
+// a byte-order mark before the first line of the other text formats a user edits by hand
+#[test]
+fn a_byte_order_mark_does_not_hide_the_first_line_of_constraints_selections_transforms_or_markers()
+{
+    let constraints = io::constraints::parse("\u{feff}0 1 2 3\n1 0 0 0\n", 3).unwrap();
+    assert_eq!(constraints.len(), 2);
+    assert_eq!(constraints[0], (0, Vec3::new(1.0, 2.0, 3.0)));
+    let selection = io::survey::parse_selection("\u{feff}1\n0 2\n", 3).unwrap();
+    assert_eq!(selection.len(), 3);
+    let identity = "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n";
+    let transform = io::survey::parse_transform(&format!("\u{feff}{identity}")).unwrap();
+    assert_eq!(transform, deform_core::glam::DMat4::IDENTITY);
+    let markers = deform_core::correspondence::parse_markers("\u{feff}2\n0 1\n2 3\n").unwrap();
+    assert_eq!(markers, vec![[0, 1], [2, 3]]);
+}
+
 // issue 34, item 17 (a long URI)
 #[test]
 fn a_buffer_uri_longer_than_its_display_is_opened_by_its_full_name() {

@@ -17,6 +17,7 @@ pub fn read(path: &Path, vertex_count: usize) -> Result<Vec<(u32, Vec3)>, IoErro
 /// malformed line, an index out of range, a target that is not finite in single
 /// number, or a vertex constrained twice.
 pub fn parse(text: &str, vertex_count: usize) -> Result<Vec<(u32, Vec3)>, IoError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let err = |line: usize, message: String| IoError::Parse {
         format: "constraints",
         line,

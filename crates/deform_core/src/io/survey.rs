@@ -30,8 +30,9 @@ pub fn read_selection(
     parse_selection(&super::read_text(path)?, vertex_count)
 }
 
-/// Parses `.sel` text.
+/// Parses `.sel` text (a leading UTF-8 byte-order mark is skipped).
 pub fn parse_selection(text: &str, vertex_count: usize) -> Result<Vec<Selection>, IoError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let err = |line: usize, message: String| IoError::Parse {
         format: "SEL",
         line,
@@ -78,8 +79,10 @@ pub fn read_transform(path: impl AsRef<Path>) -> Result<DMat4, IoError> {
     parse_transform(&super::read_text(path.as_ref())?)
 }
 
-/// Parses a 4×4 row-major matrix from text (`#` comments, any whitespace).
+/// Parses a 4×4 row-major matrix from text (`#` comments, any whitespace; a leading UTF-8
+/// byte-order mark is skipped).
 pub fn parse_transform(text: &str) -> Result<DMat4, IoError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut values = Vec::with_capacity(16);
     for (k, raw) in text.lines().enumerate() {
         let content = raw.split('#').next().unwrap_or("").trim();
