@@ -356,7 +356,7 @@ fn denoise_writes_a_mesh_and_rejects_bad_parameters() {
         .output()
         .unwrap();
     assert!(!output.status.success());
-    assert!(String::from_utf8_lossy(&output.stderr).contains("normal_sigma"));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--sigma"));
     assert!(!never.exists());
 }
 

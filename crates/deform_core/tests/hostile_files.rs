@@ -297,6 +297,65 @@ fn a_node_tree_that_multiplies_a_mesh_is_refused_though_within_the_vertex_cap() 
     );
 }
 
+// third round: distinct accessors over the same bytes (4,000 POSITION accessors on one buffer
+// view, one primitive each) read the grid's vertices 4,000 times, past the per-accessor count
+#[test]
+fn distinct_accessors_over_the_same_bytes_are_refused_as_instancing() {
+    let grid = grid_gltf(32);
+    let position = grid
+        .split("\"POSITION\":")
+        .nth(1)
+        .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse::<usize>().ok())
+        .expect("a POSITION accessor");
+    let accessors_at = grid.find("\"accessors\":[").expect("accessors") + "\"accessors\":[".len();
+    // the accessors' objects, split at their top-level commas
+    let (mut depth, mut objects, mut start) = (0, Vec::new(), accessors_at);
+    for (i, c) in grid[accessors_at..].char_indices() {
+        let i = accessors_at + i;
+        match c {
+            '{' | '[' => depth += 1,
+            '}' if depth == 1 => {
+                objects.push(&grid[start..=i]);
+                depth -= 1;
+            }
+            '}' => depth -= 1,
+            ']' if depth == 0 => break,
+            ']' => depth -= 1,
+            ',' if depth == 0 => start = i + 1,
+            _ => {}
+        }
+    }
+    let count = objects.len();
+    let copy = objects[position];
+    let extra = vec![copy; 4000].join(",");
+    let primitive = grid
+        .split("\"primitives\":[")
+        .nth(1)
+        .and_then(|rest| rest.split("]}").next())
+        .expect("a primitive");
+    let primitives: Vec<String> = (0..4000)
+        .map(|k| {
+            primitive.replacen(
+                &format!("\"POSITION\":{position}"),
+                &format!("\"POSITION\":{}", count + k),
+                1,
+            )
+        })
+        .collect();
+    let many = grid
+        .replacen(
+            &format!("{}]", objects[count - 1]),
+            &format!("{},{extra}]", objects[count - 1]),
+            1,
+        )
+        .replacen(primitive, &primitives.join(","), 1);
+    assert!(many.len() > grid.len() + 4000 * copy.len());
+    // each primitive alone is a fine mesh
+    assert!(io::read_mesh_bytes(grid.as_bytes(), "grid.gltf".as_ref()).is_ok());
+    refused("accessors.gltf", many.as_bytes(), "from the same bytes");
+}
+
 thread_local! {
     /// Bytes this thread allocated in all since the last reset (by the same allocator as
     /// [`LARGEST`]).

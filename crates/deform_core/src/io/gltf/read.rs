@@ -27,7 +27,8 @@ pub const MAX_NODE_INSTANCES: usize = 1 << 20;
 /// and primitives that share the accessor) copies its vertices for a few bytes of JSON, and
 /// everything downstream (welding, factorizations, solves) pays for each copy. Past this many
 /// copied vertices, a scene is refused as a multiplication of its meshes rather than a mesh to
-/// deform; [`MAX_VERTICES`] still bounds the whole.
+/// deform; so is one that reads this many more vertices than its distinct bytes hold (distinct
+/// accessors over the same bytes). [`MAX_VERTICES`] still bounds the whole.
 pub const MAX_INSTANCED_VERTICES: usize = 1 << 19;
 
 /// Reads the triangle primitives of a `.gltf` or `.glb` file (external buffers resolved in its
@@ -66,6 +67,8 @@ pub fn read_slice(bytes: &[u8], base: Option<&Path>) -> Result<MeshData, IoError
     let mut copies = Copies {
         read: vec![false; root.accessors.len()],
         vertices: 0,
+        positions: 0,
+        backed: distinct_bytes(&buffers) / 12,
     };
     let scene = match root.scene {
         Some(s) => Some(s.value()),
@@ -141,10 +144,25 @@ fn transform(node: &json::Node, n: usize) -> Result<Mat4, IoError> {
     Ok(m)
 }
 
-/// Which POSITION accessors have been read already, and the vertices their further reads copied.
+/// Which POSITION accessors have been read already, and the vertices their further reads copied;
+/// the vertices read in all, and how many the file's distinct bytes can hold (12 bytes each):
+/// distinct accessors over the same bytes copy them as surely as one accessor read twice.
 struct Copies {
     read: Vec<bool>,
     vertices: usize,
+    positions: usize,
+    backed: usize,
+}
+
+/// The bytes of the distinct buffers (a file that several buffers name is loaded once, and
+/// counts once).
+fn distinct_bytes(buffers: &[std::rc::Rc<Vec<u8>>]) -> usize {
+    let mut seen = std::collections::HashSet::new();
+    buffers
+        .iter()
+        .filter(|b| seen.insert(std::rc::Rc::as_ptr(b)))
+        .map(|b| b.len())
+        .sum()
 }
 
 fn append_mesh(
@@ -197,13 +215,15 @@ fn append_mesh(
             )));
         }
         // (`count` checked the accessor exists)
+        copies.positions = copies.positions.saturating_add(count);
+        let beyond_bytes = copies.positions.saturating_sub(copies.backed);
         if std::mem::replace(&mut copies.read[position], true) {
             copies.vertices = copies.vertices.saturating_add(count);
-            if copies.vertices > MAX_INSTANCED_VERTICES {
-                return Err(gerr(format!(
-                    "{what}: the scene instances its meshes again and again: it expands to more than {MAX_INSTANCED_VERTICES} vertices copied from earlier instances"
-                )));
-            }
+        }
+        if copies.vertices.max(beyond_bytes) > MAX_INSTANCED_VERTICES {
+            return Err(gerr(format!(
+                "{what}: the scene instances its meshes again and again: it expands to more than {MAX_INSTANCED_VERTICES} vertices copied from earlier instances or from the same bytes"
+            )));
         }
         let positions = source.read_vec3(position, &what)?;
         let indices: Vec<u32> = match prim.indices {
