@@ -69,7 +69,9 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
             args.source_poses.len(),
         )?;
     }
-    let correspondence = correspondence(args, &source_ref, &target_ref)?;
+    // what the run found, said once it has succeeded: a failure is one line
+    let mut notes = Vec::new();
+    let correspondence = correspondence(args, &source_ref, &target_ref, &mut notes)?;
     let transfer = match &correspondence {
         None => DeformationTransfer::new(&source_ref, &target_ref),
         Some((c, _)) => DeformationTransfer::with_correspondence(&source_ref, &target_ref, c),
@@ -94,11 +96,11 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
             .filter(|(a, b)| a.dot(**b) < 0.0)
             .count();
         let inverted = transfer.inverted_triangles(&out, &ws).len();
-        eprintln!(
+        notes.push(format!(
             "{name}: of {} target triangles, {turned} face more than 90° away from their rest \
              normal, {inverted} are inverted (against the normal the source's deformation gives them)",
             rest_normals.len()
-        );
+        ));
         bar.inc(1);
         results.push(MorphTarget {
             name,
@@ -125,6 +127,9 @@ pub fn run(args: &TransferArgs) -> Result<(), String> {
         staged.text(path, &String::from_utf8_lossy(&text))?;
     }
     staged.commit()?;
+    for note in notes {
+        eprintln!("{note}");
+    }
     eprintln!(
         "{} poses transferred onto {} ({} vertices)",
         results.len(),
@@ -141,6 +146,7 @@ fn correspondence(
     args: &TransferArgs,
     source: &deform_core::TriMesh,
     target: &deform_core::TriMesh,
+    notes: &mut Vec<String>,
 ) -> Result<Option<(Correspondence, bool)>, String> {
     let markers = match &args.markers {
         Some(path) => {
@@ -160,7 +166,11 @@ fn correspondence(
             (None, _) => true,
         };
         if !stale {
-            eprintln!("{}: {} triangle pairs", path.display(), c.pairs.len());
+            notes.push(format!(
+                "{}: {} triangle pairs",
+                path.display(),
+                c.pairs.len()
+            ));
             return Ok(Some((c, false)));
         }
         if markers.is_none() {
@@ -169,10 +179,10 @@ fn correspondence(
                 path.display()
             ));
         }
-        eprintln!(
+        notes.push(format!(
             "{}: made from other meshes or markers: computing it again",
             path.display()
-        );
+        ));
     }
     let Some(markers) = markers else {
         if let Some(path) = &args.correspondence {
@@ -200,12 +210,12 @@ fn correspondence(
     })
     .map_err(|e| format!("{}: {e}", markers_path.display()))?;
     bar.finish_and_clear();
-    eprintln!(
+    notes.push(format!(
         "correspondence: {} triangle pairs from {} markers in {:.2} s",
         c.pairs.len(),
         markers.len(),
         start.elapsed().as_secs_f64()
-    );
+    ));
     Ok(Some((c, true)))
 }
 

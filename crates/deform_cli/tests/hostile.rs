@@ -761,6 +761,28 @@ fn a_file_size_limit_is_an_error_and_leaves_no_temporary_file() {
     assert!(err.contains("out.obj"), "{err}");
     assert!(!out.exists());
     no_temporaries(&dir);
+    // a transfer that fails at its write says so in one line, not after its per-pose notes
+    let cyl = assets().join("poses/cylinder-skinning");
+    let (source, pose) = (cyl.join("cylinder.obj"), cyl.join("cylinder-2.obj"));
+    let glb = dir.join("out.glb");
+    let o = deform_with_limits(
+        "ulimit -f 8",
+        &[
+            os("transfer"),
+            os("--source-ref"),
+            source.as_os_str(),
+            os("--source-pose"),
+            pose.as_os_str(),
+            os("--target-ref"),
+            source.as_os_str(),
+            os("-o"),
+            glb.as_os_str(),
+        ],
+    );
+    let err = outcome("transfer under ulimit -f", &o).expect("the output is larger than the limit");
+    assert!(err.contains("out.glb"), "{err}");
+    assert!(!glb.exists());
+    no_temporaries(&dir);
 }
 
 // issue 34, item 10

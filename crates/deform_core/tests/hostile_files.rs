@@ -434,6 +434,26 @@ fn a_byte_order_mark_does_not_hide_the_first_line_of_constraints_selections_tran
     assert_eq!(markers, vec![[0, 1], [2, 3]]);
 }
 
+// third round: what is wrong with a file as a whole names no line ("line 0"), and a binary
+// body's capacity is counted without the separator an ASCII one would need
+#[test]
+fn whole_file_errors_name_no_line_and_count_a_binary_body_right() {
+    let mut ply = b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n\
+property float y\nproperty float z\nelement junk 100\nproperty uchar a\nend_header\n"
+        .to_vec();
+    ply.extend([7u8; 74]);
+    let text = io::read_mesh_bytes(&ply, "short.ply".as_ref())
+        .unwrap_err()
+        .to_string();
+    assert!(text.contains("hold at most 74;"), "{text}");
+    assert!(!text.contains("line 0"), "{text}");
+    let seventeen = vec!["1"; 17].join(" ");
+    let text = io::survey::parse_transform(&seventeen)
+        .unwrap_err()
+        .to_string();
+    assert!(!text.contains("line 0"), "{text}");
+}
+
 // issue 34, item 17 (a long URI)
 #[test]
 fn a_buffer_uri_longer_than_its_display_is_opened_by_its_full_name() {

@@ -23,6 +23,15 @@ use thiserror::Error;
 
 use crate::mesh::{MeshError, TriMesh};
 
+/// " line N" for a 1-based line, nothing for 0 (the file as a whole).
+fn at_line(line: usize) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(" line {line}")
+    }
+}
+
 /// What can go wrong reading or writing a mesh file.
 #[derive(Debug, Error)]
 pub enum IoError {
@@ -41,12 +50,13 @@ pub enum IoError {
         /// The file.
         path: PathBuf,
     },
-    /// A text format has a malformed line.
-    #[error("{format} line {line}: {message}")]
+    /// A text format has a malformed line (or, with line 0, is wrong as a whole).
+    #[error("{format}{}: {message}", at_line(*line))]
     Parse {
         /// "OBJ", "OFF" or "PLY".
         format: &'static str,
-        /// 1-based line number (for binary PLY: the header line, or 0 for the body).
+        /// 1-based line number; 0 for what is wrong with the file as a whole (a count the
+        /// file does not hold, a binary PLY body).
         line: usize,
         /// What is wrong.
         message: String,

@@ -241,7 +241,10 @@ pub fn parse(bytes: &[u8]) -> Result<MeshData, IoError> {
             .sum();
         let left = bytes.len().saturating_sub(body.pos);
         // (the file's last ASCII value needs no separator after it)
-        let most = (left + 1) / record;
+        let most = match encoding {
+            Encoding::Ascii => (left + 1) / record,
+            _ => left / record,
+        };
         if el.count > most {
             return Err(herr(
                 0,
