@@ -213,7 +213,7 @@ pub(super) fn solver_key(ops: &Operators, handles: &[CoreHandle]) -> SolverKey {
 pub(super) fn mesh_fingerprint(mesh: &Mesh) -> Option<u64> {
     use std::hash::{Hash, Hasher};
     let mut hasher = std::collections::hash_map::DefaultHasher::new();
-    format!("{:?}", mesh.primitive_topology()).hash(&mut hasher);
+    mesh.primitive_topology().hash(&mut hasher);
     match mesh.try_indices().ok() {
         Some(Indices::U16(i)) => i.hash(&mut hasher),
         Some(Indices::U32(i)) => i.hash(&mut hasher),

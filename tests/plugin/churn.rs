@@ -475,51 +475,20 @@ impl Churn {
             );
         }
         // a precomputation taken up (a rebuild after an edit, new settings) starts afresh
-        let ready: Vec<Entity> = std::mem::take(
-            &mut self
-                .app
-                .world_mut()
-                .resource_mut::<Seen<DeformableReady>>()
-                .0,
-        )
-        .into_iter()
-        .map(|r| r.entity)
-        .chain(
-            std::mem::take(
-                &mut self
-                    .app
-                    .world_mut()
-                    .resource_mut::<Seen<PoseBlendReady>>()
-                    .0,
-            )
-            .into_iter()
-            .map(|r| r.entity),
-        )
-        .collect();
-        for entity in ready {
+        let deformables_ready = take_seen::<DeformableReady>(&mut self.app);
+        let blends_ready = take_seen::<PoseBlendReady>(&mut self.app);
+        let ready = deformables_ready.iter().map(|r| r.entity);
+        for entity in ready.chain(blends_ready.iter().map(|r| r.entity)) {
             self.changed(entity);
         }
-        let deformable_failures: Vec<(Entity, String)> = std::mem::take(
-            &mut self
-                .app
-                .world_mut()
-                .resource_mut::<Seen<DeformableFailed>>()
-                .0,
-        )
-        .into_iter()
-        .map(|f| (f.entity, format!("{:?}: {}", f.stage, f.error)))
-        .collect();
-        let blend_failures: Vec<(Entity, String)> = std::mem::take(
-            &mut self
-                .app
-                .world_mut()
-                .resource_mut::<Seen<PoseBlendFailed>>()
-                .0,
-        )
-        .into_iter()
-        .map(|f| (f.entity, format!("{:?}: {}", f.stage, f.error)))
-        .collect();
-        for (entity, what) in deformable_failures.into_iter().chain(blend_failures) {
+        let deformable_failures = take_seen::<DeformableFailed>(&mut self.app)
+            .into_iter()
+            .map(|f| (f.entity, format!("{:?}: {}", f.stage, f.error)));
+        let blend_failures = take_seen::<PoseBlendFailed>(&mut self.app)
+            .into_iter()
+            .map(|f| (f.entity, format!("{:?}: {}", f.stage, f.error)));
+        let failures: Vec<(Entity, String)> = deformable_failures.chain(blend_failures).collect();
+        for (entity, what) in failures {
             let epoch = self.epoch.get(&entity).copied().unwrap_or_default();
             let frames = self
                 .reported

@@ -90,6 +90,11 @@ pub fn record<E: EntityEvent + Clone>(app: &mut App) {
     });
 }
 
+/// The events `E` seen since the last take, taken out.
+pub fn take_seen<E: Send + Sync + 'static>(app: &mut App) -> Vec<E> {
+    std::mem::take(&mut app.world_mut().resource_mut::<Seen<E>>().0)
+}
+
 /// How many events `E` were seen.
 pub fn seen<E: Send + Sync + 'static>(app: &App) -> usize {
     app.world().resource::<Seen<E>>().0.len()

@@ -20,12 +20,8 @@ fn scale_in_place(app: &mut App, mesh: &Handle<Mesh>, factor: f32) {
     }
 }
 
-#[test]
-fn a_mesh_edited_in_place_is_deformed_from_its_new_geometry() {
-    // operators were cached by asset id: the edit was ignored, by old and new instances alike
-    let mut app = app();
-    record::<DeformableReady>(&mut app);
-    // handles that hold the ends where they are (mesh-local centres, placed at rest)
+/// A default deformable on a bar mesh asset of its own, and that asset.
+fn deformable_bar_on_its_own_asset(app: &mut App) -> (Entity, Handle<Mesh>) {
     let mesh = app
         .world_mut()
         .resource_mut::<Assets<Mesh>>()
@@ -34,6 +30,16 @@ fn a_mesh_edited_in_place_is_deformed_from_its_new_geometry() {
         .world_mut()
         .spawn((Mesh3d(mesh.clone()), Deformable::default()))
         .id();
+    (e, mesh)
+}
+
+#[test]
+fn a_mesh_edited_in_place_is_deformed_from_its_new_geometry() {
+    // operators were cached by asset id: the edit was ignored, by old and new instances alike
+    let mut app = app();
+    record::<DeformableReady>(&mut app);
+    // handles that hold the ends where they are (mesh-local centres, placed at rest)
+    let (e, mesh) = deformable_bar_on_its_own_asset(&mut app);
     spawn_handle(&mut app, e, Vec3::ZERO, Vec3::ZERO);
     settle(&mut app, 5);
     assert_eq!(seen::<DeformableReady>(&app), 1);
@@ -64,14 +70,7 @@ fn a_modified_event_that_leaves_the_mesh_as_it_was_rebuilds_nothing() {
     // was taken for an edit, with a rebuild, a second copy and a second DeformableReady
     let mut app = app();
     record::<DeformableReady>(&mut app);
-    let mesh = app
-        .world_mut()
-        .resource_mut::<Assets<Mesh>>()
-        .add(bar_mesh());
-    let e = app
-        .world_mut()
-        .spawn((Mesh3d(mesh.clone()), Deformable::default()))
-        .id();
+    let (e, mesh) = deformable_bar_on_its_own_asset(&mut app);
     let top = spawn_handle(&mut app, e, Vec3::Y, Vec3::Y);
     settle(&mut app, 5);
     let meshes = app.world().resource::<Assets<Mesh>>().len();

@@ -473,6 +473,27 @@ fn outcome(what: &str, o: &Output) -> Option<String> {
     }
 }
 
+/// `transfer` of a bundled cylinder pose onto the cylinder itself (same connectivity) into
+/// `out`: the arguments, and the source and pose files.
+fn cylinder_transfer(out: &Path) -> (Vec<std::ffi::OsString>, (PathBuf, PathBuf)) {
+    let cyl = assets().join("poses/cylinder-skinning");
+    let (source, pose) = (cyl.join("cylinder.obj"), cyl.join("cylinder-2.obj"));
+    let args = [
+        "transfer".as_ref(),
+        "--source-ref".as_ref(),
+        source.as_os_str(),
+        "--source-pose".as_ref(),
+        pose.as_os_str(),
+        "--target-ref".as_ref(),
+        source.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]
+    .map(std::ffi::OsStr::to_os_string)
+    .to_vec();
+    (args, (source, pose))
+}
+
 /// No temporary file left in `dir`.
 fn no_temporaries(dir: &Path) {
     let left: Vec<_> = std::fs::read_dir(dir)
@@ -762,23 +783,10 @@ fn a_file_size_limit_is_an_error_and_leaves_no_temporary_file() {
     assert!(!out.exists());
     no_temporaries(&dir);
     // a transfer that fails at its write says so in one line, not after its per-pose notes
-    let cyl = assets().join("poses/cylinder-skinning");
-    let (source, pose) = (cyl.join("cylinder.obj"), cyl.join("cylinder-2.obj"));
     let glb = dir.join("out.glb");
-    let o = deform_with_limits(
-        "ulimit -f 8",
-        &[
-            os("transfer"),
-            os("--source-ref"),
-            source.as_os_str(),
-            os("--source-pose"),
-            pose.as_os_str(),
-            os("--target-ref"),
-            source.as_os_str(),
-            os("-o"),
-            glb.as_os_str(),
-        ],
-    );
+    let (args, _) = cylinder_transfer(&glb);
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let o = deform_with_limits("ulimit -f 8", &args);
     let err = outcome("transfer under ulimit -f", &o).expect("the output is larger than the limit");
     assert!(err.contains("out.glb"), "{err}");
     assert!(!glb.exists());
@@ -840,22 +848,12 @@ fn a_blend_far_outside_its_poses_is_refused_not_written() {
 #[test]
 fn transfer_into_an_obj_file_is_refused() {
     let dir = folder("transfer-obj");
-    let cyl = assets().join("poses/cylinder-skinning");
-    let (source, pose) = (cyl.join("cylinder.obj"), cyl.join("cylinder-2.obj"));
     let out = dir.join("out.obj");
+    let (args, (source, pose)) = cylinder_transfer(&out);
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     refused(
         &dir,
-        &[
-            os("transfer"),
-            os("--source-ref"),
-            source.as_os_str(),
-            os("--source-pose"),
-            pose.as_os_str(),
-            os("--target-ref"),
-            source.as_os_str(),
-            os("-o"),
-            out.as_os_str(),
-        ],
+        &args,
         &[&source, &pose],
         &[&out],
         &["out.obj", ".glb or .gltf"],
