@@ -149,6 +149,8 @@ pub(super) struct BlendReady {
     pub(super) reduced_from: Option<AssetId<ReducedModel>>,
     /// Whether the reduced model's guard has refused a blend (warned once).
     pub(super) guard_warned: bool,
+    /// Whether a Poisson blend's guard has refused a blend (warned once).
+    pub(super) poisson_warned: bool,
     /// Whether pose 0 is the mesh itself and the weights are the morph targets' (1..K).
     pub(super) morph_targets: bool,
     pub(super) welded: WeldedMesh,
@@ -190,13 +192,16 @@ impl BlendReady {
     }
 
     /// Blends `blend`'s weights into `out` with its method: the reduced model once built (the
-    /// dihedral blend where its guard refuses the weights, or until it is built), and records
-    /// what is shown. A dihedral frame solve that ran out of iterations goes on next frame.
+    /// dihedral blend where its guard refuses the weights, or until it is built), the dihedral
+    /// blend where a Poisson blend's guard refuses them, and records what is shown. A dihedral
+    /// frame solve that ran out of time or iterations goes on next frame; false when it stopped
+    /// past the residual a shown frame may have, so that `out` holds nothing new (the mesh keeps
+    /// the last blend).
     pub(super) fn blend(
         &mut self,
         entity: Entity,
         blend: &PoseBlend,
-    ) -> Result<(), PoseBlendError> {
+    ) -> Result<bool, PoseBlendError> {
         self.workspace.set_dihedral_params(DihedralParams {
             time_budget: crate::runtime::budget::time_budget(blend.time_budget_ms),
             ..DihedralParams::default()
@@ -208,7 +213,13 @@ impl BlendReady {
         self.weights = weights;
         self.shown_weights.clone_from(&blend.weights);
         self.shown_method = Some(blend.method);
-        let full = result?;
+        let full = match result {
+            Err(PoseBlendError::Interpolation(InterpolationError::FrameSolveShort { .. })) => {
+                self.shown_method = None;
+                return Ok(false);
+            }
+            other => other?,
+        };
         // weights far enough out (1e30, finite) overflow: nothing that is not finite is shown
         if let Some(vertex) = self.out.iter().position(|p| !p.is_finite()) {
             return Err(PoseBlendError::NonFiniteBlend { vertex });
@@ -222,7 +233,7 @@ impl BlendReady {
         {
             self.shown_method = None;
         }
-        Ok(())
+        Ok(true)
     }
 
     /// Blends `weights` (one per pose) into `out`; true when the full method blended (not the
@@ -246,8 +257,26 @@ impl BlendReady {
                 other => return other.map(|_| false).map_err(PoseBlendError::from),
             }
         }
-        self.interp
-            .blend(method.core(), weights, &mut self.out, &mut self.workspace)?;
+        match self
+            .interp
+            .blend(method.core(), weights, &mut self.out, &mut self.workspace)
+        {
+            // a Poisson blend its guard refuses (a full turn, weights far out): the dihedral
+            // blend this frame
+            Err(error @ InterpolationError::PoissonGuard { .. }) => {
+                if !self.poisson_warned {
+                    self.poisson_warned = true;
+                    warn!("pose blend {entity}: {error}; the dihedral blend stands in");
+                }
+                self.interp.blend(
+                    BlendMethod::Dihedral.core(),
+                    weights,
+                    &mut self.out,
+                    &mut self.workspace,
+                )?;
+            }
+            other => other?,
+        }
         Ok(true)
     }
 
@@ -379,6 +408,7 @@ pub(super) fn build(
         reduced: ReducedPhase::None,
         reduced_from: None,
         guard_warned: false,
+        poisson_warned: false,
         morph_targets: false,
         welded,
         mesh: Handle::default(),

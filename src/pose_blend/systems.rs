@@ -322,15 +322,20 @@ pub(super) fn apply_blends(
         {
             continue;
         }
-        if let Err(error) = ready.blend(entity, blend) {
-            // the previous blend stays in the mesh; the same weights are not retried
-            warn!("pose blend {entity}: {error}");
-            commands.trigger(PoseBlendFailed {
-                entity,
-                stage: PoseBlendStage::Blend,
-                error,
-            });
-            continue;
+        match ready.blend(entity, blend) {
+            Ok(true) => {}
+            // a frame solve held short of its bound: the mesh keeps the last blend
+            Ok(false) => continue,
+            Err(error) => {
+                // the previous blend stays in the mesh; the same weights are not retried
+                warn!("pose blend {entity}: {error}");
+                commands.trigger(PoseBlendFailed {
+                    entity,
+                    stage: PoseBlendStage::Blend,
+                    error,
+                });
+                continue;
+            }
         }
         let Some((mesh, keep_bounds)) =
             uploads.mesh_mut(&mut meshes, ready.mesh.id(), settings.direct_upload)

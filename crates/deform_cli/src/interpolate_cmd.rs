@@ -6,8 +6,9 @@ use std::time::Instant;
 
 use deform_core::glam::Vec3;
 use deform_core::interpolation::{
-    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator, ReducedCertificate,
-    ReducedFileError, ReducedInterpolator, ReducedOptions, ReducedParams, ReducedWorkspace,
+    DihedralParams, InterpolationError, InterpolationMethod, InterpolationWorkspace,
+    PoseInterpolator, ReducedCertificate, ReducedFileError, ReducedInterpolator, ReducedOptions,
+    ReducedParams, ReducedWorkspace,
 };
 use deform_core::io;
 use serde::Serialize;
@@ -109,7 +110,9 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
                 interp.blend(method, weights, &mut out, &mut ws)
             }
             Some(r) => r.map(|_| ()),
-            None => interp.blend(method, weights, &mut out, &mut ws),
+            None => blend_or_fall_back(&interp, method, weights, &mut out, &mut ws, &mut |e| {
+                eprintln!("warning: blend {k}: {e}; blending with the dihedral method");
+            }),
         }
         .map_err(|e| format!("blend {k}: {e}"))?;
         bounds
@@ -146,6 +149,31 @@ pub fn run(args: &InterpolateArgs) -> Result<(), String> {
         .collect();
     staged.with_targets(out, &poses[args.reference], &triangles, &targets)?;
     staged.commit()
+}
+
+/// The dihedral blend with its frames orthonormalized, the one a refused Poisson blend falls
+/// back to.
+const DIHEDRAL: InterpolationMethod = InterpolationMethod::Dihedral {
+    orthonormalize: true,
+};
+
+/// Blends with `method`, or with the dihedral method where a Poisson blend is refused by its
+/// guard (`warn` told why).
+fn blend_or_fall_back(
+    interp: &PoseInterpolator,
+    method: InterpolationMethod,
+    weights: &[f64],
+    out: &mut [Vec3],
+    ws: &mut InterpolationWorkspace,
+    warn: &mut dyn FnMut(&InterpolationError),
+) -> Result<(), InterpolationError> {
+    match interp.blend(method, weights, out, ws) {
+        Err(e @ InterpolationError::PoissonGuard { .. }) => {
+            warn(&e);
+            interp.blend(DIHEDRAL, weights, out, ws)
+        }
+        other => other,
+    }
 }
 
 /// What a blend may plausibly give: every vertex finite and within `4 · s · r` of the centre of
@@ -274,6 +302,14 @@ struct AnimationReport {
     median_milliseconds: f64,
     max_milliseconds: f64,
     mean_edge_length_error: f64,
+    /// The worst frame's edge-length error (what a mean over frames can hide).
+    max_edge_length_error: f64,
+    /// Frames whose dihedral frame solve stopped short past the residual a shown frame may have
+    /// (`DihedralParams::shown_residual`): the previous frame's shape stayed.
+    held_frames: usize,
+    /// Frames a refused Poisson blend (its edge lengths past `PoseInterpolator::POISSON_GUARD`
+    /// from the blended ones) left to the dihedral blend.
+    poisson_refused_frames: usize,
     /// The reduced model's certificate (reduced method only).
     certificate: Option<CertificateReport>,
 }
@@ -326,6 +362,14 @@ struct FrameReport {
     iterations: Option<usize>,
     /// Whether the frame solve reached its tolerance (dihedral only).
     converged: Option<bool>,
+    /// Whether `--refine`'s result was kept (it is where it lowers the edge-length error and,
+    /// for the reduced model, stays within the certificate's bound); `None` without refinement.
+    refined: Option<bool>,
+    /// What the frame shows: `blend` (the method asked for), `dihedral` (standing in for a
+    /// reduced blend its guard refused, or a Poisson blend its guard refused) or `held` (the
+    /// previous frame's shape: the frame solve stopped short past its bound).
+    shown: &'static str,
+    /// The edge-length error of the shape the frame shows, against this frame's blended lengths.
     edge_length_error: f64,
 }
 
@@ -392,26 +436,19 @@ fn animate(
         weights[0] = 1.0 - t;
         weights[1] = t;
         let clock = Instant::now();
-        let guarded = match reduced.as_mut().map(|r| r.blend(&weights, &mut out)) {
-            Some(Err(e @ InterpolationError::ReducedGuard { .. })) => {
-                // the full blend stands in for a weight the model's guard refuses
+        let shown = blend_frame(
+            (&interp, method),
+            reduced.as_mut(),
+            &weights,
+            &mut out,
+            &mut ws,
+            &mut |e| {
                 if !warned {
-                    eprintln!("warning: frame {f}: {e}");
+                    eprintln!("warning: frame {f}: {e}; the dihedral blend stands in");
                     warned = true;
                 }
-                None
-            }
-            other => other,
-        };
-        let solved = match guarded {
-            Some(r) => r.map(|r| Some((r.iterations, r.converged))),
-            None => interp.blend(method, &weights, &mut out, &mut ws).map(|()| {
-                matches!(method, InterpolationMethod::Dihedral { .. })
-                    .then(|| ws.dihedral_report())
-                    .flatten()
-                    .map(|r| (r.iterations, r.converged))
-            }),
-        }
+            },
+        )
         .map_err(|e| format!("frame {f}: {e}"))?;
         bounds
             .check(&weights, args.reference, &out)
@@ -421,8 +458,10 @@ fn animate(
             frame: f,
             t,
             milliseconds,
-            iterations: solved.map(|r| r.0),
-            converged: solved.map(|r| r.1),
+            iterations: shown.solve.map(|r| r.0),
+            converged: shown.solve.map(|r| r.1),
+            refined: shown.refined,
+            shown: shown.what,
             edge_length_error: interp
                 .edge_length_error(&weights, &out)
                 .map_err(|e| e.to_string())?,
@@ -455,6 +494,16 @@ fn animate(
         max_milliseconds: ms[ms.len() - 1],
         mean_edge_length_error: frames.iter().map(|f| f.edge_length_error).sum::<f64>()
             / frames.len() as f64,
+        max_edge_length_error: frames
+            .iter()
+            .map(|f| f.edge_length_error)
+            .fold(0.0, f64::max),
+        held_frames: frames.iter().filter(|f| f.shown == "held").count(),
+        poisson_refused_frames: if matches!(args.method, MethodArg::Poisson) {
+            frames.iter().filter(|f| f.shown == "dihedral").count()
+        } else {
+            0
+        },
         certificate: reduced
             .as_ref()
             .map(|r| CertificateReport::from(r.model.certificate())),
@@ -467,13 +516,76 @@ fn animate(
     // everything written before the summary: a failed write is the one line on stderr
     staged.commit()?;
     eprintln!(
-        "{} frames: median {:.2} ms, longest {:.2} ms, mean edge-length error {:.3} %",
+        "{} frames: median {:.2} ms, longest {:.2} ms, edge-length error {:.3} % mean, {:.3} % worst frame{}",
         steps + 1,
         report.median_milliseconds,
         report.max_milliseconds,
-        report.mean_edge_length_error * 100.0
+        report.mean_edge_length_error * 100.0,
+        report.max_edge_length_error * 100.0,
+        match report.held_frames {
+            0 => String::new(),
+            n => format!(", {n} held (frame solve short of its bound)"),
+        }
     );
     Ok(())
+}
+
+/// What one frame of `--animate` shows.
+struct Shown {
+    /// The frame solve's iterations and whether it converged (dihedral and reduced).
+    solve: Option<(usize, bool)>,
+    refined: Option<bool>,
+    what: &'static str,
+}
+
+/// One frame of `--animate` into `out`: the reduced model where asked for, the dihedral blend
+/// where its guard refuses it, the dihedral blend where a Poisson blend's guard refuses it
+/// (`warn` told why, in both cases), and the previous frame left in `out` where the dihedral
+/// frame solve stopped short of its bound.
+fn blend_frame(
+    (interp, method): (&PoseInterpolator, InterpolationMethod),
+    reduced: Option<&mut Reduced>,
+    weights: &[f64],
+    out: &mut [Vec3],
+    ws: &mut InterpolationWorkspace,
+    warn: &mut dyn FnMut(&InterpolationError),
+) -> Result<Shown, InterpolationError> {
+    let mut what = "blend";
+    if let Some(reduced) = reduced {
+        match reduced.blend(weights, out) {
+            Err(e @ InterpolationError::ReducedGuard { .. }) => {
+                warn(&e);
+                what = "dihedral";
+            }
+            other => {
+                return other.map(|r| Shown {
+                    solve: Some((r.iterations, r.converged)),
+                    refined: r.refined,
+                    what,
+                });
+            }
+        }
+    }
+    let blended = blend_or_fall_back(interp, method, weights, out, ws, &mut |e| {
+        warn(e);
+        what = "dihedral";
+    });
+    let dihedral = (what == "dihedral" || matches!(method, InterpolationMethod::Dihedral { .. }))
+        .then(|| ws.dihedral_report())
+        .flatten();
+    let solve = dihedral.map(|r| (r.iterations, r.converged));
+    match blended {
+        Err(InterpolationError::FrameSolveShort { .. }) => Ok(Shown {
+            solve,
+            refined: None,
+            what: "held",
+        }),
+        other => other.map(|()| Shown {
+            solve,
+            refined: dihedral.and_then(|r| r.refined),
+            what,
+        }),
+    }
 }
 
 /// `--method reduced`: the reduced model of the dihedral blend, built once, and its buffers.

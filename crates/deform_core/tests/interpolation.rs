@@ -274,9 +274,7 @@ fn the_dihedral_method_interpolates_half_and_full_turns() {
             let method = InterpolationMethod::Dihedral {
                 orthonormalize: true,
             };
-            interp
-                .blend(method, &[0.0, 0.5], &mut out, &mut ws)
-                .unwrap();
+            shown_blend(&interp, method, &[0.0, 0.5], &mut out, &mut ws);
             let (worst, mean) = length_error(&out, &poses[0], &poses[1], &edges);
             let label = format!("{degrees}°, {refinement_iterations} refinements");
             assert!(mean < 0.005, "{label}: mean edge-length error {mean}");
@@ -302,10 +300,9 @@ fn the_dihedral_method_interpolates_half_and_full_turns() {
                 drift < drift_allowed,
                 "{label}: the bottom cap moved by {drift}"
             );
-            // extrapolation continues the twist
-            interp
-                .blend(method, &[0.0, 1.5], &mut out, &mut ws)
-                .unwrap();
+            // extrapolation continues the twist (shown once the frame solve, held to 40
+            // iterations a blend, is within its bound)
+            shown_blend(&interp, method, &[0.0, 1.5], &mut out, &mut ws);
             let twist = relative_twist(&out, &mesh, 1.5 * angle);
             assert!(
                 (twist - 1.5 * angle).abs() < 0.1 * 1.5 * angle,
@@ -368,9 +365,16 @@ fn a_workspace_can_override_the_dihedral_budget_for_offline_blends() {
     };
     let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
     let mut frame = interp.workspace();
-    interp
-        .blend(method, &[0.0, 1.0], &mut out, &mut frame)
-        .unwrap();
+    // stopped short, far from the answer: refused, nothing written
+    match interp.blend(method, &[0.0, 1.0], &mut out, &mut frame) {
+        Err(InterpolationError::FrameSolveShort {
+            iterations,
+            residual,
+            bound,
+        }) => assert!(iterations == 2 && residual > bound),
+        other => panic!("{other:?}"),
+    }
+    assert!(out.iter().all(|p| *p == Vec3::ZERO));
     assert!(!frame.dihedral_report().unwrap().converged);
     let mut offline = interp.workspace();
     offline.set_dihedral_params(DihedralParams::converged());
@@ -448,13 +452,21 @@ fn a_frame_solve_stopped_short_goes_on_in_the_next_blends_as_one_solve() {
         let mut out = vec![Vec3::ZERO; mesh.vertex_count()];
         let mut iterations = Vec::new();
         loop {
-            interp
-                .blend(method, &[0.0, 1.0], &mut out, &mut ws)
-                .unwrap();
+            let before = out.clone();
+            let blended = interp.blend(method, &[0.0, 1.0], &mut out, &mut ws);
             let report = ws.dihedral_report().unwrap();
             iterations.push(report.iterations);
             if report.converged {
+                blended.unwrap();
                 return (out, iterations);
+            }
+            // a frame stopped short far from the answer is not shown
+            if let Err(e) = blended {
+                assert!(
+                    matches!(e, InterpolationError::FrameSolveShort { residual, bound, .. } if residual > bound),
+                    "{e}"
+                );
+                assert_eq!(out, before, "nothing written");
             }
             assert!(iterations.len() < 1000, "never converged");
         }
@@ -501,6 +513,25 @@ fn reduced_model(
     let interp = PoseInterpolator::new(poses, mesh.triangles(), 0).unwrap();
     let reduced = ReducedInterpolator::new(&interp, &ReducedOptions::default()).unwrap();
     (interp, reduced)
+}
+
+/// Blends `weights` again until the blend is shown, as the frames of a game do: a dihedral frame
+/// solve stopped short and held goes on in the next blend with the same weights.
+fn shown_blend(
+    interp: &PoseInterpolator,
+    method: InterpolationMethod,
+    weights: &[f64],
+    out: &mut [Vec3],
+    ws: &mut deform_core::interpolation::InterpolationWorkspace,
+) {
+    for _ in 0..100 {
+        match interp.blend(method, weights, out, ws) {
+            Ok(()) => return,
+            Err(InterpolationError::FrameSolveShort { .. }) => {}
+            Err(e) => panic!("{weights:?}: {e}"),
+        }
+    }
+    panic!("{weights:?}: not shown in 100 blends");
 }
 
 fn largest_distance(a: &[Vec3], b: &[Vec3]) -> f32 {

@@ -171,6 +171,32 @@ pub enum InterpolationError {
         /// The model's limit ([`ReducedCertificate::guard_limit`]).
         limit: f64,
     },
+    /// A dihedral blend's frame solve stopped short (out of [`DihedralParams::time_budget`] or
+    /// of iterations) with its residual past [`DihedralParams::shown_residual`]: nothing was
+    /// written; the next blend with the same weights goes on with the solve.
+    #[error(
+        "dihedral blend held: its frame solve stopped at residual {residual:.2e} after {iterations} iterations, past the {bound:.0e} a shown frame may have; nothing written (the next blend with the same weights goes on with the solve)"
+    )]
+    FrameSolveShort {
+        /// Iterations the solve ran (this blend and the ones it went on from).
+        iterations: usize,
+        /// Its residual ([`DihedralReport::residual`]).
+        residual: f64,
+        /// [`DihedralParams::shown_residual`].
+        bound: f64,
+    },
+    /// A Poisson blend's edges are too far from the lengths the weights blend to (the poses
+    /// turn a part by a full turn, or the weights extrapolate far): nothing was written; blend
+    /// with the dihedral method instead.
+    #[error(
+        "Poisson blend refused: its edge lengths are {error:.4} from the blended ones on average, past {limit}; use the dihedral blend"
+    )]
+    PoissonGuard {
+        /// The mean edge-length error ([`PoseInterpolator::edge_length_error`]).
+        error: f64,
+        /// [`PoseInterpolator::POISSON_GUARD`].
+        limit: f64,
+    },
     /// A sparse factorization of the dihedral method failed.
     #[error("dihedral method: {0}")]
     Linalg(LinalgError),
@@ -214,6 +240,13 @@ impl InterpolationWorkspace {
 }
 
 impl PoseInterpolator {
+    /// The largest mean edge-length error ([`PoseInterpolator::edge_length_error`]) a Poisson
+    /// blend may have: past it the blend is refused with [`InterpolationError::PoissonGuard`].
+    /// On the tests' seeded folds, bends and squashes Poisson midpoints stay within 7 %; a part
+    /// turned a full turn, or weights extrapolated far past a fold, tear or collapse well past
+    /// 10 %.
+    pub const POISSON_GUARD: f64 = 0.10;
+
     /// Checks `poses` (#V each, same `triangles`) and precomputes every method: the Poisson system
     /// on pose `reference` and every triangle's rotation and stretch towards each pose; for the
     /// dihedral method every edge's length and hinge's angle in each pose and two
@@ -356,19 +389,41 @@ impl PoseInterpolator {
             }
             InterpolationMethod::Poisson => {
                 self.poisson
-                    .blend(weights, remainder, out, &mut ws.rhs, &mut ws.scratch)?;
+                    .blend(weights, remainder, n, &mut ws.rhs, &mut ws.scratch)?;
+                let error = self.mean_edge_error(weights, |v| ws.rhs[v]);
+                if !(error <= Self::POISSON_GUARD) {
+                    return Err(InterpolationError::PoissonGuard {
+                        error,
+                        limit: Self::POISSON_GUARD,
+                    });
+                }
+                for (o, x) in out.iter_mut().zip(&ws.rhs) {
+                    *o = x.as_vec3();
+                }
             }
             InterpolationMethod::Dihedral { orthonormalize } => {
                 ws.scratch.resize(n, DVec3::ZERO);
+                let params = ws.dihedral_params.unwrap_or(self.dihedral_params);
                 self.dihedral
                     .blend(
                         weights,
                         orthonormalize,
-                        &ws.dihedral_params.unwrap_or(self.dihedral_params),
+                        &params,
                         &mut ws.scratch,
                         &mut ws.dihedral,
                     )
                     .map_err(InterpolationError::Linalg)?;
+                if let Some(r) = ws
+                    .dihedral
+                    .report
+                    .filter(|r| !r.converged && !(r.residual <= params.shown_residual))
+                {
+                    return Err(InterpolationError::FrameSolveShort {
+                        iterations: r.iterations,
+                        residual: r.residual,
+                        bound: params.shown_residual,
+                    });
+                }
                 for (o, x) in out.iter_mut().zip(&ws.scratch) {
                     *o = x.as_vec3();
                 }
@@ -399,21 +454,28 @@ impl PoseInterpolator {
                 found: positions.len(),
             });
         }
+        Ok(self.mean_edge_error(weights, |v| positions[v].as_dvec3()))
+    }
+
+    /// [`PoseInterpolator::edge_length_error`] of the positions `at` gives (weights checked by
+    /// the caller); infinite where it is not a number.
+    fn mean_edge_error(&self, weights: &[f64], at: impl Fn(usize) -> DVec3) -> f64 {
         let reference = &self.poses[self.reference];
         let mut sum = 0.0;
         for &[a, b] in &self.edges {
             let (a, b) = (a as usize, b as usize);
             let r = reference[a].distance(reference[b]);
-            let target = r
-                + (0..k)
-                    .map(|p| weights[p] * (self.poses[p][a].distance(self.poses[p][b]) - r))
-                    .sum::<f64>();
+            let target = r + weights
+                .iter()
+                .zip(&self.poses)
+                .map(|(w, pose)| w * (pose[a].distance(pose[b]) - r))
+                .sum::<f64>();
             // as the dihedral method clamps a length extrapolated to nothing
             let target = target.max(1e-6 * r);
-            let length = positions[a].as_dvec3().distance(positions[b].as_dvec3());
-            sum += (length - target).abs() / target;
+            sum += (at(a).distance(at(b)) - target).abs() / target;
         }
-        Ok(sum / self.edges.len().max(1) as f64)
+        let error = sum / self.edges.len().max(1) as f64;
+        if error.is_nan() { f64::INFINITY } else { error }
     }
 }
 

@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 
-use glam::{DMat3, DQuat, DVec3, Vec3};
+use glam::{DMat3, DQuat, DVec3};
 
 use super::{InterpolationError, unwrap_rotations};
 use crate::deformation_gradient::deformation_gradients;
@@ -91,16 +91,16 @@ impl PoissonModel {
     }
 
     /// Blends with `weights` (checked by the caller; `remainder` is what they leave to the
-    /// reference) into `out`, with `rhs` and `scratch` as buffers (resized to #V once).
+    /// reference) into `rhs` (#V positions, resized once), with `scratch` as a buffer.
     pub(super) fn blend(
         &self,
         weights: &[f64],
         remainder: f64,
-        out: &mut [Vec3],
+        n: usize,
         rhs: &mut Vec<DVec3>,
         scratch: &mut Vec<DVec3>,
     ) -> Result<(), InterpolationError> {
-        let (n, k) = (out.len(), weights.len());
+        let k = weights.len();
         rhs.resize(n, DVec3::ZERO);
         scratch.resize(n, DVec3::ZERO);
         rhs.fill(DVec3::ZERO);
@@ -126,8 +126,8 @@ impl PoissonModel {
             .map(|(c, w)| *c * *w)
             .sum::<DVec3>()
             + self.centroids[self.reference] * remainder;
-        for (o, x) in out.iter_mut().zip(rhs.iter()) {
-            *o = (*x - centroid + target).as_vec3();
+        for x in rhs.iter_mut() {
+            *x += target - centroid;
         }
         Ok(())
     }

@@ -1,6 +1,8 @@
 //! Helpers for the integration tests: fixture, asset and research-data paths, constraint files.
 #![allow(dead_code)]
 
+pub mod families;
+
 use std::path::PathBuf;
 
 use deform_core::TriMesh;

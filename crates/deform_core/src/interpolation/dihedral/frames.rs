@@ -149,6 +149,7 @@ impl DihedralModel {
             frame_solve: Duration::ZERO,
             positions: Duration::ZERO,
             placement: Duration::ZERO,
+            refined: None,
         })
     }
 

@@ -81,6 +81,14 @@ pub struct DihedralParams {
     /// of a blend (blending, positions, placement: [`DihedralReport`]) is a fixed cost on top.
     /// `None` for no limit.
     pub time_budget: Option<Duration>,
+    /// A blend whose frame solve stopped short (out of time or of iterations) is shown only
+    /// when its residual ([`DihedralReport::residual`]) is at most this; past it the blend is
+    /// refused with [`InterpolationError::FrameSolveShort`](super::InterpolationError) and the
+    /// output is left as it was, while the next blend with the same weights goes on with the
+    /// solve. The default, `1e-3`, keeps a shown frame within about 0.1–0.2 % of the bounding-box
+    /// diagonal of the converged one on the tests' seeded poses (a dimensionless figure: the
+    /// frames are rotations and the hinge weights do not depend on the mesh's scale).
+    pub shown_residual: f64,
 }
 
 impl Default for DihedralParams {
@@ -93,6 +101,7 @@ impl Default for DihedralParams {
             refinement_iterations: 0,
             parallelism: Parallelism::Sequential,
             time_budget: None,
+            shown_residual: 1e-3,
         }
     }
 }
@@ -126,12 +135,18 @@ pub struct DihedralReport {
     pub positions: Duration,
     /// Time spent placing the components.
     pub placement: Duration,
+    /// With [`DihedralParams::refinement_iterations`]: whether the refined positions were kept
+    /// (they lowered the mean edge-length error against the blended lengths) or the
+    /// reconstruction's were (the refinement raised it). `None` without refinement.
+    pub refined: Option<bool>,
 }
 
 /// What the dihedral method precomputes for K poses.
 #[derive(Debug)]
 pub(crate) struct DihedralModel {
     triangles: Vec<[u32; 3]>,
+    /// The mesh's edges, in the order of the lengths.
+    edges: Vec<[u32; 2]>,
     /// Per triangle, the edge (index into the mesh's edges) from corner `k` to corner `k + 1`.
     triangle_edges: Vec<[u32; 3]>,
     hinges: Vec<Hinge>,
@@ -176,6 +191,8 @@ pub(crate) struct DihedralWorkspace {
     logs: Vec<DVec3>,
     rhs: Vec<DVec3>,
     position_scratch: Vec<DVec3>,
+    /// The positions before the refinement, kept where it does not lower the edge-length error.
+    unrefined: Vec<DVec3>,
     /// The blend before the last one: its frames (`3 #F` rows) and the last two weight vectors.
     previous_frames: Vec<[f64; 3]>,
     history: WeightHistory,
@@ -408,6 +425,7 @@ impl DihedralModel {
 
         Ok(Self {
             placement,
+            edges: edges.clone(),
             triangles,
             triangle_edges,
             hinges,
@@ -549,6 +567,27 @@ impl DihedralModel {
         ws.rhs.resize(v_count, DVec3::ZERO);
         ws.position_scratch.resize(v_count, DVec3::ZERO);
         self.solve_positions(ws);
+        report.refined = (params.refinement_iterations > 0).then(|| self.refine(params, ws));
+
+        // 6. placement
+        report.positions = start.elapsed() - report.setup - report.frame_solve;
+        ws.logs.resize(f_count, DVec3::ZERO);
+        let rotations = &ws.rotations;
+        self.placement
+            .relative_logs(&self.reference_frames, |t| rotations[t], &mut ws.logs);
+        self.placement
+            .place(weights, self.reference, &ws.rhs, &ws.logs, out);
+        report.placement = start.elapsed() - report.setup - report.frame_solve - report.positions;
+        ws.report = Some(report);
+        Ok(())
+    }
+
+    /// Step 5's refinements: `params.refinement_iterations` local/global steps on `ws.rhs`,
+    /// kept when they lower the mean edge-length error against the blended lengths (returns
+    /// true), otherwise undone.
+    fn refine(&self, params: &DihedralParams, ws: &mut DihedralWorkspace) -> bool {
+        let before = self.length_error(&ws.lengths, &ws.rhs);
+        ws.unrefined.clone_from(&ws.rhs);
         for _ in 0..params.refinement_iterations {
             for ((tri, local), f) in self
                 .triangles
@@ -567,18 +606,26 @@ impl DihedralModel {
             }
             self.solve_positions(ws);
         }
+        let after = self.length_error(&ws.lengths, &ws.rhs);
+        let kept = after <= before;
+        if !kept {
+            std::mem::swap(&mut ws.rhs, &mut ws.unrefined);
+        }
+        kept
+    }
 
-        // 6. placement
-        report.positions = start.elapsed() - report.setup - report.frame_solve;
-        ws.logs.resize(f_count, DVec3::ZERO);
-        let rotations = &ws.rotations;
-        self.placement
-            .relative_logs(&self.reference_frames, |t| rotations[t], &mut ws.logs);
-        self.placement
-            .place(weights, self.reference, &ws.rhs, &ws.logs, out);
-        report.placement = start.elapsed() - report.setup - report.frame_solve - report.positions;
-        ws.report = Some(report);
-        Ok(())
+    /// The mean over edges of `|l − l*| / l*` for positions `x` (`l*`: `lengths`).
+    fn length_error(&self, lengths: &[f64], x: &[DVec3]) -> f64 {
+        let sum: f64 = self
+            .edges
+            .iter()
+            .zip(lengths)
+            .map(|(&[a, b], &target)| {
+                (x[a as usize].distance(x[b as usize]) - target).abs() / target
+            })
+            .sum();
+        let error = sum / self.edges.len().max(1) as f64;
+        if error.is_nan() { f64::INFINITY } else { error }
     }
 
     /// The positions from `ws.world_frames` and `ws.local`, into `ws.rhs`.

@@ -137,6 +137,14 @@ pub struct ReducedReport {
     pub initial_energy: Option<f64>,
     /// See `initial_energy`.
     pub energy: Option<f64>,
+    /// With refinement: whether its coefficients were kept. They are only where they lower the
+    /// guard's figure below the interpolated coefficients' and move no vertex further from
+    /// those than the certificate leaves of its bound
+    /// ([`ReducedCertificate::DISTANCE_BOUND`] less [`ReducedCertificate::max_distance`], of the
+    /// reference's bounding-box diagonal), so that a refined blend is never further from the
+    /// dihedral blend than the certificate allows; otherwise the interpolated ones are used.
+    /// `None` without refinement.
+    pub refined: Option<bool>,
     /// The run-time guard's figure: the mean edge-length error over the sampled edges (at most
     /// [`ReducedCertificate::guard_limit`], or the blend is refused).
     pub guard_error: f64,
@@ -434,8 +442,20 @@ impl ReducedInterpolator {
                 (i, c, Some(e0), Some(e))
             };
         let q = std::mem::take(&mut ws.q);
-        let guard_error = self.guard_error(weights, &q, ws);
+        let mut guard_error = self.guard_error(weights, &q, ws);
         ws.q = q;
+        let refined = initial_energy.is_some().then(|| {
+            let guess = std::mem::take(&mut ws.guess);
+            let interpolated_error = self.guard_error(weights, &guess, ws);
+            let kept = guard_error <= interpolated_error
+                && self.shift(&ws.q, &guess) <= self.shift_allowance();
+            if !kept {
+                ws.q.copy_from_slice(&guess);
+                guard_error = interpolated_error;
+            }
+            ws.guess = guess;
+            kept
+        });
         // coefficients this large would leave single precision's range in the positions
         let sound = ws.q.iter().all(|x| x.abs() <= 1e18);
         if !(guard_error <= self.guard_limit && sound) {
@@ -451,12 +471,27 @@ impl ReducedInterpolator {
             converged,
             initial_energy,
             energy,
+            refined,
             guard_error,
             inside_box: self.is_inside_box(weights),
             time: start.elapsed(),
         };
         ws.report = Some(report);
         Ok(report)
+    }
+
+    /// The largest distance `mean + B a` and `mean + B b` can have at a vertex, as a fraction of
+    /// the reference's bounding-box diagonal: `‖a − b‖` (the basis is orthonormal), scaled.
+    fn shift(&self, a: &[f64], b: &[f64]) -> f64 {
+        let squared: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+        // `coefficient_scale` is `1 / (#V · d²)`
+        (squared * self.coefficient_scale * self.mean.len() as f64).sqrt()
+    }
+
+    /// How far a refinement may move a vertex from the interpolated coefficients' shape (a
+    /// fraction of the diagonal): what the certificate's largest distance leaves of its bound.
+    fn shift_allowance(&self) -> f64 {
+        (ReducedCertificate::DISTANCE_BOUND - self.certificate.max_distance).max(0.0)
     }
 
     /// Step 6: `mean + B q` for every vertex, into `out` (`q32`: `q` in single precision).
