@@ -307,6 +307,9 @@ struct AnimationReport {
     /// Frames whose dihedral frame solve stopped short past the residual a shown frame may have
     /// (`DihedralParams::shown_residual`): the previous frame's shape stayed.
     held_frames: usize,
+    /// When the last frame was held: the blends of its weights after the animation until the
+    /// frame solve was within its bound (what `-o` holds), at most 10,000.
+    settling_blends: usize,
     /// Frames a refused Poisson blend (its edge lengths past `PoseInterpolator::POISSON_GUARD`
     /// from the blended ones) left to the dihedral blend.
     poisson_refused_frames: usize,
@@ -470,6 +473,24 @@ fn animate(
             staged.mesh(&path, &out, &triangles)?;
         }
     }
+    // a last frame held: the last weights again, as the frames after an animation blend them,
+    // until the frame solve is within its bound (what `-o` gets)
+    let mut settling_blends = 0;
+    while frames.last().is_some_and(|f| f.shown == "held") && settling_blends < MAX_SETTLING {
+        settling_blends += 1;
+        let shown = blend_frame(
+            (&interp, method),
+            reduced.as_mut(),
+            &weights,
+            &mut out,
+            &mut ws,
+            &mut |_| {},
+        )
+        .map_err(|e| format!("frame {steps}: {e}"))?;
+        if shown.what != "held" {
+            break;
+        }
+    }
     if let Some(path) = &args.output {
         staged.mesh(path, &out, &triangles)?;
     }
@@ -499,6 +520,7 @@ fn animate(
             .map(|f| f.edge_length_error)
             .fold(0.0, f64::max),
         held_frames: frames.iter().filter(|f| f.shown == "held").count(),
+        settling_blends,
         poisson_refused_frames: if matches!(args.method, MethodArg::Poisson) {
             frames.iter().filter(|f| f.shown == "dihedral").count()
         } else {
@@ -529,6 +551,9 @@ fn animate(
     );
     Ok(())
 }
+
+/// Most blends of the last weights after an animation whose last frame was held.
+const MAX_SETTLING: usize = 10_000;
 
 /// What one frame of `--animate` shows.
 struct Shown {

@@ -700,8 +700,9 @@ fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
     let dir = assets().join("poses/cylinder-skinning");
     // a jump-like animation (two steps over a large bend), so that frames need several iterations
     let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-4.obj"));
-    let (free, _) = play_dihedral(&a, &b, "2", &[], "animate_budget_none");
-    let (held, _) = play_dihedral(&a, &b, "2", &["--time-budget-ms", "0"], "animate_budget_0");
+    let (free, free_last) = play_dihedral(&a, &b, "2", &[], "animate_budget_none");
+    let (held, held_last) =
+        play_dihedral(&a, &b, "2", &["--time-budget-ms", "0"], "animate_budget_0");
     assert_eq!(held["frame_time_budget_ms"], 0.0);
     assert!(free["frame_time_budget_ms"].is_null());
     let iterations = |r: &serde_json::Value| -> Vec<u64> {
@@ -715,6 +716,32 @@ fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
     // no time: one iteration a frame where the free solve takes more
     assert!(iterations(&held).iter().all(|&i| i <= 1), "{held}");
     assert!(iterations(&free).iter().any(|&i| i > 1), "{free}");
+    // a frame stopped short past its bound is held (the previous shape stays), and counted
+    let shown = |r: &serde_json::Value| -> Vec<String> {
+        r["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| f["shown"].as_str().unwrap().to_owned())
+            .collect()
+    };
+    let held_count = |r: &serde_json::Value| shown(r).iter().filter(|s| *s == "held").count();
+    assert!(held_count(&held) >= 1, "{held}");
+    assert!(held_count(&held) >= held_count(&free), "{held} {free}");
+    assert_eq!(held["held_frames"], held_count(&held));
+    assert!(held["max_edge_length_error"].as_f64().unwrap() > 0.0);
+    // a held last frame settles after the animation, as a game's next frames settle it: `-o`
+    // holds the second pose
+    assert!(held["settling_blends"].as_u64().unwrap() > 0, "{held}");
+    let pose = deform_core::io::read_mesh_data(&b).unwrap().positions;
+    for (r, last) in [(&free, &free_last), (&held, &held_last)] {
+        let off = last
+            .iter()
+            .zip(&pose)
+            .map(|(x, y)| x.distance(*y))
+            .fold(0.0, f32::max);
+        assert!(off < 1e-2, "the last frame is {off} from the pose: {r}");
+    }
     // a budget that is not a number of milliseconds is refused before anything is written
     for bad in ["-1", "NaN", "1e9"] {
         let never = tmp("never_budgeted.obj");
@@ -724,6 +751,72 @@ fn interpolate_animate_holds_the_frame_solve_to_a_time_budget() {
         run_refused(&args, "--time-budget-ms");
         assert!(!never.exists());
     }
+}
+
+/// A bar twisted a full turn, written for the command line: (the rest shape's file, the
+/// twisted one's).
+fn full_turn(name: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let bar = deform_core::shapes::box_bar(4, 4);
+    let axis = deform_core::glam::Vec3::new(0.5, 0.5, 0.0);
+    let twisted: Vec<_> = bar
+        .positions()
+        .iter()
+        .map(|p| {
+            let q = deform_core::glam::Quat::from_rotation_z(std::f32::consts::TAU * p.z / 4.0);
+            axis + q * (*p - axis)
+        })
+        .collect();
+    let (a, b) = (
+        tmp(&format!("{name}_rest.obj")),
+        tmp(&format!("{name}_turn.obj")),
+    );
+    deform_core::io::write_mesh(&a, bar.positions(), bar.triangles()).unwrap();
+    deform_core::io::write_mesh(&b, &twisted, bar.triangles()).unwrap();
+    (a, b)
+}
+
+#[test]
+fn a_poisson_blend_that_collapses_a_full_turn_is_left_to_the_dihedral_blend() {
+    let (a, b) = full_turn("poisson_turn");
+    let (out, report) = (tmp("poisson_turn.obj"), tmp("poisson_turn.json"));
+    let mut args = dihedral_animation(&a, &b, "4");
+    args[6] = OsStr::new("poisson");
+    args.extend([OsStr::new("--report"), report.as_os_str()]);
+    args.extend([OsStr::new("-o"), out.as_os_str()]);
+    let output = deform().args(&args).output().unwrap();
+    assert!(output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("Poisson blend refused"), "{stderr}");
+    assert_eq!(
+        stderr.matches("Poisson blend refused").count(),
+        1,
+        "{stderr}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let frames = r["frames"].as_array().unwrap();
+    // the midpoint of a full turn is where Poisson collapses: the dihedral blend shows it,
+    // within the guard
+    assert_eq!(frames[2]["shown"], "dihedral", "{r}");
+    assert!(r["poisson_refused_frames"].as_u64().unwrap() >= 1);
+    for f in frames {
+        assert!(f["edge_length_error"].as_f64().unwrap() <= 0.1, "{f}");
+    }
+    // a one-off blend: the same, with a warning, and the file written
+    let mid = tmp("poisson_turn_mid.obj");
+    let output = deform()
+        .args(["interpolate", "--method", "poisson", "--weights", "0,0.5"])
+        .arg("--pose")
+        .arg(&a)
+        .arg("--pose")
+        .arg(&b)
+        .arg("-o")
+        .arg(&mid)
+        .output()
+        .unwrap();
+    assert!(output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("dihedral method"));
+    assert!(mid.exists());
 }
 
 #[test]
