@@ -1,6 +1,6 @@
 use bevy::mesh::VertexAttributeValues;
 use bevy::prelude::*;
-use bevy_deform::deform_core::interpolation::ReducedFileError;
+use bevy_deform::deform_core::interpolation::{DihedralParams, ReducedFileError};
 use bevy_deform::prelude::*;
 
 use crate::common::*;
@@ -115,6 +115,14 @@ fn a_dihedral_pose_blend_goes_through_a_full_turn() {
     settle(&mut app, 2);
     let linear_width = width(&positions(&app, e));
     assert!(linear_width < 0.1 * rest_width, "linear: {linear_width}");
+    // Poisson collapses a full turn too: its guard refuses it, and the dihedral blend stands in
+    app.world_mut().get_mut::<PoseBlend>(e).unwrap().method = BlendMethod::Poisson;
+    settle(&mut app, 30);
+    let poisson_width = width(&positions(&app, e));
+    assert!(
+        (poisson_width / rest_width - 1.0).abs() < 0.05,
+        "Poisson: {poisson_width} against {rest_width} at rest"
+    );
 }
 
 #[test]
@@ -291,6 +299,8 @@ fn a_dihedral_blend_out_of_time_goes_on_in_the_next_frames() {
         app.world_mut().get_mut::<PoseBlend>(e).unwrap().weights = vec![0.0, 1.0];
     }
     let mut frames = 0;
+    let mut shown = positions(&app, budgeted);
+    let mut held = 0;
     loop {
         app.update();
         frames += 1;
@@ -308,9 +318,17 @@ fn a_dihedral_blend_out_of_time_goes_on_in_the_next_frames() {
         if !b.converged {
             assert_eq!(b.iterations, 1, "one iteration a frame with no time");
         }
+        // a frame stopped short past its bound is held: the mesh keeps what it showed
+        let now = positions(&app, budgeted);
+        if !b.converged && b.residual > DihedralParams::default().shown_residual {
+            assert_eq!(now, shown, "frame {frames}: held, not shown");
+            held += 1;
+        }
+        shown = now;
         assert!(frames < 2000, "the budgeted blend never converged");
     }
     assert!(frames > 3, "the jump took {frames} frames");
+    assert!(held > 0, "no frame was held");
     let d = max_distance(&positions(&app, budgeted), &positions(&app, free));
     assert!(
         d < 1e-4,
