@@ -14,8 +14,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use deform_core::TriMesh;
 use deform_core::glam::{DQuat, DVec3, Quat, Vec3};
 use deform_core::interpolation::{
-    DihedralParams, InterpolationMethod, PoseInterpolator, ReducedInterpolator, ReducedOptions,
-    ReducedParams, ReducedReport,
+    DihedralParams, InterpolationError, InterpolationMethod, PoseInterpolator, ReducedInterpolator,
+    ReducedOptions, ReducedParams, ReducedReport,
 };
 use deform_core::linalg::Parallelism;
 use deform_core::poisson::{BoundaryDeformer, HandleTransform};
@@ -123,6 +123,7 @@ fn bench(c: &mut Criterion) {
                             let w = 0.5 - 0.5 * (step as f64 * std::f64::consts::PI / 60.0).cos();
                             interp
                                 .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
+                                .or_else(held)
                                 .unwrap();
                             reports.push(iws.dihedral_report().unwrap());
                         })
@@ -140,6 +141,7 @@ fn bench(c: &mut Criterion) {
                     let w = if flip { 0.9 } else { 0.1 };
                     interp
                         .blend(method, black_box(&[0.0, w]), &mut out, &mut iws)
+                        .or_else(held)
                         .unwrap();
                     reports.push(iws.dihedral_report().unwrap());
                 })
@@ -290,9 +292,15 @@ fn jump_within_budgets(
             ..DihedralParams::default()
         });
         let (mut frames, mut iterations, mut longest, mut longest_solve) = (0, 0, 0.0f64, 0.0f64);
+        let mut shown_at = None;
         loop {
             let clock = std::time::Instant::now();
-            interp.blend(method, &[0.0, 0.9], out, &mut ws).unwrap();
+            match interp.blend(method, &[0.0, 0.9], out, &mut ws) {
+                Ok(()) => {
+                    shown_at.get_or_insert(frames + 1);
+                }
+                Err(e) => held(e).unwrap(),
+            }
             let ms = clock.elapsed().as_secs_f64() * 1e3;
             let report = ws.dihedral_report().unwrap();
             frames += 1;
@@ -305,9 +313,18 @@ fn jump_within_budgets(
         }
         println!(
             "    {name}: a jump 0.1 -> 0.9 with the frame solve within {budget_ms} ms a frame: \
-             converged after {frames} frames ({iterations} CG iterations); the longest frame \
-             {longest:.1} ms, its frame solve {longest_solve:.1} ms"
+             converged after {frames} frames ({iterations} CG iterations), first shown at frame \
+             {shown_at:?} (the frames before held: past the residual a shown frame may have); the \
+             longest frame {longest:.1} ms, its frame solve {longest_solve:.1} ms"
         );
+    }
+}
+
+/// A dihedral blend held short of its bound counts as a frame that showed the previous shape.
+fn held(e: InterpolationError) -> Result<(), InterpolationError> {
+    match e {
+        InterpolationError::FrameSolveShort { .. } => Ok(()),
+        e => Err(e),
     }
 }
 

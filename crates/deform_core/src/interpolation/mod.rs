@@ -391,7 +391,7 @@ impl PoseInterpolator {
                 self.poisson
                     .blend(weights, remainder, n, &mut ws.rhs, &mut ws.scratch)?;
                 let error = self.mean_edge_error(weights, |v| ws.rhs[v]);
-                if !(error <= Self::POISSON_GUARD) {
+                if error > Self::POISSON_GUARD {
                     return Err(InterpolationError::PoissonGuard {
                         error,
                         limit: Self::POISSON_GUARD,
@@ -413,11 +413,9 @@ impl PoseInterpolator {
                         &mut ws.dihedral,
                     )
                     .map_err(InterpolationError::Linalg)?;
-                if let Some(r) = ws
-                    .dihedral
-                    .report
-                    .filter(|r| !r.converged && !(r.residual <= params.shown_residual))
-                {
+                if let Some(r) = ws.dihedral.report.filter(|r| {
+                    !r.converged && (r.residual.is_nan() || r.residual > params.shown_residual)
+                }) {
                     return Err(InterpolationError::FrameSolveShort {
                         iterations: r.iterations,
                         residual: r.residual,
