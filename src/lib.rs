@@ -54,6 +54,7 @@ pub mod prelude {
         DeformPlugin, DeformSettings, DeformSystems, Deformable, DeformableDefaults,
         DeformableError, DeformableFailed, DeformableReady, DeformableStage, DeformableState,
         DeformableStats, HandleConstraint, HandleOf, HandleRegion, RegionError, SolverInfo,
+        SubspaceSettings,
     };
     pub use crate::pose_blend::{
         BlendMethod, PoseBlend, PoseBlendError, PoseBlendFailed, PoseBlendPlugin, PoseBlendReady,

@@ -5,10 +5,12 @@ use std::sync::{Arc, Weak};
 
 use bevy::mesh::Indices;
 use bevy::prelude::*;
+use deform_core::arap::subspace::SubspaceSolver;
 use deform_core::arap::{ArapOperators, ArapSolver, Constraint, Handle as CoreHandle};
 use deform_core::poisson::{BoundaryDeformer, PoissonOperator};
 use deform_core::weld::WeldedMesh;
 
+use super::engine::SubspaceOperators;
 use crate::deform::{DeformEnergy, DeformMethod, Deformable};
 
 /// Operators and factorizations shared between deformables: entities that showed the same mesh
@@ -137,61 +139,67 @@ impl DeformCache {
 /// One value per method: the per-topology operators and the per-layout solvers, shared as
 /// `Arc`s between instances and held weakly by [`DeformCache`].
 #[derive(Clone)]
-pub(super) enum PerMethod<A, P> {
+pub(super) enum PerMethod<A, P, S> {
     Arap(A),
     Poisson(P),
+    Subspace(S),
 }
 
 /// Per-topology operators of one method.
-pub(super) type Operators = PerMethod<Arc<ArapOperators>, Arc<PoissonOperator>>;
-pub(super) type WeakOperators = PerMethod<Weak<ArapOperators>, Weak<PoissonOperator>>;
+pub(super) type Operators =
+    PerMethod<Arc<ArapOperators>, Arc<PoissonOperator>, Arc<SubspaceOperators>>;
+pub(super) type WeakOperators =
+    PerMethod<Weak<ArapOperators>, Weak<PoissonOperator>, Weak<SubspaceOperators>>;
 /// A factorized solver for one handle layout, shared between instances.
-pub(super) type SharedSolver = PerMethod<Arc<ArapSolver>, Arc<BoundaryDeformer>>;
-pub(super) type WeakSolver = PerMethod<Weak<ArapSolver>, Weak<BoundaryDeformer>>;
+pub(super) type SharedSolver =
+    PerMethod<Arc<ArapSolver>, Arc<BoundaryDeformer>, Arc<SubspaceSolver>>;
+pub(super) type WeakSolver =
+    PerMethod<Weak<ArapSolver>, Weak<BoundaryDeformer>, Weak<SubspaceSolver>>;
 
-impl<A, P> PerMethod<Arc<A>, Arc<P>> {
+impl<A, P, S> PerMethod<Arc<A>, Arc<P>, Arc<S>> {
     /// Identity of the shared value (for cache keys).
     pub(super) fn id(&self) -> usize {
         match self {
             PerMethod::Arap(o) => Arc::as_ptr(o) as *const () as usize,
             PerMethod::Poisson(o) => Arc::as_ptr(o) as *const () as usize,
+            PerMethod::Subspace(o) => Arc::as_ptr(o) as *const () as usize,
         }
     }
 
-    pub(super) fn downgrade(&self) -> PerMethod<Weak<A>, Weak<P>> {
+    pub(super) fn downgrade(&self) -> PerMethod<Weak<A>, Weak<P>, Weak<S>> {
         match self {
             PerMethod::Arap(o) => PerMethod::Arap(Arc::downgrade(o)),
             PerMethod::Poisson(o) => PerMethod::Poisson(Arc::downgrade(o)),
+            PerMethod::Subspace(o) => PerMethod::Subspace(Arc::downgrade(o)),
         }
     }
 }
 
-impl<A, P> PerMethod<Weak<A>, Weak<P>> {
-    pub(super) fn upgrade(&self) -> Option<PerMethod<Arc<A>, Arc<P>>> {
+impl<A, P, S> PerMethod<Weak<A>, Weak<P>, Weak<S>> {
+    pub(super) fn upgrade(&self) -> Option<PerMethod<Arc<A>, Arc<P>, Arc<S>>> {
         match self {
             PerMethod::Arap(o) => o.upgrade().map(PerMethod::Arap),
             PerMethod::Poisson(o) => o.upgrade().map(PerMethod::Poisson),
+            PerMethod::Subspace(o) => o.upgrade().map(PerMethod::Subspace),
         }
     }
 }
 
 pub(super) fn operators_key(source: AssetId<Mesh>, d: &Deformable) -> OperatorsKey {
     let (kind, alpha) = match d.method {
-        DeformMethod::Poisson => (3, 0.0),
+        DeformMethod::Poisson => (3, 0),
         DeformMethod::Arap(s) => match s.energy {
-            DeformEnergy::Spokes => (0, 0.0),
-            DeformEnergy::SpokesAndRims => (1, 0.0),
-            DeformEnergy::SmoothRotations { alpha } => (2, alpha),
+            DeformEnergy::Spokes => (0, 0),
+            DeformEnergy::SpokesAndRims => (1, 0),
+            DeformEnergy::SmoothRotations { alpha } => (2, alpha.to_bits() as u64),
         },
+        // the subspace's settings make its weights and clusters, which its solvers share
+        DeformMethod::Subspace(s) => (
+            4 | (u64::from(s.functions) << 8) | (u64::from(s.clusters) << 32),
+            s.seed,
+        ),
     };
-    (
-        source,
-        [
-            kind,
-            alpha.to_bits() as u64,
-            d.weld_tolerance.to_bits() as u64,
-        ],
-    )
+    (source, [kind, alpha, d.weld_tolerance.to_bits() as u64])
 }
 
 pub(super) fn solver_key(ops: &Operators, handles: &[CoreHandle]) -> SolverKey {

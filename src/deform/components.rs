@@ -35,6 +35,19 @@ pub enum DeformMethod {
     /// exactly ([`HandleConstraint::Soft`] is held as hard), and a component with no handle
     /// stays at rest.
     Poisson,
+    /// Real-time ARAP in a linear subspace (Jacobson et al. 2012, "Fast Automatic Skinning
+    /// Transformations"; Wang et al. 2015): the shape is a blend of `functions` affine
+    /// transforms with fixed per-vertex weights (biharmonic weights anchored on the handles'
+    /// regions, at most four a vertex), the local step fits one rotation per cluster of
+    /// vertices with alike weights, and the global step is a small dense solve, so a frame's
+    /// solve costs the same whatever the vertex count. The result is played by Bevy's GPU
+    /// skinning: the entity is given a skin of its own (`SkinnedMesh`, one joint entity per
+    /// transform, its bounds following the joints), its mesh copy gets the weights once per
+    /// handle layout, and a frame writes `functions` joint transforms and no vertex. A handle
+    /// layout's subspace is built on the async pool; the mesh stays as it is until the first is
+    /// ready. Not for a mesh that already has a skin (refused with
+    /// [`DeformableError::SubspaceSkinned`](super::DeformableError::SubspaceSkinned)).
+    Subspace(SubspaceSettings),
 }
 
 impl Default for DeformMethod {
@@ -67,6 +80,36 @@ pub struct ArapSettings {
     pub time_budget_ms: Option<f32>,
     /// Accelerate the iterations (L-BFGS with the factorized Laplacian).
     pub accelerate: bool,
+}
+
+/// The settings of [`DeformMethod::Subspace`]. Changing any of them builds the subspace again.
+#[derive(Debug, Clone, Copy, PartialEq, Reflect)]
+pub struct SubspaceSettings {
+    /// Weight functions (transforms, joints of the skin the GPU plays): 1 to
+    /// [`MAX_FUNCTIONS`](deform_core::arap::subspace::MAX_FUNCTIONS), at least one per handle.
+    /// More follow a handle's pull more closely and cost `O(functions²)` a frame.
+    pub functions: u32,
+    /// Rotation clusters of the local step: 1 to
+    /// [`MAX_CLUSTERS`](deform_core::arap::subspace::MAX_CLUSTERS), at most the vertex count.
+    pub clusters: u32,
+    /// Local/global iterations per frame, warm-started from the previous frame.
+    pub iterations_per_frame: u32,
+    /// A frame's iterations stop when one lowers the energy by less than this fraction of it.
+    pub tolerance: f32,
+    /// The clustering's seed: the same seed gives the same clusters.
+    pub seed: u64,
+}
+
+impl Default for SubspaceSettings {
+    fn default() -> Self {
+        Self {
+            functions: 24,
+            clusters: 64,
+            iterations_per_frame: 4,
+            tolerance: 1e-6,
+            seed: 0x5eed,
+        }
+    }
 }
 
 impl Default for ArapSettings {
@@ -138,11 +181,19 @@ impl Deformable {
         }
     }
 
+    /// Real-time ARAP in a subspace with these settings, played by a GPU skin.
+    pub fn subspace(settings: SubspaceSettings) -> Self {
+        Self {
+            method: DeformMethod::Subspace(settings),
+            ..default()
+        }
+    }
+
     /// The ARAP settings, `None` for another method.
     pub fn arap_settings(&self) -> Option<&ArapSettings> {
         match &self.method {
             DeformMethod::Arap(s) => Some(s),
-            DeformMethod::Poisson => None,
+            DeformMethod::Poisson | DeformMethod::Subspace(_) => None,
         }
     }
 }

@@ -4,6 +4,9 @@ use std::sync::Arc;
 
 use bevy::math::Affine3A;
 use bevy::prelude::*;
+use deform_core::arap::subspace::{
+    SubspaceParams, SubspaceSettings as CoreSubspaceSettings, SubspaceSolver, SubspaceWorkspace,
+};
 use deform_core::arap::{
     Acceleration, ArapEnergy, ArapOperators, ArapOptions, ArapParams, ArapSolver, ArapWorkspace,
     Handle as CoreHandle, HandleTargets, StopReason,
@@ -40,7 +43,28 @@ pub(super) enum Engine {
         /// Whether a transform changed since the last solve.
         changed: bool,
     },
+    Subspace {
+        solver: Arc<SubspaceSolver>,
+        targets: HandleTargets,
+        workspace: Box<SubspaceWorkspace>,
+        params: SubspaceParams,
+        /// The last solve's transforms, one per weight function (the skin's joints).
+        transforms: Vec<Affine3A>,
+        /// As for ARAP: the last solve converged and no handle moved since.
+        settled: bool,
+        energy: f64,
+    },
 }
+
+/// The per-topology part of [`DeformMethod::Subspace`]: the ARAP operators (spokes) and the
+/// settings its per-layout subspaces are built with.
+pub(crate) struct SubspaceOperators {
+    pub(super) arap: Arc<ArapOperators>,
+    pub(super) settings: CoreSubspaceSettings,
+}
+
+/// The most weights a vertex of a GPU skin has (Bevy's `JOINT_INDEX` holds four).
+pub(super) const SKIN_INFLUENCES: usize = 4;
 
 /// What one frame's solve did.
 pub(super) struct FrameSolve {
@@ -66,6 +90,18 @@ impl Engine {
                 changed: true,
                 deformer,
             },
+            SharedSolver::Subspace(solver) => {
+                let params = subspace_params(&params);
+                Engine::Subspace {
+                    targets: solver.targets(),
+                    workspace: Box::new(solver.workspace(&params)),
+                    transforms: vec![Affine3A::IDENTITY; solver.function_count()],
+                    settled: false,
+                    energy: 0.0,
+                    solver,
+                    params,
+                }
+            }
         }
     }
 
@@ -73,6 +109,7 @@ impl Engine {
         match self {
             Engine::Arap { solver, .. } => SharedSolver::Arap(solver.clone()),
             Engine::Poisson { deformer, .. } => SharedSolver::Poisson(deformer.clone()),
+            Engine::Subspace { solver, .. } => SharedSolver::Subspace(solver.clone()),
         }
     }
 
@@ -81,6 +118,7 @@ impl Engine {
         match self {
             Engine::Arap { solver, .. } => Arc::strong_count(solver) == 1,
             Engine::Poisson { deformer, .. } => Arc::strong_count(deformer) == 1,
+            Engine::Subspace { solver, .. } => Arc::strong_count(solver) == 1,
         }
     }
 
@@ -139,8 +177,10 @@ impl Engine {
     }
 
     pub(super) fn set_params(&mut self, new: ArapParams) {
-        if let Engine::Arap { params, .. } = self {
-            *params = new;
+        match self {
+            Engine::Arap { params, .. } => *params = new,
+            Engine::Subspace { params, .. } => *params = subspace_params(&new),
+            Engine::Poisson { .. } => {}
         }
     }
 
@@ -157,7 +197,7 @@ impl Engine {
     pub(super) fn base(&self, h: usize) -> Option<&[Vec3]> {
         match self {
             Engine::Arap { targets, .. } => targets.rest(h).ok(),
-            Engine::Poisson { .. } => None,
+            Engine::Poisson { .. } | Engine::Subspace { .. } => None,
         }
     }
 
@@ -180,6 +220,9 @@ impl Engine {
         }
         match self {
             Engine::Arap {
+                targets, settled, ..
+            }
+            | Engine::Subspace {
                 targets, settled, ..
             } => {
                 if targets.set_transform(h, delta).is_ok() {
@@ -255,13 +298,65 @@ impl Engine {
                     iterations: 1,
                 })
             }
+            Engine::Subspace {
+                solver,
+                targets,
+                workspace,
+                params,
+                transforms,
+                settled,
+                energy,
+            } => {
+                if *settled {
+                    return Ok(FrameSolve {
+                        energy: *energy,
+                        iterations: 0,
+                    });
+                }
+                // the result is the transforms the GPU skin plays: no vertex is written
+                let report = solver.solve(targets, workspace, params)?;
+                solver.transforms(workspace, transforms)?;
+                if let Some(j) = transforms.iter().position(|t| !t.is_finite()) {
+                    workspace.reset();
+                    return Err(DeformableError::NonFiniteShape { vertex: j });
+                }
+                *settled = matches!(report.stop, StopReason::Converged | StopReason::AtMinimum);
+                *energy = report.energy;
+                Ok(FrameSolve {
+                    energy: report.energy,
+                    iterations: report.iterations,
+                })
+            }
+        }
+    }
+
+    /// The subspace's transforms of the last solve (the skin's joints), `None` for the other
+    /// methods, which write vertices.
+    pub(super) fn skin_transforms(&self) -> Option<&[Affine3A]> {
+        match self {
+            Engine::Subspace { transforms, .. } => Some(transforms),
+            Engine::Arap { .. } | Engine::Poisson { .. } => None,
+        }
+    }
+
+    /// The subspace solver in use; `None` for the other methods.
+    pub(super) fn subspace_solver(&self) -> Option<&SubspaceSolver> {
+        match self {
+            Engine::Subspace { solver, .. } => Some(solver),
+            Engine::Arap { .. } | Engine::Poisson { .. } => None,
         }
     }
 
     /// Caps this frame's iterations at `n` (the frame budget's share; ARAP only).
     pub(super) fn limit_iterations(&mut self, n: u32) {
-        if let Engine::Arap { params, .. } = self {
-            params.max_iterations = params.max_iterations.min(n as usize);
+        match self {
+            Engine::Arap { params, .. } => {
+                params.max_iterations = params.max_iterations.min(n as usize);
+            }
+            Engine::Subspace { params, .. } => {
+                params.max_iterations = params.max_iterations.min(n as usize);
+            }
+            Engine::Poisson { .. } => {}
         }
     }
 
@@ -269,13 +364,15 @@ impl Engine {
     pub(super) fn most_iterations(&self) -> u32 {
         match self {
             Engine::Arap { params, .. } => params.max_iterations as u32,
+            Engine::Subspace { params, .. } => params.max_iterations as u32,
             Engine::Poisson { .. } => 1,
         }
     }
 
-    /// Whether the solve is iterative (ARAP) rather than one linear solve (Poisson).
+    /// Whether the solve is iterative (ARAP, in full or in a subspace) rather than one linear
+    /// solve (Poisson).
     pub(super) fn is_iterative(&self) -> bool {
-        matches!(self, Engine::Arap { .. })
+        !matches!(self, Engine::Poisson { .. })
     }
 
     /// The energy before the last solve's first iteration and after each one (empty for
@@ -283,6 +380,7 @@ impl Engine {
     pub(super) fn energies(&self) -> &[f64] {
         match self {
             Engine::Arap { workspace, .. } => workspace.energies(),
+            Engine::Subspace { workspace, .. } => workspace.energies(),
             Engine::Poisson { .. } => &[],
         }
     }
@@ -291,6 +389,7 @@ impl Engine {
     pub(super) fn iteration_seconds(&self) -> &[f64] {
         match self {
             Engine::Arap { workspace, .. } => workspace.iteration_seconds(),
+            Engine::Subspace { workspace, .. } => workspace.iteration_seconds(),
             Engine::Poisson { .. } => &[],
         }
     }
@@ -299,7 +398,7 @@ impl Engine {
     /// (Poisson) and no handle moved since.
     pub(super) fn is_idle(&self) -> bool {
         match self {
-            Engine::Arap { settled, .. } => *settled,
+            Engine::Arap { settled, .. } | Engine::Subspace { settled, .. } => *settled,
             Engine::Poisson { changed, .. } => !*changed,
         }
     }
@@ -308,15 +407,23 @@ impl Engine {
     pub(super) fn invalidate(&mut self) {
         match self {
             Engine::Arap { settled, .. } => *settled = false,
+            Engine::Subspace {
+                settled, workspace, ..
+            } => {
+                *settled = false;
+                workspace.reset();
+            }
             Engine::Poisson { changed, .. } => *changed = true,
         }
     }
 
-    /// Per-vertex rotations of the last solve, for normals and tangents.
+    /// Per-vertex rotations of the last solve, for normals and tangents (none for the
+    /// subspace, whose skin turns them on the GPU).
     pub(super) fn rotations(&self) -> &[DMat3] {
         match self {
             Engine::Arap { workspace, .. } => workspace.rotations(),
             Engine::Poisson { rotations, .. } => rotations,
+            Engine::Subspace { .. } => &[],
         }
     }
 
@@ -324,6 +431,7 @@ impl Engine {
         match self {
             Engine::Arap { solver, .. } => solver.factor_bytes(),
             Engine::Poisson { deformer, .. } => deformer.factor_bytes(),
+            Engine::Subspace { solver, .. } => solver.system_bytes(),
         }
     }
 
@@ -331,7 +439,7 @@ impl Engine {
     pub(super) fn arap_solver(&self) -> Option<&ArapSolver> {
         match self {
             Engine::Arap { solver, .. } => Some(solver),
-            Engine::Poisson { .. } => None,
+            Engine::Poisson { .. } | Engine::Subspace { .. } => None,
         }
     }
 
@@ -351,6 +459,11 @@ impl Engine {
                     + rotations.len() * std::mem::size_of::<DMat3>()
                     + workspace.heap_bytes()
             }
+            Engine::Subspace {
+                targets,
+                transforms,
+                ..
+            } => targets.as_slice().len() * 24 + transforms.len() * std::mem::size_of::<Affine3A>(),
         }
     }
 }
@@ -366,6 +479,20 @@ pub(super) fn same_placement(a: &Affine3A, b: &Affine3A) -> bool {
         && a.translation.abs_diff_eq(b.translation, EPSILON * scale)
 }
 
+/// `Ok` when the subspace's weights sum to 1 at every vertex (to 1e-3): linear blend skinning on
+/// the GPU plays `Σ w_j T_j p`, which is the solver's `p + Σ w_j (T_j p − p)` only there.
+fn check_partition_of_unity(solver: &SubspaceSolver) -> Result<(), DeformableError> {
+    let subspace = solver.subspace();
+    for vertex in 0..subspace.vertex_count() {
+        let sum: f64 = subspace.weights(vertex).iter().map(|&(_, w)| w).sum();
+        let off = (sum - 1.0).abs();
+        if off.is_nan() || off > 1e-3 || subspace.weights(vertex).len() > SKIN_INFLUENCES {
+            return Err(DeformableError::SubspaceWeights { vertex, sum });
+        }
+    }
+    Ok(())
+}
+
 /// `Ok` when every position is finite.
 fn finite(positions: &[Vec3]) -> Result<(), DeformableError> {
     match positions.iter().position(|p| !p.is_finite()) {
@@ -378,8 +505,16 @@ fn finite(positions: &[Vec3]) -> Result<(), DeformableError> {
 /// core's maximum are clamped to it, and a budget that is not a finite, non-negative number of
 /// milliseconds (or too long for a `Duration`, such as `Some(f32::MAX)`) is no budget at all.
 pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
-    let DeformMethod::Arap(s) = &d.method else {
-        return ArapParams::default();
+    let s = match &d.method {
+        DeformMethod::Arap(s) => s,
+        DeformMethod::Subspace(s) => {
+            return ArapParams {
+                max_iterations: (s.iterations_per_frame as usize).min(ArapParams::MAX_ITERATIONS),
+                tolerance: s.tolerance as f64,
+                ..Default::default()
+            };
+        }
+        DeformMethod::Poisson => return ArapParams::default(),
     };
     ArapParams {
         max_iterations: (s.iterations_per_frame as usize).min(ArapParams::MAX_ITERATIONS),
@@ -392,6 +527,14 @@ pub(super) fn params_of(d: &Deformable, parallel: bool) -> ArapParams {
             Parallelism::Sequential
         },
         ..Default::default()
+    }
+}
+
+/// A subspace solve's parameters from the per-frame ones [`params_of`] gives.
+fn subspace_params(params: &ArapParams) -> SubspaceParams {
+    SubspaceParams {
+        max_iterations: params.max_iterations,
+        tolerance: params.tolerance,
     }
 }
 
@@ -419,6 +562,16 @@ pub(super) fn build_operators(
             Operators::Arap(Arc::new(ArapOperators::new(welded.mesh(), options)?))
         }
         DeformMethod::Poisson => Operators::Poisson(Arc::new(PoissonOperator::new(welded.mesh())?)),
+        DeformMethod::Subspace(s) => Operators::Subspace(Arc::new(SubspaceOperators {
+            arap: Arc::new(ArapOperators::new(welded.mesh(), ArapOptions::default())?),
+            settings: CoreSubspaceSettings {
+                functions: s.functions as usize,
+                clusters: s.clusters as usize,
+                seed: s.seed,
+                max_influences: SKIN_INFLUENCES,
+                ..Default::default()
+            },
+        })),
     })
 }
 
@@ -454,6 +607,16 @@ pub(super) fn build_solver(
                     Parallelism::Sequential,
                 )?,
             )))
+        }
+        Operators::Subspace(ops) => {
+            let solver = SubspaceSolver::for_handles(
+                welded.mesh(),
+                ops.arap.clone(),
+                handles,
+                &ops.settings,
+            )?;
+            check_partition_of_unity(&solver)?;
+            Ok(SharedSolver::Subspace(Arc::new(solver)))
         }
     }
 }

@@ -2,6 +2,7 @@
 
 use bevy::prelude::*;
 use deform_core::arap::ArapError;
+use deform_core::arap::subspace::SubspaceError;
 use deform_core::poisson::PoissonError;
 use thiserror::Error;
 
@@ -59,6 +60,27 @@ pub enum DeformableError {
     /// The Poisson method rejected the mesh or the handles.
     #[error("Poisson: {0}")]
     Poisson(#[from] PoissonError),
+    /// The subspace could not be built for the mesh and its handles (too few functions for the
+    /// handles, more clusters than vertices, ...).
+    #[error("subspace: {0}")]
+    Subspace(#[from] SubspaceError),
+    /// [`DeformMethod::Subspace`](super::DeformMethod::Subspace) on a mesh that has a skin of
+    /// its own: not supported; use [`DeformMethod::Arap`](super::DeformMethod::Arap).
+    #[error(
+        "the subspace method plays its result as a skin of its own, and this entity has a SkinnedMesh already; use the ARAP method"
+    )]
+    SubspaceSkinned,
+    /// A subspace whose weights at a vertex do not sum to 1 (to 1e-3), which linear blend
+    /// skinning on the GPU cannot play as the solver computed it.
+    #[error(
+        "the subspace's weights at vertex {vertex} sum to {sum}, not 1: a GPU skin cannot play it"
+    )]
+    SubspaceWeights {
+        /// The vertex (welded).
+        vertex: usize,
+        /// Its weights' sum.
+        sum: f64,
+    },
     /// The entity's `SkinnedMesh` cannot drive its mesh (a joint missing, an inverse bind pose
     /// singular, a vertex naming a joint the skin lacks).
     #[error("skin: {0}")]

@@ -22,6 +22,7 @@ mod components;
 mod diagnostics;
 mod engine;
 mod events;
+mod skin;
 mod slot;
 mod state;
 mod systems;
@@ -211,6 +212,7 @@ impl Plugin for DeformPlugin {
         app.register_type::<Deformable>()
             .register_type::<DeformMethod>()
             .register_type::<ArapSettings>()
+            .register_type::<SubspaceSettings>()
             .register_type::<DeformHandle>()
             .register_type::<HandleOf>()
             .register_type::<DeformHandles>()
@@ -274,8 +276,11 @@ impl DeformPlugin {
                     systems::write_back::write_back
                         .run_if(systems::write_back::any_write_due)
                         .in_set(DeformSystems::Writeback),
-                    systems::prepare::start_queued
+                    skin::play_skins
                         .after(systems::write_back::write_back)
+                        .in_set(DeformSystems::Writeback),
+                    systems::prepare::start_queued
+                        .after(skin::play_skins)
                         .in_set(DeformSystems::Writeback),
                 )
                     // an app with no deformable pays for none of the frame's systems

@@ -537,6 +537,8 @@ pub(super) struct Ready {
     pub(super) steady: SolveEstimate,
     /// This frame's iterations under the frame budget (`None` without one).
     pub(super) allotment: Option<u32>,
+    /// The skin a subspace solver plays its transforms through (`None` for the other methods).
+    pub(super) skin: Option<super::skin::SubspaceSkin>,
 }
 
 impl Ready {
@@ -574,6 +576,7 @@ impl Ready {
             estimate: SolveEstimate::default(),
             steady: SolveEstimate::default(),
             allotment: None,
+            skin: None,
         }
     }
 

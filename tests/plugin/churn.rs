@@ -154,6 +154,14 @@ impl Churn {
         };
         let method = if self.random.below(5) == 0 {
             DeformMethod::Poisson
+        } else if self.random.below(4) == 0 {
+            DeformMethod::Subspace(SubspaceSettings {
+                functions: [0, 1, 6, 300][self.random.below(4)],
+                clusters: [0, 12, 100_000][self.random.below(3)],
+                iterations_per_frame: [0, 1, 4][self.random.below(3)],
+                tolerance: [1e-6, 0.0][self.random.below(2)],
+                seed: self.random.below(1000) as u64,
+            })
         } else {
             DeformMethod::Arap(ArapSettings {
                 energy,

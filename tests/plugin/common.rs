@@ -242,7 +242,7 @@ pub fn arap_settings(app: &mut App, e: Entity) -> Mut<'_, ArapSettings> {
         .unwrap()
         .map_unchanged(|d| match &mut d.method {
             DeformMethod::Arap(s) => s,
-            DeformMethod::Poisson => panic!("not an ARAP deformable"),
+            DeformMethod::Poisson | DeformMethod::Subspace(_) => panic!("not an ARAP deformable"),
         })
 }
 

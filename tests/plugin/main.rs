@@ -12,3 +12,4 @@ mod settings;
 mod sharing;
 mod skinned;
 mod soak;
+mod subspace;

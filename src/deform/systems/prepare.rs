@@ -28,6 +28,7 @@ use deform_core::weld::WeldedMesh;
 
 use crate::deform::cache::{DeformCache, SharedSolver, SolverKey, operators_key, solver_key};
 use crate::deform::engine::{Engine, build_solver, params_of};
+use crate::deform::skin::OwnSkin;
 use crate::deform::state::{
     ActiveSolver, Build, BuildStep, LayoutEntry, PendingSolver, Phase, Ready, ResolvedLayout,
     RestPlacements, Source,
@@ -44,7 +45,11 @@ type DeformableItem<'a> = (
     &'a mut DeformableState,
     &'a mut DeformableStats,
     Option<Ref<'a, DeformHandles>>,
-    (&'a GlobalTransform, Option<Ref<'a, SkinnedMesh>>),
+    (
+        &'a GlobalTransform,
+        Option<Ref<'a, SkinnedMesh>>,
+        Has<OwnSkin>,
+    ),
 );
 
 /// The handles, with change detection on their regions.
@@ -92,7 +97,10 @@ fn prepare(
     edited: &HashSet<AssetId<Mesh>>,
     item: QueryItem<DeformableItem<'static>>,
 ) {
-    let (entity, deformable, mut mesh3d, mut state, mut stats, handle_list, (global, skin)) = item;
+    let (entity, deformable, mut mesh3d, mut state, mut stats, handle_list, (global, skin, own)) =
+        item;
+    // the subspace's own skin is its output, not a bind space
+    let skin = skin.filter(|_| !own);
     // a change the user made since the last frame (a failed deformable starts over on one)
     let changed = deformable.is_changed()
         || mesh3d.is_changed()
@@ -146,6 +154,9 @@ fn start_step(
     mesh3d: &mut Mut<Mesh3d>,
     skin: Option<&SkinnedMesh>,
 ) -> Option<Phase> {
+    if skin.is_some() && matches!(deformable.method, DeformMethod::Subspace(_)) {
+        return Some(Phase::Failed(DeformableError::SubspaceSkinned));
+    }
     if let (Some(skin), BuildStep::Loading(_)) = (skin, &build.step) {
         let mesh = cx.meshes.get(&mesh3d.0)?;
         match check_skin(skin, mesh, &cx.bindposes, &cx.globals) {

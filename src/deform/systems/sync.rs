@@ -8,6 +8,7 @@ use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::prelude::*;
 
 use crate::deform::engine::{params_of, same_placement};
+use crate::deform::skin::OwnSkin;
 use crate::deform::state::{ActiveSolver, Phase};
 use crate::deform::{DeformHandle, DeformSettings, Deformable, DeformableState, DeformableStats};
 use crate::skinning::BindSpace;
@@ -19,7 +20,7 @@ type DeformableItem<'a> = (
     &'a mut DeformableState,
     &'a mut DeformableStats,
     &'a Deformable,
-    Option<&'a SkinnedMesh>,
+    (Option<&'a SkinnedMesh>, Has<OwnSkin>),
 );
 
 /// Reads every handle's transform into its deformable's targets, in bind space (see
@@ -32,7 +33,9 @@ pub(crate) fn sync_handles(
     settings: Res<DeformSettings>,
     mut lost_joints: Local<HashSet<Entity>>,
 ) {
-    for (entity, global, mut state, mut stats, deformable, skin) in &mut deformables {
+    for (entity, global, mut state, mut stats, deformable, (skin, own)) in &mut deformables {
+        // the subspace's own skin is its output, not a bind space
+        let skin = skin.filter(|_| !own);
         // the stats are this frame's: a frame with no solve (every shape settled) has none
         if stats.iterations != 0 {
             stats.iterations = 0;

@@ -22,7 +22,13 @@ pub(crate) fn write_back(
         let Phase::Ready(ready) = &mut state.phase else {
             continue;
         };
-        if !std::mem::take(&mut ready.needs_write) {
+        // a subspace's shape goes to its skin's joints, not to the vertices
+        if ready
+            .solver
+            .active()
+            .is_some_and(|a| a.engine.skin_transforms().is_some())
+            || !std::mem::take(&mut ready.needs_write)
+        {
             continue;
         }
         let ready = &**ready;
