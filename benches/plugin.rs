@@ -21,12 +21,14 @@
 //!    mesh without a skin, and with the skeleton animated but no handle moving relative to its
 //!    joint;
 //! 4. 100 deformables of 5k vertices swaying under a shared frame budget of 8 ms, against each
-//!    running its own 4 iterations.
+//!    running its own 4 iterations; and the same crowd in a subspace (`DeformMethod::Subspace`,
+//!    played by a skin of its own), every deformable solved every frame, with what a frame
+//!    writes counted.
 //!
-//! 5. the whole frame with Bevy's render world (headless, on any adapter wgpu finds, a software
-//!    Vulkan one included): 1 mesh of 80k vertices and 100 of 5k, swaying at 4 iterations a frame,
-//!    uploaded directly (`DeformSettings::direct_upload`, with the `render` feature) and through
-//!    the asset, against the same scene held still. The render world's extra time while the
+//! 5. (with `--features examples`) the whole frame with Bevy's render world (headless, on any
+//!    adapter wgpu finds, a software Vulkan one included): 1 mesh of 80k vertices and 100 of 5k,
+//!    swaying at 4 iterations a frame, uploaded directly (`DeformSettings::direct_upload`, with
+//!    the `render` feature) and through the asset, against the same scene held still. The render world's extra time while the
 //!    meshes change is what their extraction and upload cost; the plugin's share (its sets plus
 //!    that extra) is compared with the core solve's time (`DeformableStats::solve_ms`).
 //!
@@ -267,6 +269,20 @@ fn spawn_skinned(app: &mut App, skinned: bool) -> (Entity, Entity, Entity) {
 /// factorization), 4 iterations a frame each, a handle at each end; returns (deformables, top
 /// handles) once all are ready.
 fn spawn_crowd(app: &mut App, n: usize, vertices: u32) -> (Vec<Entity>, Vec<Entity>) {
+    let arap = Deformable::arap(ArapSettings {
+        iterations_per_frame: 4,
+        ..default()
+    });
+    spawn_crowd_of(app, n, vertices, arap)
+}
+
+/// [`spawn_crowd`] with `deformable` on each.
+fn spawn_crowd_of(
+    app: &mut App,
+    n: usize,
+    vertices: u32,
+    deformable: Deformable,
+) -> (Vec<Entity>, Vec<Entity>) {
     let mesh = app
         .world_mut()
         .resource_mut::<Assets<Mesh>>()
@@ -277,10 +293,7 @@ fn spawn_crowd(app: &mut App, n: usize, vertices: u32) -> (Vec<Entity>, Vec<Enti
         let e = world
             .spawn((
                 Mesh3d(mesh.clone()),
-                Deformable::arap(ArapSettings {
-                    iterations_per_frame: 4,
-                    ..default()
-                }),
+                deformable.clone(),
                 Transform::from_xyz((i % 10) as f32, 0.0, (i / 10) as f32),
             ))
             .id();
@@ -334,6 +347,10 @@ fn main() {
         .filter(|a| !a.starts_with('-'))
         .collect();
     let cases: [fn(); 5] = [overhead, handle_set_changed, skinned, crowd, render];
+    #[cfg(not(feature = "examples"))]
+    fn render() {
+        println!("case 5 renders: run it with `--features examples`");
+    }
     for (k, case) in cases.iter().enumerate() {
         if chosen.is_empty() || chosen.iter().any(|c| *c == (k + 1).to_string()) {
             case();
@@ -826,8 +843,70 @@ fn crowd() {
         median(&mut ratios),
         median(&mut free_spans[50..])
     );
+    crowd_in_a_subspace();
 }
 
+/// 4, beside: the same crowd in a subspace (`DeformMethod::Subspace`, 16 transforms, 64
+/// clusters, 2 iterations a frame each, no budget), every deformable solved every frame; what a
+/// frame writes (mesh assets changed, joint transforms written) counted.
+fn crowd_in_a_subspace() {
+    let subspace = Deformable::subspace(SubspaceSettings {
+        functions: 16,
+        clusters: 64,
+        iterations_per_frame: 2,
+        tolerance: 0.0,
+        ..default()
+    });
+    let mut app = timed_app_with(DeformPlugin::default().with_parallel_local_step(false));
+    app.init_resource::<MeshEdits>()
+        .add_systems(Last, count_mesh_edits);
+    let (bodies, tops) = spawn_crowd_of(&mut app, 100, 5_000, subspace);
+    let (mut spans, mut solves, mut iterations, mut edits) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for k in 0..200 {
+        let span = plugin_ms(&mut app, 1, |app, _| sway(app, &tops, k));
+        if k >= 50 {
+            spans.push(span);
+            solves.push(app.world().resource::<PluginClock>().solve_ms);
+            let least = bodies
+                .iter()
+                .map(|&e| app.world().get::<DeformableStats>(e).unwrap().iterations)
+                .min()
+                .unwrap_or(0);
+            iterations.push(f64::from(least));
+            edits.push(std::mem::take(&mut app.world_mut().resource_mut::<MeshEdits>().0) as f64);
+        }
+    }
+    let joints: usize = bodies
+        .iter()
+        .filter_map(|&e| app.world().get::<SkinnedMesh>(e))
+        .map(|s| s.joints.len())
+        .sum();
+    spans.sort_by(f64::total_cmp);
+    println!(
+        "100 deformables of 5k vertices, swaying, in a subspace (16 transforms, 64 clusters, 2 iterations each, no budget): the plugin median {:.2} ms, 95th percentile {:.2} ms, longest {:.2} ms; the Solve set median {:.2} ms; the fewest iterations any deformable ran {:.0} (median over frames); mesh assets changed a frame {:.0}; {joints} joint transforms a frame ({} bytes as 4x4 matrices)",
+        spans[spans.len() / 2],
+        spans[spans.len() * 95 / 100],
+        spans[spans.len() - 1],
+        median(&mut solves),
+        median(&mut iterations),
+        median(&mut edits),
+        joints * 64
+    );
+}
+
+/// Mesh assets changed since it was last read (`AssetEvent::Modified`).
+#[derive(Resource, Default)]
+struct MeshEdits(usize);
+
+fn count_mesh_edits(mut events: MessageReader<AssetEvent<Mesh>>, mut edits: ResMut<MeshEdits>) {
+    edits.0 += events
+        .read()
+        .filter(|e| matches!(e, AssetEvent::Modified { .. }))
+        .count();
+}
+
+#[cfg(feature = "examples")]
 /// An app with Bevy's renderer and no window, rendering synchronously inside `update` (so that a
 /// frame's render-world time can be read), with `DeformClock` around the plugin's sets and the
 /// end of the main world's frame.
@@ -864,6 +943,7 @@ fn render_app() -> App {
 }
 
 /// When the main world's frame ended (the render world's extraction and rendering follow).
+#[cfg(feature = "examples")]
 #[derive(Resource, Default)]
 struct MainDone(Option<Instant>);
 
@@ -879,6 +959,7 @@ fn sway(app: &mut App, tops: &[Entity], k: usize) {
     }
 }
 
+#[cfg(feature = "examples")]
 /// [`spawn_crowd`] in a render app: `count` deformables of `vertices` vertices, their shapes
 /// uploaded directly or through the asset (`DeformSettings::direct_upload`).
 fn render_scene(
@@ -894,6 +975,7 @@ fn render_scene(
     (app, bodies, tops)
 }
 
+#[cfg(feature = "examples")]
 /// One frame of a render app: (render world ms, the plugin's sets ms, the Solve set ms, the core
 /// solves' ms summed over the deformables).
 fn render_frame(app: &mut App, bodies: &[Entity]) -> [f64; 4] {
@@ -912,6 +994,7 @@ fn render_frame(app: &mut App, bodies: &[Entity]) -> [f64; 4] {
     [render_ms, clock.ms, clock.solve_ms, core]
 }
 
+#[cfg(feature = "examples")]
 /// Case 5: the render world's time with the meshes changing every frame, uploaded directly and
 /// through the asset, against the same scene held still (its shapes settled: nothing written,
 /// nothing uploaded), frame by frame in turn.
