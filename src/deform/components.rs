@@ -80,6 +80,16 @@ pub struct ArapSettings {
     pub time_budget_ms: Option<f32>,
     /// Accelerate the iterations (L-BFGS with the factorized Laplacian).
     pub accelerate: bool,
+    /// On a mesh with skin weights (a skinned character): every vertex no handle holds is held
+    /// softly to its rest place in bind space, where its skin puts it, so that a pull moves what
+    /// is near it and the parts away from the handles follow the skeleton instead of swinging
+    /// as free limbs do under ARAP. This is how far a pull reaches before the hold takes over,
+    /// as a fraction of the mesh's bounding-box diagonal (default 0.1: a head pulled on a
+    /// character moves its neck, not its hands); the hold's weight on a vertex, relative to its
+    /// stiffness, is `(mean edge length / (reach · diagonal))²`, the same reach on a coarse
+    /// mesh and a fine one. 0, or a value that is not a finite positive number, turns it off;
+    /// it does nothing on a mesh without skin weights. Changing it takes a new factorization.
+    pub skin_hold_reach: f32,
 }
 
 /// The settings of [`DeformMethod::Subspace`]. Changing any of them builds the subspace again.
@@ -120,6 +130,7 @@ impl Default for ArapSettings {
             tolerance: 1e-6,
             time_budget_ms: None,
             accelerate: false,
+            skin_hold_reach: 0.1,
         }
     }
 }

@@ -391,6 +391,10 @@ pub(super) struct LayoutEntry {
     pub(super) seen: u64,
 }
 
+/// The entity the skin's hold
+/// ([`ArapSettings::skin_hold_reach`](crate::deform::ArapSettings::skin_hold_reach)) stands under in a resolved layout: no handle's, so it keeps its rest targets and its rest base.
+pub(crate) const REST_HOLD: Entity = Entity::PLACEHOLDER;
+
 /// Each handle's entity, vertices and base, as [`ActiveSolver::bases`] gives them.
 pub(super) type Bases = Vec<(Entity, Vec<u32>, Vec<Vec3>)>;
 
@@ -449,6 +453,8 @@ impl ActiveSolver {
                     .find(|(e, vertices, _)| *e == entity && *vertices == handle.vertices);
                 match kept {
                     Some((_, _, base)) => base.clone(),
+                    // the skin's hold holds the rest shape, whatever is shown
+                    None if entity == REST_HOLD => Vec::new(),
                     None => handle
                         .vertices
                         .iter()
@@ -458,7 +464,7 @@ impl ActiveSolver {
             })
             .collect();
         for (h, base) in bases.iter().enumerate() {
-            if base.iter().all(|p| p.is_finite()) {
+            if !base.is_empty() && base.iter().all(|p| p.is_finite()) {
                 self.engine.set_base(h, base);
             }
         }
@@ -492,6 +498,9 @@ pub(super) struct ResolvedLayout {
     pub(super) entities: Vec<Entity>,
     pub(super) handles: Vec<CoreHandle>,
     pub(super) key: SolverKey,
+    /// The skin's hold's reach it was resolved with
+    /// ([`ArapSettings::skin_hold_reach`](crate::deform::ArapSettings::skin_hold_reach)).
+    pub(super) hold: Option<f32>,
 }
 
 pub(super) struct Ready {

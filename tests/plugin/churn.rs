@@ -169,6 +169,7 @@ impl Churn {
                 tolerance: [1e-6, 0.0, 1e-3][self.random.below(3)],
                 time_budget_ms: self.budget(),
                 accelerate: self.random.below(2) == 0,
+                skin_hold_reach: self.hostile(0.1),
             })
         };
         Deformable {

@@ -139,6 +139,15 @@ fn skinned(app: &mut App, bar: &SkinnedBar, mesh: &Mesh, positions: &[Vec3]) -> 
 fn a_skinned_deformable_keeps_its_skin_and_deforms_in_bind_space_under_the_animation() {
     let mut app = app();
     let bar = spawn_skinned_bar(&mut app);
+    // without the skin's hold, which an unskinned mesh does not have
+    if let DeformMethod::Arap(s) = &mut app
+        .world_mut()
+        .get_mut::<Deformable>(bar.entity)
+        .unwrap()
+        .method
+    {
+        s.skin_hold_reach = 0.0;
+    }
     // the same bar without a skin, its handles where the skinned bar's are in bind space
     let (twin, _, twin_top, _) = spawn_bar(&mut app);
     settle(&mut app, 2);
@@ -700,4 +709,60 @@ fn a_region_that_selects_nothing_is_reported_once_with_its_reason_and_holds_noth
         glue_to_joint(skin, &bindposes, stranger, Transform::IDENTITY),
         Err(SkinningError::NotAJoint { entity: stranger })
     );
+}
+
+/// The README's pitch on a skinned mesh, with no whole-body pin: the bottom held, a pull at the
+/// middle. With the skin's hold (`ArapSettings::skin_hold_reach`, on by default) the far end stays
+/// where its skin puts it; without it, ARAP swings the free end along with the pull.
+#[test]
+fn free_parts_stay_with_their_bones_under_a_pull() {
+    let far_end_moves = |reach: f32| -> f32 {
+        let mut app = app();
+        let bar = spawn_skinned_bar(&mut app);
+        app.world_mut().entity_mut(bar.top).despawn();
+        if let DeformMethod::Arap(s) = &mut app
+            .world_mut()
+            .get_mut::<Deformable>(bar.entity)
+            .unwrap()
+            .method
+        {
+            s.skin_hold_reach = reach;
+            s.iterations_per_frame = 30;
+        }
+        let pull = app
+            .world_mut()
+            .spawn((
+                DeformHandle::sphere(Vec3::new(0.2, 0.0, 0.0), 0.15),
+                Transform::from_xyz(0.2, 0.0, 0.0),
+                HandleOf(bar.entity),
+            ))
+            .id();
+        until_idle(&mut app);
+        settle(&mut app, 3);
+        let rest = positions(&app, bar.entity);
+        nudge(&mut app, pull, Vec3::new(0.3, 0.0, 0.0));
+        until_idle(&mut app);
+        settle(&mut app, 60);
+        let shape = positions(&app, bar.entity);
+        // the pulled vertices follow the pull in either case
+        for v in 0..rest.len() {
+            if rest[v].distance(Vec3::new(0.2, 0.0, 0.0)) <= 0.15 {
+                let off = shape[v].distance(rest[v] + Vec3::new(0.3, 0.0, 0.0));
+                assert!(off < 1e-3, "reach {reach}: pulled vertex {v} {off} off");
+            }
+        }
+        (0..rest.len())
+            .filter(|&v| rest[v].y > 0.8)
+            .map(|v| shape[v].distance(rest[v]))
+            .fold(0.0, f32::max)
+    };
+    let height = 2.0;
+    let held = far_end_moves(ArapSettings::default().skin_hold_reach);
+    assert!(
+        held < 0.01 * height,
+        "with the skin's hold the far end moved {held}"
+    );
+    let free = far_end_moves(0.0);
+    assert!(free > 0.1, "without it the far end moved only {free}");
+    println!("the far end under a 0.3 pull: {held} with the skin's hold, {free} without");
 }

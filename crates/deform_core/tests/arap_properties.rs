@@ -1065,3 +1065,52 @@ fn random_handle_set_changes_solve_as_fresh_factorizations() {
     // most changes go through the factor (the rest are over its limits)
     assert!(through >= 8, "{through} of 16 through the factor");
 }
+
+/// A soft handle's vertices start each solve where the last one left them, not at their
+/// targets: the frames after a converged solve start at its energy and settle, as hard handles
+/// do (a hold on every free vertex, as a skinned character's plugin puts there, would otherwise
+/// start the shape over every frame and never settle).
+#[test]
+fn a_solve_with_soft_handles_starts_where_the_last_one_left_off() {
+    let mesh = deform_core::shapes::box_bar(3, 8);
+    let (bottom, top) = ends(&mesh, 0.08);
+    let free: Vec<u32> = (0..mesh.vertex_count() as u32)
+        .filter(|v| !bottom.contains(v) && !top.contains(v))
+        .collect();
+    let solver = ArapSolver::new(
+        ops(&mesh, ArapEnergy::Spokes),
+        &[
+            Handle::hard(bottom),
+            Handle::hard(top),
+            Handle::soft(free, 0.01),
+        ],
+        Parallelism::Sequential,
+    )
+    .unwrap();
+    let params = ArapParams {
+        max_iterations: 8,
+        ..Default::default()
+    };
+    let mut ws = solver.workspace(&params);
+    let mut targets = solver.targets();
+    targets
+        .set_rigid(1, Quat::IDENTITY, Vec3::ZERO, Vec3::new(0.0, 0.25, 0.0))
+        .unwrap();
+    let mut x = mesh.positions().to_vec();
+    let mut last = f64::INFINITY;
+    for frame in 0..40 {
+        let report = solver.solve(&targets, &mut x, &mut ws, &params).unwrap();
+        if frame > 0 {
+            assert!(
+                report.initial_energy <= last * (1.0 + 1e-9),
+                "frame {frame}: started at {} after ending at {last}",
+                report.initial_energy
+            );
+        }
+        last = report.energy;
+        if report.stop == StopReason::Converged {
+            return;
+        }
+    }
+    panic!("never converged: {last}");
+}

@@ -30,8 +30,8 @@ use crate::deform::cache::{DeformCache, SharedSolver, SolverKey, operators_key, 
 use crate::deform::engine::{Engine, build_solver, params_of};
 use crate::deform::skin::OwnSkin;
 use crate::deform::state::{
-    ActiveSolver, Build, BuildStep, LayoutEntry, PendingSolver, Phase, Ready, ResolvedLayout,
-    RestPlacements, Source,
+    ActiveSolver, Build, BuildStep, LayoutEntry, PendingSolver, Phase, REST_HOLD, Ready,
+    ResolvedLayout, RestPlacements, Source,
 };
 use crate::deform::*;
 use crate::runtime::job::{Job, drop_off_frame};
@@ -528,12 +528,21 @@ fn start_solver(
     // a changed layout's own build is waited for; the layout in use factorized for itself only
     // where the change needs the pool and that factorization has started
     let changing = ready.solver.pending().is_some_and(|p| !p.refactorization);
+    // a changed skin hold is a changed layout
+    if ready
+        .resolved
+        .as_ref()
+        .is_some_and(|r| r.hold != skin_hold(deformable, ready))
+    {
+        ready.resolved = None;
+        ready.dirty = true;
+    }
     if !ready.dirty || changing || ready.rebuild.is_some() {
         return;
     }
     let refactorizing = ready.solver.pending().is_some_and(|p| !p.job.is_queued());
     ready.dirty = false;
-    let resolved = resolved_layout(ready);
+    let resolved = resolved_layout(ready, skin_hold(deformable, ready));
     if resolved.handles.is_empty() {
         // the last handle went: the mesh keeps its shape, and the solver goes
         drop_refactorization(ready);
@@ -598,7 +607,7 @@ fn queue_solver(ready: &mut Ready, resolved: Arc<ResolvedLayout>, params: ArapPa
 /// 5. The handles of the layout in use resolved to solver vertices, with the solver's cache key:
 ///    resolved once however many frames the layout waits (another instance's build, or the
 ///    layout in use factorized for itself).
-fn resolved_layout(ready: &mut Ready) -> Arc<ResolvedLayout> {
+fn resolved_layout(ready: &mut Ready, hold: Option<f32>) -> Arc<ResolvedLayout> {
     let Ready {
         resolved,
         layout,
@@ -608,17 +617,59 @@ fn resolved_layout(ready: &mut Ready) -> Arc<ResolvedLayout> {
     } = ready;
     resolved
         .get_or_insert_with(|| {
-            let (resolved, failures) = resolve_layout(layout, &built.welded, &built.source);
+            let (mut resolved, failures, taken) =
+                resolve_layout(layout, &built.welded, &built.source);
             *region_failures = failures;
+            // the skin's hold on every vertex no handle holds, once there is a handle
+            if let Some(reach) = hold.filter(|_| !resolved.is_empty()) {
+                let free: Vec<u32> = (0..taken.len() as u32)
+                    .filter(|&v| !taken[v as usize])
+                    .collect();
+                if !free.is_empty() {
+                    let weight = hold_weight(built.welded.mesh(), reach);
+                    resolved.push((REST_HOLD, CoreHandle::soft(free, weight)));
+                }
+            }
             let (entities, handles): (Vec<Entity>, Vec<CoreHandle>) = resolved.into_iter().unzip();
             let key = solver_key(&built.ops, &handles);
             Arc::new(ResolvedLayout {
                 entities,
                 handles,
                 key,
+                hold,
             })
         })
         .clone()
+}
+
+/// The largest weight of the skin's hold relative to a vertex's stiffness: past it a hold is a
+/// pin, and its factor loses precision.
+const MAX_SKIN_HOLD: f64 = 1e6;
+
+/// [`ArapSettings::skin_hold_reach`] where it applies: an ARAP deformable whose mesh has skin
+/// weights, and a finite positive reach.
+fn skin_hold(deformable: &Deformable, ready: &Ready) -> Option<f32> {
+    let reach = deformable.arap_settings()?.skin_hold_reach;
+    (ready.built.source.skin_weights.is_some() && reach.is_finite() && reach > 0.0).then_some(reach)
+}
+
+/// The skin's hold's weight for `reach` on `mesh`: `(mean edge length / (reach · diagonal))²`.
+fn hold_weight(mesh: &deform_core::TriMesh, reach: f32) -> f64 {
+    let p = mesh.positions();
+    let edges = mesh.edges();
+    let mean = edges
+        .iter()
+        .map(|&[a, b]| f64::from(p[a as usize].distance(p[b as usize])))
+        .sum::<f64>()
+        / edges.len().max(1) as f64;
+    let (lo, hi) = mesh.bounding_box();
+    let length = f64::from(reach) * f64::from(lo.distance(hi));
+    let weight = (mean / length).powi(2);
+    if weight.is_finite() {
+        weight.min(MAX_SKIN_HOLD)
+    } else {
+        MAX_SKIN_HOLD
+    }
 }
 
 /// 5. Back to the set the factor in use was computed for (a handle held through it taken away,
@@ -737,7 +788,7 @@ fn resolve_layout(
     layout: &[LayoutEntry],
     welded: &WeldedMesh,
     source: &Source,
-) -> (Vec<(Entity, CoreHandle)>, RegionFailures) {
+) -> (Vec<(Entity, CoreHandle)>, RegionFailures, Vec<bool>) {
     let mut taken = vec![false; welded.mesh().vertex_count()];
     let mut newest_first: Vec<usize> = (0..layout.len()).collect();
     newest_first.sort_by_key(|&k| std::cmp::Reverse(layout[k].seen));
@@ -760,7 +811,7 @@ fn resolve_layout(
         .zip(resolved)
         .filter_map(|(entry, handle)| Some((entry.entity, handle?)))
         .collect();
-    (out, failures)
+    (out, failures, taken)
 }
 
 /// The welded vertices `entry`'s region selects that no newer handle holds (`taken`), marked

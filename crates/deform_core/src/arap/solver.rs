@@ -440,6 +440,7 @@ impl ArapSolver {
         }
         // `ws.rot` is fitted to `ws.x`, for the next solve's start
         ws.fitted = Some(energy - self.soft_energy(&ws.x, t));
+        ws.solved = true;
         Ok(report)
     }
 
@@ -463,29 +464,34 @@ impl ArapSolver {
             && self.moved_chunks(t, ws)
         {
             let before = chunks_energy(&self.ops, &ws.x, &ws.rot, &ws.chunks);
-            for (v, slot) in self.constrained() {
+            for (v, slot) in self.held() {
                 ws.x[v as usize] = self.target(t, slot, v);
             }
             let after = refit_chunks(&self.ops, &ws.x, &mut ws.rot, &ws.chunks);
             return last - before + after + self.soft_energy(&ws.x, t);
         }
+        // hard vertices start at their targets; soft ones at theirs too on a cold start, but
+        // where the last solve left them when this one goes on from its result (snapped every
+        // frame, a soft handle would start its region over, and never settle)
+        let warm = ws.solved && positions.iter().zip(&ws.x).all(|(p, x)| *p == x.as_vec3());
         for (x, p) in ws.x.iter_mut().zip(positions) {
             *x = p.as_dvec3();
         }
-        for (v, slot) in self.constrained() {
+        for (v, slot) in self.held() {
             ws.x[v as usize] = self.target(t, slot, v);
+        }
+        if !warm {
+            for &(v, slot, _) in &self.layout.soft {
+                ws.x[v as usize] = self.target(t, slot, v);
+            }
         }
         std::mem::swap(&mut ws.rot, &mut ws.rot_prev);
         self.fit_and_measure(&ws.x, &ws.rot_prev, &mut ws.rot, t, par)
     }
 
-    /// The held and soft vertices with their target slots (`u32::MAX`: pinned at rest).
-    fn constrained(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        self.layout
-            .held
-            .iter()
-            .copied()
-            .chain(self.layout.soft.iter().map(|&(v, slot, _)| (v, slot)))
+    /// The hard vertices with their target slots (`u32::MAX`: pinned at rest).
+    fn held(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.layout.held.iter().copied()
     }
 
     /// Where constrained vertex `v` with target slot `slot` goes.
@@ -505,7 +511,7 @@ impl ArapSolver {
         let (marks, chunks) = (&mut ws.chunk_marks, &mut ws.chunks);
         chunks.clear();
         let mut few = true;
-        for (v, slot) in self.constrained() {
+        for (v, slot) in self.held() {
             if self.target(t, slot, v) == ws.x[v as usize] {
                 continue;
             }

@@ -36,6 +36,9 @@ pub struct ArapWorkspace {
     /// are the last solve's result, fitted to it: the next solve's start refits only what its
     /// moved vertices reach.
     pub(super) fitted: Option<f64>,
+    /// Whether `x` is a solve's result (this solver's, or one it took over): a solve that starts
+    /// from it keeps its soft vertices where they are rather than at their targets.
+    pub(super) solved: bool,
     /// Those chunks of the local step (of `LANES` vertices), and a mark per chunk.
     pub(super) chunks: Vec<u32>,
     pub(super) chunk_marks: Vec<bool>,
@@ -99,6 +102,7 @@ impl ArapWorkspace {
             energies: Vec::with_capacity(recorded(params) + 1),
             seconds: Vec::with_capacity(recorded(params)),
             fitted: None,
+            solved: false,
             chunks: Vec::with_capacity(n.div_ceil(LANES)),
             chunk_marks: vec![false; n.div_ceil(LANES)],
         }
@@ -141,6 +145,7 @@ impl ArapWorkspace {
             return false;
         }
         std::mem::swap(&mut self.x, &mut other.x);
+        std::mem::swap(&mut self.solved, &mut other.solved);
         // (a solve's start fits from `rot`; `rot_prev` is refilled before it is read)
         std::mem::swap(&mut self.rot, &mut other.rot);
         self.fitted = other
