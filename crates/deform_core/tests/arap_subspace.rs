@@ -525,3 +525,87 @@ fn targets_and_workspaces_of_another_solver_are_refused() {
         SubspaceError::Arap(deform_core::arap::ArapError::NonFiniteTarget { handle: 0, .. })
     ));
 }
+
+/// A handle moved by a transform of its rest positions is read from its moments, not from its
+/// vertices: the same solve as the same targets given vertex by vertex, on seeded drags (rotated,
+/// scaled, sheared), with a soft handle and with a handle on a base of its own.
+#[test]
+fn a_handle_moved_by_a_transform_solves_as_its_targets_given_vertex_by_vertex() {
+    let (mesh, mut handles, _) = bar_with_ends();
+    let middle: Vec<u32> = (0..mesh.vertex_count() as u32)
+        .filter(|&v| (mesh.positions()[v as usize].z - 2.0).abs() < 0.2)
+        .collect();
+    handles.push(Handle::soft(middle, 0.5));
+    let solver =
+        SubspaceSolver::for_handles(&mesh, ops(&mesh), &handles, &settings(12, 30)).unwrap();
+    let mut rng = Rng(0x7a11);
+    for drag in 0..8 {
+        let mut by_transform = solver.targets();
+        let mut by_vertex = solver.targets();
+        for h in 1..handles.len() {
+            let motion = Affine3A::from_scale_rotation_translation(
+                Vec3::new(1.0 + 0.3 * rng.unit(), 1.0, 1.0 - 0.2 * rng.unit()),
+                Quat::from_euler(
+                    deform_core::glam::EulerRot::XYZ,
+                    rng.unit(),
+                    -rng.unit(),
+                    2.0 * rng.unit(),
+                ),
+                Vec3::new(rng.unit(), -rng.unit(), 0.5 * rng.unit()),
+            ) * Affine3A::from_cols_array(&[
+                1.0,
+                0.2 * rng.unit(),
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+            ]);
+            by_transform.set_transform(h, &motion).unwrap();
+            let positions = by_transform.get(h).unwrap().to_vec();
+            by_vertex.set_positions(h, &positions).unwrap();
+        }
+        let mut a = solver.workspace(&CONVERGED);
+        let mut b = solver.workspace(&CONVERGED);
+        let ra = solver.solve(&by_transform, &mut a, &CONVERGED).unwrap();
+        let rb = solver.solve(&by_vertex, &mut b, &CONVERGED).unwrap();
+        let (mut xa, mut xb) = (
+            vec![Vec3::ZERO; mesh.vertex_count()],
+            vec![Vec3::ZERO; mesh.vertex_count()],
+        );
+        solver.positions(&a, &mut xa).unwrap();
+        solver.positions(&b, &mut xb).unwrap();
+        let d = max_relative_distance(&xa, &xb, mesh.positions());
+        // (the vertex-by-vertex targets are rounded to single precision, the transform is not)
+        assert!(d < 1e-4, "drag {drag}: {d} apart");
+        assert!(
+            (ra.energy - rb.energy).abs() <= 1e-6 * rb.energy.abs().max(1e-12),
+            "drag {drag}: energies {} and {}",
+            ra.energy,
+            rb.energy
+        );
+    }
+    // a base of its own: the transform moves the base, which the moments do not know
+    let mut t = solver.targets();
+    let base: Vec<Vec3> = t
+        .rest(1)
+        .unwrap()
+        .iter()
+        .map(|p| *p + Vec3::X * 0.1)
+        .collect();
+    t.set_base(1, &base).unwrap();
+    t.set_transform(1, &Affine3A::from_translation(Vec3::Y))
+        .unwrap();
+    let mut u = solver.targets();
+    let moved: Vec<Vec3> = base.iter().map(|p| *p + Vec3::Y).collect();
+    u.set_positions(1, &moved).unwrap();
+    let (mut a, mut b) = (solver.workspace(&CONVERGED), solver.workspace(&CONVERGED));
+    let ra = solver.solve(&t, &mut a, &CONVERGED).unwrap();
+    let rb = solver.solve(&u, &mut b, &CONVERGED).unwrap();
+    assert!((ra.energy - rb.energy).abs() <= 1e-9 * rb.energy.abs().max(1e-12));
+}

@@ -12,6 +12,12 @@ pub struct HandleTargets {
     pub(super) offsets: Vec<usize>,
     pub(super) rest: Vec<Vec3>,
     pub(super) targets: Vec<Vec3>,
+    /// Per handle, the transform its targets are of the operators' rest positions, when they
+    /// are one (set by a transform, with no base of its own): a solver may read the handle's
+    /// contribution from it instead of from every vertex.
+    transforms: Vec<Option<Affine3A>>,
+    /// Per handle, whether [`set_base`](Self::set_base) gave it a base other than the rest.
+    based: Vec<bool>,
 }
 
 impl HandleTargets {
@@ -31,13 +37,23 @@ impl HandleTargets {
         Self::new(solver_id, offsets, rest)
     }
 
+    /// Targets at `rest`, the operators' rest positions of the handles' vertices.
     pub(super) fn new(solver_id: u64, offsets: Vec<usize>, rest: Vec<Vec3>) -> Self {
+        let handles = offsets.len().saturating_sub(1);
         Self {
             solver_id,
             offsets,
             targets: rest.clone(),
             rest,
+            transforms: vec![Some(Affine3A::IDENTITY); handles],
+            based: vec![false; handles],
         }
+    }
+
+    /// The transform `handle`'s targets are of its vertices' rest positions in the operators,
+    /// when they are one (`None`: set from positions, or moved from a base of its own).
+    pub(crate) fn transform_of(&self, handle: usize) -> Option<&Affine3A> {
+        self.transforms.get(handle)?.as_ref()
     }
 
     /// Number of handles.
@@ -78,6 +94,7 @@ impl HandleTargets {
             });
         }
         self.targets[r].copy_from_slice(targets);
+        self.transforms[handle] = None;
         Ok(())
     }
 
@@ -88,6 +105,7 @@ impl HandleTargets {
         self.set_positions(handle, base)?;
         let r = self.range(handle)?;
         self.rest[r].copy_from_slice(base);
+        self.based[handle] = true;
         Ok(())
     }
 
@@ -98,6 +116,7 @@ impl HandleTargets {
         for (t, p) in self.targets[r.clone()].iter_mut().zip(&self.rest[r]) {
             *t = transform.transform_point3(*p);
         }
+        self.transforms[handle] = (!self.based[handle]).then_some(*transform);
         Ok(())
     }
 
@@ -119,6 +138,9 @@ impl HandleTargets {
     pub fn set_all_transforms(&mut self, transform: &Affine3A) {
         for (t, p) in self.targets.iter_mut().zip(&self.rest) {
             *t = transform.transform_point3(*p);
+        }
+        for (t, based) in self.transforms.iter_mut().zip(&self.based) {
+            *t = (!based).then_some(*transform);
         }
     }
 

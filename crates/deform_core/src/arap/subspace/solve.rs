@@ -193,7 +193,7 @@ impl SubspaceSolver {
         ws.ensure(params);
         ws.energies.clear();
         ws.seconds.clear();
-        self.frame_rhs(&targets.targets, ws);
+        self.frame_rhs(targets, ws);
         let mut energy = self.start_energy(ws);
         ws.energies.push(energy);
         let mut report = SubspaceReport {
@@ -224,15 +224,44 @@ impl SubspaceSolver {
 
     /// `q = Σ_v λ_v B_vᵀ (t_v − p_v) − Σ_c K_c`, `g = A⁻¹ q` and the handles' constant
     /// `Σ_v λ_v ‖t_v − p_v‖²`.
-    fn frame_rhs(&self, t: &[Vec3], ws: &mut SubspaceWorkspace) {
+    fn frame_rhs(&self, targets: &HandleTargets, ws: &mut SubspaceWorkspace) {
         for k in 0..3 {
             for (q, s) in ws.q[k].iter_mut().zip(&self.k_sum) {
                 *q = -s[k];
             }
         }
         ws.handle_energy = 0.0;
-        for &(v, slot, lambda) in &self.constrained {
-            if slot == u32::MAX {
+        // a handle moved by a transform of its rest: its moments, not its vertices
+        for (h, m) in self.moments.iter().enumerate() {
+            let Some(a) = targets.transform_of(h) else {
+                continue;
+            };
+            let m3 = a.matrix3;
+            let linear = DMat3::from_cols(
+                m3.x_axis.as_dvec3(),
+                m3.y_axis.as_dvec3(),
+                m3.z_axis.as_dvec3(),
+            ) - DMat3::IDENTITY;
+            let e: [[f64; 4]; 3] = std::array::from_fn(|k| {
+                let row = linear.row(k);
+                [row.x, row.y, row.z, f64::from(a.translation[k])]
+            });
+            for (col, p) in m.p.iter().enumerate() {
+                for k in 0..3 {
+                    ws.q[k][col] += (0..4).map(|j| e[k][j] * p[j]).sum::<f64>();
+                }
+            }
+            for row in &e {
+                for i in 0..4 {
+                    for j in 0..4 {
+                        ws.handle_energy += row[i] * m.q[i][j] * row[j];
+                    }
+                }
+            }
+        }
+        let t = &targets.targets;
+        for (&(v, slot, lambda), &h) in self.constrained.iter().zip(&self.entry_handle) {
+            if slot == u32::MAX || targets.transform_of(h as usize).is_some() {
                 continue;
             }
             let delta = (t[slot as usize].as_dvec3() - self.ops.rest[v as usize]) * lambda;

@@ -72,6 +72,21 @@ pub struct SubspaceSolver {
     pub(super) rest_cov: Vec<DMat3>,
     /// `Σ_t w_t ‖e_t‖²`.
     pub(super) rest_energy: f64,
+    /// Per handle, its vertices' contribution to the frame's right-hand side and handle energy
+    /// as moments of their rest positions, for targets that are a transform of them.
+    pub(super) moments: Vec<HandleMoments>,
+    /// Per entry of `constrained`, its handle (`u32::MAX` for a pinned vertex).
+    pub(super) entry_handle: Vec<u32>,
+}
+
+/// A handle's vertices `v` (weights `λ_v`, lifted basis rows `b(v)`, rest positions `p̃_v =
+/// (p_v, 1)`) summed once: `P = Σ λ_v b(v)ᵀ p̃_vᵀ` (`4m × 4`) and `Q = Σ λ_v p̃_v p̃_vᵀ`
+/// (`4 × 4`). For targets `t_v = A p_v + c`, with `E = [A − I | c]`, the frame's right-hand side
+/// gains `P Eᵀ` and the handle energy `tr(E Q Eᵀ)`: `O(m)` a handle instead of `O(m)` a vertex.
+#[derive(Debug, Clone, Default)]
+pub(super) struct HandleMoments {
+    pub(super) p: Vec<[f64; 4]>,
+    pub(super) q: [[f64; 4]; 4],
 }
 
 /// Where the transforms act: `q̃ = ((p − center) / scale, 1)`.
@@ -157,8 +172,11 @@ impl SubspaceSolver {
             k_sum: Vec::new(),
             rest_cov: Vec::new(),
             rest_energy: 0.0,
+            moments: Vec::new(),
+            entry_handle: Vec::new(),
         };
         solver.assemble();
+        solver.sum_moments();
         solver.factorize()?;
         Ok(solver)
     }
@@ -172,6 +190,44 @@ impl SubspaceSolver {
                 f(4 * j as usize + k, w * qk);
             }
         }
+    }
+
+    /// Each handle's [`HandleMoments`] and each constrained entry's handle.
+    fn sum_moments(&mut self) {
+        let handle_of = |slot: u32| -> u32 {
+            if slot == u32::MAX {
+                return u32::MAX;
+            }
+            // the last handle whose range starts at or before the slot
+            (self.offsets.partition_point(|&o| o <= slot as usize) - 1) as u32
+        };
+        let entry_handle: Vec<u32> = self.constrained.iter().map(|c| handle_of(c.1)).collect();
+        let mut moments = vec![
+            HandleMoments {
+                p: vec![[0.0; 4]; self.dim],
+                q: [[0.0; 4]; 4],
+            };
+            self.handles.len()
+        ];
+        for (&(v, _, lambda), &h) in self.constrained.iter().zip(&entry_handle) {
+            let Some(m) = moments.get_mut(h as usize) else {
+                continue;
+            };
+            let p = self.ops.rest[v as usize];
+            let lifted = [p.x, p.y, p.z, 1.0];
+            for i in 0..4 {
+                for j in 0..4 {
+                    m.q[i][j] += lambda * lifted[i] * lifted[j];
+                }
+            }
+            self.for_basis(v as usize, |col, b| {
+                for j in 0..4 {
+                    m.p[col][j] += lambda * b * lifted[j];
+                }
+            });
+        }
+        self.moments = moments;
+        self.entry_handle = entry_handle;
     }
 
     /// Row `v` of `B` (`(column, value)`, `column = 4j + k`) into `out`.
