@@ -518,7 +518,7 @@ fn panel(
         let mut off = ArapSettings::default();
         let d = match method {
             DeformMethod::Arap(settings) => settings,
-            DeformMethod::Poisson => &mut off,
+            DeformMethod::Poisson | DeformMethod::Subspace(_) => &mut off,
         };
         ui.add_enabled_ui(arap, |ui| {
             egui::ComboBox::from_label("energy")
