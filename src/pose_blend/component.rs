@@ -49,7 +49,8 @@ impl BlendMethod {
 /// Blends the entity's mesh between poses with `weights`, used as Bevy's `MorphWeights` are:
 /// what they leave (`1 − Σ w`) goes to the reference pose, and values outside [0, 1]
 /// extrapolate. The blend is recomputed when the weights, the method or the poses change, and
-/// written into the entity's own copy of the mesh, with smooth normals; the precomputation runs
+/// written into the entity's own copy of the mesh, with the mesh's own normals turned as the
+/// surface turns (as authored where the blend leaves the surface as it was); the precomputation runs
 /// on the async compute pool. Do not put it on a [`Deformable`](crate::deform::Deformable)
 /// too: one added beside a `Deformable` is refused (removed again, with a
 /// [`PoseBlendFailed`](super::PoseBlendFailed) event). The plugin manages [`PoseBlendState`] beside it (a required

@@ -4,8 +4,8 @@
 
 use std::sync::Arc;
 
-use bevy::mesh::Mesh;
 use bevy::mesh::morph::MeshMorphWeights;
+use bevy::mesh::{Mesh, VertexAttributeValues};
 use bevy::prelude::*;
 use deform_core::interpolation::{
     DihedralParams, DihedralReport, InterpolationError, InterpolationWorkspace, PoseInterpolator,
@@ -166,6 +166,18 @@ pub(super) struct BlendReady {
     pub(super) weights: Vec<f64>,
     pub(super) out: Vec<Vec3>,
     pub(super) normals: Vec<Vec3>,
+    /// The mesh's own normals, when it has them, to turn with the surface.
+    pub(super) authored: Option<AuthoredNormals>,
+}
+
+/// A mesh's own normals and the normals of its shape over each vertex's own triangles (one per
+/// mesh vertex, seams split), which a blend's are compared with, and the buffers of a blend's.
+pub(super) struct AuthoredNormals {
+    pub(super) normals: Vec<Vec3>,
+    pub(super) shape: Vec<Vec3>,
+    pub(super) triangles: Vec<[u32; 3]>,
+    pub(super) positions: Vec<Vec3>,
+    pub(super) blended: Vec<Vec3>,
 }
 
 impl BlendReady {
@@ -280,16 +292,48 @@ impl BlendReady {
         Ok(true)
     }
 
-    /// Writes the blend's positions and smooth normals into `mesh`, the entity's copy.
+    /// Writes the blend's positions and normals into `mesh`, the entity's copy: the mesh's own
+    /// normals turned as the surface turns, each by the rotation from its vertex's normal over
+    /// its own triangles (the mesh's, seams and hard edges split) in the mesh's shape to the
+    /// one in the blend, so that they stay as authored where the blend leaves the surface as it
+    /// was and hard edges stay hard; smooth normals for a mesh without normals of its own.
     pub(super) fn write(&mut self, mesh: &mut Mesh) {
         let map = self.welded.to_welded();
         write_positions(mesh, map, &self.out);
+        let Some(authored) = &mut self.authored else {
+            deform_core::mesh::vertex_normals_into(
+                &self.out,
+                self.welded.mesh().triangles(),
+                &mut self.normals,
+            );
+            write_normals(mesh, map, &self.normals);
+            return;
+        };
+        for (p, &w) in authored.positions.iter_mut().zip(map) {
+            *p = self.out[w as usize];
+        }
         deform_core::mesh::vertex_normals_into(
-            &self.out,
-            self.welded.mesh().triangles(),
-            &mut self.normals,
+            &authored.positions,
+            &authored.triangles,
+            &mut authored.blended,
         );
-        write_normals(mesh, map, &self.normals);
+        if let Ok(VertexAttributeValues::Float32x3(n)) =
+            mesh.try_attribute_mut(Mesh::ATTRIBUTE_NORMAL)
+        {
+            for (((dst, own), &from), &to) in n
+                .iter_mut()
+                .zip(&authored.normals)
+                .zip(&authored.shape)
+                .zip(&authored.blended)
+            {
+                *dst = if from.length_squared() > 1e-12 && to.length_squared() > 1e-12 {
+                    (Quat::from_rotation_arc(from, to) * *own).normalize_or(to)
+                } else {
+                    to
+                }
+                .to_array();
+            }
+        }
     }
 
     /// Starts reading the saved model (`saved`) or building the reduced model, or takes it up
@@ -382,11 +426,21 @@ impl BlendReady {
 pub(super) fn build(
     positions: Vec<Vec3>,
     triangles: Vec<[u32; 3]>,
+    normals: Option<Vec<Vec3>>,
     poses: Vec<Vec<Vec3>>,
     reference: usize,
 ) -> Result<Box<BlendReady>, PoseBlendError> {
     let welded = WeldedMesh::with_default_tolerance(&positions, &triangles)
         .map_err(|e| PoseBlendError::Mesh(e.into()))?;
+    let authored = normals
+        .filter(|n| n.len() == positions.len() && n.iter().all(|v| v.is_finite()))
+        .map(|normals| AuthoredNormals {
+            normals,
+            shape: deform_core::mesh::vertex_normals(&positions, &triangles),
+            triangles: triangles.clone(),
+            positions: positions.clone(),
+            blended: Vec::new(),
+        });
     let n = welded.mesh().vertex_count();
     let mut welded_poses = Vec::with_capacity(poses.len());
     for (k, pose) in poses.iter().enumerate() {
@@ -420,5 +474,6 @@ pub(super) fn build(
         weights: Vec::new(),
         out: vec![Vec3::ZERO; n],
         normals: Vec::new(),
+        authored,
     }))
 }

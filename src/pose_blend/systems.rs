@@ -11,7 +11,7 @@ use bevy::asset::LoadState;
 use bevy::camera::primitives::Aabb;
 use bevy::ecs::system::SystemParam;
 use bevy::mesh::morph::{MeshMorphWeights, MorphWeights};
-use bevy::mesh::{Mesh, Mesh3d};
+use bevy::mesh::{Mesh, Mesh3d, VertexAttributeValues};
 use bevy::prelude::*;
 
 use super::bake::copy_without_morph_targets;
@@ -198,6 +198,12 @@ fn queue_build(
     set: Option<AssetId<PoseSet>>,
 ) -> Result<Option<BuildJob>, PoseBlendError> {
     let (positions, triangles) = mesh_triangles(source)?;
+    let normals = match source.attribute(Mesh::ATTRIBUTE_NORMAL) {
+        Some(VertexAttributeValues::Float32x3(n)) => {
+            Some(n.iter().map(|v| Vec3::from_array(*v)).collect())
+        }
+        _ => None,
+    };
     let (poses, reference, copy) = match &blend.poses {
         PoseSource::Set(handle) => {
             let Some(poses) = sets.get(handle) else {
@@ -213,7 +219,7 @@ fn queue_build(
         }
     };
     Ok(Some(Job::queue(move || {
-        build(positions, triangles, poses, reference).map(|mut ready| {
+        build(positions, triangles, normals, poses, reference).map(|mut ready| {
             ready.poses = set;
             ready.morph_targets = set.is_none();
             (ready, copy)

@@ -442,3 +442,76 @@ fn a_saved_reduced_model_is_taken_up_and_one_that_does_not_fit_is_refused_and_bu
         ReducedFileError::OtherPoses { .. }
     )));
 }
+
+fn mesh_normals(mesh: &Mesh) -> Vec<Vec3> {
+    match mesh.attribute(Mesh::ATTRIBUTE_NORMAL).unwrap() {
+        VertexAttributeValues::Float32x3(n) => n.iter().map(|v| Vec3::from_array(*v)).collect(),
+        _ => unreachable!(),
+    }
+}
+
+/// A pose set from a sculpted delta (`PoseSet::from_deltas`) blended on a mesh with normals of
+/// its own (the bar's flat caps and round side, a hard edge between them): where the blend
+/// leaves the surface as it was the normals are the authored ones, and where it turns the
+/// surface they turn with it, the caps' edges staying hard.
+#[test]
+fn a_blend_keeps_the_meshs_own_normals_and_turns_them_with_the_surface() {
+    let mut app = app();
+    let mesh = bar_mesh();
+    let rest = mesh_positions(&mesh);
+    let authored = mesh_normals(&mesh);
+    // the upper part twisted about the bar's axis, more with height
+    let delta: Vec<Vec3> = rest
+        .iter()
+        .map(|p| {
+            let turn = (p.y - 0.2).max(0.0) * 0.8;
+            Quat::from_rotation_y(turn) * *p - *p
+        })
+        .collect();
+    let set = PoseSet::from_deltas(&rest, &[delta]).unwrap();
+    assert_eq!(set.poses.len(), 2);
+    let set = app.world_mut().resource_mut::<Assets<PoseSet>>().add(set);
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend::new(set, vec![0.0, 1.0]).with_method(BlendMethod::Linear),
+        ))
+        .id();
+    until_idle(&mut app);
+    settle(&mut app, 3);
+    let shown = {
+        let meshes = app.world().resource::<Assets<Mesh>>();
+        mesh_normals(
+            meshes
+                .get(&app.world().get::<Mesh3d>(e).unwrap().0)
+                .unwrap(),
+        )
+    };
+    for (v, p) in rest.iter().enumerate() {
+        if p.y < 0.1 {
+            // untouched by the pose: as authored
+            assert!(
+                shown[v].distance(authored[v]) < 1e-5,
+                "vertex {v}: {} against {}",
+                shown[v],
+                authored[v]
+            );
+        } else if authored[v].y.abs() > 0.99 {
+            // the top cap turns about its own normal: it stays flat, its edge hard
+            assert!(shown[v].y > 0.999, "cap vertex {v}: {}", shown[v]);
+        } else {
+            // the side turns about the axis: its normals stay square to it
+            assert!(shown[v].y.abs() < 0.1, "side vertex {v}: {}", shown[v]);
+        }
+    }
+    // deltas of another length, or not finite, are named
+    assert!(matches!(
+        PoseSet::from_deltas(&rest, &[vec![Vec3::ZERO; 3]]),
+        Err(PoseBlendError::PoseLength { pose: 1, .. })
+    ));
+    let mut bad = vec![Vec3::ZERO; rest.len()];
+    bad[5] = Vec3::NAN;
+    assert!(PoseSet::from_deltas(&rest, &[bad]).is_err());
+}
