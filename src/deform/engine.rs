@@ -261,22 +261,11 @@ impl Engine {
                 settled,
                 energy,
                 ..
-            } => {
-                if *settled {
-                    return Ok(FrameSolve {
-                        energy: *energy,
-                        iterations: 0,
-                    });
-                }
+            } => iterate(settled, energy, || {
                 let report = solver.solve(targets, positions, workspace, params)?;
                 finite(positions)?;
-                *settled = matches!(report.stop, StopReason::Converged | StopReason::AtMinimum);
-                *energy = report.energy;
-                Ok(FrameSolve {
-                    energy: report.energy,
-                    iterations: report.iterations,
-                })
-            }
+                Ok((report.stop, report.energy, report.iterations))
+            }),
             Engine::Poisson {
                 deformer,
                 workspace,
@@ -306,27 +295,16 @@ impl Engine {
                 transforms,
                 settled,
                 energy,
-            } => {
-                if *settled {
-                    return Ok(FrameSolve {
-                        energy: *energy,
-                        iterations: 0,
-                    });
-                }
+            } => iterate(settled, energy, || {
                 // the result is the transforms the GPU skin plays: no vertex is written
                 let report = solver.solve(targets, workspace, params)?;
                 solver.transforms(workspace, transforms)?;
-                if let Some(j) = transforms.iter().position(|t| !t.is_finite()) {
+                if let Some(transform) = transforms.iter().position(|t| !t.is_finite()) {
                     workspace.reset();
-                    return Err(DeformableError::NonFiniteShape { vertex: j });
+                    return Err(DeformableError::NonFiniteTransform { transform });
                 }
-                *settled = matches!(report.stop, StopReason::Converged | StopReason::AtMinimum);
-                *energy = report.energy;
-                Ok(FrameSolve {
-                    energy: report.energy,
-                    iterations: report.iterations,
-                })
-            }
+                Ok((report.stop, report.energy, report.iterations))
+            }),
         }
     }
 
@@ -491,6 +469,28 @@ fn check_partition_of_unity(solver: &SubspaceSolver) -> Result<(), DeformableErr
         }
     }
     Ok(())
+}
+
+/// An iterative engine's frame: no solve while its shape is settled; otherwise `solve`'s
+/// (stop, energy, iterations), the shape settled when it converged.
+fn iterate(
+    settled: &mut bool,
+    energy: &mut f64,
+    solve: impl FnOnce() -> Result<(StopReason, f64, usize), DeformableError>,
+) -> Result<FrameSolve, DeformableError> {
+    if *settled {
+        return Ok(FrameSolve {
+            energy: *energy,
+            iterations: 0,
+        });
+    }
+    let (stop, e, iterations) = solve()?;
+    *settled = matches!(stop, StopReason::Converged | StopReason::AtMinimum);
+    *energy = e;
+    Ok(FrameSolve {
+        energy: e,
+        iterations,
+    })
 }
 
 /// `Ok` when every position is finite.

@@ -92,6 +92,12 @@ pub enum DeformableError {
         /// The first non-finite vertex.
         vertex: usize,
     },
+    /// A subspace solve gave a transform that is not finite.
+    #[error("the subspace solve gave a non-finite transform {transform}")]
+    NonFiniteTransform {
+        /// The first non-finite transform (the skin's joint).
+        transform: usize,
+    },
     /// The entity also has a [`PoseBlend`](crate::pose_blend::PoseBlend): an entity is deformed
     /// by handles or blended between poses, not both.
     #[error(

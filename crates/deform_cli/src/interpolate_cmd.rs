@@ -371,7 +371,7 @@ struct FrameReport {
     /// What the frame shows: `blend` (the method asked for), `dihedral` (standing in for a
     /// reduced blend its guard refused, or a Poisson blend its guard refused) or `held` (the
     /// previous frame's shape: the frame solve stopped short past its bound).
-    shown: &'static str,
+    shown: Shown,
     /// The edge-length error of the shape the frame shows, against this frame's blended lengths.
     edge_length_error: f64,
 }
@@ -439,7 +439,7 @@ fn animate(
         weights[0] = 1.0 - t;
         weights[1] = t;
         let clock = Instant::now();
-        let shown = blend_frame(
+        let frame = blend_frame(
             (&interp, method),
             reduced.as_mut(),
             &weights,
@@ -461,10 +461,10 @@ fn animate(
             frame: f,
             t,
             milliseconds,
-            iterations: shown.solve.map(|r| r.0),
-            converged: shown.solve.map(|r| r.1),
-            refined: shown.refined,
-            shown: shown.what,
+            iterations: frame.solve.map(|r| r.0),
+            converged: frame.solve.map(|r| r.1),
+            refined: frame.refined,
+            shown: frame.shown,
             edge_length_error: interp
                 .edge_length_error(&weights, &out)
                 .map_err(|e| e.to_string())?,
@@ -476,9 +476,9 @@ fn animate(
     // a last frame held: the last weights again, as the frames after an animation blend them,
     // until the frame solve is within its bound (what `-o` gets)
     let mut settling_blends = 0;
-    while frames.last().is_some_and(|f| f.shown == "held") && settling_blends < MAX_SETTLING {
+    while frames.last().is_some_and(|f| f.shown == Shown::Held) && settling_blends < MAX_SETTLING {
         settling_blends += 1;
-        let shown = blend_frame(
+        let frame = blend_frame(
             (&interp, method),
             reduced.as_mut(),
             &weights,
@@ -487,7 +487,7 @@ fn animate(
             &mut |_| {},
         )
         .map_err(|e| format!("frame {steps}: {e}"))?;
-        if shown.what != "held" {
+        if frame.shown != Shown::Held {
             break;
         }
     }
@@ -519,10 +519,10 @@ fn animate(
             .iter()
             .map(|f| f.edge_length_error)
             .fold(0.0, f64::max),
-        held_frames: frames.iter().filter(|f| f.shown == "held").count(),
+        held_frames: frames.iter().filter(|f| f.shown == Shown::Held).count(),
         settling_blends,
         poisson_refused_frames: if matches!(args.method, MethodArg::Poisson) {
-            frames.iter().filter(|f| f.shown == "dihedral").count()
+            frames.iter().filter(|f| f.shown == Shown::Dihedral).count()
         } else {
             0
         },
@@ -555,12 +555,24 @@ fn animate(
 /// Most blends of the last weights after an animation whose last frame was held.
 const MAX_SETTLING: usize = 10_000;
 
-/// What one frame of `--animate` shows.
-struct Shown {
-    /// The frame solve's iterations and whether it converged (dihedral and reduced).
+/// What a frame of `--animate` shows.
+#[derive(Serialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+enum Shown {
+    /// The method asked for.
+    Blend,
+    /// The dihedral blend, standing in for a blend a guard refused.
+    Dihedral,
+    /// The previous frame's shape: the frame solve stopped short past its bound.
+    Held,
+}
+
+/// One frame of `--animate`: what it shows, with its frame solve's iterations and whether it
+/// converged (dihedral and reduced), and whether a refinement was kept.
+struct Frame {
     solve: Option<(usize, bool)>,
     refined: Option<bool>,
-    what: &'static str,
+    shown: Shown,
 }
 
 /// One frame of `--animate` into `out`: the reduced model where asked for, the dihedral blend
@@ -574,41 +586,42 @@ fn blend_frame(
     out: &mut [Vec3],
     ws: &mut InterpolationWorkspace,
     warn: &mut dyn FnMut(&InterpolationError),
-) -> Result<Shown, InterpolationError> {
-    let mut what = "blend";
+) -> Result<Frame, InterpolationError> {
+    let mut shown = Shown::Blend;
     if let Some(reduced) = reduced {
         match reduced.blend(weights, out) {
             Err(e @ InterpolationError::ReducedGuard { .. }) => {
                 warn(&e);
-                what = "dihedral";
+                shown = Shown::Dihedral;
             }
             other => {
-                return other.map(|r| Shown {
+                return other.map(|r| Frame {
                     solve: Some((r.iterations, r.converged)),
                     refined: r.refined,
-                    what,
+                    shown,
                 });
             }
         }
     }
     let blended = blend_or_fall_back(interp, method, weights, out, ws, &mut |e| {
         warn(e);
-        what = "dihedral";
+        shown = Shown::Dihedral;
     });
-    let dihedral = (what == "dihedral" || matches!(method, InterpolationMethod::Dihedral { .. }))
-        .then(|| ws.dihedral_report())
-        .flatten();
+    let dihedral = (shown == Shown::Dihedral
+        || matches!(method, InterpolationMethod::Dihedral { .. }))
+    .then(|| ws.dihedral_report())
+    .flatten();
     let solve = dihedral.map(|r| (r.iterations, r.converged));
     match blended {
-        Err(InterpolationError::FrameSolveShort { .. }) => Ok(Shown {
+        Err(InterpolationError::FrameSolveShort { .. }) => Ok(Frame {
             solve,
             refined: None,
-            what: "held",
+            shown: Shown::Held,
         }),
-        other => other.map(|()| Shown {
+        other => other.map(|()| Frame {
             solve,
             refined: dihedral.and_then(|r| r.refined),
-            what,
+            shown,
         }),
     }
 }
