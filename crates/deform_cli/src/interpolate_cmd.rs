@@ -241,10 +241,11 @@ fn parse_weights(flag: &str, list: &str) -> Result<Vec<f64>, String> {
             let x = w
                 .trim()
                 .parse::<f64>()
-                .map_err(|_| format!("{flag}: `{w}` is not a number"))?;
+                .map_err(|_| format!("{flag}: {} is not a number", io::quote(w)))?;
             if x.is_nan() || x.abs() > output::MAX_WEIGHT {
                 return Err(format!(
-                    "{flag}: weight `{w}` is outside [-{m}, {m}]",
+                    "{flag}: weight {} is outside [-{m}, {m}]",
+                    io::quote(w),
                     m = output::MAX_WEIGHT
                 ));
             }

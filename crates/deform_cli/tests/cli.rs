@@ -393,6 +393,30 @@ fn interpolate_blends_the_cylinder_poses_and_names_bad_weights() {
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("1 weights for 2 poses"));
     assert!(!never.exists());
+    // a weight that is not one is named escaped and bounded, never echoed raw
+    let dir = assets().join("poses/cylinder-skinning");
+    let hostile = format!("0,\u{1b}[2J{}", "9".repeat(5000));
+    for (flag, list) in [("--weights", hostile.clone()), ("--bake", hostile)] {
+        let output = deform()
+            .arg("interpolate")
+            .arg("--pose")
+            .arg(dir.join("cylinder.obj"))
+            .arg("--pose")
+            .arg(dir.join("cylinder-2.obj"))
+            .args([flag, &list, "-o"])
+            .arg(tmp("never_hostile.glb"))
+            .output()
+            .unwrap();
+        assert!(!output.status.success());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!stderr.contains('\u{1b}'), "{flag}: an escape code echoed");
+        assert!(
+            stderr.len() < 400,
+            "{flag}: {} bytes: {stderr}",
+            stderr.len()
+        );
+        assert!(stderr.contains(flag), "{stderr}");
+    }
 }
 
 #[test]
