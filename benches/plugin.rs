@@ -32,7 +32,8 @@
 //!    meshes change is what their extraction and upload cost; the plugin's share (its sets plus
 //!    that extra) is compared with the core solve's time (`DeformableStats::solve_ms`).
 //!
-//! `cargo bench --bench plugin -- 2 3` runs only the cases named.
+//! `cargo bench --bench plugin -- 2 3` runs only the cases named;
+//! `DEFORM_BENCH_COMPUTE_THREADS=N` gives Bevy's compute pool at least N threads.
 
 use std::time::{Duration, Instant};
 
@@ -346,6 +347,18 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
+    // DEFORM_BENCH_COMPUTE_THREADS=N: Bevy's compute pool with at least N threads for every app
+    // of the run (Bevy's default leaves it one on a 2-core machine, the other two pools taking
+    // a thread each); the pools are the process's, made once
+    if let Some(n) = std::env::var("DEFORM_BENCH_COMPUTE_THREADS")
+        .ok()
+        .and_then(|s| s.parse::<usize>().ok())
+    {
+        let mut options = bevy::app::TaskPoolOptions::default();
+        options.compute.min_threads = n;
+        options.create_default_pools();
+        println!("Bevy's compute pool: at least {n} threads");
+    }
     let cases: [fn(); 5] = [overhead, handle_set_changed, skinned, crowd, render];
     #[cfg(not(feature = "examples"))]
     fn render() {

@@ -118,6 +118,88 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     (s[0] + s[1]) + (s[2] + s[3]) + tail
 }
 
+/// For each row `r` of `matrix` (row-major, `cols` wide, a dense operator), `f(r, [row · b0,
+/// row · b1, row · b2])`: each row read once for the three coordinates and each product summed
+/// in four lanes as [`dot`] sums it, so the values are three calls of [`dot`]'s (in AVX2
+/// registers where the processor has them: the same operations in the same order).
+fn products3(matrix: &[f64], cols: usize, b: &[Vec<f64>; 3], mut f: impl FnMut(usize, [f64; 3])) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        for (r, row) in matrix.chunks_exact(cols).enumerate() {
+            // SAFETY: the processor has AVX2.
+            f(r, unsafe { dot3_avx2(row, b) });
+        }
+        return;
+    }
+    for (r, row) in matrix.chunks_exact(cols).enumerate() {
+        f(r, dot3_lanes(row, b));
+    }
+}
+
+/// [`dot3_lanes`] in AVX2 registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn dot3_avx2(a: &[f64], b: &[Vec<f64>; 3]) -> [f64; 3] {
+    use std::arch::x86_64::{__m256d, _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd};
+    use std::arch::x86_64::{_mm256_setzero_pd, _mm256_storeu_pd};
+    let n = a.len();
+    let (b0, b1, b2) = (&b[0][..n], &b[1][..n], &b[2][..n]);
+    let mut s: [__m256d; 3] = [_mm256_setzero_pd(); 3];
+    let chunks = a
+        .chunks_exact(4)
+        .zip(b0.chunks_exact(4))
+        .zip(b1.chunks_exact(4).zip(b2.chunks_exact(4)));
+    for ((x, y0), (y1, y2)) in chunks {
+        // SAFETY: each chunk holds four f64.
+        unsafe {
+            let x = _mm256_loadu_pd(x.as_ptr());
+            s[0] = _mm256_add_pd(s[0], _mm256_mul_pd(x, _mm256_loadu_pd(y0.as_ptr())));
+            s[1] = _mm256_add_pd(s[1], _mm256_mul_pd(x, _mm256_loadu_pd(y1.as_ptr())));
+            s[2] = _mm256_add_pd(s[2], _mm256_mul_pd(x, _mm256_loadu_pd(y2.as_ptr())));
+        }
+    }
+    let start = n - n % 4;
+    std::array::from_fn(|k| {
+        let mut lanes = [0.0; 4];
+        // SAFETY: `lanes` holds four f64.
+        unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), s[k]) };
+        let tail: f64 = a[start..]
+            .iter()
+            .zip(&b[k][start..n])
+            .map(|(x, y)| x * y)
+            .sum();
+        (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail
+    })
+}
+
+/// `[a · b0, a · b1, a · b2]`, each summed in four lanes as [`dot`] sums it.
+#[inline(always)]
+fn dot3_lanes(a: &[f64], b: &[Vec<f64>; 3]) -> [f64; 3] {
+    let n = a.len();
+    let (b0, b1, b2) = (&b[0][..n], &b[1][..n], &b[2][..n]);
+    let mut s = [[0.0; 4]; 3];
+    let chunks = a
+        .chunks_exact(4)
+        .zip(b0.chunks_exact(4))
+        .zip(b1.chunks_exact(4).zip(b2.chunks_exact(4)));
+    for ((x, y0), (y1, y2)) in chunks {
+        for l in 0..4 {
+            s[0][l] += x[l] * y0[l];
+            s[1][l] += x[l] * y1[l];
+            s[2][l] += x[l] * y2[l];
+        }
+    }
+    let start = n - n % 4;
+    std::array::from_fn(|k| {
+        let tail: f64 = a[start..]
+            .iter()
+            .zip(&b[k][start..n])
+            .map(|(x, y)| x * y)
+            .sum();
+        (s[k][0] + s[k][1]) + (s[k][2] + s[k][3]) + tail
+    })
+}
+
 impl SubspaceSolver {
     /// Targets at the handles' rest positions, to be moved each frame (the same type as the
     /// full solver's; these belong to this solver).
@@ -287,11 +369,12 @@ impl SubspaceSolver {
     /// `Y = Kᵀ D` and the clusters' covariances `S_c = S⁰_c + Y_c` into `ws.cov`.
     fn covariances(&self, ws: &mut SubspaceWorkspace) {
         let dim = self.dim;
-        for (k, row) in self.kt.chunks_exact(dim).enumerate() {
+        let y = &mut ws.y;
+        products3(&self.kt, dim, &ws.d, |k, yk| {
             for c in 0..3 {
-                ws.y[c][k] = dot(row, &ws.d[c]);
+                y[c][k] = yk[c];
             }
-        }
+        });
         for (c, (s, s0)) in ws.cov.iter_mut().zip(&self.rest_cov).enumerate() {
             *s = DMat3::from_cols_array(&std::array::from_fn(|e| {
                 let (r, x) = (e / 3, e % 3);
@@ -305,11 +388,11 @@ impl SubspaceSolver {
         let dim = self.dim;
         self.covariances(ws);
         let mut quadratic = 0.0;
-        for (r, a) in self.a.chunks_exact(dim).enumerate() {
+        products3(&self.a, dim, &ws.d, |r, ad| {
             for k in 0..3 {
-                quadratic += ws.d[k][r] * dot(a, &ws.d[k]);
+                quadratic += ws.d[k][r] * ad[k];
             }
-        }
+        });
         let linear: f64 = (0..3).map(|k| dot(&ws.d[k], &ws.q[k])).sum();
         let fit: f64 = ws
             .rot
@@ -332,11 +415,12 @@ impl SubspaceSolver {
             }
         }
         let c3 = 3 * self.cluster_count();
-        for (row, g) in self.g.chunks_exact(c3).enumerate() {
+        let (d, gq) = (&mut ws.d, &ws.gq);
+        products3(&self.g, c3, &ws.rhat, |row, gr| {
             for k in 0..3 {
-                ws.d[k][row] = ws.gq[k][row] + dot(g, &ws.rhat[k]);
+                d[k][row] = gq[k][row] + gr[k];
             }
-        }
+        });
         self.covariances(ws);
         fit_rotations_from(&ws.cov, &ws.rot_prev, &mut ws.rot)
             .expect("one covariance, guess and output per cluster");
