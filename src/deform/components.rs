@@ -213,6 +213,7 @@ fn remove_managed_state(mut world: DeferredWorld, context: HookContext) {
     if let Some(mut cache) = world.get_resource_mut::<DeformCache>() {
         cache.release(context.entity);
     }
+    super::skin::remove_own_skin(&mut world, context.entity);
     world
         .commands()
         .entity(context.entity)

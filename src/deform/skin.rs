@@ -6,6 +6,7 @@
 //! bounds.
 
 use bevy::camera::visibility::DynamicSkinnedMeshBounds;
+use bevy::ecs::world::DeferredWorld;
 use bevy::math::Affine3A;
 use bevy::mesh::skinning::{SkinnedMesh, SkinnedMeshInverseBindposes};
 use bevy::mesh::{Mesh, VertexAttributeValues};
@@ -191,6 +192,26 @@ fn write_weights(mesh: &mut Mesh, solver: &SubspaceSolver, welded: &WeldedMesh) 
         VertexAttributeValues::Uint16x4(indices),
     );
     mesh.insert_attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT, weights);
+}
+
+/// The own skin of a deformable whose `Deformable` goes (its hook): its joints despawned and its
+/// `SkinnedMesh` removed, so that nothing plays a skin the plugin no longer drives (the mesh shows
+/// its rest shape again, and a `Deformable` put back starts from it).
+pub(crate) fn remove_own_skin(world: &mut DeferredWorld, entity: Entity) {
+    if world.get::<OwnSkin>(entity).is_none() {
+        return;
+    }
+    let joints = world
+        .get::<SkinnedMesh>(entity)
+        .map(|s| s.joints.clone())
+        .unwrap_or_default();
+    let mut commands = world.commands();
+    for joint in joints {
+        commands.entity(joint).try_despawn();
+    }
+    commands
+        .entity(entity)
+        .try_remove::<(SkinnedMesh, DynamicSkinnedMeshBounds, OwnSkin)>();
 }
 
 /// The skin of a deformable that no longer uses the subspace method: its joints despawned and

@@ -225,3 +225,50 @@ fn the_subspace_method_on_a_skinned_mesh_is_refused() {
     );
     assert_eq!(positions(&app, e), mesh_positions(&bar_mesh()));
 }
+
+#[test]
+fn a_subspace_deformable_taken_away_takes_its_skin_with_it() {
+    let mut app = app();
+    let (e, top) = spawn_bar_with(&mut app, subspace(8, 24), Vec3::ZERO);
+    until_idle(&mut app);
+    nudge(&mut app, top, Vec3::new(0.4, 0.0, 0.0));
+    settle(&mut app, 10);
+    let joints = app
+        .world()
+        .get::<SkinnedMesh>(e)
+        .expect("a skin")
+        .joints
+        .clone();
+    app.world_mut().entity_mut(e).remove::<Deformable>();
+    settle(&mut app, 2);
+    assert!(
+        app.world().get::<SkinnedMesh>(e).is_none(),
+        "the skin stayed"
+    );
+    for joint in joints {
+        assert!(app.world().get_entity(joint).is_err(), "joint {joint} left");
+    }
+    // put back with the full solver (its handles' rest placements are where they are now): a
+    // pull deforms the vertices, with no skin playing on top
+    app.world_mut()
+        .entity_mut(e)
+        .insert(Deformable::arap(ArapSettings {
+            iterations_per_frame: 30,
+            ..default()
+        }));
+    until_idle(&mut app);
+    settle(&mut app, 3);
+    nudge(&mut app, top, Vec3::new(0.4, 0.0, 0.0));
+    settle(&mut app, 30);
+    assert!(app.world().get::<SkinnedMesh>(e).is_none());
+    let shown = positions(&app, e);
+    let rest = mesh_positions(&bar_mesh());
+    let top_moved = (0..rest.len())
+        .filter(|&v| rest[v].y > 0.99)
+        .map(|v| shown[v].x - rest[v].x)
+        .fold(f32::INFINITY, f32::min);
+    assert!(
+        top_moved > 0.35,
+        "the top followed its handle by {top_moved}"
+    );
+}
