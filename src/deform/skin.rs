@@ -14,9 +14,9 @@ use bevy::prelude::*;
 use deform_core::arap::subspace::SubspaceSolver;
 use deform_core::weld::WeldedMesh;
 
-use super::DeformableState;
 use super::engine::SKIN_INFLUENCES;
 use super::state::{Phase, Ready};
+use super::{DeformMethod, Deformable, DeformableState};
 
 /// On a deformable whose `SkinnedMesh` is the plugin's own (the subspace's skin): the plugin
 /// reads no bind space from it.
@@ -43,10 +43,15 @@ pub(crate) fn play_skins(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     mut bindposes: ResMut<Assets<SkinnedMeshInverseBindposes>>,
-    mut deformables: Query<(Entity, Ref<GlobalTransform>, &mut DeformableState)>,
+    mut deformables: Query<(
+        Entity,
+        Ref<GlobalTransform>,
+        &mut DeformableState,
+        &Deformable,
+    )>,
     mut joints: Query<&mut GlobalTransform, (With<SkinJoint>, Without<DeformableState>)>,
 ) {
-    for (entity, global, mut state) in &mut deformables {
+    for (entity, global, mut state, deformable) in &mut deformables {
         let Phase::Ready(ready) = &mut state.bypass_change_detection().phase else {
             continue;
         };
@@ -56,7 +61,14 @@ pub(crate) fn play_skins(
             .and_then(|a| a.engine.subspace_solver())
             .map(|s| s as *const SubspaceSolver as usize);
         let Some(solver) = solver else {
-            if let Some(skin) = ready.skin.take() {
+            // another method: the skin goes; no solver (the last handle went): the skin keeps the
+            // shape it shows, as the other methods keep theirs
+            if !matches!(deformable.method, DeformMethod::Subspace(_))
+                && let Some(skin) = ready.skin.take()
+            {
+                if let Some(mut mesh) = meshes.get_mut(&ready.built.source.mesh) {
+                    remove_weights(&mut mesh);
+                }
                 take_down(&mut commands, entity, skin);
             }
             continue;
@@ -205,6 +217,12 @@ pub(crate) fn remove_own_skin(world: &mut DeferredWorld, entity: Entity) {
         .get::<SkinnedMesh>(entity)
         .map(|s| s.joints.clone())
         .unwrap_or_default();
+    if let Some(mesh) = world.get::<Mesh3d>(entity).map(|m| m.0.clone())
+        && let Some(mut meshes) = world.get_resource_mut::<Assets<Mesh>>()
+        && let Some(mut mesh) = meshes.get_mut(&mesh)
+    {
+        remove_weights(&mut mesh);
+    }
     let mut commands = world.commands();
     for joint in joints {
         commands.entity(joint).try_despawn();
@@ -212,6 +230,14 @@ pub(crate) fn remove_own_skin(world: &mut DeferredWorld, entity: Entity) {
     commands
         .entity(entity)
         .try_remove::<(SkinnedMesh, DynamicSkinnedMeshBounds, OwnSkin)>();
+}
+
+/// The subspace's weights taken out of a mesh copy whose skin goes: a mesh with joint
+/// attributes and no `SkinnedMesh` is one Bevy's renderer may not draw.
+fn remove_weights(mesh: &mut Mesh) {
+    mesh.remove_attribute(Mesh::ATTRIBUTE_JOINT_INDEX);
+    mesh.remove_attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT);
+    mesh.set_skinned_mesh_bounds(None);
 }
 
 /// The skin of a deformable that no longer uses the subspace method: its joints despawned and

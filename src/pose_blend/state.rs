@@ -326,10 +326,15 @@ impl BlendReady {
                 .zip(&authored.shape)
                 .zip(&authored.blended)
             {
-                *dst = if from.length_squared() > 1e-12 && to.length_squared() > 1e-12 {
+                // a vertex whose own normal is not one takes the blend's; one whose triangles
+                // have no normal keeps its own
+                let usable = own.is_finite() && own.length_squared() > 1e-12;
+                *dst = if !usable {
+                    to
+                } else if from.length_squared() > 1e-12 && to.length_squared() > 1e-12 {
                     (Quat::from_rotation_arc(from, to) * *own).normalize_or(to)
                 } else {
-                    to
+                    *own
                 }
                 .to_array();
             }
@@ -433,7 +438,7 @@ pub(super) fn build(
     let welded = WeldedMesh::with_default_tolerance(&positions, &triangles)
         .map_err(|e| PoseBlendError::Mesh(e.into()))?;
     let authored = normals
-        .filter(|n| n.len() == positions.len() && n.iter().all(|v| v.is_finite()))
+        .filter(|n| n.len() == positions.len())
         .map(|normals| AuthoredNormals {
             normals,
             shape: deform_core::mesh::vertex_normals(&positions, &triangles),

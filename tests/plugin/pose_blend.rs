@@ -515,3 +515,40 @@ fn a_blend_keeps_the_meshs_own_normals_and_turns_them_with_the_surface() {
     bad[5] = Vec3::NAN;
     assert!(PoseSet::from_deltas(&rest, &[bad]).is_err());
 }
+
+/// A mesh with one normal that is not one: the others stay as authored, and that vertex takes
+/// the blend's normal.
+#[test]
+fn one_bad_authored_normal_leaves_the_others_as_authored() {
+    let mut app = app();
+    let mut mesh = bar_mesh();
+    let rest = mesh_positions(&mesh);
+    let mut authored = mesh_normals(&mesh);
+    authored[5] = Vec3::NAN;
+    mesh.insert_attribute(Mesh::ATTRIBUTE_NORMAL, authored.clone());
+    let set = PoseSet::from_deltas(&rest, &[vec![Vec3::ZERO; rest.len()]]).unwrap();
+    let set = app.world_mut().resource_mut::<Assets<PoseSet>>().add(set);
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend::new(set, vec![0.0, 0.5]).with_method(BlendMethod::Linear),
+        ))
+        .id();
+    until_idle(&mut app);
+    settle(&mut app, 3);
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let shown = mesh_normals(
+        meshes
+            .get(&app.world().get::<Mesh3d>(e).unwrap().0)
+            .unwrap(),
+    );
+    for (v, (s, a)) in shown.iter().zip(&authored).enumerate() {
+        if v == 5 {
+            assert!(s.is_finite() && (s.length() - 1.0).abs() < 1e-3, "{s}");
+        } else {
+            assert!(s.distance(*a) < 1e-5, "vertex {v}: {s} against {a}");
+        }
+    }
+}

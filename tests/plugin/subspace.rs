@@ -272,3 +272,38 @@ fn a_subspace_deformable_taken_away_takes_its_skin_with_it() {
         "the top followed its handle by {top_moved}"
     );
 }
+
+/// The last handle taken away: the skin keeps the shape it shows, as the other methods keep
+/// theirs; another method taking over removes the skin and its weights from the mesh copy (a
+/// mesh with joint attributes and no skin is one Bevy's renderer may not draw).
+#[test]
+fn the_last_handle_gone_keeps_the_shape_and_another_method_takes_the_weights_away() {
+    let mut app = app();
+    let (e, top) = spawn_bar_with(&mut app, subspace(8, 24), Vec3::ZERO);
+    until_idle(&mut app);
+    nudge(&mut app, top, Vec3::new(0.5, 0.0, 0.0));
+    settle(&mut app, 20);
+    let pulled = skinned(&mut app, e);
+    let handles: Vec<Entity> = app
+        .world()
+        .get::<DeformHandles>(e)
+        .unwrap()
+        .entities()
+        .to_vec();
+    for h in handles {
+        app.world_mut().entity_mut(h).despawn();
+    }
+    settle(&mut app, 5);
+    let kept = skinned(&mut app, e);
+    assert!(max_distance(&kept, &pulled) < 1e-4, "the shape went back");
+    app.world_mut().get_mut::<Deformable>(e).unwrap().method = DeformMethod::Poisson;
+    until_idle(&mut app);
+    settle(&mut app, 3);
+    assert!(app.world().get::<SkinnedMesh>(e).is_none());
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    let mesh = meshes
+        .get(&app.world().get::<Mesh3d>(e).unwrap().0)
+        .unwrap();
+    assert!(mesh.attribute(Mesh::ATTRIBUTE_JOINT_INDEX).is_none());
+    assert!(mesh.attribute(Mesh::ATTRIBUTE_JOINT_WEIGHT).is_none());
+}

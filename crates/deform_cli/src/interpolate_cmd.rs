@@ -308,8 +308,9 @@ struct AnimationReport {
     /// Frames whose dihedral frame solve stopped short past the residual a shown frame may have
     /// (`DihedralParams::shown_residual`): the previous frame's shape stayed.
     held_frames: usize,
-    /// When the last frame was held: the blends of its weights after the animation until the
-    /// frame solve was within its bound (what `-o` holds), at most 10,000.
+    /// When the first or the last frame was held: the blends of its weights until the frame solve
+    /// was within its bound (the first frame has no shape before it to show; the last is what
+    /// `-o` holds), at most 10,000 each.
     settling_blends: usize,
     /// Frames a refused Poisson blend (its edge lengths past `PoseInterpolator::POISSON_GUARD`
     /// from the blended ones) left to the dihedral blend.
@@ -435,18 +436,21 @@ fn animate(
     let mut weights = vec![0.0; interp.pose_count()];
     let mut frames = Vec::with_capacity(steps + 1);
     let mut warned = false;
+    let (mut poisson_refused, mut settling_blends) = (0, 0);
     for f in 0..=steps {
         let t = f as f64 / steps as f64;
         weights[0] = 1.0 - t;
         weights[1] = t;
         let clock = Instant::now();
-        let frame = blend_frame(
+        let mut frame = blend_frame(
             (&interp, method),
             reduced.as_mut(),
             &weights,
             &mut out,
             &mut ws,
             &mut |e| {
+                poisson_refused +=
+                    usize::from(matches!(e, InterpolationError::PoissonGuard { .. }));
                 if !warned {
                     eprintln!("warning: frame {f}: {e}; the dihedral blend stands in");
                     warned = true;
@@ -454,6 +458,24 @@ fn animate(
             },
         )
         .map_err(|e| format!("frame {f}: {e}"))?;
+        // the first frame has no shape before it to hold: its weights again until it is shown
+        while f == 0 && frame.shown == Shown::Held && settling_blends < MAX_SETTLING {
+            settling_blends += 1;
+            frame = blend_frame(
+                (&interp, method),
+                reduced.as_mut(),
+                &weights,
+                &mut out,
+                &mut ws,
+                &mut |_| {},
+            )
+            .map_err(|e| format!("frame {f}: {e}"))?;
+        }
+        if frame.shown == Shown::Held && frames.is_empty() {
+            return Err(format!(
+                "frame {f}: the frame solve did not reach its bound in {MAX_SETTLING} blends; nothing written"
+            ));
+        }
         bounds
             .check(&weights, args.reference, &out)
             .map_err(|e| format!("frame {f}: {e}"))?;
@@ -476,8 +498,10 @@ fn animate(
     }
     // a last frame held: the last weights again, as the frames after an animation blend them,
     // until the frame solve is within its bound (what `-o` gets)
-    let mut settling_blends = 0;
-    while frames.last().is_some_and(|f| f.shown == Shown::Held) && settling_blends < MAX_SETTLING {
+    let first_settling = settling_blends;
+    while frames.last().is_some_and(|f| f.shown == Shown::Held)
+        && settling_blends - first_settling < MAX_SETTLING
+    {
         settling_blends += 1;
         let frame = blend_frame(
             (&interp, method),
@@ -522,11 +546,7 @@ fn animate(
             .fold(0.0, f64::max),
         held_frames: frames.iter().filter(|f| f.shown == Shown::Held).count(),
         settling_blends,
-        poisson_refused_frames: if matches!(args.method, MethodArg::Poisson) {
-            frames.iter().filter(|f| f.shown == Shown::Dihedral).count()
-        } else {
-            0
-        },
+        poisson_refused_frames: poisson_refused,
         certificate: reduced
             .as_ref()
             .map(|r| CertificateReport::from(r.model.certificate())),

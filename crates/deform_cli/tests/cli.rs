@@ -979,3 +979,43 @@ fn a_saved_reduced_model_loads_and_a_damaged_one_is_refused() {
     assert!(distance <= 0.01, "{json}");
     assert_eq!(json["frames"].as_array().unwrap().len(), 41);
 }
+
+/// The first frame has no shape before it to hold: a first frame whose frame solve starts far
+/// from its answer (the other pose as the reference) is blended again until it is shown, and no
+/// frame file is ever a mesh at the origin.
+#[test]
+fn the_first_frame_of_an_animation_is_never_held() {
+    let dir = assets().join("poses/cylinder-skinning");
+    let (a, b) = (dir.join("cylinder.obj"), dir.join("cylinder-4.obj"));
+    let frames = tmp("first_frame_frames");
+    let (out, report) = (tmp("first_frame.obj"), tmp("first_frame.json"));
+    let mut args = dihedral_animation(&a, &b, "5");
+    args.extend(["--reference", "1", "--time-budget-ms", "0"].map(OsStr::new));
+    args.extend([OsStr::new("--out-dir"), frames.as_os_str()]);
+    args.extend([OsStr::new("--report"), report.as_os_str()]);
+    args.extend([OsStr::new("-o"), out.as_os_str()]);
+    run_ok(&args);
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_ne!(r["frames"][0]["shown"], "held", "{r}");
+    assert!(r["settling_blends"].as_u64().unwrap() > 0, "{r}");
+    for f in 0..=5 {
+        let mesh =
+            deform_core::io::read_mesh_data(frames.join(format!("frame_{f:04}.obj"))).unwrap();
+        let spread = mesh
+            .positions
+            .iter()
+            .map(|p| p.length())
+            .fold(0.0f32, f32::max);
+        assert!(spread > 0.1, "frame {f} is a mesh at the origin");
+    }
+    let first = deform_core::io::read_mesh_data(frames.join("frame_0000.obj")).unwrap();
+    let pose = deform_core::io::read_mesh_data(&a).unwrap();
+    let off = first
+        .positions
+        .iter()
+        .zip(&pose.positions)
+        .map(|(x, y)| x.distance(*y))
+        .fold(0.0, f32::max);
+    assert!(off < 1e-2, "the first frame is {off} from the first pose");
+}
