@@ -1,4 +1,4 @@
-//! The skin a [`DeformMethod::Subspace`](super::DeformMethod::Subspace) deformable plays its
+//! The skin a [`DeformMethod::Subspace`] deformable plays its
 //! transforms through: per handle layout, the subspace's weights written once into the mesh
 //! copy as joint indices and weights, one joint entity per transform and a `SkinnedMesh`; per
 //! frame, each joint's `GlobalTransform` (the deformable's times its transform), and nothing
