@@ -318,7 +318,7 @@ impl Engine {
     }
 
     /// The subspace solver in use; `None` for the other methods.
-    pub(super) fn subspace_solver(&self) -> Option<&SubspaceSolver> {
+    pub(super) fn subspace_solver(&self) -> Option<&Arc<SubspaceSolver>> {
         match self {
             Engine::Subspace { solver, .. } => Some(solver),
             Engine::Arap { .. } | Engine::Poisson { .. } => None,

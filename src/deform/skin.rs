@@ -5,6 +5,8 @@
 //! else. Bevy's GPU skinning then moves the vertices, and its `DynamicSkinnedMeshBounds` the
 //! bounds.
 
+use std::sync::{Arc, Weak};
+
 use bevy::camera::visibility::DynamicSkinnedMeshBounds;
 use bevy::ecs::world::DeferredWorld;
 use bevy::math::Affine3A;
@@ -30,8 +32,9 @@ pub(crate) struct SkinJoint;
 
 /// A deformable's own skin, as the plugin set it up.
 pub(super) struct SubspaceSkin {
-    /// The subspace solver whose weights the mesh copy holds.
-    solver: usize,
+    /// The subspace solver whose weights the mesh copy holds (weak: a solver's identity, which
+    /// no other solver can take while this is held).
+    solver: Weak<SubspaceSolver>,
     joints: Vec<Entity>,
     bindposes: Handle<SkinnedMeshInverseBindposes>,
 }
@@ -59,7 +62,7 @@ pub(crate) fn play_skins(
             .solver
             .active()
             .and_then(|a| a.engine.subspace_solver())
-            .map(|s| s as *const SubspaceSolver as usize);
+            .map(Arc::as_ptr);
         let Some(solver) = solver else {
             // another method: the skin goes; no solver (the last handle went): the skin keeps the
             // shape it shows, as the other methods keep theirs
@@ -73,7 +76,11 @@ pub(crate) fn play_skins(
             }
             continue;
         };
-        if ready.skin.as_ref().is_none_or(|s| s.solver != solver) {
+        if ready
+            .skin
+            .as_ref()
+            .is_none_or(|s| s.solver.as_ptr() != solver)
+        {
             set_up(
                 &mut commands,
                 entity,
@@ -172,7 +179,7 @@ fn set_up(
         OwnSkin,
     ));
     ready.skin = Some(SubspaceSkin {
-        solver: solver as *const SubspaceSolver as usize,
+        solver: Arc::downgrade(solver),
         joints,
         bindposes: handle,
     });

@@ -450,6 +450,30 @@ fn mesh_normals(mesh: &Mesh) -> Vec<Vec3> {
     }
 }
 
+/// The normals a linear blend of `mesh` and `mesh` moved by `delta` (`PoseSet::from_deltas`),
+/// at `weight`, writes into the entity's copy.
+fn blended_normals(app: &mut App, mesh: Mesh, delta: Vec<Vec3>, weight: f32) -> Vec<Vec3> {
+    let set = PoseSet::from_deltas(&mesh_positions(&mesh), &[delta]).unwrap();
+    assert_eq!(set.poses.len(), 2);
+    let set = app.world_mut().resource_mut::<Assets<PoseSet>>().add(set);
+    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
+    let e = app
+        .world_mut()
+        .spawn((
+            Mesh3d(mesh),
+            PoseBlend::new(set, vec![0.0, weight]).with_method(BlendMethod::Linear),
+        ))
+        .id();
+    until_idle(app);
+    settle(app, 3);
+    let meshes = app.world().resource::<Assets<Mesh>>();
+    mesh_normals(
+        meshes
+            .get(&app.world().get::<Mesh3d>(e).unwrap().0)
+            .unwrap(),
+    )
+}
+
 /// A pose set from a sculpted delta (`PoseSet::from_deltas`) blended on a mesh with normals of
 /// its own (the bar's flat caps and round side, a hard edge between them): where the blend
 /// leaves the surface as it was the normals are the authored ones, and where it turns the
@@ -468,27 +492,7 @@ fn a_blend_keeps_the_meshs_own_normals_and_turns_them_with_the_surface() {
             Quat::from_rotation_y(turn) * *p - *p
         })
         .collect();
-    let set = PoseSet::from_deltas(&rest, &[delta]).unwrap();
-    assert_eq!(set.poses.len(), 2);
-    let set = app.world_mut().resource_mut::<Assets<PoseSet>>().add(set);
-    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
-    let e = app
-        .world_mut()
-        .spawn((
-            Mesh3d(mesh),
-            PoseBlend::new(set, vec![0.0, 1.0]).with_method(BlendMethod::Linear),
-        ))
-        .id();
-    until_idle(&mut app);
-    settle(&mut app, 3);
-    let shown = {
-        let meshes = app.world().resource::<Assets<Mesh>>();
-        mesh_normals(
-            meshes
-                .get(&app.world().get::<Mesh3d>(e).unwrap().0)
-                .unwrap(),
-        )
-    };
+    let shown = blended_normals(&mut app, mesh, delta, 1.0);
     for (v, p) in rest.iter().enumerate() {
         if p.y < 0.1 {
             // untouched by the pose: as authored
@@ -526,24 +530,7 @@ fn one_bad_authored_normal_leaves_the_others_as_authored() {
     let mut authored = mesh_normals(&mesh);
     authored[5] = Vec3::NAN;
     mesh.insert_attribute(Mesh::ATTRIBUTE_NORMAL, authored.clone());
-    let set = PoseSet::from_deltas(&rest, &[vec![Vec3::ZERO; rest.len()]]).unwrap();
-    let set = app.world_mut().resource_mut::<Assets<PoseSet>>().add(set);
-    let mesh = app.world_mut().resource_mut::<Assets<Mesh>>().add(mesh);
-    let e = app
-        .world_mut()
-        .spawn((
-            Mesh3d(mesh),
-            PoseBlend::new(set, vec![0.0, 0.5]).with_method(BlendMethod::Linear),
-        ))
-        .id();
-    until_idle(&mut app);
-    settle(&mut app, 3);
-    let meshes = app.world().resource::<Assets<Mesh>>();
-    let shown = mesh_normals(
-        meshes
-            .get(&app.world().get::<Mesh3d>(e).unwrap().0)
-            .unwrap(),
-    );
+    let shown = blended_normals(&mut app, mesh, vec![Vec3::ZERO; rest.len()], 0.5);
     for (v, (s, a)) in shown.iter().zip(&authored).enumerate() {
         if v == 5 {
             assert!(s.is_finite() && (s.length() - 1.0).abs() < 1e-3, "{s}");

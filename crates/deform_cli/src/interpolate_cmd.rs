@@ -459,15 +459,13 @@ fn animate(
         )
         .map_err(|e| format!("frame {f}: {e}"))?;
         // the first frame has no shape before it to hold: its weights again until it is shown
-        while f == 0 && frame.shown == Shown::Held && settling_blends < MAX_SETTLING {
-            settling_blends += 1;
-            frame = blend_frame(
+        if f == 0 && frame.shown == Shown::Held {
+            frame = settle(
                 (&interp, method),
                 reduced.as_mut(),
                 &weights,
-                &mut out,
-                &mut ws,
-                &mut |_| {},
+                (&mut out, &mut ws),
+                &mut settling_blends,
             )
             .map_err(|e| format!("frame {f}: {e}"))?;
         }
@@ -498,23 +496,15 @@ fn animate(
     }
     // a last frame held: the last weights again, as the frames after an animation blend them,
     // until the frame solve is within its bound (what `-o` gets)
-    let first_settling = settling_blends;
-    while frames.last().is_some_and(|f| f.shown == Shown::Held)
-        && settling_blends - first_settling < MAX_SETTLING
-    {
-        settling_blends += 1;
-        let frame = blend_frame(
+    if frames.last().is_some_and(|f| f.shown == Shown::Held) {
+        settle(
             (&interp, method),
             reduced.as_mut(),
             &weights,
-            &mut out,
-            &mut ws,
-            &mut |_| {},
+            (&mut out, &mut ws),
+            &mut settling_blends,
         )
         .map_err(|e| format!("frame {steps}: {e}"))?;
-        if frame.shown != Shown::Held {
-            break;
-        }
     }
     if let Some(path) = &args.output {
         staged.mesh(path, &out, &triangles)?;
@@ -594,6 +584,31 @@ struct Frame {
     solve: Option<(usize, bool)>,
     refined: Option<bool>,
     shown: Shown,
+}
+
+/// A held frame's weights blended again, as the frames after it would blend them, until the
+/// frame solve is within its bound and the frame is shown, at most [`MAX_SETTLING`] times (each
+/// counted in `blends`); the last blend's frame.
+fn settle(
+    blend: (&PoseInterpolator, InterpolationMethod),
+    mut reduced: Option<&mut Reduced>,
+    weights: &[f64],
+    (out, ws): (&mut [Vec3], &mut InterpolationWorkspace),
+    blends: &mut usize,
+) -> Result<Frame, InterpolationError> {
+    let mut frame = Frame {
+        solve: None,
+        refined: None,
+        shown: Shown::Held,
+    };
+    for _ in 0..MAX_SETTLING {
+        *blends += 1;
+        frame = blend_frame(blend, reduced.as_deref_mut(), weights, out, ws, &mut |_| {})?;
+        if frame.shown != Shown::Held {
+            break;
+        }
+    }
+    Ok(frame)
 }
 
 /// One frame of `--animate` into `out`: the reduced model where asked for, the dihedral blend
